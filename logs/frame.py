@@ -1,0 +1,183 @@
+"""The Frame: the world at one instant, as plain typed arrays with no SUMO handle inside.
+
+Conventions (all rooms share them):
+- world frame: SUMO network coordinates, x east, y north, metres;
+- yaw: radians, counter-clockwise from +x, wrapped to (-pi, pi];
+- poses are of the actor's **centre** (SUMO's front-bumper positions are converted once,
+  in the world module);
+- ego-frame quantities follow ROS REP-103: x forward, y left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from enum import IntEnum
+
+import numpy as np
+
+
+class ActorClass(IntEnum):
+    CAR = 0
+    TRUCK = 1
+    BUS = 2
+    BICYCLE = 3
+    MOTORCYCLE = 4
+    EMERGENCY = 5
+    PEDESTRIAN = 6
+
+
+ACTOR_CLASS_NAMES: tuple[str, ...] = tuple(c.name.lower() for c in ActorClass)
+
+
+class SignalState(IntEnum):
+    """State of one traffic-light link, from SUMO's red/yellow/green characters."""
+
+    UNKNOWN = 0  # not observed (e.g. imported FCD carries no signal states)
+    RED = 1  # 'r'
+    RED_YELLOW = 2  # 'u'
+    YELLOW = 3  # 'y'
+    GREEN_PRIORITY = 4  # 'G'
+    GREEN_YIELD = 5  # 'g': green, but yield to foes
+    GREEN_STOP = 6  # 's': green right-turn arrow, stop first
+    OFF_BLINKING = 7  # 'o'
+    OFF = 8  # 'O'
+
+
+_SUMO_SIGNAL_CHARS = {
+    "r": SignalState.RED,
+    "u": SignalState.RED_YELLOW,
+    "y": SignalState.YELLOW,
+    "G": SignalState.GREEN_PRIORITY,
+    "g": SignalState.GREEN_YIELD,
+    "s": SignalState.GREEN_STOP,
+    "o": SignalState.OFF_BLINKING,
+    "O": SignalState.OFF,
+}
+
+
+def signal_state_from_sumo(char: str) -> SignalState:
+    """Map one character of `trafficlight.getRedYellowGreenState` to a SignalState."""
+    return _SUMO_SIGNAL_CHARS.get(char, SignalState.UNKNOWN)
+
+
+def _arrays_equal(a: object, b: object) -> bool:
+    for f in fields(a):  # type: ignore[arg-type]
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not np.array_equal(np.asarray(x), np.asarray(y)):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+@dataclass(frozen=True, eq=False)
+class EgoState:
+    """The ego vehicle at one instant (pose of its centre)."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    speed_mps: float  # signed along the heading (negative when reversing)
+    accel_mps2: float  # longitudinal
+    yaw_rate_radps: float
+    steer_rad: float  # front-wheel angle, positive = left
+    length_m: float
+    width_m: float
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, EgoState) and _arrays_equal(self, other)
+
+    @property
+    def velocity_mps(self) -> np.ndarray:
+        """World-frame velocity (2,) of the centre."""
+        return self.speed_mps * np.array([np.cos(self.yaw_rad), np.sin(self.yaw_rad)])
+
+
+@dataclass(frozen=True, eq=False)
+class Actors:
+    """Every actor within the frame's radius of the ego, as arrays of length N.
+
+    ids: (N,) str; actor_class: (N,) uint8 ActorClass; pose: (N, 3) float64 centre x_m, y_m,
+    yaw_rad; velocity_mps: (N, 2) world frame; extent_m: (N, 2) length, width;
+    blue_light: (N,) bool, True for an emergency vehicle with its blue light on.
+    """
+
+    ids: np.ndarray
+    actor_class: np.ndarray
+    pose: np.ndarray
+    velocity_mps: np.ndarray
+    extent_m: np.ndarray
+    blue_light: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Actors) and _arrays_equal(self, other)
+
+    @staticmethod
+    def empty() -> Actors:
+        return Actors(
+            ids=np.zeros(0, dtype=str),
+            actor_class=np.zeros(0, np.uint8),
+            pose=np.zeros((0, 3)),
+            velocity_mps=np.zeros((0, 2)),
+            extent_m=np.zeros((0, 2)),
+            blue_light=np.zeros(0, bool),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class SignalLinks:
+    """Traffic-light links within the frame's radius, as arrays of length M.
+
+    tls_ids: (M,) str, the SUMO traffic-light id; link_index: (M,) int32, SUMO's link index
+    within that light (with the Town this gives the stop line and the movement);
+    state: (M,) uint8 SignalState.
+    """
+
+    tls_ids: np.ndarray
+    link_index: np.ndarray
+    state: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.tls_ids)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, SignalLinks) and _arrays_equal(self, other)
+
+    @staticmethod
+    def empty() -> SignalLinks:
+        return SignalLinks(np.zeros(0, dtype=str), np.zeros(0, np.int32), np.zeros(0, np.uint8))
+
+
+@dataclass(frozen=True, eq=False)
+class RouteProgress:
+    """Where the ego is along its route's centre line."""
+
+    distance_along_m: float  # arc length of the ego's projection onto the route centre line
+    route_length_m: float
+    lateral_offset_m: float  # signed distance to the centre line, positive = left of it
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, RouteProgress) and _arrays_equal(self, other)
+
+    @property
+    def fraction(self) -> float:
+        return 0.0 if self.route_length_m <= 0 else min(1.0, self.distance_along_m / self.route_length_m)
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """The world at one instant of a drive."""
+
+    step: int
+    time_s: float
+    ego: EgoState
+    actors: Actors
+    signals: SignalLinks
+    route: RouteProgress
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Frame) and _arrays_equal(self, other)

@@ -1,0 +1,90 @@
+"""SUMO's pose conventions, converted once, here.
+
+SUMO reports a vehicle's position at its **front-bumper centre** and its angle in
+**navigation degrees** (0 = north / +y, clockwise). priboot uses the vehicle **centre** and
+yaw in radians counter-clockwise from +x. All functions accept scalars or numpy arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ArrayLike = float | np.ndarray
+
+
+def wrap_angle_rad(angle_rad: ArrayLike) -> ArrayLike:
+    """Wrap to (-pi, pi]."""
+    wrapped = np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=float), 2 * np.pi)
+    return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+
+
+def yaw_from_nav_deg(angle_deg: ArrayLike) -> ArrayLike:
+    """SUMO navigation angle (deg, 0 = north, clockwise) -> yaw (rad, 0 = east, CCW)."""
+    return wrap_angle_rad(np.radians(90.0 - np.asarray(angle_deg, dtype=float)))
+
+
+def nav_deg_from_yaw(yaw_rad: ArrayLike) -> ArrayLike:
+    """Yaw (rad, 0 = east, CCW) -> SUMO navigation angle in [0, 360)."""
+    angle = np.mod(90.0 - np.degrees(np.asarray(yaw_rad, dtype=float)), 360.0)
+    return float(angle) if np.ndim(angle) == 0 else angle
+
+
+def centre_from_front(
+    x_m: ArrayLike, y_m: ArrayLike, yaw_rad: ArrayLike, length_m: ArrayLike
+) -> tuple[ArrayLike, ArrayLike]:
+    """Front-bumper centre -> vehicle centre, half a length back along the heading."""
+    half = 0.5 * np.asarray(length_m, dtype=float)
+    return x_m - half * np.cos(yaw_rad), y_m - half * np.sin(yaw_rad)
+
+
+def front_from_centre(
+    x_m: ArrayLike, y_m: ArrayLike, yaw_rad: ArrayLike, length_m: ArrayLike
+) -> tuple[ArrayLike, ArrayLike]:
+    """Vehicle centre -> front-bumper centre, half a length ahead along the heading."""
+    half = 0.5 * np.asarray(length_m, dtype=float)
+    return x_m + half * np.cos(yaw_rad), y_m + half * np.sin(yaw_rad)
+
+
+def footprint_corners(pose: np.ndarray, extent_m: np.ndarray) -> np.ndarray:
+    """Oriented boxes -> corners.
+
+    pose: (N, 3) centre x_m, y_m, yaw_rad; extent_m: (N, 2) length, width.
+    Returns (N, 4, 2): front-left, front-right, rear-right, rear-left.
+    """
+    pose = np.atleast_2d(pose)
+    extent_m = np.atleast_2d(extent_m)
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    half_l, half_w = 0.5 * extent_m[:, 0], 0.5 * extent_m[:, 1]
+    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=float)  # (4, 2) signs
+    dx = local[None, :, 0] * half_l[:, None]
+    dy = local[None, :, 1] * half_w[:, None]
+    x = pose[:, 0, None] + c[:, None] * dx - s[:, None] * dy
+    y = pose[:, 1, None] + s[:, None] * dx + c[:, None] * dy
+    return np.stack([x, y], axis=-1)
+
+
+def project_onto_polyline(
+    points: np.ndarray, polyline: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest point on a polyline for each point.
+
+    points: (N, 2); polyline: (K, 2) with K >= 2.
+    Returns (arc_length_m (N,), signed_offset_m (N,) positive = left of the direction of
+    travel, segment_index (N,)).
+    """
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    a, b = polyline[:-1], polyline[1:]
+    seg = b - a
+    seg_len = np.linalg.norm(seg, axis=1)
+    seg_len_safe = np.where(seg_len > 0, seg_len, 1.0)
+    rel = points[:, None, :] - a[None, :, :]  # (N, S, 2)
+    t = np.clip(np.einsum("nsk,sk->ns", rel, seg) / seg_len_safe**2, 0.0, 1.0)
+    closest = a[None] + t[..., None] * seg[None]
+    dist = np.linalg.norm(points[:, None, :] - closest, axis=2)
+    best = np.argmin(dist, axis=1)
+    rows = np.arange(len(points))
+    cumulative = np.concatenate([[0.0], np.cumsum(seg_len)])
+    arc = cumulative[best] + t[rows, best] * seg_len[best]
+    cross = seg[best, 0] * rel[rows, best, 1] - seg[best, 1] * rel[rows, best, 0]
+    offset = np.sign(cross) * dist[rows, best]
+    return arc, offset, best

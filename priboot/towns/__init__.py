@@ -1,0 +1,60 @@
+"""Built-in towns and network files: resolve a town name or a path to a SUMO network."""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+from logs.errors import PribootError
+from priboot.towns.build import build_town, cached_town_path
+from priboot.towns.recipe import load_recipe, recipe_names
+
+NETWORK_SUFFIXES = (".net.xml", ".net.xml.gz")
+DEFAULT_TOWN = "grid"
+
+__all__ = [
+    "DEFAULT_TOWN",
+    "build_town",
+    "cached_town_path",
+    "load_recipe",
+    "network_path",
+    "recipe_names",
+    "town_name",
+]
+
+
+def is_network_path(town: str) -> bool:
+    return town.endswith(NETWORK_SUFFIXES) or "/" in town or Path(town).is_file()
+
+
+def _check_sumo_network(path: Path) -> None:
+    if not path.is_file():
+        raise PribootError(f"network file {path} does not exist")
+    try:
+        opener = gzip.open if path.name.endswith(".gz") else open
+        with opener(path, "rb") as f:
+            head = f.read(4096)
+    except OSError as exc:
+        raise PribootError(f"network file {path} cannot be read: {exc}") from None
+    if b"<net " not in head and b"<net>" not in head:
+        raise PribootError(f"{path} is not a SUMO network file (no <net> element at its start)")
+
+
+def network_path(town: str) -> Path:
+    """A built-in town name (built on first use) or a path to a .net.xml(.gz) file."""
+    if is_network_path(town):
+        path = Path(town).expanduser()
+        _check_sumo_network(path)
+        return path
+    return build_town(town)
+
+
+def town_name(town: str) -> str:
+    """Short name: the built-in name, or the network file's name without its suffix."""
+    if not is_network_path(town):
+        return town
+    name = Path(town).name
+    for suffix in NETWORK_SUFFIXES:
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name
