@@ -1,0 +1,1 @@
+"""Dataset generation: batch jobs, workers, shards and rosbag export."""

@@ -1,0 +1,5 @@
+import sys
+
+from priboot.cli import main
+
+sys.exit(main())

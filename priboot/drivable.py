@@ -1,0 +1,98 @@
+"""The drivable area of a town as a bit-packed raster, for vectorised point and box queries.
+
+Rasterised once per town at `resolution_m` (0.2 m: a box edge is placed to +-0.1 m), one bit
+per cell, drawn in tiles so that a large imported network never needs one huge image: a
+4 km x 4 km network takes 50 MB.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from priboot.geometry import footprint_corners
+
+TILE_PX = 4096  # multiple of 8, so tiles pack into whole bytes
+
+
+@dataclass(frozen=True)
+class AreaLayers:
+    """Polygons in world metres, painted in this order: fill, then cut, then fill_after."""
+
+    fill: Sequence[np.ndarray]
+    cut: Sequence[np.ndarray]
+    fill_after: Sequence[np.ndarray]
+
+
+class DrivableArea:
+    def __init__(
+        self, layers: AreaLayers, bounds_m: tuple[float, float, float, float], resolution_m: float = 0.2
+    ) -> None:
+        xmin, ymin, xmax, ymax = bounds_m
+        margin = 2.0
+        self.origin_m = np.array([xmin - margin, ymin - margin])
+        self.resolution_m = resolution_m
+        width_px = int(np.ceil((xmax - xmin + 2 * margin) / resolution_m))
+        height_px = int(np.ceil((ymax - ymin + 2 * margin) / resolution_m))
+        width_px = (width_px + 7) // 8 * 8
+        self.shape_px = (height_px, width_px)
+        self.bits = np.zeros((height_px, width_px // 8), np.uint8)
+        shift = 4  # sub-pixel precision for cv2's fixed-point polygon filling
+        scale = (1 << shift) / resolution_m
+
+        def to_px(poly: np.ndarray, x0: int, y0: int) -> np.ndarray:
+            p = (np.asarray(poly, float) - self.origin_m) * scale
+            p -= np.array([x0, y0]) * (1 << shift)
+            return np.round(p).astype(np.int32)
+
+        for y0 in range(0, height_px, TILE_PX):
+            for x0 in range(0, width_px, TILE_PX):
+                tile = np.zeros((min(TILE_PX, height_px - y0), min(TILE_PX, width_px - x0)), np.uint8)
+                for polys, value in ((layers.fill, 1), (layers.cut, 0), (layers.fill_after, 1)):
+                    if polys:
+                        cv2.fillPoly(tile, [to_px(p, x0, y0) for p in polys], value, cv2.LINE_8, shift)
+                self.bits[y0 : y0 + tile.shape[0], x0 // 8 : (x0 + tile.shape[1]) // 8] = np.packbits(
+                    tile, axis=1
+                )
+
+    @property
+    def memory_bytes(self) -> int:
+        return self.bits.nbytes
+
+    def contains(self, points_m: np.ndarray) -> np.ndarray:
+        """(..., 2) world points -> (...) bool, True where drivable."""
+        points_m = np.asarray(points_m, float)
+        cell = np.floor((points_m - self.origin_m) / self.resolution_m).astype(np.int64)
+        col, row = cell[..., 0], cell[..., 1]
+        inside = (row >= 0) & (row < self.shape_px[0]) & (col >= 0) & (col < self.shape_px[1])
+        row_c = np.where(inside, row, 0)
+        col_c = np.where(inside, col, 0)
+        byte = self.bits[row_c, col_c >> 3]
+        bit = (byte >> (7 - (col_c & 7)).astype(np.uint8)) & 1
+        return inside & (bit == 1)
+
+    def footprint_fraction(self, pose: np.ndarray, extent_m: np.ndarray, spacing_m: float = 0.25) -> np.ndarray:
+        """Fraction of each oriented box that lies on drivable ground.
+
+        pose: (N, 3) centre x_m, y_m, yaw_rad; extent_m: (N, 2) length, width. Samples a
+        regular grid of points over each box (spacing_m apart, edges included).
+        """
+        pose = np.atleast_2d(np.asarray(pose, float))
+        extent_m = np.atleast_2d(np.asarray(extent_m, float))
+        n_long = max(2, int(np.ceil(extent_m[:, 0].max() / spacing_m)) + 1)
+        n_lat = max(2, int(np.ceil(extent_m[:, 1].max() / spacing_m)) + 1)
+        u = np.linspace(-0.5, 0.5, n_long)
+        v = np.linspace(-0.5, 0.5, n_lat)
+        uu, vv = np.meshgrid(u, v, indexing="ij")
+        local_x = uu.ravel()[None, :] * extent_m[:, :1]
+        local_y = vv.ravel()[None, :] * extent_m[:, 1:2]
+        c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
+        world = np.stack([pose[:, :1] + c * local_x - s * local_y, pose[:, 1:2] + s * local_x + c * local_y], -1)
+        return self.contains(world).mean(axis=1)
+
+    def footprint_corners_inside(self, pose: np.ndarray, extent_m: np.ndarray) -> np.ndarray:
+        """(N, 4) bool: which corners (FL, FR, RR, RL) of each box are on drivable ground."""
+        return self.contains(footprint_corners(pose, extent_m))

@@ -1,0 +1,113 @@
+"""A route's centre line: the lanes a car follows through its edges, as one polyline."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from logs.errors import PribootError
+from priboot.geometry import project_onto_polyline
+from priboot.town import Town
+
+
+@dataclass(frozen=True)
+class RoutePath:
+    """polyline_m: (K, 2); arc_m: (K,) cumulative length; lane_ids: the lanes followed."""
+
+    polyline_m: np.ndarray
+    arc_m: np.ndarray
+    lane_ids: tuple[str, ...]
+    start_m: float  # arc length of the route's start (its start offset on the first edge)
+
+    @property
+    def length_m(self) -> float:
+        """Length still to drive from the start offset to the end of the last edge."""
+        return float(self.arc_m[-1] - self.start_m)
+
+    def point_at(self, arc_length_m: float | np.ndarray) -> np.ndarray:
+        s = np.clip(arc_length_m, 0.0, self.arc_m[-1])
+        x = np.interp(s, self.arc_m, self.polyline_m[:, 0])
+        y = np.interp(s, self.arc_m, self.polyline_m[:, 1])
+        return np.stack([x, y], axis=-1)
+
+    def heading_at(self, arc_length_m: float) -> float:
+        i = int(np.clip(np.searchsorted(self.arc_m, arc_length_m, side="right") - 1, 0, len(self.arc_m) - 2))
+        d = self.polyline_m[i + 1] - self.polyline_m[i]
+        return float(np.arctan2(d[1], d[0]))
+
+    def project(self, point_m: np.ndarray, hint_m: float | None = None, window_m: tuple[float, float] = (30.0, 60.0)) -> tuple[float, float]:
+        """(arc length from the route start, signed lateral offset, + = left) of a point.
+
+        With a hint (the last known progress), only the part of the line from hint - 30 m
+        to hint + 60 m is searched, so a route that passes near itself is not confused.
+        """
+        lo, hi = 0, len(self.polyline_m) - 1
+        if hint_m is not None:
+            s = hint_m + self.start_m
+            lo = max(0, int(np.searchsorted(self.arc_m, s - window_m[0])) - 1)
+            hi = min(len(self.arc_m) - 1, int(np.searchsorted(self.arc_m, s + window_m[1])) + 1)
+            hi = max(hi, lo + 1)
+        arc, offset, _ = project_onto_polyline(np.asarray(point_m, float)[None], self.polyline_m[lo : hi + 1])
+        return float(arc[0] + self.arc_m[lo] - self.start_m), float(offset[0])
+
+
+def _lanes_reaching(town: Town, from_edge: str, to_lanes: set[str]) -> dict[str, str]:
+    """Lanes of from_edge with a connection into one of to_lanes -> that connection's to_lane."""
+    result: dict[str, str] = {}
+    for conn in town.connections_from(from_edge):
+        if conn.to_lane in to_lanes and "passenger" in town.lanes[conn.from_lane].allowed:
+            result.setdefault(conn.from_lane, conn.to_lane)
+    return result
+
+
+def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offset_m: float = 0.0) -> RoutePath:
+    """The lanes to follow: backwards, the lanes that can still reach the rest of the route;
+    forwards, the rightmost such lane, so the line changes lane only where it must."""
+    vehicle_lanes = [
+        [ln for ln in town.edge_lanes[e] if "passenger" in town.lanes[ln].allowed] for e in edges
+    ]
+    for e, lanes in zip(edges, vehicle_lanes, strict=True):
+        if not lanes:
+            raise PribootError(f"edge {e!r} has no lane a car may use")
+    reachable: list[set[str]] = [set() for _ in edges]
+    reachable[-1] = set(vehicle_lanes[-1])
+    for i in range(len(edges) - 2, -1, -1):
+        reachable[i] = set(_lanes_reaching(town, edges[i], reachable[i + 1]))
+        if not reachable[i]:
+            reachable[i] = set(_lanes_reaching(town, edges[i], set(vehicle_lanes[i + 1])))
+        if not reachable[i]:
+            raise PribootError(f"edge {edges[i]!r} does not connect to {edges[i + 1]!r}")
+
+    def rightmost(candidates: set[str], edge_index: int) -> str:
+        return next(ln for ln in vehicle_lanes[edge_index] if ln in candidates)
+
+    points: list[np.ndarray] = []
+    lane_ids: list[str] = []
+    lane = rightmost(reachable[0], 0)
+    start_m = 0.0
+    for i in range(len(edges)):
+        if lane not in reachable[i]:  # a lane change this edge cannot avoid
+            lane = rightmost(reachable[i], i)
+        shape = town.lanes[lane].shape_m
+        if i == 0:
+            start_m = min(max(0.0, start_offset_m), town.lanes[lane].length_m - 0.1)
+        points.append(shape)
+        lane_ids.append(lane)
+        if i + 1 < len(edges):
+            conns = [c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]]
+            conns = conns or [c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in vehicle_lanes[i + 1]]
+            if not conns:  # change to a lane that has the movement, still on this edge
+                lane = rightmost(set(_lanes_reaching(town, edges[i], reachable[i + 1])), i)
+                points.append(town.lanes[lane].shape_m[-1:])
+                conns = [c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]]
+            conn = conns[0]
+            for via in conn.via_lanes:
+                if via in town.lanes:
+                    points.append(town.lanes[via].shape_m)
+            lane = conn.to_lane
+    polyline = np.concatenate(points)
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(polyline, axis=0), axis=1) > 1e-6])
+    polyline = polyline[keep]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))])
+    return RoutePath(polyline, arc, tuple(lane_ids), start_m)

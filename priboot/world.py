@@ -1,0 +1,412 @@
+"""The live world: SUMO through libsumo, with an ego that SUMO's driver or an agent drives.
+
+This is the only module that talks to SUMO. Conventions are converted here, once: SUMO's
+front-bumper positions and navigation angles become centre poses and yaw (priboot.geometry).
+
+The ego is either
+- **sumo-driven** (`EgoDriver.SUMO`): SUMO's own car-following and lane-change models drive it
+  along the route (the autopilot, and the human-style drivers of the logs); or
+- **externally driven** (`EgoDriver.EXTERNAL`): a kinematic bicycle model integrates the
+  agent's command and the world places the ego in SUMO every step ("puppet" pattern) with
+  `moveToXY(keepRoute=2)`, its own safety checks and lane changes off, so SUMO traffic reacts
+  to it.
+
+The one-step lag of `moveToXY`: SUMO applies the move during the next simulation step, after
+the other vehicles have planned that step from the ego's previous pose. The world therefore
+integrates the bicycle to t + dt and issues the move *before* stepping SUMO to t + dt: after
+`step()` the ego stands exactly at its integrated pose, and traffic has reacted to the ego's
+pose at t, i.e. with one step (0.1 s) of reaction delay, well inside human reaction times.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import libsumo
+import numpy as np
+from libsumo import constants as tc
+
+from logs.errors import PribootError
+from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks
+from logs.frame import signal_state_from_sumo as _signal_state
+from priboot.geometry import centre_from_front, front_from_centre, nav_deg_from_yaw, yaw_from_nav_deg
+from priboot.route_path import RoutePath, build_route_path
+from priboot.routes import Route, validate_route
+from priboot.town import Town
+from priboot.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
+from priboot.vehicle import BicycleState, Command, VehicleParams, centre_pose, state_from_centre, step_bicycle
+
+EGO_ID = "ego"
+_ACTOR_VARS = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_TYPE, tc.VAR_VEHICLECLASS]
+_EGO_VARS = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION]
+_SPEED_MODE_ALL_CHECKS_OFF = 32
+_TYPE_CLASS = {t.id: t.actor_class for t in VEHICLE_TYPES} | {PEDESTRIAN_TYPE: ActorClass.PEDESTRIAN}
+_TYPE_BLUELIGHT = {t.id for t in VEHICLE_TYPES if t.bluelight}
+
+
+class EgoDriver(Enum):
+    SUMO = "sumo"
+    EXTERNAL = "external"
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    step_length_s: float = 0.1
+    frame_radius_m: float = 60.0  # actors and signal links reported in each Frame
+    warmup_s: float = 10.0  # background traffic settles before the ego departs
+    lane_change_duration_s: float = 3.0  # SUMO drivers change lane continuously over this time
+    top_up_period_s: float = 1.0  # how often the background population is topped up
+    spawn_clearance_m: float = 80.0  # new background actors appear at least this far from the ego
+    max_insert_wait_s: float = 60.0  # the ego's departure may wait this long for a free spot
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.step_length_s <= 1.0:
+            raise PribootError(f"step_length_s must lie in [0.01, 1.0], got {self.step_length_s}")
+        if self.frame_radius_m <= 0:
+            raise PribootError("frame_radius_m must be positive")
+        if self.warmup_s < 0 or self.lane_change_duration_s < 0:
+            raise PribootError("warmup_s and lane_change_duration_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class DriverProfile:
+    """SUMO driver parameters of a sumo-driven ego (defaults: SUMO's careful driver)."""
+
+    sigma: float = 0.0  # Krauss imperfection, 0..1
+    speed_factor: float = 1.0  # desired speed / speed limit
+    tau_s: float = 1.0  # desired time headway
+    accel_mps2: float = 2.6
+    decel_mps2: float = 4.5
+    action_step_s: float = 0.1  # reaction time: how often the driver decides
+    lc_assertive: float = 1.0
+    lc_speed_gain: float = 1.0
+
+
+_active_world: World | None = None
+
+
+class World:
+    """One SUMO simulation with one ego on one route. Use as a context manager."""
+
+    def __init__(
+        self,
+        town: Town,
+        route: Route,
+        driver: EgoDriver = EgoDriver.SUMO,
+        config: WorldConfig | None = None,
+        profile: DriverProfile | None = None,
+    ) -> None:
+        global _active_world
+        if _active_world is not None:
+            raise PribootError(
+                "libsumo runs one simulation per process and one World is already open; close it first, "
+                "or run worlds in separate processes (multiprocessing, gymnasium AsyncVectorEnv, Ray actors)"
+            )
+        if route.density not in DENSITIES:
+            raise PribootError(f"unknown density {route.density!r}; known: {', '.join(DENSITIES)}")
+        validate_route(town, route)
+        self.town, self.route, self.driver = town, route, driver
+        self.config = config or WorldConfig()
+        self.profile = profile or DriverProfile()
+        self.path: RoutePath = build_route_path(town, route.edges, route.start_offset_m)
+        self.rng = np.random.default_rng(route.seed)
+        self.step_count = 0
+        self.ego_arrived = False
+        self.ego_teleports = 0
+        self._progress_m = 0.0
+        self._next_actor = 0
+        self._bicycle: BicycleState | None = None
+        self._last_ego_yaw: float | None = None
+        self._ego_sumo: dict[int, object] = {}  # the ego's subscribed SUMO variables
+        self._ego_inserted = False
+        self._tmp = tempfile.TemporaryDirectory(prefix="priboot-world-")
+        self._stop_line_mid_m = town.signal_stop_lines.segment_m.mean(axis=1)
+        self._tls_ids = sorted(set(town.signal_stop_lines.tls_ids.tolist()))
+        density = DENSITIES[route.density]
+        km = town.total_road_length_m / 1000.0
+        self._target_vehicles = int(round(density.vehicles_per_km * km))
+        self._target_pedestrians = int(round(density.pedestrians_per_km * km))
+        self._spawn_edges = self._spawn_candidates()
+        _active_world = self
+        try:
+            self._start()
+        except BaseException:
+            self.close()
+            raise
+
+    # ---- lifecycle ---------------------------------------------------------------------
+    def _sumo_args(self) -> list[str]:
+        vtypes = Path(self._tmp.name) / "vtypes.add.xml"
+        params = self.config.vehicle
+        vtypes.write_text(vtypes_xml(params.length_m, params.width_m))
+        return [
+            "sumo", "-n", str(self.town.path), "--additional-files", str(vtypes),
+            "--step-length", str(self.config.step_length_s), "--seed", str(self.route.seed),
+            "--time-to-teleport", "-1", "--collision.action", "warn", "--collision.mingap-factor", "0",
+            "--collision.check-junctions", "true", "--lanechange.duration", str(self.config.lane_change_duration_s),
+            "--pedestrian.model", "striping", "--ignore-route-errors", "true",
+            "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
+        ]  # fmt: skip
+
+    def _start(self) -> None:
+        try:
+            libsumo.start(self._sumo_args())
+        except libsumo.TraCIException as exc:
+            raise PribootError(f"SUMO could not load {self.town.path}: {exc}") from None
+        for tls in self._tls_ids:
+            libsumo.trafficlight.subscribe(tls, [tc.TL_RED_YELLOW_GREEN_STATE])
+        self._populate(initial=True)
+        for _ in range(int(round(self.config.warmup_s / self.config.step_length_s))):
+            libsumo.simulation.step()
+        self._insert_ego()
+
+    def close(self) -> None:
+        global _active_world
+        if _active_world is self:
+            try:
+                libsumo.close()
+            except Exception:  # noqa: BLE001 - closing a broken simulation must not mask the cause
+                pass
+            _active_world = None
+        self._tmp.cleanup()
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- background traffic --------------------------------------------------------------
+    def _spawn_candidates(self) -> dict[str, list[str]]:
+        """Edges where each vClass (and pedestrians) may start."""
+        town = self.town
+        by_class: dict[str, list[str]] = {}
+        for edge in sorted(e for e, f in town.edge_function.items() if f == "normal"):
+            allowed = set().union(*(town.lanes[ln].allowed for ln in town.edge_lanes[edge])) if town.edge_lanes[edge] else set()
+            for vclass in {t.vclass for t in VEHICLE_TYPES} | {"pedestrian"}:
+                if vclass in allowed:
+                    by_class.setdefault(vclass, []).append(edge)
+        return by_class
+
+    def _far_from_ego(self, edges: list[str]) -> list[str]:
+        if not self._ego_inserted:
+            return edges
+        ego_xy = np.asarray(self._ego_sumo[tc.VAR_POSITION])
+        clearance = self.config.spawn_clearance_m
+        return [e for e in edges if np.linalg.norm(self.town.lanes[self.town.edge_lanes[e][0]].shape_m[0] - ego_xy) > clearance] or edges
+
+    def _add_vehicle(self, initial: bool) -> None:
+        shares = np.array([t.share for t in VEHICLE_TYPES])
+        vtype = VEHICLE_TYPES[int(self.rng.choice(len(VEHICLE_TYPES), p=shares / shares.sum()))]
+        edges = self._spawn_edges.get(vtype.vclass, [])
+        if not initial:
+            edges = self._far_from_ego(edges)
+        if len(edges) < 2:
+            return
+        for _ in range(5):
+            a, b = (edges[i] for i in self.rng.choice(len(edges), 2, replace=False))
+            found = libsumo.simulation.findRoute(a, b, vType=vtype.id)
+            if found.edges:
+                break
+        else:
+            return
+        vid = f"v{self._next_actor}"
+        self._next_actor += 1
+        libsumo.route.add(f"r_{vid}", found.edges)
+        libsumo.vehicle.add(
+            vid, f"r_{vid}", typeID=vtype.id, depart="now",
+            departPos="random" if initial else "base", departLane="best", departSpeed="max" if initial else "0",
+        )  # fmt: skip
+
+    def _add_pedestrian(self, initial: bool) -> None:
+        edges = self._spawn_edges.get("pedestrian", [])
+        if not initial:
+            edges = self._far_from_ego(edges)
+        if len(edges) < 2:
+            return
+        a, b = (edges[i] for i in self.rng.choice(len(edges), 2, replace=False))
+        stages = libsumo.simulation.findIntermodalRoute(a, b, modes="", vType=PEDESTRIAN_TYPE)
+        if not stages:
+            return
+        pid = f"p{self._next_actor}"
+        self._next_actor += 1
+        length = self.town.lanes[self.town.edge_lanes[a][0]].length_m
+        libsumo.person.add(pid, a, pos=float(self.rng.uniform(0.0, length)), depart=-3, typeID=PEDESTRIAN_TYPE)
+        for stage in stages:
+            libsumo.person.appendStage(pid, stage)
+
+    def _populate(self, initial: bool) -> None:
+        vehicles = libsumo.vehicle.getIDCount() + len(libsumo.simulation.getPendingVehicles())
+        vehicles -= int(self._ego_inserted)
+        for _ in range(max(0, self._target_vehicles - vehicles)):
+            self._add_vehicle(initial)
+        for _ in range(max(0, self._target_pedestrians - libsumo.person.getIDCount())):
+            self._add_pedestrian(initial)
+
+    # ---- the ego -----------------------------------------------------------------------
+    def _insert_ego(self) -> None:
+        lane_index = int(self.path.lane_ids[0].rsplit("_", 1)[1])
+        libsumo.route.add("ego_route", list(self.route.edges))
+        libsumo.vehicle.add(
+            EGO_ID, "ego_route", typeID=EGO_TYPE, depart="now", departPos=f"{self.path.start_m:.2f}",
+            departLane=str(lane_index), departSpeed="0",
+        )  # fmt: skip
+        self._apply_profile()
+        for _ in range(int(self.config.max_insert_wait_s / self.config.step_length_s)):
+            libsumo.simulation.step()
+            if EGO_ID in libsumo.vehicle.getIDList():
+                break
+        else:
+            raise PribootError(f"route {self.route.id!r}: the ego could not depart within {self.config.max_insert_wait_s:.0f} s")
+        libsumo.vehicle.subscribe(EGO_ID, _EGO_VARS)
+        libsumo.vehicle.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.config.frame_radius_m, _ACTOR_VARS)
+        libsumo.vehicle.subscribeContext(EGO_ID, tc.CMD_GET_PERSON_VARIABLE, self.config.frame_radius_m, _ACTOR_VARS)
+        libsumo.simulation.step()  # fills the subscriptions
+        self._ego_inserted = True
+        self._read_ego()
+        if self.driver is EgoDriver.EXTERNAL:
+            libsumo.vehicle.setSpeedMode(EGO_ID, _SPEED_MODE_ALL_CHECKS_OFF)
+            libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
+            x, y, yaw = self._sumo_ego_centre()
+            self._bicycle = state_from_centre(self.config.vehicle, x, y, yaw, float(self._ego_sumo[tc.VAR_SPEED]))
+        self._progress_m = self.path.project(np.array(self._sumo_ego_centre()[:2]), None)[0]
+
+    def _apply_profile(self) -> None:
+        p, vehicle = self.profile, libsumo.vehicle
+        vehicle.setImperfection(EGO_ID, p.sigma)
+        vehicle.setSpeedFactor(EGO_ID, p.speed_factor)
+        vehicle.setTau(EGO_ID, p.tau_s)
+        vehicle.setAccel(EGO_ID, p.accel_mps2)
+        vehicle.setDecel(EGO_ID, p.decel_mps2)
+        vehicle.setActionStepLength(EGO_ID, p.action_step_s)
+        vehicle.setParameter(EGO_ID, "laneChangeModel.lcAssertive", str(p.lc_assertive))
+        vehicle.setParameter(EGO_ID, "laneChangeModel.lcSpeedGain", str(p.lc_speed_gain))
+
+    def _read_ego(self) -> None:
+        result = libsumo.vehicle.getSubscriptionResults(EGO_ID)
+        if result:
+            self._ego_sumo = dict(result)
+
+    def _sumo_ego_centre(self) -> tuple[float, float, float]:
+        fx, fy = self._ego_sumo[tc.VAR_POSITION]
+        yaw = float(yaw_from_nav_deg(self._ego_sumo[tc.VAR_ANGLE]))
+        x, y = centre_from_front(fx, fy, yaw, self.config.vehicle.length_m)
+        return float(x), float(y), yaw
+
+    @property
+    def time_s(self) -> float:
+        return self.step_count * self.config.step_length_s
+
+    @property
+    def ego_present(self) -> bool:
+        return not self.ego_arrived
+
+    # ---- stepping ----------------------------------------------------------------------
+    def step(self, command: Command | None = None) -> None:
+        """Advance one step. EXTERNAL needs a command; SUMO ignores it."""
+        if self.ego_arrived:
+            raise PribootError("the ego has already arrived at the end of its route")
+        dt = self.config.step_length_s
+        if self.driver is EgoDriver.EXTERNAL:
+            if command is None:
+                raise PribootError("an externally driven ego needs a command every step")
+            assert self._bicycle is not None
+            self._last_ego_yaw = self._bicycle.yaw_rad
+            self._bicycle = step_bicycle(self.config.vehicle, self._bicycle, command, dt)
+            x, y, yaw = centre_pose(self.config.vehicle, self._bicycle)
+            fx, fy = front_from_centre(x, y, yaw, self.config.vehicle.length_m)
+            libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, nav_deg_from_yaw(yaw), keepRoute=2)
+            libsumo.vehicle.setPreviousSpeed(EGO_ID, max(0.0, self._bicycle.speed_mps))
+        else:
+            self._last_ego_yaw = self._sumo_ego_centre()[2]
+        libsumo.simulation.step()
+        self.step_count += 1
+        if EGO_ID in libsumo.simulation.getStartingTeleportIDList():
+            self.ego_teleports += 1
+        if EGO_ID in libsumo.simulation.getArrivedIDList():
+            self.ego_arrived = True
+            return
+        self._read_ego()
+        if self.step_count % max(1, int(round(self.config.top_up_period_s / dt))) == 0:
+            self._populate(initial=False)
+
+    # ---- observing ---------------------------------------------------------------------
+    def _ego_state(self) -> EgoState:
+        params, dt = self.config.vehicle, self.config.step_length_s
+        if self.driver is EgoDriver.EXTERNAL and self._bicycle is not None:
+            x, y, yaw = centre_pose(params, self._bicycle)
+            b = self._bicycle
+            return EgoState(x, y, yaw, b.speed_mps, b.accel_mps2, b.yaw_rate_radps, b.steer_rad, params.length_m, params.width_m)
+        x, y, yaw = self._sumo_ego_centre()
+        speed = float(self._ego_sumo[tc.VAR_SPEED])
+        previous = self._last_ego_yaw if self._last_ego_yaw is not None else yaw
+        yaw_rate = math.remainder(yaw - previous, 2 * math.pi) / dt
+        steer = math.atan(params.wheelbase_m * yaw_rate / speed) if speed > 0.5 else 0.0
+        steer = max(-params.max_steer_rad, min(params.max_steer_rad, steer))
+        accel = float(self._ego_sumo[tc.VAR_ACCELERATION])
+        return EgoState(x, y, yaw, speed, accel, yaw_rate, steer, params.length_m, params.width_m)
+
+    def _actors(self) -> Actors:
+        context = libsumo.vehicle.getContextSubscriptionResults(EGO_ID)
+        # libsumo reports a person's type-level variables (length, width, class) under the
+        # type's id rather than the person's: rows without a position are those.
+        type_rows = {k: v for k, v in context.items() if tc.VAR_POSITION not in v}
+        rows = [(k, v) for k, v in sorted(context.items()) if k != EGO_ID and tc.VAR_POSITION in v]
+        rows = [(k, {**type_rows.get(v.get(tc.VAR_TYPE, ""), {}), **v}) for k, v in rows]
+        if not rows:
+            return Actors.empty()
+        n = len(rows)
+        ids = np.array([k for k, _ in rows], dtype=str)
+        front = np.array([v[tc.VAR_POSITION] for _, v in rows], float).reshape(n, 2)
+        yaw = np.asarray(yaw_from_nav_deg(np.array([v[tc.VAR_ANGLE] for _, v in rows], float))).reshape(n)
+        extent = np.array([(v.get(tc.VAR_LENGTH, 0.3), v.get(tc.VAR_WIDTH, 0.5)) for _, v in rows], float).reshape(n, 2)
+        speed = np.array([v[tc.VAR_SPEED] for _, v in rows], float)
+        cx, cy = centre_from_front(front[:, 0], front[:, 1], yaw, extent[:, 0])
+        types = [v[tc.VAR_TYPE] for _, v in rows]
+        classes = np.array(
+            [_TYPE_CLASS.get(t, ACTOR_CLASS_BY_VCLASS.get(v.get(tc.VAR_VEHICLECLASS, ""), ActorClass.CAR)) for t, (_, v) in zip(types, rows, strict=True)],
+            np.uint8,
+        )
+        return Actors(
+            ids=ids,
+            actor_class=classes,
+            pose=np.stack([cx, cy, yaw], axis=1),
+            velocity_mps=np.stack([speed * np.cos(yaw), speed * np.sin(yaw)], axis=1),
+            extent_m=extent,
+            blue_light=np.array([t in _TYPE_BLUELIGHT for t in types], bool),
+        )
+
+    def _signals(self, ego_xy: np.ndarray) -> SignalLinks:
+        if not len(self._stop_line_mid_m):
+            return SignalLinks.empty()
+        near = np.flatnonzero(np.linalg.norm(self._stop_line_mid_m - ego_xy, axis=1) <= self.config.frame_radius_m)
+        lines = self.town.signal_stop_lines
+        states = libsumo.trafficlight.getAllSubscriptionResults()
+        tls_ids = lines.tls_ids[near]
+        link = lines.link_index[near]
+        codes = np.array(
+            [_signal_state(states[t][tc.TL_RED_YELLOW_GREEN_STATE][i]) for t, i in zip(tls_ids.tolist(), link.tolist(), strict=True)],
+            np.uint8,
+        )
+        return SignalLinks(tls_ids=tls_ids, link_index=link.astype(np.int32), state=codes)
+
+    def frame(self) -> Frame:
+        """The world now, as a Frame."""
+        if self.ego_arrived:
+            raise PribootError("the ego has arrived; there is no further frame")
+        ego = self._ego_state()
+        ego_xy = np.array([ego.x_m, ego.y_m])
+        self._progress_m, offset = self.path.project(ego_xy, self._progress_m)
+        return Frame(
+            step=self.step_count,
+            time_s=round(self.time_s, 6),
+            ego=ego,
+            actors=self._actors(),
+            signals=self._signals(ego_xy),
+            route=RouteProgress(self._progress_m, self.path.length_m, offset),
+        )
