@@ -91,8 +91,6 @@ def cmd_towns(args: argparse.Namespace) -> None:
         for name in names:
             print(f"{name}: {build_town(name, force=args.force)}")
     elif args.towns_command == "show":
-        import cv2
-
         from priboot.town import Town
         from priboot.townmap import town_picture
 
@@ -158,7 +156,11 @@ def cmd_drive(args: argparse.Namespace) -> None:
          f"{r.distance_m / max(r.duration_s, 1e-9):.1f}", r.finished, r.end_reason, r.teleports]
         for r in results
     ]  # fmt: skip
-    print(format_table(["route", "town", "density", "length_m", "done", "time_s", "mean_mps", "finished", "end", "teleports"], rows))
+    print(
+        format_table(
+            ["route", "town", "density", "length_m", "done", "time_s", "mean_mps", "finished", "end", "teleports"], rows
+        )
+    )
     finished = sum(r.finished for r in results)
     print(f"{agent.name}: {finished}/{len(results)} routes finished")
 

@@ -54,9 +54,7 @@ class DrivableArea:
                 for polys, value in ((layers.fill, 1), (layers.cut, 0), (layers.fill_after, 1)):
                     if polys:
                         cv2.fillPoly(tile, [to_px(p, x0, y0) for p in polys], value, cv2.LINE_8, shift)
-                self.bits[y0 : y0 + tile.shape[0], x0 // 8 : (x0 + tile.shape[1]) // 8] = np.packbits(
-                    tile, axis=1
-                )
+                self.bits[y0 : y0 + tile.shape[0], x0 // 8 : (x0 + tile.shape[1]) // 8] = np.packbits(tile, axis=1)
 
     @property
     def memory_bytes(self) -> int:

@@ -63,9 +63,7 @@ def footprint_corners(pose: np.ndarray, extent_m: np.ndarray) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
-def project_onto_polyline(
-    points: np.ndarray, polyline: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project_onto_polyline(points: np.ndarray, polyline: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest point on a polyline for each point.
 
     points: (N, 2); polyline: (K, 2) with K >= 2.

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from logs.errors import PribootError
-from priboot.geometry import project_onto_polyline
 from priboot.town import Town
 
 
@@ -36,20 +38,45 @@ class RoutePath:
         d = self.polyline_m[i + 1] - self.polyline_m[i]
         return float(np.arctan2(d[1], d[0]))
 
-    def project(self, point_m: np.ndarray, hint_m: float | None = None, window_m: tuple[float, float] = (30.0, 60.0)) -> tuple[float, float]:
+    def project(
+        self, point_m: np.ndarray, hint_m: float | None = None, window_m: tuple[float, float] = (30.0, 60.0)
+    ) -> tuple[float, float]:
         """(arc length from the route start, signed lateral offset, + = left) of a point.
 
         With a hint (the last known progress), only the part of the line from hint - 30 m
         to hint + 60 m is searched, so a route that passes near itself is not confused.
+        A plain-Python scan: per step the window holds a handful of segments, where numpy's
+        per-call overhead would cost more than the arithmetic.
         """
-        lo, hi = 0, len(self.polyline_m) - 1
+        arcs, pts = self._arc_list, self._points_list
+        lo, hi = 0, len(pts) - 1
         if hint_m is not None:
             s = hint_m + self.start_m
-            lo = max(0, int(np.searchsorted(self.arc_m, s - window_m[0])) - 1)
-            hi = min(len(self.arc_m) - 1, int(np.searchsorted(self.arc_m, s + window_m[1])) + 1)
+            lo = max(0, bisect.bisect_left(arcs, s - window_m[0]) - 1)
+            hi = min(len(arcs) - 1, bisect.bisect_left(arcs, s + window_m[1]) + 1)
             hi = max(hi, lo + 1)
-        arc, offset, _ = project_onto_polyline(np.asarray(point_m, float)[None], self.polyline_m[lo : hi + 1])
-        return float(arc[0] + self.arc_m[lo] - self.start_m), float(offset[0])
+        px, py = float(point_m[0]), float(point_m[1])
+        best = (math.inf, 0.0, 0.0)
+        for i in range(lo, hi):
+            ax, ay = pts[i]
+            bx, by = pts[i + 1]
+            dx, dy = bx - ax, by - ay
+            seg2 = dx * dx + dy * dy
+            t = 0.0 if seg2 <= 0 else min(1.0, max(0.0, ((px - ax) * dx + (py - ay) * dy) / seg2))
+            cx, cy = ax + t * dx - px, ay + t * dy - py
+            dist2 = cx * cx + cy * cy
+            if dist2 < best[0]:
+                cross = dx * (py - ay) - dy * (px - ax)
+                best = (dist2, arcs[i] + t * math.sqrt(seg2), math.copysign(math.sqrt(dist2), cross))
+        return best[1] - self.start_m, best[2]
+
+    @cached_property
+    def _points_list(self) -> list[tuple[float, float]]:
+        return [(float(x), float(y)) for x, y in self.polyline_m]
+
+    @cached_property
+    def _arc_list(self) -> list[float]:
+        return self.arc_m.tolist()
 
 
 def _lanes_reaching(town: Town, from_edge: str, to_lanes: set[str]) -> dict[str, str]:
@@ -64,9 +91,7 @@ def _lanes_reaching(town: Town, from_edge: str, to_lanes: set[str]) -> dict[str,
 def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offset_m: float = 0.0) -> RoutePath:
     """The lanes to follow: backwards, the lanes that can still reach the rest of the route;
     forwards, the rightmost such lane, so the line changes lane only where it must."""
-    vehicle_lanes = [
-        [ln for ln in town.edge_lanes[e] if "passenger" in town.lanes[ln].allowed] for e in edges
-    ]
+    vehicle_lanes = [[ln for ln in town.edge_lanes[e] if "passenger" in town.lanes[ln].allowed] for e in edges]
     for e, lanes in zip(edges, vehicle_lanes, strict=True):
         if not lanes:
             raise PribootError(f"edge {e!r} has no lane a car may use")
@@ -95,12 +120,18 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
         points.append(shape)
         lane_ids.append(lane)
         if i + 1 < len(edges):
-            conns = [c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]]
-            conns = conns or [c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in vehicle_lanes[i + 1]]
+            conns = [
+                c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]
+            ]
+            conns = conns or [
+                c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in vehicle_lanes[i + 1]
+            ]
             if not conns:  # change to a lane that has the movement, still on this edge
                 lane = rightmost(set(_lanes_reaching(town, edges[i], reachable[i + 1])), i)
                 points.append(town.lanes[lane].shape_m[-1:])
-                conns = [c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]]
+                conns = [
+                    c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]
+                ]
             conn = conns[0]
             for via in conn.via_lanes:
                 if via in town.lanes:

@@ -51,9 +51,7 @@ class Route:
         if not self.edges:
             raise PribootError(f"route {self.id!r}: the edge list is empty")
         if self.density not in DENSITIES:
-            raise PribootError(
-                f"route {self.id!r}: unknown density {self.density!r}; known: {', '.join(DENSITIES)}"
-            )
+            raise PribootError(f"route {self.id!r}: unknown density {self.density!r}; known: {', '.join(DENSITIES)}")
         if self.start_offset_m < 0:
             raise PribootError(f"route {self.id!r}: start_offset_m must be >= 0")
 
@@ -88,9 +86,11 @@ def load_routes(path: Path | str) -> list[Route]:
     except json.JSONDecodeError as exc:
         raise PribootError(f"route file {path} is not valid JSON: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise PribootError(f"route file {path} is not a priboot route set (expected \"format\": \"{FORMAT}\")")
+        raise PribootError(f'route file {path} is not a priboot route set (expected "format": "{FORMAT}")')
     if data.get("version") != VERSION:
-        raise PribootError(f"route file {path}: unsupported version {data.get('version')!r} (this priboot reads {VERSION})")
+        raise PribootError(
+            f"route file {path}: unsupported version {data.get('version')!r} (this priboot reads {VERSION})"
+        )
     routes: list[Route] = []
     known = {"id", "town", "edges", "start_offset_m", "density", "seed"}
     for i, item in enumerate(data.get("routes", [])):
@@ -149,9 +149,7 @@ def sample_routes(
         walk = [edges[rng.integers(len(edges))]]
         turns, length = 0, 0.0
         while length < min_length_m:
-            options = {
-                e: d for e, d in sorted(town.successors.get(walk[-1], {}).items()) if d != "t" and e not in walk
-            }
+            options = {e: d for e, d in sorted(town.successors.get(walk[-1], {}).items()) if d != "t" and e not in walk}
             if not options:
                 break
             nxt = list(options)[rng.integers(len(options))]
@@ -176,4 +174,3 @@ def sample_routes(
             "try a shorter --min-length-m"
         )
     return routes
-

@@ -36,7 +36,9 @@ class MapCanvas:
     size_px: tuple[int, int]  # width, height
 
     @classmethod
-    def fit(cls, bounds_m: tuple[float, float, float, float], max_side_px: int = 1400, margin_m: float = 10.0) -> MapCanvas:
+    def fit(
+        cls, bounds_m: tuple[float, float, float, float], max_side_px: int = 1400, margin_m: float = 10.0
+    ) -> MapCanvas:
         xmin, ymin, xmax, ymax = bounds_m
         span = max(xmax - xmin, ymax - ymin) + 2 * margin_m
         ppm = max_side_px / span
@@ -72,7 +74,9 @@ def draw_town(town: Town, canvas: MapCanvas | None = None) -> tuple[np.ndarray, 
 
     for lines, colour in ((town.signal_stop_lines, SIGNAL_LINE), (town.stop_sign_lines, STOP_LINE)):
         for seg in lines.segment_m:
-            cv2.polylines(image, [canvas.int_px(seg)], False, colour, max(1, int(canvas.pixels_per_m * 0.5)), cv2.LINE_AA, 4)
+            cv2.polylines(
+                image, [canvas.int_px(seg)], False, colour, max(1, int(canvas.pixels_per_m * 0.5)), cv2.LINE_AA, 4
+            )
 
     radius = max(4, int(canvas.pixels_per_m * 3))
     legs: dict[str, set[str]] = {}
@@ -107,7 +111,14 @@ def town_picture(town: Town) -> np.ndarray:
     counts: dict[str, int] = {}
     for j in town.junctions.values():
         counts[j.type] = counts.get(j.type, 0) + 1
-    entries = [(f"{kind} ({counts.get(kind, 0)})", colour) for kind, colour in JUNCTION_COLOURS.items() if counts.get(kind)]
-    entries += [("signal stop line", SIGNAL_LINE), ("stop-sign line", STOP_LINE), ("sidewalk", SIDEWALK), ("crossing", CROSSING)]
+    entries = [
+        (f"{kind} ({counts.get(kind, 0)})", colour) for kind, colour in JUNCTION_COLOURS.items() if counts.get(kind)
+    ]
+    entries += [
+        ("signal stop line", SIGNAL_LINE),
+        ("stop-sign line", STOP_LINE),
+        ("sidewalk", SIDEWALK),
+        ("crossing", CROSSING),
+    ]
     draw_legend(image, f"{town.name}: {town.total_road_length_m / 1000:.1f} km of road", entries)
     return image

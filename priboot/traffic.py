@@ -79,7 +79,7 @@ ACTOR_CLASS_BY_VCLASS: dict[str, ActorClass] = {
 
 def vtypes_xml(ego_length_m: float, ego_width_m: float) -> str:
     """An additional file defining every vType the world uses, the ego's included."""
-    lines = ['<additional>']
+    lines = ["<additional>"]
     for t in VEHICLE_TYPES:
         shape = ' guiShape="emergency"' if t.bluelight else ""
         lines.append(

@@ -11,8 +11,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from priboot.geometry import wrap_angle_rad
-
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -91,18 +89,14 @@ def commanded_accel(params: VehicleParams, state: BicycleState, command: Command
     return throttle * params.max_accel_mps2 - brake * params.max_decel_mps2
 
 
-def step_bicycle(
-    params: VehicleParams, state: BicycleState, command: Command, dt_s: float
-) -> BicycleState:
+def step_bicycle(params: VehicleParams, state: BicycleState, command: Command, dt_s: float) -> BicycleState:
     """Advance the bicycle by dt_s under one command."""
     target_steer = _clip(command.steer, -1.0, 1.0) * params.max_steer_rad
     max_delta = params.max_steer_rate_radps * dt_s
     steer_end = state.steer_rad + _clip(target_steer - state.steer_rad, -max_delta, max_delta)
 
     accel = commanded_accel(params, state, command)
-    speed_end = _clip(
-        state.speed_mps + accel * dt_s, -params.max_reverse_speed_mps, params.max_speed_mps
-    )
+    speed_end = _clip(state.speed_mps + accel * dt_s, -params.max_reverse_speed_mps, params.max_speed_mps)
     # Braking stops at zero rather than reversing; the realised accel is what happened.
     accel = (speed_end - state.speed_mps) / dt_s
 
@@ -119,7 +113,7 @@ def step_bicycle(
     return BicycleState(
         x_m=state.x_m + dx,
         y_m=state.y_m + dy,
-        yaw_rad=float(wrap_angle_rad(state.yaw_rad + dyaw)),
+        yaw_rad=math.remainder(state.yaw_rad + dyaw, 2 * math.pi),
         speed_mps=speed_end,
         steer_rad=steer_end,
         accel_mps2=accel,
@@ -136,9 +130,7 @@ def centre_pose(params: VehicleParams, state: BicycleState) -> tuple[float, floa
     )
 
 
-def state_from_centre(
-    params: VehicleParams, x_m: float, y_m: float, yaw_rad: float, speed_mps: float
-) -> BicycleState:
+def state_from_centre(params: VehicleParams, x_m: float, y_m: float, yaw_rad: float, speed_mps: float) -> BicycleState:
     ahead = params.centre_ahead_of_rear_axle_m
     return BicycleState(
         x_m=x_m - ahead * math.cos(yaw_rad),

@@ -20,6 +20,8 @@ pose at t, i.e. with one step (0.1 s) of reaction delay, well inside human react
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import tempfile
 from dataclasses import dataclass, field
@@ -41,7 +43,15 @@ from priboot.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRI
 from priboot.vehicle import BicycleState, Command, VehicleParams, centre_pose, state_from_centre, step_bicycle
 
 EGO_ID = "ego"
-_ACTOR_VARS = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_TYPE, tc.VAR_VEHICLECLASS]
+_ACTOR_VARS = [
+    tc.VAR_POSITION,
+    tc.VAR_ANGLE,
+    tc.VAR_SPEED,
+    tc.VAR_LENGTH,
+    tc.VAR_WIDTH,
+    tc.VAR_TYPE,
+    tc.VAR_VEHICLECLASS,
+]
 _EGO_VARS = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION]
 _SPEED_MODE_ALL_CHECKS_OFF = 32
 _TYPE_CLASS = {t.id: t.actor_class for t in VEHICLE_TYPES} | {PEDESTRIAN_TYPE: ActorClass.PEDESTRIAN}
@@ -168,10 +178,9 @@ class World:
     def close(self) -> None:
         global _active_world
         if _active_world is self:
-            try:
+            # closing a broken simulation must not mask the error that broke it
+            with contextlib.suppress(Exception):
                 libsumo.close()
-            except Exception:  # noqa: BLE001 - closing a broken simulation must not mask the cause
-                pass
             _active_world = None
         self._tmp.cleanup()
 
@@ -187,18 +196,27 @@ class World:
         town = self.town
         by_class: dict[str, list[str]] = {}
         for edge in sorted(e for e, f in town.edge_function.items() if f == "normal"):
-            allowed = set().union(*(town.lanes[ln].allowed for ln in town.edge_lanes[edge])) if town.edge_lanes[edge] else set()
+            allowed = (
+                set().union(*(town.lanes[ln].allowed for ln in town.edge_lanes[edge]))
+                if town.edge_lanes[edge]
+                else set()
+            )
             for vclass in {t.vclass for t in VEHICLE_TYPES} | {"pedestrian"}:
                 if vclass in allowed:
                     by_class.setdefault(vclass, []).append(edge)
         return by_class
 
     def _far_from_ego(self, edges: list[str]) -> list[str]:
-        if not self._ego_inserted:
+        if not self._ego_inserted or not edges:
             return edges
+        starts = self._edge_start_m(tuple(edges))
         ego_xy = np.asarray(self._ego_sumo[tc.VAR_POSITION])
-        clearance = self.config.spawn_clearance_m
-        return [e for e in edges if np.linalg.norm(self.town.lanes[self.town.edge_lanes[e][0]].shape_m[0] - ego_xy) > clearance] or edges
+        far = np.sum((starts - ego_xy) ** 2, axis=1) > self.config.spawn_clearance_m**2
+        return [e for e, ok in zip(edges, far.tolist(), strict=True) if ok] or edges
+
+    @functools.lru_cache(maxsize=16)  # noqa: B019 - one World lives per process; the cache dies with it
+    def _edge_start_m(self, edges: tuple[str, ...]) -> np.ndarray:
+        return np.array([self.town.lanes[self.town.edge_lanes[e][0]].shape_m[0] for e in edges])
 
     def _add_vehicle(self, initial: bool) -> None:
         shares = np.array([t.share for t in VEHICLE_TYPES])
@@ -262,7 +280,9 @@ class World:
             if EGO_ID in libsumo.vehicle.getIDList():
                 break
         else:
-            raise PribootError(f"route {self.route.id!r}: the ego could not depart within {self.config.max_insert_wait_s:.0f} s")
+            raise PribootError(
+                f"route {self.route.id!r}: the ego could not depart within {self.config.max_insert_wait_s:.0f} s"
+            )
         libsumo.vehicle.subscribe(EGO_ID, _EGO_VARS)
         libsumo.vehicle.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.config.frame_radius_m, _ACTOR_VARS)
         libsumo.vehicle.subscribeContext(EGO_ID, tc.CMD_GET_PERSON_VARIABLE, self.config.frame_radius_m, _ACTOR_VARS)
@@ -341,7 +361,9 @@ class World:
         if self.driver is EgoDriver.EXTERNAL and self._bicycle is not None:
             x, y, yaw = centre_pose(params, self._bicycle)
             b = self._bicycle
-            return EgoState(x, y, yaw, b.speed_mps, b.accel_mps2, b.yaw_rate_radps, b.steer_rad, params.length_m, params.width_m)
+            return EgoState(
+                x, y, yaw, b.speed_mps, b.accel_mps2, b.yaw_rate_radps, b.steer_rad, params.length_m, params.width_m
+            )
         x, y, yaw = self._sumo_ego_centre()
         speed = float(self._ego_sumo[tc.VAR_SPEED])
         previous = self._last_ego_yaw if self._last_ego_yaw is not None else yaw
@@ -360,37 +382,57 @@ class World:
         rows = [(k, {**type_rows.get(v.get(tc.VAR_TYPE, ""), {}), **v}) for k, v in rows]
         if not rows:
             return Actors.empty()
-        n = len(rows)
         ids = np.array([k for k, _ in rows], dtype=str)
-        front = np.array([v[tc.VAR_POSITION] for _, v in rows], float).reshape(n, 2)
-        yaw = np.asarray(yaw_from_nav_deg(np.array([v[tc.VAR_ANGLE] for _, v in rows], float))).reshape(n)
-        extent = np.array([(v.get(tc.VAR_LENGTH, 0.3), v.get(tc.VAR_WIDTH, 0.5)) for _, v in rows], float).reshape(n, 2)
-        speed = np.array([v[tc.VAR_SPEED] for _, v in rows], float)
-        cx, cy = centre_from_front(front[:, 0], front[:, 1], yaw, extent[:, 0])
-        types = [v[tc.VAR_TYPE] for _, v in rows]
+        numbers = np.array(
+            [
+                (
+                    *v[tc.VAR_POSITION],
+                    v[tc.VAR_ANGLE],
+                    v[tc.VAR_SPEED],
+                    v.get(tc.VAR_LENGTH, 0.3),
+                    v.get(tc.VAR_WIDTH, 0.5),
+                )
+                for _, v in rows
+            ],
+            float,
+        )
+        yaw = np.radians(90.0 - numbers[:, 2])
+        yaw = np.pi - np.mod(np.pi - yaw, 2 * np.pi)  # wrap to (-pi, pi]
+        extent = numbers[:, 4:6]
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        half = 0.5 * extent[:, 0]
+        speed = numbers[:, 3]
+        types = [v.get(tc.VAR_TYPE, "") for _, v in rows]
         classes = np.array(
-            [_TYPE_CLASS.get(t, ACTOR_CLASS_BY_VCLASS.get(v.get(tc.VAR_VEHICLECLASS, ""), ActorClass.CAR)) for t, (_, v) in zip(types, rows, strict=True)],
+            [
+                _TYPE_CLASS.get(t, ACTOR_CLASS_BY_VCLASS.get(v.get(tc.VAR_VEHICLECLASS, ""), ActorClass.CAR))
+                for t, (_, v) in zip(types, rows, strict=True)
+            ],
             np.uint8,
         )
         return Actors(
             ids=ids,
             actor_class=classes,
-            pose=np.stack([cx, cy, yaw], axis=1),
-            velocity_mps=np.stack([speed * np.cos(yaw), speed * np.sin(yaw)], axis=1),
-            extent_m=extent,
+            pose=np.stack([numbers[:, 0] - half * cos, numbers[:, 1] - half * sin, yaw], axis=1),
+            velocity_mps=np.stack([speed * cos, speed * sin], axis=1),
+            extent_m=extent.copy(),
             blue_light=np.array([t in _TYPE_BLUELIGHT for t in types], bool),
         )
 
     def _signals(self, ego_xy: np.ndarray) -> SignalLinks:
         if not len(self._stop_line_mid_m):
             return SignalLinks.empty()
-        near = np.flatnonzero(np.linalg.norm(self._stop_line_mid_m - ego_xy, axis=1) <= self.config.frame_radius_m)
+        offset = self._stop_line_mid_m - ego_xy
+        near = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) <= self.config.frame_radius_m**2)
         lines = self.town.signal_stop_lines
         states = libsumo.trafficlight.getAllSubscriptionResults()
         tls_ids = lines.tls_ids[near]
         link = lines.link_index[near]
         codes = np.array(
-            [_signal_state(states[t][tc.TL_RED_YELLOW_GREEN_STATE][i]) for t, i in zip(tls_ids.tolist(), link.tolist(), strict=True)],
+            [
+                _signal_state(states[t][tc.TL_RED_YELLOW_GREEN_STATE][i])
+                for t, i in zip(tls_ids.tolist(), link.tolist(), strict=True)
+            ],
             np.uint8,
         )
         return SignalLinks(tls_ids=tls_ids, link_index=link.astype(np.int32), state=codes)

@@ -16,7 +16,14 @@ from priboot.geometry import (
 
 @pytest.mark.parametrize(
     ("nav_deg", "yaw_rad"),
-    [(0.0, math.pi / 2), (90.0, 0.0), (180.0, -math.pi / 2), (270.0, math.pi), (45.0, math.pi / 4), (315.0, 3 * math.pi / 4)],
+    [
+        (0.0, math.pi / 2),
+        (90.0, 0.0),
+        (180.0, -math.pi / 2),
+        (270.0, math.pi),
+        (45.0, math.pi / 4),
+        (315.0, 3 * math.pi / 4),
+    ],
 )
 def test_navigation_angle_and_yaw_convert_both_ways(nav_deg, yaw_rad):
     assert yaw_from_nav_deg(nav_deg) == pytest.approx(yaw_rad)
@@ -28,7 +35,9 @@ def test_yaw_is_wrapped_and_nav_angle_in_0_360():
     assert wrap_angle_rad(-math.pi) == pytest.approx(math.pi)
     assert nav_deg_from_yaw(-math.pi / 2 - 2 * math.pi) == pytest.approx(180.0)
     angles = np.linspace(-720, 720, 97)
-    assert np.all((nav_deg_from_yaw(yaw_from_nav_deg(angles)) >= 0) & (nav_deg_from_yaw(yaw_from_nav_deg(angles)) < 360))
+    assert np.all(
+        (nav_deg_from_yaw(yaw_from_nav_deg(angles)) >= 0) & (nav_deg_from_yaw(yaw_from_nav_deg(angles)) < 360)
+    )
 
 
 def test_front_bumper_is_half_a_length_ahead_of_the_centre():

@@ -44,10 +44,16 @@ def test_route_file_round_trip(tmp_path, grid_routes):
 def test_broken_link_names_the_route_and_the_edges(grid_town, grid_routes):
     route = grid_routes[0]
     broken = Route(id="bad-1", town="grid", edges=(route.edges[0], route.edges[2]))
-    with pytest.raises(PribootError, match=rf"route 'bad-1': broken link, edge '{route.edges[0]}' does not connect to '{route.edges[2]}'"):
+    with pytest.raises(
+        PribootError,
+        match=rf"route 'bad-1': broken link, edge '{route.edges[0]}' does not connect to '{route.edges[2]}'",
+    ):
         validate_route(grid_town, broken)
     with pytest.raises(PribootError, match="edge 'nope' is not in town"):
         validate_route(grid_town, Route(id="bad-2", town="grid", edges=("nope",)))
+
+
+ONE = '{"format": "priboot-routes", "version": 1, "routes": [{"id": "a", "town": "grid", "edges": ["x"]%s}]}'
 
 
 @pytest.mark.parametrize(
@@ -56,9 +62,18 @@ def test_broken_link_names_the_route_and_the_edges(grid_town, grid_routes):
         ("{not json", "is not valid JSON"),
         ('{"format": "other"}', "is not a priboot route set"),
         ('{"format": "priboot-routes", "version": 9, "routes": []}', "unsupported version 9"),
-        ('{"format": "priboot-routes", "version": 1, "routes": [{"id": "a", "town": "grid"}]}', "route #0 lacks 'edges'"),
-        ('{"format": "priboot-routes", "version": 1, "routes": [{"id": "a", "town": "grid", "edges": ["x"], "density": "rush"}]}', "unknown density 'rush'"),
-        ('{"format": "priboot-routes", "version": 1, "routes": [{"id": "a", "town": "grid", "edges": ["x"], "speed": 3}]}', "unknown key"),
+        (
+            '{"format": "priboot-routes", "version": 1, "routes": [{"id": "a", "town": "grid"}]}',
+            "route #0 lacks 'edges'",
+        ),
+        (
+            ONE % ', "density": "rush"',
+            "unknown density 'rush'",
+        ),
+        (
+            ONE % ', "speed": 3',
+            "unknown key",
+        ),
         ('{"format": "priboot-routes", "version": 1, "routes": []}', "holds no routes"),
     ],
 )

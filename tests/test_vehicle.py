@@ -2,7 +2,15 @@ import math
 
 import pytest
 
-from priboot.vehicle import BicycleState, Control, SpeedSteer, VehicleParams, centre_pose, state_from_centre, step_bicycle
+from priboot.vehicle import (
+    BicycleState,
+    Control,
+    SpeedSteer,
+    VehicleParams,
+    centre_pose,
+    state_from_centre,
+    step_bicycle,
+)
 
 PARAMS = VehicleParams()
 

@@ -1,0 +1,84 @@
+import json
+import subprocess
+import sys
+
+import cv2
+import pytest
+
+from priboot.cli import main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "priboot", *args], capture_output=True, text=True)
+
+
+def test_help_lists_every_command():
+    result = run_cli("--help")
+    assert result.returncode == 0
+    for command in ("towns", "routes", "drive"):
+        assert command in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["drive", "--town", "atlantis"], "unknown town 'atlantis'; known towns:"),
+        (["drive", "--density", "rush"], "unknown density 'rush'"),
+        (["drive", "--agent", "pilot"], "unknown agent 'pilot'"),
+        (["towns", "show", "/nonexistent/x.net.xml", "--out", "x.png"], "does not exist"),
+    ],
+)
+def test_bad_input_gets_one_line_and_a_non_zero_exit(capsys, args, message):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and "Traceback" not in err
+
+
+def test_routes_sample_check_and_drive(tmp_path, capsys):
+    routes = tmp_path / "routes.json"
+    assert (
+        main(
+            [
+                "routes",
+                "sample",
+                "--town",
+                "grid",
+                "--count",
+                "2",
+                "--min-length-m",
+                "250",
+                "--seed",
+                "5",
+                "--out",
+                str(routes),
+            ]
+        )
+        == 0
+    )
+    assert len(json.loads(routes.read_text())["routes"]) == 2
+    assert main(["routes", "check", str(routes)]) == 0
+    data = json.loads(routes.read_text())
+    data["routes"][1]["edges"] = [data["routes"][1]["edges"][0], data["routes"][1]["edges"][-1]]
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(["routes", "check", str(broken)]) == 2
+    assert "broken link" in capsys.readouterr().err
+    assert main(["drive", "--agent", "autopilot", "--routes", str(routes)]) == 0
+    out = capsys.readouterr().out
+    assert "grid-5-000" in out and "grid-5-001" in out and "2/2 routes finished" in out
+
+
+def test_towns_show_writes_a_picture(tmp_path):
+    out = tmp_path / "town.png"
+    assert main(["towns", "show", "grid", "--out", str(out)]) == 0
+    image = cv2.imread(str(out))
+    assert image is not None and min(image.shape[:2]) > 500
+
+
+def test_towns_list_and_build(capsys):
+    assert main(["towns", "build", "grid"]) == 0
+    assert main(["towns", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "grid" in out and "spider" in out and "arterial" in out and "random" in out
+    assert main(["towns", "build"]) == 2
