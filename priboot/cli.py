@@ -57,6 +57,32 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
     drive.add_argument("--seed", type=int, default=0, help="seed for sampled routes (default 0)")
 
 
+def _add_logs(sub: argparse._SubParsersAction) -> None:
+    logs = sub.add_parser("logs", help="record, import and inspect driving logs (MCAP)")
+    lsub = logs.add_subparsers(dest="logs_command", required=True, metavar="ACTION")
+    record = lsub.add_parser(
+        "record",
+        help="record human-style logs: SUMO's driver with a sampled profile per log",
+        description="Drive each route with the autopilot in human style (a driver profile drawn per log) "
+        "and write one MCAP log per route. Without --routes, samples --count routes on --town.",
+    )
+    record.add_argument("--town", default=None, help="town for sampled routes (default grid)")
+    record.add_argument("--routes", type=Path, default=None, help="route-set JSON file (default: sample routes)")
+    record.add_argument("--count", type=int, default=None, help="number of logs (default: all routes, or 4 sampled)")
+    record.add_argument("--density", default=None, help="override the routes' background traffic density")
+    record.add_argument("--min-length-m", type=float, default=400.0, help="length of sampled routes (default 400)")
+    record.add_argument("--seed", type=int, default=0, help="seeds route sampling and driver profiles (default 0)")
+    record.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    record.add_argument("--out", type=Path, required=True, help="directory for the logs")
+    fcd = lsub.add_parser("import-fcd", help="turn SUMO FCD output into a log, one vehicle as the ego")
+    fcd.add_argument("fcd", type=Path, help="FCD file written by sumo --fcd-output")
+    fcd.add_argument("--net", required=True, help="the network the FCD was recorded on (town name or path)")
+    fcd.add_argument("--ego", required=True, help="vehicle id to log as the ego")
+    fcd.add_argument("--out", type=Path, required=True, help="log file to write (.mcap)")
+    info = lsub.add_parser("info", help="summarise a log, or every log in a directory")
+    info.add_argument("path", type=Path)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priboot", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"priboot {_version()}")
@@ -64,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_towns(sub)
     _add_routes(sub)
     _add_drive(sub)
+    _add_logs(sub)
     return parser
 
 
@@ -165,7 +192,89 @@ def cmd_drive(args: argparse.Namespace) -> None:
     print(f"{agent.name}: {finished}/{len(results)} routes finished")
 
 
-COMMANDS = {"towns": cmd_towns, "routes": cmd_routes, "drive": cmd_drive}
+def cmd_logs(args: argparse.Namespace) -> None:
+    if args.logs_command == "record":
+        _logs_record(args)
+    elif args.logs_command == "import-fcd":
+        from logs.mcap_log import LogReader
+        from priboot.fcd_import import import_fcd
+
+        path = import_fcd(args.fcd, args.net, args.ego, args.out)
+        with LogReader(path) as reader:
+            print(f"wrote {path}: {reader.frame_count} frames, {reader.duration_s:.1f} s")
+    else:
+        _logs_info(args.path)
+
+
+def _logs_record(args: argparse.Namespace) -> None:
+    from dataclasses import replace
+
+    from priboot.recorder import record_logs
+    from priboot.routes import load_routes, sample_routes
+    from priboot.table import format_table
+    from priboot.town import Town
+    from priboot.towns import DEFAULT_TOWN
+    from priboot.traffic import DENSITIES
+
+    if args.density is not None and args.density not in DENSITIES:
+        raise PribootError(f"unknown density {args.density!r}; known: {', '.join(DENSITIES)}")
+    if args.routes is not None:
+        routes = load_routes(args.routes)
+        if args.count is not None:
+            routes = routes[: args.count]
+    else:
+        town = Town.load(args.town or DEFAULT_TOWN)
+        routes = sample_routes(town, args.count or 4, args.min_length_m, args.seed, args.density or "regular")
+    if args.density is not None:
+        routes = [replace(r, density=args.density) for r in routes]
+    if args.workers < 1:
+        raise PribootError(f"--workers must be >= 1, got {args.workers}")
+    logs = record_logs(routes, args.out, args.seed, args.workers)
+    rows = [
+        [log.path.name, log.frames, f"{log.result.duration_s:.1f}", f"{log.result.completion_pct:.0f}%",
+         log.result.end_reason, f"{log.profile.sigma:.2f}", f"{log.profile.speed_factor:.2f}",
+         f"{log.profile.action_step_s:.1f}"]
+        for log in logs
+    ]  # fmt: skip
+    print(format_table(["log", "frames", "time_s", "done", "end", "sigma", "speed_factor", "reaction_s"], rows))
+    print(f"wrote {len(logs)} logs to {args.out}")
+
+
+def _logs_info(path: Path) -> None:
+    from logs.mcap_log import log_files
+    from logs.summary import summarise_log
+    from priboot.table import format_table
+
+    files = log_files(path)
+    if not files:
+        raise PribootError(f"{path} holds no logs (*.mcap)")
+    summaries = []
+    for file in files:
+        try:
+            summaries.append(summarise_log(file))
+        except PribootError as exc:
+            if len(files) == 1:
+                raise
+            print(f"priboot: warning: skipped {exc}", file=sys.stderr)
+    rows = []
+    for s in summaries:
+        p = s.metadata.driver_profile
+        profile = (
+            f"sigma {p['sigma']:.2f}, speed x{p['speed_factor']:.2f}, reaction {p['action_step_s']:.1f} s" if p else "-"
+        )
+        rows.append([s.path.name, s.metadata.town, s.metadata.density, s.frames, f"{s.duration_s:.1f}",
+                     f"{s.distance_m:.0f}", f"{s.mean_actors:.1f}", s.max_actors, s.max_pedestrians,
+                     f"{s.size_bytes / max(s.frames, 1):.0f}", s.metadata.agent, profile])  # fmt: skip
+    print(format_table(["log", "town", "density", "frames", "time_s", "distance_m", "mean_actors", "max_actors",
+                        "max_peds", "bytes/frame", "agent", "driver profile"], rows))  # fmt: skip
+    if len(summaries) > 1:
+        frames = sum(s.frames for s in summaries)
+        hours = sum(s.duration_s for s in summaries) / 3600
+        km = sum(s.distance_m for s in summaries) / 1000
+        print(f"{len(summaries)} logs, {frames} frames, {hours:.2f} h, {km:.1f} km")
+
+
+COMMANDS = {"towns": cmd_towns, "routes": cmd_routes, "drive": cmd_drive, "logs": cmd_logs}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -68,10 +68,14 @@ def validate_route(town: Town, route: Route) -> None:
             raise PribootError(f"route {route.id!r}: broken link, edge {a!r} does not connect to {b!r}")
 
 
+def route_to_dict(route: Route) -> dict:
+    return {**asdict(route), "edges": list(route.edges)}
+
+
 def save_routes(routes: list[Route], path: Path) -> None:
     from priboot.towns.build import write_atomically
 
-    data = {"format": FORMAT, "version": VERSION, "routes": [{**asdict(r), "edges": list(r.edges)} for r in routes]}
+    data = {"format": FORMAT, "version": VERSION, "routes": [route_to_dict(r) for r in routes]}
     write_atomically(Path(path), (json.dumps(data, indent=1) + "\n").encode())
 
 

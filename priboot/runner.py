@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from logs.frame import Frame
 from priboot.agents import Agent
+from priboot.drivers import DriverProfile
 from priboot.routes import Route
 from priboot.town import Town
 from priboot.world import World, WorldConfig
@@ -44,8 +45,9 @@ def drive_route(
     agent: Agent,
     config: WorldConfig | None = None,
     on_frame: Callable[[Frame], None] | None = None,
+    profile: DriverProfile | None = None,
 ) -> DriveResult:
-    with World(town, route, agent.driver, config) as world:
+    with World(town, route, agent.driver, config, profile) as world:
         agent.reset(town, world.path)
         budget_s = route_budget_s(world.path.length_m)
         frames, progress, reason = 0, 0.0, "timeout"

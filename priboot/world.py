@@ -35,6 +35,7 @@ from libsumo import constants as tc
 from logs.errors import PribootError
 from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks
 from logs.frame import signal_state_from_sumo as _signal_state
+from priboot.drivers import DriverProfile
 from priboot.geometry import centre_from_front, front_from_centre, nav_deg_from_yaw, yaw_from_nav_deg
 from priboot.route_path import RoutePath, build_route_path
 from priboot.routes import Route, validate_route
@@ -81,20 +82,6 @@ class WorldConfig:
             raise PribootError("frame_radius_m must be positive")
         if self.warmup_s < 0 or self.lane_change_duration_s < 0:
             raise PribootError("warmup_s and lane_change_duration_s must be >= 0")
-
-
-@dataclass(frozen=True)
-class DriverProfile:
-    """SUMO driver parameters of a sumo-driven ego (defaults: SUMO's careful driver)."""
-
-    sigma: float = 0.0  # Krauss imperfection, 0..1
-    speed_factor: float = 1.0  # desired speed / speed limit
-    tau_s: float = 1.0  # desired time headway
-    accel_mps2: float = 2.6
-    decel_mps2: float = 4.5
-    action_step_s: float = 0.1  # reaction time: how often the driver decides
-    lc_assertive: float = 1.0
-    lc_speed_gain: float = 1.0
 
 
 _active_world: World | None = None

@@ -1,0 +1,100 @@
+"""Record human-style driving logs: SUMO's driver with a sampled profile, one MCAP log per route."""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from logs.frame import Frame
+from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
+from priboot import __version__
+from priboot.agents import Autopilot
+from priboot.drivers import DriverProfile, LateralWander, sample_profile
+from priboot.routes import Route, route_to_dict
+from priboot.runner import DriveResult, drive_route
+from priboot.town import Town
+from priboot.world import WorldConfig
+
+
+@dataclass(frozen=True)
+class RecordedLog:
+    path: Path
+    frames: int
+    result: DriveResult
+    profile: DriverProfile
+
+
+def with_lateral_offset(frame: Frame, offset_m: float) -> Frame:
+    """Shift the ego across its heading (positive = left)."""
+    if offset_m == 0.0:
+        return frame
+    yaw = frame.ego.yaw_rad
+    ego = replace(frame.ego, x_m=frame.ego.x_m - offset_m * math.sin(yaw), y_m=frame.ego.y_m + offset_m * math.cos(yaw))
+    return replace(frame, ego=ego, route=replace(frame.route, lateral_offset_m=frame.route.lateral_offset_m + offset_m))
+
+
+def profile_for(seed: int, index: int) -> DriverProfile:
+    """The profile of the index-th log of a recording seeded with `seed`."""
+    return sample_profile(np.random.default_rng([seed, index]))
+
+
+def record_route(
+    town: Town, route: Route, profile: DriverProfile, path: Path, config: WorldConfig | None = None
+) -> RecordedLog:
+    config = config or WorldConfig()
+    metadata = LogMetadata(
+        town=town.name,
+        network_hash=town.network_hash,
+        route=route_to_dict(route),
+        density=route.density,
+        seed=route.seed,
+        step_length_s=config.step_length_s,
+        agent="autopilot",
+        priboot_version=__version__,
+        driver_profile=asdict(profile),
+        source="recorded",
+    )
+    wander = LateralWander(profile, np.random.default_rng([route.seed, 1]), config.step_length_s)
+    with LogWriter(path, metadata) as writer:
+        result = drive_route(
+            town, route, Autopilot(), config, on_frame=lambda f: writer.write(with_lateral_offset(f, wander.step())),
+            profile=profile,
+        )  # fmt: skip
+    return RecordedLog(path, writer.frames, result, profile)
+
+
+_towns: dict[str, Town] = {}
+
+
+def _record_task(route: Route, profile: DriverProfile, path: Path) -> RecordedLog:
+    town = _towns.get(route.town) or _towns.setdefault(route.town, Town.load(route.town))
+    return record_route(town, route, profile, path)
+
+
+def record_logs(routes: list[Route], out_dir: Path, seed: int, workers: int = 1) -> list[RecordedLog]:
+    """One log per route, `<route id>.mcap` in out_dir, in `workers` processes (libsumo allows one
+    simulation per process). Profiles depend on (seed, route position) only, so the logs are the
+    same whatever the number of workers."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(route, profile_for(seed, i), out_dir / f"{route.id}{LOG_SUFFIX}") for i, route in enumerate(routes)]
+    results: list[RecordedLog] = []
+    bar = tqdm(total=len(jobs), desc="recording", unit="log")
+    if workers <= 1:
+        for job in jobs:
+            results.append(_record_task(*job))
+            bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(_record_task, *job) for job in jobs]
+            for future in as_completed(futures):
+                results.append(future.result())
+                bar.update()
+    bar.close()
+    order = {job[2]: i for i, job in enumerate(jobs)}
+    return sorted(results, key=lambda r: order[r.path])

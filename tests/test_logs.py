@@ -1,0 +1,183 @@
+import subprocess
+from dataclasses import asdict, fields
+
+import numpy as np
+import pytest
+
+from logs.errors import PribootError
+from logs.frame import SignalState
+from logs.mcap_log import LogReader, read_log
+from logs.summary import summarise_log
+from priboot.drivers import PROFILE_RANGES, sample_profile
+from priboot.fcd_import import import_fcd
+from priboot.recorder import profile_for, record_route
+from priboot.routes import Route
+from priboot.towns.build import sumo_tool
+
+
+@pytest.fixture(scope="module")
+def short_route(grid_routes):
+    return grid_routes[3]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory, grid_town, short_route):
+    """A log recorded with a human-style profile, and the live frames it came from."""
+    from priboot import recorder
+
+    live = []
+    original = recorder.with_lateral_offset
+
+    def capture(frame, offset):
+        shifted = original(frame, offset)
+        live.append(shifted)
+        return shifted
+
+    recorder.with_lateral_offset = capture
+    try:
+        path = tmp_path_factory.mktemp("logs") / "drive.mcap"
+        log = record_route(grid_town, short_route, profile_for(7, 0), path)
+    finally:
+        recorder.with_lateral_offset = original
+    return log, live
+
+
+def test_replayed_frames_equal_the_recorded_ones_field_by_field(recorded):
+    log, live = recorded
+    metadata, frames = read_log(log.path)
+    assert len(frames) == len(live) == log.frames > 100
+    for a, b in zip(frames, live, strict=True):
+        assert a == b
+        for f in fields(a.ego):
+            assert getattr(a.ego, f.name) == getattr(b.ego, f.name)
+        assert a.actors.ids.tolist() == b.actors.ids.tolist()
+        np.testing.assert_array_equal(a.actors.pose, b.actors.pose)
+        np.testing.assert_array_equal(a.signals.state, b.signals.state)
+
+
+def test_metadata_describes_the_drive(recorded, grid_town, short_route):
+    log, _ = recorded
+    with LogReader(log.path) as reader:
+        meta = reader.metadata
+        assert reader.frame_count == log.frames
+    assert meta.town == "grid" and meta.network_hash == grid_town.network_hash
+    assert meta.route["id"] == short_route.id and meta.route["edges"] == list(short_route.edges)
+    assert meta.density == short_route.density and meta.seed == short_route.seed
+    assert meta.step_length_s == 0.1 and meta.agent == "autopilot"
+    assert meta.driver_profile == asdict(log.profile)
+    assert meta.priboot_version and meta.schema_version == 1
+
+
+def test_seek_by_time_reads_from_that_time_on(recorded):
+    log, live = recorded
+    with LogReader(log.path) as reader:
+        later = list(reader.frames(start_time_s=10.0))
+        window = list(reader.frames(start_time_s=5.0, end_time_s=6.0))
+    assert later[0].time_s == pytest.approx(10.0) and later == [f for f in live if f.time_s >= 10.0 - 1e-9]
+    assert [round(f.time_s, 1) for f in window] == [round(5.0 + 0.1 * i, 1) for i in range(10)]
+
+
+def test_truncated_and_corrupt_logs_get_a_clear_error(recorded, tmp_path):
+    log, _ = recorded
+    data = log.path.read_bytes()
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(PribootError, match=r"truncated\.mcap is truncated"):
+        LogReader(truncated)
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not an mcap at all" * 10)
+    with pytest.raises(PribootError, match="garbage.mcap"):
+        LogReader(garbage)
+    flipped = bytearray(data)
+    middle = len(flipped) // 3
+    flipped[middle : middle + 64] = bytes(64)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(flipped))
+    with pytest.raises(PribootError, match="damaged.mcap"):
+        read_log(damaged)
+
+
+def test_a_failed_recording_leaves_no_file_that_looks_whole(tmp_path, grid_town, short_route):
+    from logs.mcap_log import LogWriter
+
+    path = tmp_path / "killed.mcap"
+    with pytest.raises(RuntimeError), LogWriter(path, _meta(grid_town, short_route)) as writer:
+        writer.write(_any_frame())
+        raise RuntimeError("recorder killed")
+    assert not path.exists() and not list(tmp_path.iterdir())
+
+
+def _meta(town, route):
+    from logs.mcap_log import LogMetadata
+
+    return LogMetadata(town.name, town.network_hash, {"id": route.id}, route.density, route.seed, 0.1, "test", "0")
+
+
+def _any_frame():
+    from logs.frame import Actors, EgoState, Frame, RouteProgress, SignalLinks
+
+    return Frame(
+        0, 0.0, EgoState(0, 0, 0, 0, 0, 0, 0, 4.6, 1.9), Actors.empty(), SignalLinks.empty(), RouteProgress(0, 1, 0)
+    )
+
+
+def test_same_route_seed_and_profile_give_identical_logs_another_seed_differs(
+    recorded, grid_town, short_route, tmp_path
+):
+    log, _ = recorded
+    again = record_route(grid_town, short_route, profile_for(7, 0), tmp_path / "again.mcap")
+    assert read_log(again.path)[1] == read_log(log.path)[1]
+    other_route = Route(**{**short_route.__dict__, "seed": short_route.seed + 1})
+    other = record_route(grid_town, other_route, profile_for(7, 0), tmp_path / "other.mcap")
+    assert read_log(other.path)[1] != read_log(log.path)[1]
+
+
+def test_driver_profiles_vary_within_their_documented_ranges():
+    rng = np.random.default_rng(0)
+    profiles = [sample_profile(rng) for _ in range(300)]
+    for name, (low, high) in PROFILE_RANGES.items():
+        values = np.array([getattr(p, name) for p in profiles])
+        assert values.min() >= low - 1e-9 and values.max() <= high + 1e-9, name
+        assert values.std() > 0.05 * (high - low), name  # they really vary
+    assert len({p for p in profiles}) == len(profiles)
+    assert profile_for(3, 1) == profile_for(3, 1) and profile_for(3, 1) != profile_for(3, 2)
+
+
+def test_logs_info_summarises(recorded):
+    log, live = recorded
+    summary = summarise_log(log.path)
+    assert summary.frames == len(live)
+    assert summary.duration_s == pytest.approx(live[-1].time_s - live[0].time_s)
+    assert summary.distance_m > 100
+
+
+def test_fcd_import_of_a_short_sumo_run(tmp_path, grid_town, grid_routes):
+    route = grid_routes[0]
+    routes_xml = tmp_path / "scenario.rou.xml"
+    other = grid_routes[1]
+    routes_xml.write_text(
+        "<routes>\n"
+        f'  <vehicle id="hero" depart="0" departPos="5"><route edges="{" ".join(route.edges)}"/></vehicle>\n'
+        f'  <vehicle id="other" depart="2"><route edges="{" ".join(other.edges)}"/></vehicle>\n'
+        f'  <vehicle id="follower" depart="3"><route edges="{" ".join(route.edges)}"/></vehicle>\n'
+        "</routes>\n"
+    )
+    fcd = tmp_path / "fcd.xml"
+    subprocess.run(
+        [sumo_tool("sumo"), "-n", str(grid_town.path), "-r", str(routes_xml), "--fcd-output", str(fcd),
+         "--step-length", "0.5", "--end", "60", "--no-step-log", "true", "--no-warnings", "true"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    out = import_fcd(fcd, "grid", "hero", tmp_path / "hero.mcap")
+    meta, frames = read_log(out)
+    assert meta.source == "fcd-import" and meta.agent == "fcd:hero" and meta.step_length_s == 0.5
+    assert len(frames) > 20 and frames[0].time_s == 0.0
+    assert list(meta.route["edges"]) == list(route.edges[: len(meta.route["edges"])])
+    # the ego's centre lies half a car (5 m default) behind the FCD's front-bumper position
+    assert frames[-1].route.distance_along_m > frames[0].route.distance_along_m + 50
+    assert all(abs(f.route.lateral_offset_m) < 2.0 for f in frames)
+    assert any("follower" in f.actors.ids.tolist() for f in frames)
+    assert all(set(f.signals.state.tolist()) <= {SignalState.UNKNOWN} for f in frames)
+    assert any(len(f.signals) for f in frames)
+    with pytest.raises(PribootError, match="no vehicle 'ghost'"):
+        import_fcd(fcd, "grid", "ghost", tmp_path / "ghost.mcap")
