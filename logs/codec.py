@@ -1,20 +1,20 @@
 """Frame <-> JSON message: the encoding of the `/priboot/frame` channel (schema version 1).
 
 Why JSON (MCAP `json` message encoding with a `jsonschema` schema): it opens as-is in Foxglove
-Studio and the `mcap` CLI, needs no generated code or extra dependency, and in zstd chunks it
-costs about as much disk as a binary encoding (see BENCHMARKS.md: bytes per frame), while
-Python's C JSON parser decodes it faster than a pure-Python CDR or protobuf decoder would.
-Floats are written with Python's shortest round-trip repr, so a decoded Frame equals the
-encoded one exactly. Arrays are columnar (one list per field), which keeps decoding to a few
+Studio and the `mcap` CLI, needs no generated code, and in zstd chunks it costs ~200 bytes a
+frame at `regular` density (BENCHMARKS.md), far under the 3 KB budget, so a binary encoding
+would buy little disk. orjson parses it 1.7x faster than the standard library (measured) and
+writes numpy arrays directly; floats are written as shortest round-trip decimals, so a decoded
+Frame equals the encoded one exactly. Arrays are columnar (one list per field), which keeps decoding to a few
 numpy calls per frame.
 """
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import numpy as np
+import orjson
 
 from logs.frame import Actors, EgoState, Frame, RouteProgress, SignalLinks
 
@@ -76,20 +76,20 @@ def encode_frame(frame: Frame) -> bytes:
         "ego": {f: float(getattr(frame.ego, f)) for f in EGO_FIELDS},
         "actors": {
             "ids": a.ids.tolist(),
-            "actor_class": a.actor_class.tolist(),
-            "pose": a.pose.tolist(),
-            "velocity_mps": a.velocity_mps.tolist(),
-            "extent_m": a.extent_m.tolist(),
-            "blue_light": a.blue_light.tolist(),
+            "actor_class": a.actor_class,
+            "pose": np.ascontiguousarray(a.pose, float),
+            "velocity_mps": np.ascontiguousarray(a.velocity_mps, float),
+            "extent_m": np.ascontiguousarray(a.extent_m, float),
+            "blue_light": a.blue_light,
         },
-        "signals": {"tls_ids": s.tls_ids.tolist(), "link_index": s.link_index.tolist(), "state": s.state.tolist()},
+        "signals": {"tls_ids": s.tls_ids.tolist(), "link_index": s.link_index, "state": s.state},
         "route": {f: float(getattr(frame.route, f)) for f in ROUTE_FIELDS},
     }
-    return json.dumps(message, separators=(",", ":")).encode()
+    return orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def decode_frame(data: bytes) -> Frame:
-    m = json.loads(data)
+    m = orjson.loads(data)
     a, s = m["actors"], m["signals"]
     ego, route = m["ego"], m["route"]
     return Frame(

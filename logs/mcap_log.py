@@ -181,7 +181,9 @@ class LogReader:
         start = None if start_time_s is None else _ns(start_time_s)
         end = None if end_time_s is None else _ns(end_time_s)
         try:
-            for _, _, message in self._reader.iter_messages(topics=[FRAME_TOPIC], starting_at=start, ending_before=end):
+            for _, _, message in self._reader.iter_messages(
+                topics=[FRAME_TOPIC], starting_at=start, ending_before=end, log_time_order=False
+            ):
                 yield decode_frame(message.data)
         except PribootError:
             raise

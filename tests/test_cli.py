@@ -82,3 +82,35 @@ def test_towns_list_and_build(capsys):
     out = capsys.readouterr().out
     assert "grid" in out and "spider" in out and "arterial" in out and "random" in out
     assert main(["towns", "build"]) == 2
+
+
+def test_logs_record_in_two_workers_then_info_skips_a_bad_file(tmp_path, capsys):
+    out = tmp_path / "logs"
+    args = ["logs", "record", "--town", "grid", "--count", "2", "--min-length-m", "200", "--density", "empty"]
+    assert main([*args, "--seed", "9", "--workers", "2", "--out", str(out)]) == 0
+    logs = sorted(out.glob("*.mcap"))
+    assert len(logs) == 2 and not list(out.glob(".*.part"))
+    (out / "broken.mcap").write_bytes(logs[0].read_bytes()[:1000])
+    capsys.readouterr()
+    assert main(["logs", "info", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "broken.mcap" in captured.err and "skipped" in captured.err
+    assert logs[0].name in captured.out and "2 logs" in captured.out
+    # one worker writes the same logs as two
+    again = tmp_path / "again"
+    assert main([*args, "--seed", "9", "--workers", "1", "--out", str(again)]) == 0
+    from logs.mcap_log import read_log
+
+    for log in logs:
+        assert read_log(log)[1] == read_log(again / log.name)[1]
+
+
+def test_logs_commands_report_bad_input(tmp_path, capsys):
+    assert main(["logs", "info", str(tmp_path / "nothing.mcap")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["logs", "info", str(tmp_path)]) == 2
+    assert "holds no logs" in capsys.readouterr().err
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<routes/>")
+    assert main(["logs", "import-fcd", str(bad), "--net", "grid", "--ego", "x", "--out", str(tmp_path / "x.mcap")]) == 2
+    assert "is not SUMO FCD output" in capsys.readouterr().err
