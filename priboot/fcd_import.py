@@ -20,6 +20,7 @@ from logs.mcap_log import LogMetadata, LogWriter
 from priboot import __version__
 from priboot.geometry import centre_from_front, yaw_from_nav_deg
 from priboot.route_path import build_route_path
+from priboot.sumo_actors import actors_from_sumo
 from priboot.town import Town
 from priboot.traffic import PEDESTRIAN_TYPE, VEHICLE_TYPES
 from priboot.vehicle import VehicleParams
@@ -135,21 +136,15 @@ def import_fcd(fcd_path: Path | str, net: str, ego_id: str, out_path: Path | str
 
 
 def _actors(objects: list[FcdObject]) -> Actors:
-    if not objects:
-        return Actors.empty()
     kinds = [actor_kind(o) for o in objects]
-    yaw = np.array([yaw_from_nav_deg(o.angle_deg) for o in objects], float)
-    extent = np.array([(k[1], k[2]) for k in kinds], float)
-    front = np.array([(o.x_m, o.y_m) for o in objects], float)
-    cx, cy = centre_from_front(front[:, 0], front[:, 1], yaw, extent[:, 0])
-    speed = np.array([o.speed_mps for o in objects], float)
-    return Actors(
-        ids=np.array([o.id for o in objects], dtype=str),
-        actor_class=np.array([k[0] for k in kinds], np.uint8),
-        pose=np.stack([cx, cy, yaw], axis=1),
-        velocity_mps=np.stack([speed * np.cos(yaw), speed * np.sin(yaw)], axis=1),
-        extent_m=extent,
-        blue_light=np.zeros(len(objects), bool),
+    return actors_from_sumo(
+        [o.id for o in objects],
+        np.array([(o.x_m, o.y_m) for o in objects], float).reshape(-1, 2),
+        np.array([o.angle_deg for o in objects], float),
+        np.array([o.speed_mps for o in objects], float),
+        np.array([(k[1], k[2]) for k in kinds], float).reshape(-1, 2),
+        np.array([k[0] for k in kinds], np.uint8),
+        np.zeros(len(objects), bool),
     )
 
 

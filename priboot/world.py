@@ -39,6 +39,7 @@ from priboot.drivers import DriverProfile
 from priboot.geometry import centre_from_front, front_from_centre, nav_deg_from_yaw, yaw_from_nav_deg
 from priboot.route_path import RoutePath, build_route_path
 from priboot.routes import Route, validate_route
+from priboot.sumo_actors import actors_from_sumo
 from priboot.town import Town
 from priboot.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
 from priboot.vehicle import BicycleState, Command, VehicleParams, centre_pose, state_from_centre, step_bicycle
@@ -369,7 +370,6 @@ class World:
         rows = [(k, {**type_rows.get(v.get(tc.VAR_TYPE, ""), {}), **v}) for k, v in rows]
         if not rows:
             return Actors.empty()
-        ids = np.array([k for k, _ in rows], dtype=str)
         numbers = np.array(
             [
                 (
@@ -383,27 +383,19 @@ class World:
             ],
             float,
         )
-        yaw = np.radians(90.0 - numbers[:, 2])
-        yaw = np.pi - np.mod(np.pi - yaw, 2 * np.pi)  # wrap to (-pi, pi]
-        extent = numbers[:, 4:6]
-        cos, sin = np.cos(yaw), np.sin(yaw)
-        half = 0.5 * extent[:, 0]
-        speed = numbers[:, 3]
         types = [v.get(tc.VAR_TYPE, "") for _, v in rows]
-        classes = np.array(
-            [
-                _TYPE_CLASS.get(t, ACTOR_CLASS_BY_VCLASS.get(v.get(tc.VAR_VEHICLECLASS, ""), ActorClass.CAR))
-                for t, (_, v) in zip(types, rows, strict=True)
-            ],
-            np.uint8,
-        )
-        return Actors(
-            ids=ids,
-            actor_class=classes,
-            pose=np.stack([numbers[:, 0] - half * cos, numbers[:, 1] - half * sin, yaw], axis=1),
-            velocity_mps=np.stack([speed * cos, speed * sin], axis=1),
-            extent_m=extent.copy(),
-            blue_light=np.array([t in _TYPE_BLUELIGHT for t in types], bool),
+        classes = [
+            _TYPE_CLASS.get(t, ACTOR_CLASS_BY_VCLASS.get(v.get(tc.VAR_VEHICLECLASS, ""), ActorClass.CAR))
+            for t, (_, v) in zip(types, rows, strict=True)
+        ]
+        return actors_from_sumo(
+            [k for k, _ in rows],
+            numbers[:, :2],
+            numbers[:, 2],
+            numbers[:, 3],
+            numbers[:, 4:6],
+            np.array(classes, np.uint8),
+            np.array([t in _TYPE_BLUELIGHT for t in types], bool),
         )
 
     def _signals(self, ego_xy: np.ndarray) -> SignalLinks:
