@@ -9,7 +9,7 @@ closed-form circle of radius wheelbase / tan(steer) exactly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
@@ -139,6 +139,3 @@ def state_from_centre(params: VehicleParams, x_m: float, y_m: float, yaw_rad: fl
         speed_mps=speed_mps,
     )
 
-
-def with_speed(state: BicycleState, speed_mps: float) -> BicycleState:
-    return replace(state, speed_mps=speed_mps)

@@ -15,7 +15,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 def test_help_lists_every_command():
     result = run_cli("--help")
     assert result.returncode == 0
-    for command in ("towns", "routes", "drive"):
+    for command in ("towns", "routes", "drive", "logs"):
         assert command in result.stdout
 
 
