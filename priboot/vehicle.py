@@ -138,4 +138,3 @@ def state_from_centre(params: VehicleParams, x_m: float, y_m: float, yaw_rad: fl
         yaw_rad=yaw_rad,
         speed_mps=speed_mps,
     )
-
