@@ -13,8 +13,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from priboot.geometry import footprint_corners
-
 TILE_PX = 4096  # multiple of 8, so tiles pack into whole bytes
 
 
@@ -90,7 +88,3 @@ class DrivableArea:
         c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
         world = np.stack([pose[:, :1] + c * local_x - s * local_y, pose[:, 1:2] + s * local_x + c * local_y], -1)
         return self.contains(world).mean(axis=1)
-
-    def footprint_corners_inside(self, pose: np.ndarray, extent_m: np.ndarray) -> np.ndarray:
-        """(N, 4) bool: which corners (FL, FR, RR, RL) of each box are on drivable ground."""
-        return self.contains(footprint_corners(pose, extent_m))

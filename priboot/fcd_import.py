@@ -90,8 +90,6 @@ def import_fcd(fcd_path: Path | str, net: str, ego_id: str, out_path: Path | str
         priboot_version=__version__,
         source="fcd-import",
     )  # fmt: skip
-    lines = town.signal_stop_lines
-    mids = lines.segment_m.mean(axis=1) if len(lines) else np.zeros((0, 2))
     params = VehicleParams()
     previous: EgoState | None = None
     t0 = times[0]
@@ -126,7 +124,7 @@ def import_fcd(fcd_path: Path | str, net: str, ego_id: str, out_path: Path | str
                     time_s=round(step.time_s - t0, 6),
                     ego=ego,
                     actors=_actors(near),
-                    signals=_unknown_signals(lines, mids, ego_xy, radius_m),
+                    signals=_unknown_signals(town, ego_xy, radius_m),
                     route=RouteProgress(progress, path.length_m, offset),
                 )
             )
@@ -148,10 +146,9 @@ def _actors(objects: list[FcdObject]) -> Actors:
     )
 
 
-def _unknown_signals(lines, mids: np.ndarray, ego_xy: np.ndarray, radius_m: float) -> SignalLinks:
-    if not len(mids):
-        return SignalLinks.empty()
-    near = np.flatnonzero(np.linalg.norm(mids - ego_xy, axis=1) <= radius_m)
+def _unknown_signals(town: Town, ego_xy: np.ndarray, radius_m: float) -> SignalLinks:
+    near = town.signal_links_near(ego_xy, radius_m)
+    lines = town.signal_stop_lines
     return SignalLinks(
         tls_ids=lines.tls_ids[near],
         link_index=lines.link_index[near].astype(np.int32),

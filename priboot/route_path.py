@@ -10,7 +10,7 @@ from functools import cached_property
 import numpy as np
 
 from logs.errors import PribootError
-from priboot.town import Town
+from priboot.town import Connection, Town
 
 
 @dataclass(frozen=True)
@@ -32,11 +32,6 @@ class RoutePath:
         x = np.interp(s, self.arc_m, self.polyline_m[:, 0])
         y = np.interp(s, self.arc_m, self.polyline_m[:, 1])
         return np.stack([x, y], axis=-1)
-
-    def heading_at(self, arc_length_m: float) -> float:
-        i = int(np.clip(np.searchsorted(self.arc_m, arc_length_m, side="right") - 1, 0, len(self.arc_m) - 2))
-        d = self.polyline_m[i + 1] - self.polyline_m[i]
-        return float(np.arctan2(d[1], d[0]))
 
     def project(
         self, point_m: np.ndarray, hint_m: float | None = None, window_m: tuple[float, float] = (30.0, 60.0)
@@ -88,6 +83,10 @@ def _lanes_reaching(town: Town, from_edge: str, to_lanes: set[str]) -> dict[str,
     return result
 
 
+def _movements(town: Town, edge: str, from_lane: str, to_lanes: set[str]) -> list[Connection]:
+    return [c for c in town.connections_from(edge) if c.from_lane == from_lane and c.to_lane in to_lanes]
+
+
 def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offset_m: float = 0.0) -> RoutePath:
     """The lanes to follow: backwards, the lanes that can still reach the rest of the route;
     forwards, the rightmost such lane, so the line changes lane only where it must."""
@@ -120,18 +119,13 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
         points.append(shape)
         lane_ids.append(lane)
         if i + 1 < len(edges):
-            conns = [
-                c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]
-            ]
-            conns = conns or [
-                c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in vehicle_lanes[i + 1]
-            ]
+            conns = _movements(town, edges[i], lane, reachable[i + 1]) or _movements(
+                town, edges[i], lane, set(vehicle_lanes[i + 1])
+            )
             if not conns:  # change to a lane that has the movement, still on this edge
                 lane = rightmost(set(_lanes_reaching(town, edges[i], reachable[i + 1])), i)
                 points.append(town.lanes[lane].shape_m[-1:])
-                conns = [
-                    c for c in town.connections_from(edges[i]) if c.from_lane == lane and c.to_lane in reachable[i + 1]
-                ]
+                conns = _movements(town, edges[i], lane, reachable[i + 1])
             conn = conns[0]
             for via in conn.via_lanes:
                 if via in town.lanes:

@@ -252,8 +252,14 @@ class Town:
         """Every connection leaving from_edge."""
         return self._connections_by_edge.get(from_edge, [])
 
-    def connections_between(self, from_edge: str, to_edge: str) -> list[Connection]:
-        return [c for c in self.connections_from(from_edge) if self.lanes[c.to_lane].edge_id == to_edge]
+    @cached_property
+    def _signal_stop_line_mid_m(self) -> np.ndarray:
+        return self.signal_stop_lines.segment_m.mean(axis=1).reshape(-1, 2)
+
+    def signal_links_near(self, point_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Indices into signal_stop_lines of the stop lines whose midpoint is within radius_m."""
+        offset = self._signal_stop_line_mid_m - point_m
+        return np.flatnonzero(np.einsum("ij,ij->i", offset, offset) <= radius_m**2)
 
     @cached_property
     def signal_stop_lines(self) -> StopLines:

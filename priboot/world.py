@@ -21,7 +21,6 @@ pose at t, i.e. with one step (0.1 s) of reaction delay, well inside human react
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
 import tempfile
 from dataclasses import dataclass, field
@@ -123,7 +122,6 @@ class World:
         self._ego_sumo: dict[int, object] = {}  # the ego's subscribed SUMO variables
         self._ego_inserted = False
         self._tmp = tempfile.TemporaryDirectory(prefix="priboot-world-")
-        self._stop_line_mid_m = town.signal_stop_lines.segment_m.mean(axis=1)
         self._tls_ids = sorted(set(town.signal_stop_lines.tls_ids.tolist()))
         density = DENSITIES[route.density]
         km = town.total_road_length_m / 1000.0
@@ -179,39 +177,33 @@ class World:
         self.close()
 
     # ---- background traffic --------------------------------------------------------------
-    def _spawn_candidates(self) -> dict[str, list[str]]:
-        """Edges where each vClass (and pedestrians) may start."""
+    def _spawn_candidates(self) -> dict[str, tuple[list[str], np.ndarray]]:
+        """Per vClass (and pedestrians): the edges where it may start, and their start points."""
         town = self.town
         by_class: dict[str, list[str]] = {}
         for edge in sorted(e for e, f in town.edge_function.items() if f == "normal"):
-            allowed = (
-                set().union(*(town.lanes[ln].allowed for ln in town.edge_lanes[edge]))
-                if town.edge_lanes[edge]
-                else set()
-            )
+            allowed = set().union(*(town.lanes[ln].allowed for ln in town.edge_lanes[edge]))
             for vclass in {t.vclass for t in VEHICLE_TYPES} | {"pedestrian"}:
                 if vclass in allowed:
                     by_class.setdefault(vclass, []).append(edge)
-        return by_class
+        return {
+            vclass: (edges, np.array([town.lanes[town.edge_lanes[e][0]].shape_m[0] for e in edges]))
+            for vclass, edges in by_class.items()
+        }
 
-    def _far_from_ego(self, edges: list[str]) -> list[str]:
-        if not self._ego_inserted or not edges:
+    def _spawn_edges_for(self, vclass: str, initial: bool) -> list[str]:
+        """Start edges for a new actor; after the ego departs, only those far from it."""
+        edges, starts = self._spawn_edges.get(vclass, ([], np.zeros((0, 2))))
+        if initial or not self._ego_inserted or not edges:
             return edges
-        starts = self._edge_start_m(tuple(edges))
         ego_xy = np.asarray(self._ego_sumo[tc.VAR_POSITION])
         far = np.sum((starts - ego_xy) ** 2, axis=1) > self.config.spawn_clearance_m**2
         return [e for e, ok in zip(edges, far.tolist(), strict=True) if ok] or edges
 
-    @functools.lru_cache(maxsize=16)  # noqa: B019 - one World lives per process; the cache dies with it
-    def _edge_start_m(self, edges: tuple[str, ...]) -> np.ndarray:
-        return np.array([self.town.lanes[self.town.edge_lanes[e][0]].shape_m[0] for e in edges])
-
     def _add_vehicle(self, initial: bool) -> None:
         shares = np.array([t.share for t in VEHICLE_TYPES])
         vtype = VEHICLE_TYPES[int(self.rng.choice(len(VEHICLE_TYPES), p=shares / shares.sum()))]
-        edges = self._spawn_edges.get(vtype.vclass, [])
-        if not initial:
-            edges = self._far_from_ego(edges)
+        edges = self._spawn_edges_for(vtype.vclass, initial)
         if len(edges) < 2:
             return
         for _ in range(5):
@@ -230,9 +222,7 @@ class World:
         )  # fmt: skip
 
     def _add_pedestrian(self, initial: bool) -> None:
-        edges = self._spawn_edges.get("pedestrian", [])
-        if not initial:
-            edges = self._far_from_ego(edges)
+        edges = self._spawn_edges_for("pedestrian", initial)
         if len(edges) < 2:
             return
         a, b = (edges[i] for i in self.rng.choice(len(edges), 2, replace=False))
@@ -309,10 +299,6 @@ class World:
     @property
     def time_s(self) -> float:
         return self.step_count * self.config.step_length_s
-
-    @property
-    def ego_present(self) -> bool:
-        return not self.ego_arrived
 
     # ---- stepping ----------------------------------------------------------------------
     def step(self, command: Command | None = None) -> None:
@@ -399,10 +385,9 @@ class World:
         )
 
     def _signals(self, ego_xy: np.ndarray) -> SignalLinks:
-        if not len(self._stop_line_mid_m):
+        near = self.town.signal_links_near(ego_xy, self.config.frame_radius_m)
+        if not len(near):
             return SignalLinks.empty()
-        offset = self._stop_line_mid_m - ego_xy
-        near = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) <= self.config.frame_radius_m**2)
         lines = self.town.signal_stop_lines
         states = libsumo.trafficlight.getAllSubscriptionResults()
         tls_ids = lines.tls_ids[near]
