@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+
+from priboot.raster import fill_polygons
 
 TILE_PX = 4096  # multiple of 8, so tiles pack into whole bytes
 
@@ -51,7 +52,7 @@ class DrivableArea:
                 tile = np.zeros((min(TILE_PX, height_px - y0), min(TILE_PX, width_px - x0)), np.uint8)
                 for polys, value in ((layers.fill, 1), (layers.cut, 0), (layers.fill_after, 1)):
                     if polys:
-                        cv2.fillPoly(tile, [to_px(p, x0, y0) for p in polys], value, cv2.LINE_8, shift)
+                        fill_polygons(tile, [to_px(p, x0, y0) for p in polys], value, shift)
                 self.bits[y0 : y0 + tile.shape[0], x0 // 8 : (x0 + tile.shape[1]) // 8] = np.packbits(tile, axis=1)
 
     @property

@@ -80,6 +80,7 @@ class StopLines:
 
     segment_m: np.ndarray
     lane_ids: np.ndarray
+    to_lane_ids: np.ndarray  # the movement's destination lane
     tls_ids: np.ndarray
     link_index: np.ndarray
     junction_ids: np.ndarray
@@ -103,8 +104,8 @@ def _stop_line(lane: Lane) -> np.ndarray:
     return np.stack([end + half * normal, end - half * normal])
 
 
-def lane_polygon(shape_m: np.ndarray, width_m: float) -> np.ndarray:
-    """A lane's area: its centre line offset by half its width each side (mitred joins)."""
+def offset_polyline(shape_m: np.ndarray, offset_m: float) -> np.ndarray:
+    """A polyline shifted sideways by offset_m (positive = left of travel), with mitred joins."""
     shape_m = np.asarray(shape_m, float)
     seg = np.diff(shape_m, axis=0)
     seg_len = np.linalg.norm(seg, axis=1, keepdims=True)
@@ -117,8 +118,12 @@ def lane_polygon(shape_m: np.ndarray, width_m: float) -> np.ndarray:
         mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-9)
         cos_half = np.clip(np.einsum("ij,ij->i", mean, seg_normal[1:]), 0.5, 1.0)
         normals[1:-1] = mean / cos_half[:, None]  # miter, capped at 2x
-    half = 0.5 * width_m
-    return np.concatenate([shape_m + half * normals, (shape_m - half * normals)[::-1]])
+    return shape_m + offset_m * normals
+
+
+def lane_polygon(shape_m: np.ndarray, width_m: float) -> np.ndarray:
+    """A lane's area: its centre line offset by half its width each side."""
+    return np.concatenate([offset_polyline(shape_m, 0.5 * width_m), offset_polyline(shape_m, -0.5 * width_m)[::-1]])
 
 
 @dataclass
@@ -292,15 +297,32 @@ class Town:
             kind=["allway_stop" if c.state == "w" else "stop" for c in rows],
         )
 
-    @cached_property
-    def drivable_area(self) -> DrivableArea:
-        """Vehicle lanes and junction interiors, minus the walking areas at junction corners."""
+    def drivable_layers(self) -> AreaLayers:
+        """Junction interiors, minus the walking areas at their corners, plus every vehicle lane."""
         vehicle = [lane_polygon(ln.shape_m, ln.width_m) for ln in self.lanes.values() if ln.is_vehicle_lane]
         junction_polys = [
             j.polygon_m for j in self.junctions.values() if len(j.polygon_m) >= 3 and j.type != "dead_end"
         ]
         walking = [ln.shape_m for ln in self.lanes.values() if ln.function == "walkingarea" and len(ln.shape_m) >= 3]
-        return DrivableArea(AreaLayers(junction_polys, walking, vehicle), self.bounds_m)
+        return AreaLayers(junction_polys, walking, vehicle)
+
+    def lane_markings(self) -> list[tuple[np.ndarray, bool]]:
+        """(polyline, broken) per marking of every normal street: solid at the kerb and between
+        directions, broken between lanes of one direction."""
+        markings: list[tuple[np.ndarray, bool]] = []
+        for edge in self.vehicle_edges():
+            lanes = [self.lanes[ln] for ln in self.edge_lanes[edge] if self.lanes[ln].is_vehicle_lane]
+            if not lanes:
+                continue
+            markings.append((offset_polyline(lanes[0].shape_m, -0.5 * lanes[0].width_m), False))
+            for lane in lanes[:-1]:
+                markings.append((offset_polyline(lane.shape_m, 0.5 * lane.width_m), True))
+            markings.append((offset_polyline(lanes[-1].shape_m, 0.5 * lanes[-1].width_m), False))
+        return markings
+
+    @cached_property
+    def drivable_area(self) -> DrivableArea:
+        return DrivableArea(self.drivable_layers(), self.bounds_m)
 
     @property
     def total_road_length_m(self) -> float:
@@ -335,6 +357,7 @@ def _stop_lines(
     return StopLines(
         segment_m=segments,
         lane_ids=np.array([c.from_lane for c in rows], dtype=str),
+        to_lane_ids=np.array([c.to_lane for c in rows], dtype=str),
         tls_ids=np.array(tls_ids, dtype=str),
         link_index=np.array(link_index, np.int32),
         junction_ids=np.array(junction_ids, dtype=str),

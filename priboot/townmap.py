@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from priboot.raster import fill_polygons
 from priboot.town import Town, lane_polygon
 
 # BGR colours
@@ -61,7 +62,7 @@ def draw_town(town: Town, canvas: MapCanvas | None = None) -> tuple[np.ndarray, 
 
     def fill(polys: Sequence[np.ndarray], colour: tuple[int, int, int]) -> None:
         if polys:
-            cv2.fillPoly(image, [canvas.int_px(p) for p in polys], colour, cv2.LINE_AA, 4)
+            fill_polygons(image, [canvas.int_px(p) for p in polys], colour, 4, cv2.LINE_AA)
 
     lanes = list(town.lanes.values())
     fill([ln.shape_m for ln in lanes if ln.function == "walkingarea" and len(ln.shape_m) >= 3], SIDEWALK)

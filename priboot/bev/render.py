@@ -1,0 +1,317 @@
+"""The BEV renderer: a Frame (plus its recent past) and the Town -> uint8 (C, H, W), heading up.
+
+Raster geometry (l5kit style, composed right to left): `raster_from_world = raster_from_ego @
+ego_from_world`. In the raster the ego's heading points up (towards row 0) and its left is on
+the left (smaller column): no mirror image. Pixel centres sit at integer coordinates, as in
+OpenCV.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from logs.errors import PribootError
+from logs.frame import ActorClass, Frame, SignalState
+from priboot.bev.config import STATIC_KINDS, BevConfig
+from priboot.bev.static import StaticLayers, static_layers
+from priboot.geometry import footprint_corners
+from priboot.raster import fill_convex, fill_polygons
+from priboot.route_path import RoutePath
+from priboot.town import Town, lane_polygon
+
+_SHIFT = 4
+_SCALE = 1 << _SHIFT
+_PEDESTRIAN = int(ActorClass.PEDESTRIAN)
+_BICYCLE = int(ActorClass.BICYCLE)
+_EMERGENCY = int(ActorClass.EMERGENCY)
+_TL_VALUE = np.zeros(len(SignalState), np.uint8)  # tl_stop_lines: Roach's green 80, yellow 170, red 255
+_TL_VALUE[[SignalState.GREEN_PRIORITY, SignalState.GREEN_YIELD, SignalState.GREEN_STOP]] = 80
+_TL_VALUE[SignalState.YELLOW] = 170
+_TL_VALUE[[SignalState.RED, SignalState.RED_YELLOW]] = 255
+_TL_COLOUR_OF_KIND = {"tl_red": 255, "tl_yellow": 170, "tl_green": 80}
+_TL_KINDS = ("tl_stop_lines", *_TL_COLOUR_OF_KIND)
+
+Pose = tuple[float, float, float]
+
+
+def _box_corners(pose: Pose, length_m: float, width_m: float) -> np.ndarray:
+    """(4, 2) corners of one box; the per-box path of footprint_corners without its array setup."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = 0.5 * length_m, 0.5 * width_m
+    return np.array(
+        [
+            (x + c * hl - s * hw, y + s * hl + c * hw),
+            (x + c * hl + s * hw, y + s * hl - c * hw),
+            (x - c * hl + s * hw, y - s * hl - c * hw),
+            (x - c * hl - s * hw, y - s * hl + c * hw),
+        ]
+    )
+
+
+_RIBBON_CHUNK = 8  # route polyline segments per ribbon polygon
+
+
+def _ribbon(polyline_m: np.ndarray, width_m: float) -> tuple[list[np.ndarray], np.ndarray]:
+    """The route as a ribbon width_m wide, cut into polygons of a few segments each (so a frame
+    draws only the pieces in view). Returns the polygons and the index of each one's first vertex."""
+    starts = np.arange(0, max(1, len(polyline_m) - 1), _RIBBON_CHUNK)
+    pieces = [lane_polygon(polyline_m[i : i + _RIBBON_CHUNK + 1], width_m) for i in starts]
+    return pieces, starts
+
+
+class FrameHistory:
+    """The recent Frames of one drive, for history channels. Push frames in time order."""
+
+    def __init__(self, horizon_s: float) -> None:
+        self.horizon_s = horizon_s
+        self._frames: deque[Frame] = deque()
+
+    def push(self, frame: Frame) -> None:
+        if self._frames and frame.time_s < self._frames[-1].time_s:
+            self._frames.clear()  # a new drive began
+        self._frames.append(frame)
+        while self._frames and self._frames[0].time_s < frame.time_s - self.horizon_s - 1e-6:
+            self._frames.popleft()
+
+    def at(self, time_s: float) -> Frame | None:
+        """The first frame at or after time_s (the oldest one if the drive is younger than that)."""
+        for frame in self._frames:
+            if frame.time_s >= time_s - 1e-6:
+                return frame
+        return self._frames[-1] if self._frames else None
+
+
+class _FrameGeometry:
+    """What one Frame contributes in world coordinates, computed once however many renders
+    (as the current frame, then as history) use it."""
+
+    __slots__ = ("corners_m", "kind_rows", "signal_segments_m", "signal_values")
+
+    def __init__(self, renderer: BevRenderer, frame: Frame) -> None:
+        actors = frame.actors
+        self.corners_m = footprint_corners(actors.pose, actors.extent_m) if len(actors) else np.zeros((0, 4, 2))
+        cls = actors.actor_class
+        self.kind_rows = {
+            "vehicles": np.flatnonzero(cls != _PEDESTRIAN),
+            "bicycles": np.flatnonzero(cls == _BICYCLE),
+            "pedestrians": np.flatnonzero(cls == _PEDESTRIAN),
+            "emergency": np.flatnonzero((cls == _EMERGENCY) & actors.blue_light),
+        }
+        rows, values = [], []
+        signals = frame.signals
+        if len(signals):
+            state_values = _TL_VALUE[signals.state].tolist()
+            keys = zip(signals.tls_ids.tolist(), signals.link_index.tolist(), strict=True)
+            for key, value in zip(keys, state_values, strict=True):
+                if value:
+                    for row in renderer._tl_rows.get(key, ()):
+                        if not renderer._route_skip[row]:
+                            rows.append(row)
+                            values.append(value)
+        self.signal_segments_m = renderer._stop_quads_m[np.array(rows, int)].reshape(-1, 4, 2)
+        self.signal_values = np.array(values, np.uint8)
+
+
+class BevRenderer:
+    """Renders one town under one config. Static layers are built once and shared."""
+
+    def __init__(self, town: Town, config: BevConfig, use_disk_cache: bool = True) -> None:
+        self.town, self.config = town, config
+        self.static: StaticLayers = static_layers(town, config, use_disk_cache)
+        self._static_index = {k: i for i, k in enumerate(self.static.kinds)}
+        lines = town.signal_stop_lines
+        self._tl_rows: dict[tuple[str, int], list[int]] = {}
+        for row, key in enumerate(zip(lines.tls_ids.tolist(), lines.link_index.tolist(), strict=True)):
+            self._tl_rows.setdefault(key, []).append(row)
+        self._tl_from_edge = np.array([town.lanes[ln].edge_id for ln in lines.lane_ids.tolist()], dtype=object)
+        self._tl_to_edge = np.array([town.lanes[ln].edge_id for ln in lines.to_lane_ids.tolist()], dtype=object)
+        # Stop lines as thin rectangles: cv2 fills a small polygon faster than it strokes a thick line.
+        seg = lines.segment_m.reshape(-1, 2, 2)
+        along = seg[:, 1] - seg[:, 0]
+        normal = np.stack([-along[:, 1], along[:, 0]], axis=1)
+        normal *= (0.5 * config.stop_line_width_m / np.maximum(np.linalg.norm(normal, axis=1), 1e-9))[:, None]
+        self._stop_quads_m = np.stack(
+            [seg[:, 0] + normal, seg[:, 1] + normal, seg[:, 1] - normal, seg[:, 0] - normal], 1
+        )
+        self._route: RoutePath | None = None
+        self._ribbon_pieces: list[np.ndarray] = []
+        self._ribbon_starts = np.zeros(0, int)
+        self._route_skip: np.ndarray = np.zeros(len(lines), bool)
+        h, w = config.size_px
+        self._shape = (len(config.channels), h, w)
+        self._static_out = [
+            (ci, self._static_index[c.kind]) for ci, c in enumerate(config.channels) if c.kind in STATIC_KINDS
+        ]
+        self._by_time: dict[float, list[tuple[int, str]]] = {}
+        for ci, c in enumerate(config.channels):
+            if c.kind not in STATIC_KINDS:
+                self._by_time.setdefault(c.time_s, []).append((ci, c.kind))
+        self.history = FrameHistory(-min(config.history_s, default=0.0))
+        self._geometry: dict[int, tuple[Frame, _FrameGeometry]] = {}
+        ppm = config.pixels_per_m
+        self._reach_m = float(np.hypot(h, w)) / ppm
+        self._draws_route = any(c.kind == "route" for c in config.channels)
+
+    def _frame_geometry(self, frame: Frame) -> _FrameGeometry:
+        cached = self._geometry.get(id(frame))
+        if cached is not None and cached[0] is frame:
+            return cached[1]
+        if len(self._geometry) > 64:
+            self._geometry.clear()
+        geometry = _FrameGeometry(self, frame)
+        self._geometry[id(frame)] = (frame, geometry)
+        return geometry
+
+    # ---- geometry ---------------------------------------------------------------------------
+    def raster_from_world(self, pose: Pose) -> np.ndarray:
+        """(2, 3) affine map from world metres to raster (col, row) for a view from `pose`."""
+        x0, y0, yaw = pose
+        ppm = self.config.pixels_per_m
+        c, s = np.cos(yaw), np.sin(yaw)
+        # ego frame: forward = up (row decreases), left = left (col decreases)
+        a = ppm * np.array([[s, -c], [-c, -s]])
+        row0, col0 = self.config.ego_px
+        b = np.array([col0, row0]) - a @ np.array([x0, y0])
+        return np.column_stack([a, b])
+
+    # ---- route ------------------------------------------------------------------------------
+    def set_route(self, path: RoutePath | None) -> None:
+        """The route to draw; on the route's own approaches only the route's movement's light shows."""
+        self._route = path
+        self._ribbon_pieces, self._ribbon_starts = (
+            ([], np.zeros(0, int)) if path is None else _ribbon(path.polyline_m, self.config.route_width_m)
+        )
+        lines = self.town.signal_stop_lines
+        if path is None or not len(lines):
+            self._route_skip = np.zeros(len(lines), bool)
+            self._geometry.clear()
+            return
+        edges = [self.town.lanes[ln].edge_id for ln in path.lane_ids]
+        movements = set(zip(edges, edges[1:], strict=False))
+        on_route = np.isin(self._tl_from_edge, edges)
+        taken = np.array([(a, b) in movements for a, b in zip(self._tl_from_edge, self._tl_to_edge, strict=True)])
+        self._route_skip = on_route & ~taken
+        self._geometry.clear()  # signal selections depend on the route
+
+    # ---- rendering --------------------------------------------------------------------------
+    def render(self, frame: Frame, pose: Pose | None = None, history: FrameHistory | None = None) -> np.ndarray:
+        """The raster of `frame` seen from `pose` (default: the ego's). History channels read
+        `history` (default: the renderer's own, which `push` fills)."""
+        pose = (frame.ego.x_m, frame.ego.y_m, frame.ego.yaw_rad) if pose is None else tuple(map(float, pose))
+        if len(pose) != 3 or not np.all(np.isfinite(pose)):
+            raise PribootError(f"BEV pose must be three finite numbers (x_m, y_m, yaw_rad), got {pose}")
+        history = history if history is not None else self.history
+        m = self.raster_from_world(pose)  # type: ignore[arg-type]
+        out = np.zeros(self._shape, np.uint8)
+        self._draw_static(out, m)
+
+        # Every world point of every dynamic channel goes through one affine transform.
+        geometries = {t: self._frame_geometry(self._frame_at(frame, history, t)) for t in self._by_time}
+        parts = [_box_corners(pose, frame.ego.length_m, frame.ego.width_m)]
+        for g in geometries.values():
+            parts += [g.corners_m.reshape(-1, 2), g.signal_segments_m.reshape(-1, 2)]
+        pieces = self._route_pieces(frame)
+        parts += pieces
+        points = np.concatenate(parts).reshape(-1, 1, 2)
+        px = cv2.transform(points, m * _SCALE).reshape(-1, 2)
+        px = np.rint(px, out=px).astype(np.int32)
+        ego_px, offset = px[:4].reshape(1, 4, 2), 4
+        per_time = {}
+        for t, g in geometries.items():
+            n_c, n_s = 4 * len(g.corners_m), 4 * len(g.signal_segments_m)
+            boxes = px[offset : offset + n_c].reshape(-1, 4, 2)
+            segments = px[offset + n_c : offset + n_c + n_s].reshape(-1, 4, 2)
+            per_time[t] = (g, boxes, segments)
+            offset += n_c + n_s
+        route_px = []
+        for piece in pieces:
+            route_px.append(px[offset : offset + len(piece)])
+            offset += len(piece)
+
+        for t, targets in self._by_time.items():
+            g, boxes, segments = per_time[t]
+            for ci, kind in targets:
+                plane = out[ci]
+                if kind == "route":
+                    if route_px:
+                        fill_polygons(plane, route_px, 255, _SHIFT)
+                elif kind == "ego":
+                    fill_convex(plane, ego_px, 255, _SHIFT)
+                elif kind in _TL_KINDS:
+                    self._draw_signals(plane, segments, g.signal_values, kind)
+                else:
+                    rows = g.kind_rows[kind]
+                    if len(rows):
+                        fill_convex(plane, boxes[rows], 255, _SHIFT)
+        return out
+
+    @staticmethod
+    def _frame_at(frame: Frame, history: FrameHistory, offset_s: float) -> Frame:
+        """The frame offset_s before `frame`; `frame` itself when the history has nothing older."""
+        if offset_s == 0:
+            return frame
+        past = history.at(frame.time_s + offset_s)
+        return frame if past is None or past.time_s > frame.time_s + 1e-6 else past
+
+    def push(self, frame: Frame, pose: Pose | None = None) -> np.ndarray:
+        """Add `frame` to the renderer's history, then render it: for a drive fed in order."""
+        self.history.push(frame)
+        return self.render(frame, pose)
+
+    def _draw_static(self, out: np.ndarray, m: np.ndarray) -> None:
+        if not self._static_out:
+            return
+        s = self.static
+        # raster_from_static_px = raster_from_world @ world_from_static_px
+        a = m[:, :2] / s.pixels_per_m
+        b = m[:, :2] @ s.origin_m + m[:, 2]
+        warp = np.column_stack([a, b])
+        h, w = self.config.size_px
+        planes = [cv2.warpAffine(g, warp, (w, h), flags=cv2.INTER_NEAREST, borderValue=0) for g in s.groups]
+        stacked = np.concatenate(planes, axis=2) if len(planes) > 1 else planes[0]
+        for ci, si in self._static_out:
+            out[ci] = stacked[:, :, si]
+
+    def _route_pieces(self, now: Frame) -> list[np.ndarray]:
+        """Ribbon polygons of the route from a little behind the ego's progress to the edge of the view."""
+        path = self._route
+        if path is None or not self._draws_route or not self._ribbon_pieces:
+            return []
+        s0 = path.start_m + now.route.distance_along_m
+        first = int(np.searchsorted(path.arc_m, s0 - 2.0)) - 1
+        last = int(np.searchsorted(path.arc_m, s0 + self._reach_m))
+        lo = max(0, int(np.searchsorted(self._ribbon_starts, first, side="right")) - 1)
+        hi = int(np.searchsorted(self._ribbon_starts, last, side="right"))
+        return self._ribbon_pieces[lo:hi]
+
+    def _draw_signals(self, plane: np.ndarray, segments: np.ndarray, values: np.ndarray, kind: str) -> None:
+        if not len(values):
+            return
+        if kind == "tl_stop_lines":
+            for value in (80, 170, 255):  # drawn in this order, red wins where lines overlap
+                chosen = segments[values == value]
+                if len(chosen):
+                    fill_convex(plane, chosen, value, _SHIFT)
+        else:
+            chosen = segments[values == _TL_COLOUR_OF_KIND[kind]]
+            if len(chosen):
+                fill_convex(plane, chosen, 255, _SHIFT)
+
+
+def check_raster(raster: np.ndarray, config: BevConfig) -> None:
+    """Refuse a raster of the wrong shape or type for a config, naming both."""
+    expected = (len(config.channels), *config.size_px)
+    if not isinstance(raster, np.ndarray) or raster.dtype != np.uint8 or raster.shape != expected:
+        got = getattr(raster, "shape", type(raster).__name__)
+        raise PribootError(f"BEV raster for preset {config.name!r} must be uint8 {expected}, got {got}")
+
+
+def render_drive(renderer: BevRenderer, frames: Sequence[Frame]) -> list[np.ndarray]:
+    renderer.history = FrameHistory(renderer.history.horizon_s)
+    return [renderer.push(f) for f in frames]

@@ -1,0 +1,32 @@
+"""Polygon filling that unions overlapping polygons.
+
+cv2.fillPoly given several polygons in one call fills by the even-odd rule across all of
+them: where two overlap, the overlap is left empty (two cars touching would show a hole, two
+lanes sharing an edge a hairline gap). Every filler in priboot goes through here, which
+draws polygons one by one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import cv2
+import numpy as np
+
+
+def fill_polygons(
+    image: np.ndarray,
+    polygons: Iterable[np.ndarray],
+    value: int | tuple[int, ...],
+    shift: int = 0,
+    line_type: int = cv2.LINE_8,
+) -> None:
+    """Fill each (K, 2) int32 polygon (coordinates scaled by 2**shift) with value."""
+    for polygon in polygons:
+        cv2.fillPoly(image, [polygon], value, line_type, shift)
+
+
+def fill_convex(image: np.ndarray, polygons: np.ndarray, value: int, shift: int = 0) -> None:
+    """Fill each convex polygon of an (N, K, 2) int32 array (boxes, quads): the fast path."""
+    for polygon in polygons:
+        cv2.fillConvexPoly(image, polygon, value, cv2.LINE_8, shift)

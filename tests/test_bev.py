@@ -1,0 +1,199 @@
+import math
+
+import numpy as np
+import pytest
+
+from logs.errors import PribootError
+from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks, SignalState
+from priboot.bev import BevRenderer, FrameHistory, check_raster, preset
+from priboot.bev import static as static_module
+from priboot.bev.config import BevConfig, Channel
+
+YAW = 0.3
+
+
+def ego_at(x, y, yaw, time_s=0.0, actors=None, signals=None, step=0):
+    ego = EgoState(x, y, yaw, 0.0, 0.0, 0.0, 0.0, 4.6, 1.9)
+    return Frame(step, time_s, ego, actors or Actors.empty(), signals or SignalLinks.empty(), RouteProgress(0, 100, 0))
+
+
+def actors(rows):
+    """rows: (class, x, y, yaw, length, width)"""
+    return Actors(
+        ids=np.array([f"a{i}" for i in range(len(rows))], dtype=str),
+        actor_class=np.array([r[0] for r in rows], np.uint8),
+        pose=np.array([r[1:4] for r in rows], float),
+        velocity_mps=np.zeros((len(rows), 2)),
+        extent_m=np.array([r[4:6] for r in rows], float),
+        blue_light=np.zeros(len(rows), bool),
+    )
+
+
+def world_from_ego(x0, y0, yaw, forward_m, left_m):
+    return (
+        x0 + forward_m * math.cos(yaw) - left_m * math.sin(yaw),
+        y0 + forward_m * math.sin(yaw) + left_m * math.cos(yaw),
+    )
+
+
+def channel(raster, config, name):
+    return raster[config.channel_names.index(name)]
+
+
+@pytest.fixture(scope="module")
+def roach(grid_town):
+    return BevRenderer(grid_town, preset("roach"))
+
+
+def test_a_box_lands_on_the_expected_pixels_heading_up(roach):
+    config = roach.config
+    x0, y0 = 300.0, 300.0
+    ax, ay = world_from_ego(x0, y0, YAW, 10.0, 0.0)
+    frame = ego_at(x0, y0, YAW, actors=actors([(ActorClass.CAR, ax, ay, YAW, 4.0, 2.0)]))
+    plane = channel(roach.render(frame), config, "vehicles")
+    rows, cols = np.nonzero(plane)
+    ppm = config.pixels_per_m
+    ego_row, ego_col = config.ego_px
+    # 10 m ahead = 50 px up; 4 m long = rows 40..60 px above the ego, 2 m wide = +-5 px
+    assert rows.min() == pytest.approx(ego_row - 12 * ppm, abs=1)
+    assert rows.max() == pytest.approx(ego_row - 8 * ppm, abs=1)
+    assert cols.min() == pytest.approx(ego_col - 1 * ppm, abs=1)
+    assert cols.max() == pytest.approx(ego_col + 1 * ppm, abs=1)
+    # boundary pixels are included: at most one extra row and column
+    assert 4 * ppm * 2 * ppm <= len(rows) <= (4 * ppm + 1) * (2 * ppm + 1)
+
+
+def test_left_is_left_no_mirror_image(roach):
+    x0, y0 = 300.0, 300.0
+    lx, ly = world_from_ego(x0, y0, YAW, 0.0, 8.0)  # 8 m to the ego's left
+    frame = ego_at(x0, y0, YAW, actors=actors([(ActorClass.PEDESTRIAN, lx, ly, 0.0, 1.0, 1.0)]))
+    rows, cols = np.nonzero(channel(roach.render(frame), roach.config, "pedestrians"))
+    assert cols.mean() == pytest.approx(roach.config.ego_px[1] - 8 * 5.0, abs=1.5)
+    assert rows.mean() == pytest.approx(roach.config.ego_px[0], abs=1.5)
+
+
+def test_overlapping_boxes_are_both_filled(roach):
+    x0, y0 = 300.0, 300.0
+    a = world_from_ego(x0, y0, YAW, 10.0, 0.0)
+    b = world_from_ego(x0, y0, YAW, 11.0, 0.5)
+    frame = ego_at(x0, y0, YAW, actors=actors([(0, *a, YAW, 4.0, 2.0), (0, *b, YAW, 4.0, 2.0)]))
+    plane = channel(roach.render(frame), roach.config, "vehicles")
+    row, col = roach.config.ego_px
+    assert plane[int(row - 10.5 * 5), int(col)] == 255  # inside both boxes
+
+
+def test_history_channels_show_past_poses_at_their_times(roach):
+    x0, y0 = 300.0, 300.0
+    history = FrameHistory(2.0)
+    frames = []
+    for step in range(21):  # an actor drives ahead at 2 m/s for 2 s while the ego stands
+        t = 0.1 * step
+        ax, ay = world_from_ego(x0, y0, YAW, 10.0 + 2.0 * t, 0.0)
+        frame = ego_at(x0, y0, YAW, t, actors([(ActorClass.CAR, ax, ay, YAW, 1.0, 1.0)]), step=step)
+        history.push(frame)
+        frames.append(frame)
+    raster = roach.render(frames[-1], history=history)
+    for name, t in (("vehicles@-1.5s", 0.5), ("vehicles@-1.0s", 1.0), ("vehicles@-0.5s", 1.5), ("vehicles", 2.0)):
+        rows, _ = np.nonzero(channel(raster, roach.config, name))
+        assert rows.mean() == pytest.approx(roach.config.ego_px[0] - (10.0 + 2.0 * t) * 5.0, abs=1.0), name
+
+
+def _approach(town, stop_lines, row, back_m=12.0):
+    """The ego on the stop line's lane, back_m before the line, facing it."""
+    lane = town.lanes[stop_lines.lane_ids[row]]
+    end, before = lane.shape_m[-1], lane.shape_m[-2]
+    yaw = math.atan2(*(end - before)[::-1])
+    x, y = end - back_m * np.array([math.cos(yaw), math.sin(yaw)])
+    return float(x), float(y), yaw
+
+
+@pytest.mark.parametrize(
+    ("state", "shown"),
+    [(SignalState.RED, "tl_red"), (SignalState.GREEN_PRIORITY, "tl_green"), (SignalState.YELLOW, "tl_yellow")],
+)
+def test_a_light_shows_on_its_stop_line_in_its_channel_only(grid_town, state, shown):
+    renderer = BevRenderer(grid_town, preset("priboot"))
+    lines = grid_town.signal_stop_lines
+    x, y, yaw = _approach(grid_town, lines, 0)
+    signals = SignalLinks(lines.tls_ids[:1], lines.link_index[:1], np.array([state], np.uint8))
+    raster = renderer.render(ego_at(x, y, yaw, signals=signals))
+    config = renderer.config
+    rows, cols = np.nonzero(channel(raster, config, shown))
+    assert len(rows) > 0
+    assert rows.mean() == pytest.approx(config.ego_px[0] - 12.0 * config.pixels_per_m, abs=2)
+    assert cols.mean() == pytest.approx(config.ego_px[1], abs=2)
+    for other in {"tl_red", "tl_green", "tl_yellow"} - {shown}:
+        assert not channel(raster, config, other).any(), other
+
+
+def test_roach_traffic_light_values(grid_town, roach):
+    lines = grid_town.signal_stop_lines
+    x, y, yaw = _approach(grid_town, lines, 0)
+    for state, value in ((SignalState.RED, 255), (SignalState.YELLOW, 170), (SignalState.GREEN_PRIORITY, 80)):
+        signals = SignalLinks(lines.tls_ids[:1], lines.link_index[:1], np.array([state], np.uint8))
+        plane = channel(roach.render(ego_at(x, y, yaw, signals=signals)), roach.config, "tl_stop_lines")
+        assert set(np.unique(plane)) == {0, value}
+
+
+def test_a_stop_sign_line_shows_in_its_channel(grid_town):
+    renderer = BevRenderer(grid_town, preset("default"))
+    x, y, yaw = _approach(grid_town, grid_town.stop_sign_lines, 0, back_m=10.0)
+    config = renderer.config
+    rows, cols = np.nonzero(channel(renderer.render(ego_at(x, y, yaw)), config, "stop_signs"))
+    near = np.abs(rows - (config.ego_px[0] - 10.0 * config.pixels_per_m)) <= 2
+    assert near.any() and np.abs(cols[near] - config.ego_px[1]).min() <= 2
+
+
+def test_render_from_the_egos_own_pose_equals_the_plain_render(roach, grid_routes):
+    from priboot.agents import make_agent
+    from priboot.runner import drive_route
+
+    frames = []
+    drive_route(roach.town, grid_routes[0], make_agent("autopilot"), on_frame=frames.append)
+    frame = frames[150]
+    plain = roach.render(frame)
+    posed = roach.render(frame, pose=(frame.ego.x_m, frame.ego.y_m, frame.ego.yaw_rad))
+    np.testing.assert_array_equal(plain, posed)
+    other = roach.render(frame, pose=(frame.ego.x_m + 1.0, frame.ego.y_m, frame.ego.yaw_rad + 0.2))
+    assert not np.array_equal(plain, other)
+    assert channel(plain, roach.config, "drivable")[int(roach.config.ego_px[0]), int(roach.config.ego_px[1])] == 255
+
+
+def test_roach_preset_has_roachs_channel_order_and_values(roach):
+    names = roach.config.channel_names
+    hist = ("@-1.5s", "@-1.0s", "@-0.5s", "")
+    assert names == (
+        "drivable", "route", "lane_markings",
+        *(f"vehicles{h}" for h in hist), *(f"pedestrians{h}" for h in hist), *(f"tl_stop_lines{h}" for h in hist),
+    )  # fmt: skip
+    assert roach.config.size_px == (192, 192) and roach.config.pixels_per_m == 5.0
+    assert roach.config.size_px[0] - roach.config.ego_px[0] == 40
+    raster = roach.render(ego_at(300.0, 245.0, 0.0))  # on a two-lane street of the grid
+    assert raster.shape == (15, 192, 192) and raster.dtype == np.uint8
+    assert set(np.unique(channel(raster, roach.config, "lane_markings"))) <= {0, 120, 255}
+
+
+def test_static_layers_are_cached_in_memory_and_on_disk(grid_town, monkeypatch, tmp_path):
+    monkeypatch.setenv("PRIBOOT_CACHE_DIR", str(tmp_path))
+    config = preset("default")
+    monkeypatch.setattr(static_module, "_memory", {})
+    first = BevRenderer(grid_town, config)
+    assert BevRenderer(grid_town, config).static is first.static
+    assert list((tmp_path / "bev").glob("*.npz"))
+    monkeypatch.setattr(static_module, "_memory", {})
+    from_disk = BevRenderer(grid_town, config).static
+    assert from_disk is not first.static
+    np.testing.assert_array_equal(from_disk.image, first.static.image)
+
+
+def test_bad_input_is_refused(roach):
+    with pytest.raises(PribootError, match="unknown BEV preset 'carla'"):
+        preset("carla")
+    with pytest.raises(PribootError, match="unknown channel kind 'trees'"):
+        BevConfig("x", (64, 64), 2.0, (32.0, 32.0), (Channel("trees"),))
+    with pytest.raises(PribootError, match="invalid time offset"):
+        BevConfig("x", (64, 64), 2.0, (32.0, 32.0), (Channel("drivable", -1.0),))
+    with pytest.raises(PribootError, match="three finite numbers"):
+        roach.render(ego_at(0.0, 0.0, 0.0), pose=(0.0, float("nan"), 0.0))
+    with pytest.raises(PribootError, match=r"must be uint8 \(15, 192, 192\)"):
+        check_raster(np.zeros((3, 192, 192), np.uint8), roach.config)
