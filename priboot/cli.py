@@ -83,6 +83,23 @@ def _add_logs(sub: argparse._SubParsersAction) -> None:
     info.add_argument("path", type=Path)
 
 
+def _add_bev(sub: argparse._SubParsersAction) -> None:
+    bev = sub.add_parser("bev", help="privileged bird's-eye views: presets, videos of logs, single views")
+    bsub = bev.add_subparsers(dest="bev_command", required=True, metavar="ACTION")
+    bsub.add_parser("presets", help="the BEV presets: size, resolution, view and channels")
+    render = bsub.add_parser("render", help="a colour video (and/or PNGs) of what a log's ego sees")
+    render.add_argument("log", type=Path, help="a log (.mcap)")
+    render.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
+    render.add_argument("--out", type=Path, default=None, help="video file to write (.mp4)")
+    render.add_argument("--png", type=Path, default=None, help="directory for PNG frames")
+    render.add_argument("--every", type=int, default=1, help="with --png: every Nth frame (default 1)")
+    show = bsub.add_parser("show", help="one BEV picture of a town at a pose (no traffic)")
+    show.add_argument("--town", default=None, help="town name or network path (default grid)")
+    show.add_argument("--at", required=True, help="X,Y,YAW: metres, metres, degrees counter-clockwise from east")
+    show.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
+    show.add_argument("--out", type=Path, required=True, help="PNG file to write")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priboot", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"priboot {_version()}")
@@ -91,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_routes(sub)
     _add_drive(sub)
     _add_logs(sub)
+    _add_bev(sub)
     return parser
 
 
@@ -274,7 +292,44 @@ def _logs_info(path: Path) -> None:
         print(f"{len(summaries)} logs, {frames} frames, {hours:.2f} h, {km:.1f} km")
 
 
-COMMANDS = {"towns": cmd_towns, "routes": cmd_routes, "drive": cmd_drive, "logs": cmd_logs}
+def cmd_bev(args: argparse.Namespace) -> None:
+    from priboot.bev.config import PRESETS, preset
+
+    if args.bev_command == "presets":
+        from priboot.table import format_table
+
+        rows = []
+        for config in PRESETS.values():
+            v = config.view_m
+            rows.append([config.name, f"{config.size_px[0]}x{config.size_px[1]}", f"{config.pixels_per_m:g}",
+                         f"{v['ahead']:.1f}", f"{v['behind']:.1f}", f"{v['left']:.1f}", len(config.channels),
+                         ", ".join(config.channel_names)])  # fmt: skip
+        print(format_table(["preset", "HxW", "px/m", "ahead_m", "behind_m", "side_m", "C", "channels"], rows))
+        return
+    config = preset(args.preset)
+    if args.bev_command == "render":
+        from priboot.bev.video import render_log
+
+        count = render_log(args.log, config, args.out, args.png, args.every)
+        written = [str(p) for p in (args.out, args.png) if p is not None]
+        print(f"rendered {count} frames of {args.log} ({config.name}) to {' and '.join(written)}")
+    else:
+        from priboot.bev.video import pose_picture
+        from priboot.town import Town
+        from priboot.towns import DEFAULT_TOWN
+
+        try:
+            x, y, yaw_deg = (float(v) for v in args.at.split(","))
+        except ValueError:
+            raise PribootError(f"--at must be X,Y,YAW (three numbers), got {args.at!r}") from None
+        import math
+
+        town = Town.load(args.town or DEFAULT_TOWN)
+        _write_png(args.out, pose_picture(town, config, x, y, math.radians(yaw_deg)))
+        print(f"wrote {args.out}")
+
+
+COMMANDS = {"towns": cmd_towns, "routes": cmd_routes, "drive": cmd_drive, "logs": cmd_logs, "bev": cmd_bev}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,7 +15,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 def test_help_lists_every_command():
     result = run_cli("--help")
     assert result.returncode == 0
-    for command in ("towns", "routes", "drive", "logs"):
+    for command in ("towns", "routes", "drive", "logs", "bev"):
         assert command in result.stdout
 
 
@@ -114,3 +114,35 @@ def test_logs_commands_report_bad_input(tmp_path, capsys):
     bad.write_text("<routes/>")
     assert main(["logs", "import-fcd", str(bad), "--net", "grid", "--ego", "x", "--out", str(tmp_path / "x.mcap")]) == 2
     assert "is not SUMO FCD output" in capsys.readouterr().err
+
+
+def test_bev_render_show_and_presets(tmp_path, capsys):
+    logs_dir = tmp_path / "logs"
+    args = ["logs", "record", "--town", "grid", "--count", "1", "--min-length-m", "150", "--density", "regular"]
+    assert main([*args, "--seed", "2", "--out", str(logs_dir)]) == 0
+    log = next(logs_dir.glob("*.mcap"))
+    video, pngs = tmp_path / "drive.mp4", tmp_path / "png"
+    assert (
+        main(["bev", "render", str(log), "--preset", "roach", "--out", str(video), "--png", str(pngs), "--every", "50"])
+        == 0
+    )
+    cap = cv2.VideoCapture(str(video))
+    ok, first = cap.read()
+    frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    assert ok and first.shape[0] == 192 * 3 and frames > 50
+    from logs.mcap_log import LogReader
+
+    with LogReader(log) as reader:
+        assert len(list(pngs.glob("*.png"))) == -(-reader.frame_count // 50)
+    assert not list(tmp_path.glob(".*part*"))
+    out = tmp_path / "view.png"
+    assert main(["bev", "show", "--town", "grid", "--at", "300,245,0", "--preset", "default", "--out", str(out)]) == 0
+    assert cv2.imread(str(out)) is not None
+    capsys.readouterr()
+    assert main(["bev", "presets"]) == 0
+    assert "roach" in capsys.readouterr().out
+    assert main(["bev", "show", "--at", "1,2", "--out", str(out)]) == 2
+    assert "--at must be X,Y,YAW" in capsys.readouterr().err
+    assert main(["bev", "render", str(log), "--preset", "carla", "--out", str(video)]) == 2
+    assert "unknown BEV preset 'carla'" in capsys.readouterr().err

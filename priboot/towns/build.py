@@ -187,6 +187,9 @@ def write_atomically(path: Path, data: bytes) -> None:
     """Write under a temporary name in the same directory, then rename over `path`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes files private; a written file gets the usual mode
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

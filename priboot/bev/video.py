@@ -1,0 +1,84 @@
+"""BEV videos and picture series of logs: what people watch to debug what the expert sees."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from logs.errors import PribootError
+from logs.mcap_log import LogReader
+from priboot.bev.config import BevConfig
+from priboot.bev.render import BevRenderer
+from priboot.bev.visual import colourise
+from priboot.route_path import build_route_path
+from priboot.town import Town
+from priboot.towns.build import write_atomically
+
+
+def renderer_for_log(reader: LogReader, config: BevConfig) -> BevRenderer:
+    """The log's town (checked against the network hash it was recorded on) and its route."""
+    meta = reader.metadata
+    town = Town.load(str(meta.route.get("town") or meta.town))
+    if town.network_hash != meta.network_hash:
+        raise PribootError(
+            f"log {reader.path} was recorded on another version of town {meta.town!r} (network hash differs)"
+        )
+    renderer = BevRenderer(town, config)
+    edges = meta.route.get("edges")
+    if edges:
+        renderer.set_route(build_route_path(town, edges, float(meta.route.get("start_offset_m", 0.0))))
+    return renderer
+
+
+def render_log(
+    log: Path, config: BevConfig, video: Path | None = None, png_dir: Path | None = None, every: int = 1
+) -> int:
+    """Write a colour video and/or every Nth frame as PNG; returns the number of frames rendered."""
+    if video is None and png_dir is None:
+        raise PribootError("give --out VIDEO.mp4 and/or --png DIR")
+    if every < 1:
+        raise PribootError(f"--every must be >= 1, got {every}")
+    with LogReader(log) as reader:
+        renderer = renderer_for_log(reader, config)
+        fps = 1.0 / reader.metadata.step_length_s
+        writer = tmp = None
+        if video is not None:
+            video.parent.mkdir(parents=True, exist_ok=True)
+            tmp = video.with_name(f".{video.stem}.part{video.suffix}")
+        if png_dir is not None:
+            png_dir.mkdir(parents=True, exist_ok=True)
+        count = 0
+        try:
+            for frame in tqdm(reader, total=reader.frame_count, desc=f"rendering {log.name}", unit="frame"):
+                picture = colourise(renderer.push(frame), config)
+                if tmp is not None:
+                    if writer is None:
+                        height, width = picture.shape[:2]
+                        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+                        if not writer.isOpened():
+                            raise PribootError(f"cannot write video {video}: no encoder for {video.suffix}")
+                    writer.write(picture)
+                if png_dir is not None and count % every == 0:
+                    ok, data = cv2.imencode(".png", picture)
+                    write_atomically(png_dir / f"{log.stem}-{frame.step:06d}.png", data.tobytes())
+                count += 1
+        finally:
+            if writer is not None:
+                writer.release()
+        if tmp is not None and video is not None:
+            if count == 0:
+                raise PribootError(f"log {log} has no frames")
+            tmp.replace(video)
+    return count
+
+
+def pose_picture(town: Town, config: BevConfig, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+    """The town around a pose, with the ego box there (no traffic)."""
+    from logs.frame import Actors, EgoState, Frame, RouteProgress, SignalLinks
+
+    ego = EgoState(x_m, y_m, yaw_rad, 0.0, 0.0, 0.0, 0.0, 4.6, 1.9)
+    frame = Frame(0, 0.0, ego, Actors.empty(), SignalLinks.empty(), RouteProgress(0.0, 0.0, 0.0))
+    return colourise(BevRenderer(town, config).render(frame), config)
