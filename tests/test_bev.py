@@ -197,3 +197,25 @@ def test_bad_input_is_refused(roach):
         roach.render(ego_at(0.0, 0.0, 0.0), pose=(0.0, float("nan"), 0.0))
     with pytest.raises(PribootError, match=r"must be uint8 \(15, 192, 192\)"):
         check_raster(np.zeros((3, 192, 192), np.uint8), roach.config)
+
+
+def test_on_the_route_only_the_light_of_the_routes_movement_shows(grid_town):
+    from priboot.route_path import build_route_path
+
+    lines = grid_town.signal_stop_lines
+    to_edge = np.array([grid_town.lanes[ln].edge_id for ln in lines.to_lane_ids])
+    rows_by_lane: dict[str, list[int]] = {}
+    for row, lane in enumerate(lines.lane_ids.tolist()):
+        rows_by_lane.setdefault(lane, []).append(row)
+    lane, rows = next((ln, r) for ln, r in rows_by_lane.items() if len({to_edge[i] for i in r}) >= 2)
+    taken, other = rows[0], next(r for r in rows if to_edge[r] != to_edge[rows[0]])
+    renderer = BevRenderer(grid_town, preset("priboot"))
+    renderer.set_route(build_route_path(grid_town, [grid_town.lanes[lane].edge_id, to_edge[taken]]))
+    x, y, yaw = _approach(grid_town, lines, taken)
+    states = np.array([SignalState.GREEN_PRIORITY, SignalState.RED], np.uint8)
+    signals = SignalLinks(lines.tls_ids[[taken, other]], lines.link_index[[taken, other]], states)
+    raster = renderer.render(ego_at(x, y, yaw, signals=signals))
+    assert channel(raster, renderer.config, "tl_green").any()
+    assert not channel(raster, renderer.config, "tl_red").any()
+    renderer.set_route(None)  # without a route every link shows
+    assert channel(renderer.render(ego_at(x, y, yaw, signals=signals)), renderer.config, "tl_red").any()
