@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -310,8 +309,3 @@ def check_raster(raster: np.ndarray, config: BevConfig) -> None:
     if not isinstance(raster, np.ndarray) or raster.dtype != np.uint8 or raster.shape != expected:
         got = getattr(raster, "shape", type(raster).__name__)
         raise PribootError(f"BEV raster for preset {config.name!r} must be uint8 {expected}, got {got}")
-
-
-def render_drive(renderer: BevRenderer, frames: Sequence[Frame]) -> list[np.ndarray]:
-    renderer.history = FrameHistory(renderer.history.horizon_s)
-    return [renderer.push(f) for f in frames]

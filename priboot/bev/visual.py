@@ -24,6 +24,7 @@ KIND_COLOURS: dict[str, tuple[int, int, int]] = {
 TL_COLOURS = {80: (60, 200, 60), 170: (0, 220, 255), 255: (30, 30, 255)}
 BACKGROUND = (30, 28, 26)
 _TRANSLUCENT = {"route": 0.45}
+_TL_SINGLE = {"tl_red": 255, "tl_yellow": 170, "tl_green": 80}  # one-state channels -> their tl_stop_lines value
 
 
 def colourise(raster: np.ndarray, config: BevConfig, scale: int = 3) -> np.ndarray:
@@ -42,13 +43,15 @@ def colourise(raster: np.ndarray, config: BevConfig, scale: int = 3) -> np.ndarr
             continue
         age = 0.0 if oldest == 0 else channel.time_s / oldest  # 0 now .. 1 oldest
         strength = 1.0 - 0.65 * age
-        if channel.kind in ("tl_stop_lines", "tl_red", "tl_yellow", "tl_green"):
-            values = {"tl_red": 255, "tl_yellow": 170, "tl_green": 80}
-            for value, colour in TL_COLOURS.items():
-                sel = plane == 255 if channel.kind != "tl_stop_lines" else plane == value
-                if channel.kind != "tl_stop_lines" and values[channel.kind] != value:
-                    continue
-                image[sel] = np.array(colour) * strength + image[sel] * (1 - strength)
+        if channel.kind in _TL_SINGLE:
+            layers = [(mask, TL_COLOURS[_TL_SINGLE[channel.kind]])]
+        elif channel.kind == "tl_stop_lines":
+            layers = [(plane == value, colour) for value, colour in TL_COLOURS.items()]
+        else:
+            layers = []
+        for sel, colour in layers:
+            image[sel] = np.array(colour) * strength + image[sel] * (1 - strength)
+        if layers or channel.kind == "tl_stop_lines":
             continue
         colour = np.array(KIND_COLOURS[channel.kind], np.float32)
         if channel.kind == "lane_markings":
