@@ -15,17 +15,26 @@ from priboot.town import Connection, Town
 
 @dataclass(frozen=True)
 class RoutePath:
-    """polyline_m: (K, 2); arc_m: (K,) cumulative length; lane_ids: the lanes followed."""
+    """polyline_m: (K, 2); arc_m: (K,) cumulative length; lane_ids: the lanes followed;
+    speed_limit_mps: (K,) the limit of the lane (or junction lane) each vertex lies on."""
 
     polyline_m: np.ndarray
     arc_m: np.ndarray
     lane_ids: tuple[str, ...]
     start_m: float  # arc length of the route's start (its start offset on the first edge)
+    speed_limit_mps: np.ndarray
 
     @property
     def length_m(self) -> float:
         """Length still to drive from the start offset to the end of the last edge."""
         return float(self.arc_m[-1] - self.start_m)
+
+    def speed_limit_at(self, arc_length_m: float) -> float:
+        """The speed limit at an arc length from the route start (the lower of the two ends of
+        the segment there, so a car slows before a junction lane rather than inside it)."""
+        s = arc_length_m + self.start_m
+        i = min(max(0, bisect.bisect_right(self._arc_list, s) - 1), len(self.arc_m) - 2)
+        return float(min(self.speed_limit_mps[i], self.speed_limit_mps[i + 1]))
 
     def point_at(self, arc_length_m: float | np.ndarray) -> np.ndarray:
         s = np.clip(arc_length_m, 0.0, self.arc_m[-1])
@@ -107,7 +116,13 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
         return next(ln for ln in vehicle_lanes[edge_index] if ln in candidates)
 
     points: list[np.ndarray] = []
+    speeds: list[np.ndarray] = []
     lane_ids: list[str] = []
+
+    def add(lane_id: str, shape: np.ndarray) -> None:
+        points.append(shape)
+        speeds.append(np.full(len(shape), town.lanes[lane_id].speed_limit_mps))
+
     lane = rightmost(reachable[0], 0)
     start_m = 0.0
     for i in range(len(edges)):
@@ -116,7 +131,7 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
         shape = town.lanes[lane].shape_m
         if i == 0:
             start_m = min(max(0.0, start_offset_m), town.lanes[lane].length_m - 0.1)
-        points.append(shape)
+        add(lane, shape)
         lane_ids.append(lane)
         if i + 1 < len(edges):
             conns = _movements(town, edges[i], lane, reachable[i + 1]) or _movements(
@@ -124,15 +139,16 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
             )
             if not conns:  # change to a lane that has the movement, still on this edge
                 lane = rightmost(set(_lanes_reaching(town, edges[i], reachable[i + 1])), i)
-                points.append(town.lanes[lane].shape_m[-1:])
+                add(lane, town.lanes[lane].shape_m[-1:])
                 conns = _movements(town, edges[i], lane, reachable[i + 1])
             conn = conns[0]
             for via in conn.via_lanes:
                 if via in town.lanes:
-                    points.append(town.lanes[via].shape_m)
+                    add(via, town.lanes[via].shape_m)
             lane = conn.to_lane
     polyline = np.concatenate(points)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(polyline, axis=0), axis=1) > 1e-6])
     polyline = polyline[keep]
+    speed = np.concatenate(speeds)[keep]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))])
-    return RoutePath(polyline, arc, tuple(lane_ids), start_m)
+    return RoutePath(polyline, arc, tuple(lane_ids), start_m, speed)

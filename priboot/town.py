@@ -12,9 +12,13 @@ import xml.sax
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sumolib
+
+if TYPE_CHECKING:
+    from priboot.lane_index import LaneIndex
 
 from logs.errors import PribootError
 from priboot.drivable import AreaLayers, DrivableArea
@@ -208,7 +212,12 @@ class Town:
                             tls_link_index=int(conn.getTLLinkIndex()),
                         )
                     )
-        xmin, ymin, xmax, ymax = net.getBoundary()
+        # SUMO's boundary spans lane centre lines only; the map must hold the lanes' full
+        # width, the sidewalks and the junction shapes too.
+        outline = [ln.shape_m for ln in lanes.values()] + [j.polygon_m for j in junctions.values() if len(j.polygon_m)]
+        points = np.concatenate(outline) if outline else np.asarray(net.getBoundary(), float).reshape(2, 2)
+        half_width = max((0.5 * ln.width_m for ln in lanes.values()), default=0.0)
+        (xmin, ymin), (xmax, ymax) = points.min(axis=0) - half_width, points.max(axis=0) + half_width
         return cls(
             name=name,
             source=source,
@@ -319,6 +328,13 @@ class Town:
                 markings.append((offset_polyline(lane.shape_m, 0.5 * lane.width_m), True))
             markings.append((offset_polyline(lanes[-1].shape_m, 0.5 * lanes[-1].width_m), False))
         return markings
+
+    @cached_property
+    def car_lane_index(self) -> LaneIndex:
+        """Nearest-lane queries over the lanes a passenger car may use (junction lanes included)."""
+        from priboot.lane_index import LaneIndex
+
+        return LaneIndex(ln for ln in self.lanes.values() if ln.is_vehicle_lane and "passenger" in ln.allowed)
 
     @cached_property
     def drivable_area(self) -> DrivableArea:

@@ -73,6 +73,10 @@ class WorldConfig:
     top_up_period_s: float = 1.0  # how often the background population is topped up
     spawn_clearance_m: float = 80.0  # new background actors appear at least this far from the ego
     max_insert_wait_s: float = 60.0  # the ego's departure may wait this long for a free spot
+    # Background vehicles standing this long are removed: with teleports off, SUMO's junctions
+    # can deadlock (a car that entered on a late yellow, an emergency vehicle that ran a red),
+    # and a red light never holds a car this long. The ego is never removed.
+    stuck_removal_s: float = 90.0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
 
     def __post_init__(self) -> None:
@@ -236,6 +240,11 @@ class World:
         for stage in stages:
             libsumo.person.appendStage(pid, stage)
 
+    def _remove_stuck(self) -> None:
+        for vid in libsumo.vehicle.getIDList():
+            if vid != EGO_ID and libsumo.vehicle.getWaitingTime(vid) >= self.config.stuck_removal_s:
+                libsumo.vehicle.remove(vid)
+
     def _populate(self, initial: bool) -> None:
         vehicles = libsumo.vehicle.getIDCount() + len(libsumo.simulation.getPendingVehicles())
         vehicles -= int(self._ego_inserted)
@@ -247,7 +256,7 @@ class World:
     # ---- the ego -----------------------------------------------------------------------
     def _insert_ego(self) -> None:
         lane_index = int(self.path.lane_ids[0].rsplit("_", 1)[1])
-        libsumo.route.add("ego_route", list(self.route.edges))
+        libsumo.route.add("ego_route", self._sumo_ego_edges())
         libsumo.vehicle.add(
             EGO_ID, "ego_route", typeID=EGO_TYPE, depart="now", departPos=f"{self.path.start_m:.2f}",
             departLane=str(lane_index), departSpeed="0",
@@ -273,6 +282,16 @@ class World:
             x, y, yaw = self._sumo_ego_centre()
             self._bicycle = state_from_centre(self.config.vehicle, x, y, yaw, float(self._ego_sumo[tc.VAR_SPEED]))
         self._progress_m = self.path.project(np.array(self._sumo_ego_centre()[:2]), None)[0]
+
+    def _sumo_ego_edges(self) -> list[str]:
+        """The route plus one edge beyond it, so that SUMO does not take the ego off at the end
+        of the last edge before the ego's centre has reached the goal (99 % of the route)."""
+        edges = list(self.route.edges)
+        beyond = self.town.successors.get(edges[-1], {})
+        if beyond:
+            straight = [e for e, d in sorted(beyond.items()) if d == "s"]
+            edges.append(straight[0] if straight else sorted(beyond)[0])
+        return edges
 
     def _apply_profile(self) -> None:
         p, vehicle = self.profile, libsumo.vehicle
@@ -327,6 +346,7 @@ class World:
             return
         self._read_ego()
         if self.step_count % max(1, int(round(self.config.top_up_period_s / dt))) == 0:
+            self._remove_stuck()
             self._populate(initial=False)
 
     # ---- observing ---------------------------------------------------------------------

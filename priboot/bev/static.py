@@ -13,12 +13,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.bev.config import BROKEN_MARKING, BevConfig
 from priboot.paths import cache_dir
 from priboot.raster import fill_polygons
 from priboot.town import Town, lane_polygon
-from priboot.towns.build import write_atomically
 
 _SHIFT = 4  # sub-pixel bits for cv2's fixed-point drawing
 _DASH_M = 3.0  # broken markings: 3 m painted, 3 m gap
@@ -107,8 +107,12 @@ class StaticLayers:
         return cls(image, kinds, origin, ppm)
 
 
+# Bump when rendering changes what a town and config produce (2: the map spans full lane widths).
+RENDER_VERSION = 2
+
+
 def _disk_path(town: Town, config: BevConfig) -> Path:
-    return cache_dir() / "bev" / f"{town.name}-{town.network_hash[:12]}-{config.static_key()}.npz"
+    return cache_dir() / "bev" / f"{town.name}-{town.network_hash[:12]}-{config.static_key()}-r{RENDER_VERSION}.npz"
 
 
 def static_layers(town: Town, config: BevConfig, use_disk: bool = True) -> StaticLayers:

@@ -20,12 +20,13 @@ from pathlib import Path
 
 import sumo
 
+from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.paths import cache_dir
 from priboot.towns.recipe import CONTROLLED_TYPES, TownRecipe, load_recipe
 
 # Bump when the pipeline below changes what a recipe produces.
-PIPELINE_VERSION = "1"
+PIPELINE_VERSION = "2"  # 2: 8 m junction corner radius (cars no longer sweep sidewalk corners)
 REQUIRED_JUNCTION_TYPES = ("traffic_light", "priority", "allway_stop")
 
 _NETCONVERT_OPTIONS = [
@@ -38,6 +39,7 @@ _NETCONVERT_OPTIONS = [
     "--no-turnarounds.except-deadend", "true",
     "--tls.default-type", "static",
     "--junctions.corner-detail", "5",
+    "--default.junctions.radius", "8",
     "--offset.disable-normalization", "true",
 ]  # fmt: skip
 
@@ -181,24 +183,6 @@ def build_network_text(recipe: TownRecipe) -> str:
         text = strip_generator_header((work / "town.net.xml").read_text())
     check_town_network(recipe.name, text)
     return text
-
-
-def write_atomically(path: Path, data: bytes) -> None:
-    """Write under a temporary name in the same directory, then rename over `path`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes files private; a written file gets the usual mode
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def build_town(name: str, force: bool = False) -> Path:
