@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar, Protocol
 
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.route_path import RoutePath
 from priboot.town import Town
-from priboot.vehicle import Command
+from priboot.vehicle import Command, SpeedSteer, VehicleParams
 from priboot.world import EgoDriver
 
 
@@ -40,7 +41,61 @@ class Autopilot:
         return None
 
 
-AGENTS: dict[str, type] = {Autopilot.name: Autopilot}
+class Idle:
+    """Never moves: the sanity check of the blocked rule (the route ends after 180 s)."""
+
+    name: ClassVar[str] = "idle"
+    driver: ClassVar[EgoDriver] = EgoDriver.EXTERNAL
+
+    def reset(self, town: Town, path: RoutePath) -> None:
+        pass
+
+    def act(self, frame: Frame) -> Command | None:
+        return SpeedSteer(target_speed_mps=0.0, steer=0.0)
+
+
+class Blind:
+    """Follows the route centre line at the speed limit and ignores everything else: lights,
+    stop signs, traffic, pedestrians. The sanity check of the infraction detectors.
+
+    Steering is pure pursuit from the rear axle to the point `lookahead` ahead on the route,
+    with lookahead = clip(speed x LOOKAHEAD_S, MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M); the speed
+    is the limit of the lane at the ego's place on the route (junction lanes have lower ones).
+    """
+
+    name: ClassVar[str] = "blind"
+    driver: ClassVar[EgoDriver] = EgoDriver.EXTERNAL
+    LOOKAHEAD_S = 0.8
+    MIN_LOOKAHEAD_M = 4.0
+    MAX_LOOKAHEAD_M = 12.0
+
+    def __init__(self, vehicle: VehicleParams | None = None) -> None:
+        self.vehicle = vehicle or VehicleParams()
+        self.path: RoutePath | None = None
+
+    def reset(self, town: Town, path: RoutePath) -> None:
+        self.path = path
+
+    def act(self, frame: Frame) -> Command | None:
+        if self.path is None:
+            raise PribootError("the blind agent was not reset onto a route")
+        ego, v = frame.ego, self.vehicle
+        lookahead = min(self.MAX_LOOKAHEAD_M, max(self.MIN_LOOKAHEAD_M, abs(ego.speed_mps) * self.LOOKAHEAD_S))
+        progress = frame.route.distance_along_m
+        target = self.path.point_at(self.path.start_m + progress + lookahead)
+        back = v.centre_ahead_of_rear_axle_m
+        rear = (ego.x_m - back * math.cos(ego.yaw_rad), ego.y_m - back * math.sin(ego.yaw_rad))
+        dx, dy = float(target[0]) - rear[0], float(target[1]) - rear[1]
+        alpha = math.atan2(dy, dx) - ego.yaw_rad
+        distance = max(1e-3, math.hypot(dx, dy))
+        steer_rad = math.atan2(2.0 * v.wheelbase_m * math.sin(alpha), distance)
+        return SpeedSteer(
+            target_speed_mps=self.path.speed_limit_at(progress),
+            steer=max(-1.0, min(1.0, steer_rad / v.max_steer_rad)),
+        )
+
+
+AGENTS: dict[str, type] = {a.name: a for a in (Autopilot, Idle, Blind)}
 
 
 def make_agent(name: str) -> Agent:

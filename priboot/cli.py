@@ -6,8 +6,14 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from logs.errors import PribootError
+
+if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
+    from metrics.results import ScoredRoute
+    from metrics.rules import RuleSet
+    from priboot.town import Town
 
 DESCRIPTION = """\
 priboot: a driving expert learned from privileged bird's-eye views and human-style driving
@@ -55,6 +61,34 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
     drive.add_argument("--min-length-m", type=float, default=400.0, help="length of sampled routes (default 400)")
     drive.add_argument("--density", default="regular", help="traffic for sampled routes (default regular)")
     drive.add_argument("--seed", type=int, default=0, help="seed for sampled routes (default 0)")
+    _add_scoring_options(drive)
+
+
+def _add_scoring_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--out", type=Path, default=Path("results.json"),
+        help="results file in the CARLA Leaderboard 2.0 format, plus IRS and events (default results.json)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rules", default="lb2", help="scoring rule set: lb2 (default), lb1, lb21, bench2drive (see the README)"
+    )
+    parser.add_argument(
+        "--lambda", dest="irs_lambda", type=float, default=1.0,
+        help="lambda of the Infraction Rate Score (default 1.0; larger punishes infraction rates harder)",
+    )  # fmt: skip
+    parser.add_argument("--plot", type=Path, default=None, help="PNG map of the routes with infractions marked")
+
+
+def _add_score(sub: argparse._SubParsersAction) -> None:
+    score = sub.add_parser(
+        "score",
+        help="score logged drives: infractions, Driving Score, Infraction Rate Score",
+        description="Replay logs through the infraction detectors and score each drive with the Driving Score "
+        "and the Infraction Rate Score. Writes a leaderboard-compatible results file and prints a table. "
+        "Directories are searched for *.mcap; unreadable logs in them are skipped with a warning.",
+    )
+    score.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="log files (.mcap) or directories of logs")
+    _add_scoring_options(score)
 
 
 def _add_logs(sub: argparse._SubParsersAction) -> None:
@@ -107,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_towns(sub)
     _add_routes(sub)
     _add_drive(sub)
+    _add_score(sub)
     _add_logs(sub)
     _add_bev(sub)
     return parser
@@ -147,7 +182,7 @@ def cmd_towns(args: argparse.Namespace) -> None:
 def _write_png(path: Path, image: object) -> None:
     import cv2
 
-    from priboot.towns.build import write_atomically
+    from logs.atomic import write_atomically
 
     ok, encoded = cv2.imencode(".png", image)
     if not ok:
@@ -177,13 +212,14 @@ def cmd_routes(args: argparse.Namespace) -> None:
 def cmd_drive(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
+    from metrics.results import score_outcome
     from priboot.agents import make_agent
     from priboot.routes import load_routes, sample_routes
     from priboot.runner import drive_route
-    from priboot.table import format_table
     from priboot.town import Town
     from priboot.towns import DEFAULT_TOWN
 
+    rules = _scoring_rules(args)
     agent = make_agent(args.agent)
     towns: dict[str, Town] = {}
     if args.routes is not None:
@@ -192,22 +228,67 @@ def cmd_drive(args: argparse.Namespace) -> None:
         town = Town.load(args.town or DEFAULT_TOWN)
         towns[town.source] = town
         routes = sample_routes(town, args.count, args.min_length_m, args.seed, args.density)
-    results = []
+    scored, teleports = [], 0
     for route in tqdm(routes, desc=f"driving ({agent.name})", unit="route", disable=len(routes) < 2):
         town = towns.get(route.town) or towns.setdefault(route.town, Town.load(route.town))
-        results.append(drive_route(town, route, agent))
-    rows = [
-        [r.route_id, r.town, r.density, f"{r.route_length_m:.0f}", f"{r.completion_pct:.1f}%", f"{r.duration_s:.1f}",
-         f"{r.distance_m / max(r.duration_s, 1e-9):.1f}", r.finished, r.end_reason, r.teleports]
-        for r in results
-    ]  # fmt: skip
-    print(
-        format_table(
-            ["route", "town", "density", "length_m", "done", "time_s", "mean_mps", "finished", "end", "teleports"], rows
-        )
-    )
-    finished = sum(r.finished for r in results)
-    print(f"{agent.name}: {finished}/{len(results)} routes finished")
+        result = drive_route(town, route, agent)
+        teleports += result.teleports
+        scored.append(score_outcome(result.outcome, rules, args.irs_lambda, result.duration_system_s))
+    _report_scores(args, scored, rules, towns)
+    if teleports:
+        print(f"warning: SUMO teleported the ego {teleports} times", file=sys.stderr)
+
+
+def _scoring_rules(args: argparse.Namespace) -> RuleSet:
+    from metrics.rules import rule_set
+
+    if not args.irs_lambda >= 0:
+        raise PribootError(f"--lambda must be >= 0, got {args.irs_lambda}")
+    return rule_set(args.rules)
+
+
+def _report_scores(args: argparse.Namespace, scored: list[ScoredRoute], rules: RuleSet, towns: dict[str, Town]) -> None:
+    from metrics.results import write_results
+    from priboot.score_report import results_table, write_route_plots
+
+    document = write_results(args.out, scored, rules, args.irs_lambda)
+    print(results_table(document))
+    print(f"wrote {args.out}")
+    if args.plot is not None:
+        for path in write_route_plots(args.plot, scored, towns):
+            print(f"wrote {path}")
+
+
+def cmd_score(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from logs.mcap_log import log_files
+    from metrics.replay import score_log
+
+    rules = _scoring_rules(args)
+    files: list[tuple[Path, bool]] = []  # (log, named by the user)
+    for path in args.logs:
+        if path.is_dir():
+            found = log_files(path)
+            if not found:
+                raise PribootError(f"{path} holds no logs (*.mcap)")
+            files += [(f, False) for f in found]
+        elif not path.exists():
+            raise PribootError(f"log {path} does not exist")
+        else:
+            files.append((path, True))
+    towns: dict[str, Town] = {}
+    scored = []
+    for path, named in tqdm(files, desc="scoring", unit="log", disable=len(files) < 2):
+        try:
+            scored.append(score_log(path, rules, args.irs_lambda, towns))
+        except PribootError as exc:
+            if named:
+                raise
+            print(f"priboot: warning: skipped {exc}", file=sys.stderr)
+    if not scored:
+        raise PribootError("no log could be scored")
+    _report_scores(args, scored, rules, towns)
 
 
 def cmd_logs(args: argparse.Namespace) -> None:
@@ -329,7 +410,14 @@ def cmd_bev(args: argparse.Namespace) -> None:
         print(f"wrote {args.out}")
 
 
-COMMANDS = {"towns": cmd_towns, "routes": cmd_routes, "drive": cmd_drive, "logs": cmd_logs, "bev": cmd_bev}
+COMMANDS = {
+    "towns": cmd_towns,
+    "routes": cmd_routes,
+    "drive": cmd_drive,
+    "score": cmd_score,
+    "logs": cmd_logs,
+    "bev": cmd_bev,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

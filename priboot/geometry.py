@@ -86,3 +86,25 @@ def project_onto_polyline(points: np.ndarray, polyline: np.ndarray) -> tuple[np.
     cross = seg[best, 0] * rel[rows, best, 1] - seg[best, 1] * rel[rows, best, 0]
     offset = np.sign(cross) * dist[rows, best]
     return arc, offset, best
+
+
+def boxes_penetration_m(pose: np.ndarray, extent_m: np.ndarray, poses: np.ndarray, extents_m: np.ndarray) -> np.ndarray:
+    """How deep one oriented box overlaps each of N others, by the separating-axis test: the
+    smallest overlap of their projections over the four box axes. Positive = overlapping by
+    that many metres, zero = touching, negative = apart.
+
+    pose: (3,) centre x_m, y_m, yaw_rad; extent_m: (2,) length, width; poses: (N, 3); extents_m: (N, 2).
+    Returns (N,) metres.
+    """
+    poses = np.atleast_2d(np.asarray(poses, float))
+    if len(poses) == 0:
+        return np.zeros(0)
+    corners_a = footprint_corners(np.asarray(pose, float)[None], np.asarray(extent_m, float)[None])  # (1, 4, 2)
+    corners_b = footprint_corners(poses, np.atleast_2d(extents_m))  # (N, 4, 2)
+    yaw_a = np.full(len(poses), float(pose[2]))
+    axes = np.stack([yaw_a, yaw_a + np.pi / 2, poses[:, 2], poses[:, 2] + np.pi / 2], axis=1)  # (N, 4)
+    axis_xy = np.stack([np.cos(axes), np.sin(axes)], axis=-1)  # (N, 4 axes, 2)
+    proj_a = np.einsum("nak,ck->nac", axis_xy, corners_a[0])  # (N, 4 axes, 4 corners)
+    proj_b = np.einsum("nak,nck->nac", axis_xy, corners_b)
+    overlap = np.minimum(proj_a.max(axis=2), proj_b.max(axis=2)) - np.maximum(proj_a.min(axis=2), proj_b.min(axis=2))
+    return overlap.min(axis=1)

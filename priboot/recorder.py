@@ -63,8 +63,8 @@ def record_route(
     wander = LateralWander(profile, np.random.default_rng([route.seed, 1]), config.step_length_s)
     with LogWriter(path, metadata) as writer:
         result = drive_route(
-            town, route, Autopilot(), config, on_frame=lambda f: writer.write(with_lateral_offset(f, wander.step())),
-            profile=profile,
+            town, route, Autopilot(), config, on_frame=writer.write, profile=profile,
+            frame_view=lambda f: with_lateral_offset(f, wander.step()),
         )  # fmt: skip
     return RecordedLog(path, writer.frames, result, profile)
 

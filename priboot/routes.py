@@ -73,7 +73,7 @@ def route_to_dict(route: Route) -> dict:
 
 
 def save_routes(routes: list[Route], path: Path) -> None:
-    from priboot.towns.build import write_atomically
+    from logs.atomic import write_atomically
 
     data = {"format": FORMAT, "version": VERSION, "routes": [route_to_dict(r) for r in routes]}
     write_atomically(Path(path), (json.dumps(data, indent=1) + "\n").encode())

@@ -1,24 +1,24 @@
-"""The drive runner: one agent over routes in the live world, one World at a time."""
+"""The drive runner: one agent over a route in the live world, scored as it drives.
+
+Every Frame goes through the route monitor (metrics) before the agent acts on it, so the drive
+ends exactly where the leaderboard's would: route completed, deviated, blocked or timed out.
+The Frames seen by the monitor are those handed to `on_frame` (and so written to a log), which
+is why a replayed log scores exactly as the live drive did.
+"""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from logs.frame import Frame
+from metrics.monitor import RouteMonitor, RouteOutcome
 from priboot.agents import Agent
 from priboot.drivers import DriverProfile
 from priboot.routes import Route
 from priboot.town import Town
 from priboot.world import World, WorldConfig
-
-GOAL_FRACTION = 0.99  # as the leaderboard: a route counts as done at >= 99 % ...
-GOAL_DISTANCE_M = 10.0  # ... and within 10 m of its end
-
-
-def route_budget_s(route_length_m: float) -> float:
-    """Time allowed for a route: a 2 m/s average plus a minute for lights and queues."""
-    return route_length_m / 2.0 + 60.0
 
 
 @dataclass(frozen=True)
@@ -26,17 +26,35 @@ class DriveResult:
     route_id: str
     town: str
     density: str
-    route_length_m: float
-    distance_m: float  # route progress reached
-    duration_s: float
-    finished: bool
-    end_reason: str  # "arrived" | "timeout"
+    outcome: RouteOutcome
     teleports: int
-    frames: int
+    duration_system_s: float
+
+    @property
+    def route_length_m(self) -> float:
+        return self.outcome.route_length_m
 
     @property
     def completion_pct(self) -> float:
-        return 100.0 * min(1.0, self.distance_m / self.route_length_m) if self.route_length_m else 0.0
+        return self.outcome.completion_pct
+
+    @property
+    def duration_s(self) -> float:
+        return self.outcome.duration_game_s
+
+    @property
+    def frames(self) -> int:
+        return self.outcome.frames
+
+    @property
+    def finished(self) -> bool:
+        return self.outcome.completed
+
+    @property
+    def end_reason(self) -> str:
+        """ "completed", or the route-ending event's leaderboard name (route_dev, vehicle_blocked, route_timeout)."""
+        end = self.outcome.end
+        return "completed" if self.outcome.completed else (end.value if end is not None else "ended")
 
 
 def drive_route(
@@ -46,34 +64,31 @@ def drive_route(
     config: WorldConfig | None = None,
     on_frame: Callable[[Frame], None] | None = None,
     profile: DriverProfile | None = None,
+    frame_view: Callable[[Frame], Frame] | None = None,
 ) -> DriveResult:
+    """Drive one route. `frame_view` maps each world Frame to the Frame that the agent, the
+    monitor and `on_frame` see (the recorder's human-style lateral wander)."""
+    started = time.perf_counter()
     with World(town, route, agent.driver, config, profile) as world:
         agent.reset(town, world.path)
-        budget_s = route_budget_s(world.path.length_m)
-        frames, progress, reason = 0, 0.0, "timeout"
-        while world.time_s < budget_s:
+        monitor = RouteMonitor(town, world.path, route.id, route.edges)
+        while True:
             frame = world.frame()
-            frames += 1
-            progress = frame.route.distance_along_m
+            if frame_view is not None:
+                frame = frame_view(frame)
+            monitor.update(frame)
             if on_frame is not None:
                 on_frame(frame)
-            to_go = frame.route.route_length_m - progress
-            if frame.route.fraction >= GOAL_FRACTION and to_go <= GOAL_DISTANCE_M:
-                progress, reason = frame.route.route_length_m, "arrived"
+            if monitor.ended:
                 break
             world.step(agent.act(frame))
-            if world.ego_arrived:
-                progress, reason = world.path.length_m, "arrived"
+            if world.ego_arrived:  # SUMO took the ego off at its route's end
                 break
         return DriveResult(
             route_id=route.id,
             town=town.name,
             density=route.density,
-            route_length_m=world.path.length_m,
-            distance_m=progress,
-            duration_s=world.time_s,
-            finished=reason == "arrived",
-            end_reason=reason,
+            outcome=monitor.finish(),
             teleports=world.ego_teleports,
-            frames=frames,
+            duration_system_s=time.perf_counter() - started,
         )

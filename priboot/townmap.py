@@ -95,16 +95,25 @@ def draw_town(town: Town, canvas: MapCanvas | None = None) -> tuple[np.ndarray, 
     return image, canvas
 
 
-def draw_legend(image: np.ndarray, title: str, entries: Sequence[tuple[str, tuple[int, int, int]]]) -> None:
+def draw_legend(
+    image: np.ndarray,
+    title: str,
+    entries: Sequence[tuple[str, tuple[int, int, int]]],
+    origin_px: tuple[int, int] = (8, 8),
+) -> tuple[int, int]:
+    """A boxed legend with its top-left corner at origin_px; returns the box's bottom-right corner."""
     font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.5
+    x0, y0 = origin_px
     box_h = 24 + 20 * len(entries)
-    box_w = max(220, 12 + 9 * len(title))
-    cv2.rectangle(image, (8, 8), (8 + box_w, 8 + box_h), (25, 25, 25), -1)
-    cv2.putText(image, title, (16, 26), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    longest = max([len(title)] + [len(label) + 4 for label, _ in entries])
+    box_w = max(220, 12 + 9 * longest)
+    cv2.rectangle(image, (x0, y0), (x0 + box_w, y0 + box_h), (25, 25, 25), -1)
+    cv2.putText(image, title, (x0 + 8, y0 + 18), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
     for i, (label, colour) in enumerate(entries):
-        y = 46 + 20 * i
-        cv2.rectangle(image, (16, y - 10), (30, y + 2), colour, -1)
-        cv2.putText(image, label, (38, y), font, scale, (230, 230, 230), 1, cv2.LINE_AA)
+        y = y0 + 38 + 20 * i
+        cv2.rectangle(image, (x0 + 8, y - 10), (x0 + 22, y + 2), colour, -1)
+        cv2.putText(image, label, (x0 + 30, y), font, scale, (230, 230, 230), 1, cv2.LINE_AA)
+    return x0 + box_w, y0 + box_h
 
 
 def town_picture(town: Town) -> np.ndarray:

@@ -15,7 +15,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 def test_help_lists_every_command():
     result = run_cli("--help")
     assert result.returncode == 0
-    for command in ("towns", "routes", "drive", "logs", "bev"):
+    for command in ("towns", "routes", "drive", "score", "logs", "bev"):
         assert command in result.stdout
 
 
@@ -25,6 +25,9 @@ def test_help_lists_every_command():
         (["drive", "--town", "atlantis"], "unknown town 'atlantis'; known towns:"),
         (["drive", "--density", "rush"], "unknown density 'rush'"),
         (["drive", "--agent", "pilot"], "unknown agent 'pilot'"),
+        (["drive", "--rules", "lb3"], "unknown rule set 'lb3'"),
+        (["drive", "--lambda", "-1"], "--lambda must be >= 0"),
+        (["score", "nowhere.mcap"], "log nowhere.mcap does not exist"),
         (["towns", "show", "/nonexistent/x.net.xml", "--out", "x.png"], "does not exist"),
     ],
 )
@@ -64,9 +67,13 @@ def test_routes_sample_check_and_drive(tmp_path, capsys):
     capsys.readouterr()
     assert main(["routes", "check", str(broken)]) == 2
     assert "broken link" in capsys.readouterr().err
-    assert main(["drive", "--agent", "autopilot", "--routes", str(routes)]) == 0
+    results = tmp_path / "results.json"
+    assert main(["drive", "--agent", "autopilot", "--routes", str(routes), "--out", str(results)]) == 0
     out = capsys.readouterr().out
-    assert "grid-5-000" in out and "grid-5-001" in out and "2/2 routes finished" in out
+    assert "grid-5-000" in out and "grid-5-001" in out and f"wrote {results}" in out
+    records = json.loads(results.read_text())["_checkpoint"]["records"]
+    assert [r["priboot_route_id"] for r in records] == ["grid-5-000", "grid-5-001"]
+    assert all(r["status"] in ("Perfect", "Completed") for r in records)
 
 
 def test_towns_show_writes_a_picture(tmp_path):

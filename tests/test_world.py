@@ -15,7 +15,7 @@ from priboot.world import EGO_ID, EgoDriver, World, WorldConfig
 
 def test_autopilot_finishes_a_route_at_regular_density_without_teleport(grid_town, grid_routes):
     result = drive_route(grid_town, grid_routes[0], make_agent("autopilot"))
-    assert result.finished and result.end_reason == "arrived"
+    assert result.finished and result.end_reason == "completed"
     assert result.teleports == 0
     assert result.completion_pct == pytest.approx(100.0)
     assert 0 < result.duration_s < 300

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from logs.atomic import write_atomically
 from logs.errors import PribootError
 from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
@@ -15,7 +16,6 @@ from priboot.bev.render import BevRenderer
 from priboot.bev.visual import colourise
 from priboot.route_path import build_route_path
 from priboot.town import Town
-from priboot.towns.build import write_atomically
 
 
 def renderer_for_log(reader: LogReader, config: BevConfig) -> BevRenderer:

@@ -1,0 +1,111 @@
+"""Collisions: the ego's oriented footprint against actors' footprints and against the map.
+
+A contact is counted once: another event with the same actor (or with the layout) needs the
+two to have been apart for CONTACT_SEPARATION_S first, as the leaderboard ignores repeated
+collisions with one actor within its 5 s window.
+
+Layout rule: priboot towns have no building polygons, so the layout is everything outside the
+drivable area (car lanes and junction interiors; sidewalks, walking areas and verges are not
+drivable). The ego collides with the layout when more than LAYOUT_OFF_FRACTION of its footprint
+(sampled every 0.25 m over the box) lies off drivable ground: about 0.2 m over the kerb along
+the whole car, or a corner cut across a sidewalk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from logs.frame import ACTOR_CLASS_NAMES, ActorClass, Frame
+from metrics.context import RouteContext, ego_extent_m, ego_pose
+from metrics.events import Infraction, InfractionKind
+from priboot.geometry import boxes_penetration_m
+
+CONTACT_SEPARATION_S = 5.0
+CONTACT_DEPTH_M = 0.0
+LAYOUT_OFF_FRACTION = 0.10
+LAYOUT_ID = "layout"
+
+
+class Contacts:
+    """Remembers when the ego last touched each thing; says when a new contact begins."""
+
+    def __init__(self) -> None:
+        self._last_touch_s: dict[str, float] = {}
+
+    def touch(self, key: str, time_s: float) -> bool:
+        last = self._last_touch_s.get(key)
+        self._last_touch_s[key] = time_s
+        return last is None or time_s - last > CONTACT_SEPARATION_S
+
+
+class ActorCollisions:
+    """Collisions with vehicles (bicycles included) and pedestrians."""
+
+    def __init__(self, context: RouteContext) -> None:
+        self._contacts = Contacts()
+
+    def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
+        actors = frame.actors
+        if not len(actors):
+            return []
+        ego = frame.ego
+        depth_m = boxes_penetration_m(ego_pose(ego), ego_extent_m(ego), actors.pose, actors.extent_m)
+        hits = np.flatnonzero(depth_m > CONTACT_DEPTH_M)
+        events = []
+        for i in hits.tolist():
+            actor_id = str(actors.ids[i])
+            if not self._contacts.touch(actor_id, frame.time_s):
+                continue
+            actor_class = int(actors.actor_class[i])
+            kind = (
+                InfractionKind.COLLISION_PEDESTRIAN
+                if actor_class == ActorClass.PEDESTRIAN
+                else InfractionKind.COLLISION_VEHICLE
+            )
+            class_name = ACTOR_CLASS_NAMES[actor_class]
+            other_speed = float(np.hypot(*actors.velocity_mps[i]))
+            events.append(
+                Infraction(
+                    kind=kind,
+                    time_s=frame.time_s,
+                    x_m=ego.x_m,
+                    y_m=ego.y_m,
+                    other_id=actor_id,
+                    other_class=class_name,
+                    description=f"hit {class_name} {actor_id} at {ego.speed_mps:.1f} m/s (it moved at "
+                    f"{other_speed:.1f} m/s)",
+                )
+            )
+        return events
+
+    def finish(self, last: Frame | None) -> list[Infraction]:
+        return []
+
+
+class LayoutCollisions:
+    """Collisions with the map: the footprint leaves the drivable area."""
+
+    def __init__(self, context: RouteContext) -> None:
+        self._area = context.town.drivable_area
+        self._contacts = Contacts()
+
+    def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
+        ego = frame.ego
+        off = 1.0 - float(self._area.footprint_fraction(ego_pose(ego)[None], ego_extent_m(ego)[None])[0])
+        if off <= LAYOUT_OFF_FRACTION or not self._contacts.touch(LAYOUT_ID, frame.time_s):
+            return []
+        return [
+            Infraction(
+                kind=InfractionKind.COLLISION_LAYOUT,
+                time_s=frame.time_s,
+                x_m=ego.x_m,
+                y_m=ego.y_m,
+                other_id=LAYOUT_ID,
+                other_class="static",
+                description=f"left the road: {100 * off:.0f}% of the footprint off drivable ground "
+                f"at {ego.speed_mps:.1f} m/s",
+            )
+        ]
+
+    def finish(self, last: Frame | None) -> list[Infraction]:
+        return []

@@ -1,0 +1,60 @@
+"""What every detector knows about the drive besides its Frames: the map and the route."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from logs.frame import EgoState
+from priboot.route_path import RoutePath
+from priboot.town import Town
+
+# The time a route may take: a 2 m/s average (lights, queues, stop signs) plus a minute.
+BUDGET_S_PER_M = 0.5
+BUDGET_EXTRA_S = 60.0
+
+
+def route_budget_s(route_length_m: float) -> float:
+    """Time allowed before the route times out."""
+    return route_length_m * BUDGET_S_PER_M + BUDGET_EXTRA_S
+
+
+@dataclass(frozen=True)
+class RouteContext:
+    route_id: str
+    town: Town
+    edges: tuple[str, ...]
+    path: RoutePath
+
+    @property
+    def route_length_m(self) -> float:
+        return self.path.length_m
+
+    @property
+    def budget_s(self) -> float:
+        return route_budget_s(self.route_length_m)
+
+    @cached_property
+    def _next_edge(self) -> dict[str, str]:
+        return {a: b for a, b in zip(self.edges, self.edges[1:], strict=False)}
+
+    def next_edge(self, edge_id: str) -> str | None:
+        """The route's edge after edge_id (None at the end or off the route)."""
+        return self._next_edge.get(edge_id)
+
+
+def front_bumper_m(ego: EgoState) -> np.ndarray:
+    """Centre of the ego's front bumper (2,)."""
+    half = 0.5 * ego.length_m
+    return np.array([ego.x_m + half * math.cos(ego.yaw_rad), ego.y_m + half * math.sin(ego.yaw_rad)])
+
+
+def ego_pose(ego: EgoState) -> np.ndarray:
+    return np.array([ego.x_m, ego.y_m, ego.yaw_rad])
+
+
+def ego_extent_m(ego: EgoState) -> np.ndarray:
+    return np.array([ego.length_m, ego.width_m])
