@@ -49,8 +49,14 @@ class ActorCollisions:
         if not len(actors):
             return []
         ego = frame.ego
-        depth_m = boxes_penetration_m(ego_pose(ego), ego_extent_m(ego), actors.pose, actors.extent_m)
-        hits = np.flatnonzero(depth_m > CONTACT_DEPTH_M)
+        # broad phase: only actors whose bounding circles reach the ego's
+        reach = 0.5 * (np.hypot(ego.length_m, ego.width_m) + np.hypot(actors.extent_m[:, 0], actors.extent_m[:, 1]))
+        gap = actors.pose[:, :2] - (ego.x_m, ego.y_m)
+        near = np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= reach**2)
+        if not len(near):
+            return []
+        depth_m = boxes_penetration_m(ego_pose(ego), ego_extent_m(ego), actors.pose[near], actors.extent_m[near])
+        hits = near[depth_m > CONTACT_DEPTH_M]
         events = []
         for i in hits.tolist():
             actor_id = str(actors.ids[i])

@@ -49,9 +49,11 @@ class StopLineGeometry:
 
     def crossed(self, start_m: np.ndarray, end_m: np.ndarray) -> np.ndarray:
         """Indices of the lines that the motion start -> end crosses forwards."""
-        near = self._near(end_m)
-        if not len(near) or np.allclose(start_m, end_m):
+        if start_m[0] == end_m[0] and start_m[1] == end_m[1]:
             return np.zeros(0, int)
+        near = self._near(end_m)
+        if not len(near):
+            return near
         a, b, d = self.a[near], self.b[near], self.direction[near]
         motion = end_m - start_m
 

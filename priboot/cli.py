@@ -308,6 +308,9 @@ def cmd_logs(args: argparse.Namespace) -> None:
 def _logs_record(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
+    from metrics.results import score_outcome, write_results
+    from metrics.rules import DEFAULT_RULES, rule_set
+    from metrics.scores import DEFAULT_IRS_LAMBDA
     from priboot.recorder import record_logs
     from priboot.routes import load_routes, sample_routes
     from priboot.table import format_table
@@ -329,14 +332,21 @@ def _logs_record(args: argparse.Namespace) -> None:
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
     logs = record_logs(routes, args.out, args.seed, args.workers)
+    rules = rule_set(DEFAULT_RULES)
+    scored = [
+        score_outcome(log.result.outcome, rules, DEFAULT_IRS_LAMBDA, log.result.duration_system_s, log.path.name)
+        for log in logs
+    ]
     rows = [
         [log.path.name, log.frames, f"{log.result.duration_s:.1f}", f"{log.result.completion_pct:.0f}%",
-         log.result.end_reason, f"{log.profile.sigma:.2f}", f"{log.profile.speed_factor:.2f}",
-         f"{log.profile.action_step_s:.1f}"]
-        for log in logs
+         f"{s.score.driving_score:.1f}", log.result.end_reason, f"{log.profile.sigma:.2f}",
+         f"{log.profile.speed_factor:.2f}", f"{log.profile.action_step_s:.1f}"]
+        for log, s in zip(logs, scored, strict=True)
     ]  # fmt: skip
-    print(format_table(["log", "frames", "time_s", "done", "end", "sigma", "speed_factor", "reaction_s"], rows))
-    print(f"wrote {len(logs)} logs to {args.out}")
+    headers = ["log", "frames", "time_s", "done", "DS", "end", "sigma", "speed_factor", "reaction_s"]
+    print(format_table(headers, rows))
+    write_results(args.out / "results.json", scored, rules, DEFAULT_IRS_LAMBDA)
+    print(f"wrote {len(logs)} logs and their scores (results.json) to {args.out}")
 
 
 def _logs_info(path: Path) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -79,13 +80,21 @@ class DrivableArea:
         """
         pose = np.atleast_2d(np.asarray(pose, float))
         extent_m = np.atleast_2d(np.asarray(extent_m, float))
-        n_long = max(2, int(np.ceil(extent_m[:, 0].max() / spacing_m)) + 1)
-        n_lat = max(2, int(np.ceil(extent_m[:, 1].max() / spacing_m)) + 1)
-        u = np.linspace(-0.5, 0.5, n_long)
-        v = np.linspace(-0.5, 0.5, n_lat)
-        uu, vv = np.meshgrid(u, v, indexing="ij")
-        local_x = uu.ravel()[None, :] * extent_m[:, :1]
-        local_y = vv.ravel()[None, :] * extent_m[:, 1:2]
+        grid = box_sample_grid(float(extent_m[:, 0].max()), float(extent_m[:, 1].max()), spacing_m)
+        local_x = grid[None, :, 0] * extent_m[:, :1]
+        local_y = grid[None, :, 1] * extent_m[:, 1:2]
         c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
         world = np.stack([pose[:, :1] + c * local_x - s * local_y, pose[:, 1:2] + s * local_x + c * local_y], -1)
         return self.contains(world).mean(axis=1)
+
+
+@lru_cache(maxsize=64)
+def box_sample_grid(length_m: float, width_m: float, spacing_m: float) -> np.ndarray:
+    """(K, 2) sample points over a unit box (coordinates in [-0.5, 0.5]), about spacing_m apart
+    over a box of the given size, edges included. Cached: the same boxes are asked for each step."""
+    n_long = max(2, int(np.ceil(length_m / spacing_m)) + 1)
+    n_lat = max(2, int(np.ceil(width_m / spacing_m)) + 1)
+    uu, vv = np.meshgrid(np.linspace(-0.5, 0.5, n_long), np.linspace(-0.5, 0.5, n_lat), indexing="ij")
+    grid = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    grid.flags.writeable = False
+    return grid

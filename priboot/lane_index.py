@@ -37,7 +37,6 @@ class LaneIndex:
         self.start_m = np.concatenate(starts) if starts else np.zeros((0, 2))
         self.end_m = np.concatenate(ends) if ends else np.zeros((0, 2))
         self.owner = np.concatenate(owner) if owner else np.zeros(0, int)
-        self._cells: dict[tuple[int, int], np.ndarray] = {}
         buckets: dict[tuple[int, int], list[int]] = {}
         lo = np.floor(np.minimum(self.start_m, self.end_m) / cell_m).astype(int)
         hi = np.floor(np.maximum(self.start_m, self.end_m) / cell_m).astype(int)
@@ -46,14 +45,26 @@ class LaneIndex:
                 for cy in range(y0, y1 + 1):
                     buckets.setdefault((cx, cy), []).append(s)
         self._cells = {k: np.array(v) for k, v in buckets.items()}
+        self._around: dict[tuple[int, int], np.ndarray] = {}
+
+    def _neighbourhood(self, cx: int, cy: int) -> np.ndarray:
+        """Segments of the 3x3 cells around a cell, computed once per cell asked for."""
+        key = (cx, cy)
+        found = self._around.get(key)
+        if found is None:
+            parts = [
+                self._cells[k] for k in ((cx + i, cy + j) for i in (-1, 0, 1) for j in (-1, 0, 1)) if k in self._cells
+            ]
+            found = np.unique(np.concatenate(parts)) if parts else np.zeros(0, int)
+            self._around[key] = found
+        return found
 
     def nearest(self, point_m: np.ndarray) -> LaneMatch | None:
         """The nearest lane, or None when no lane lies within `cell_m` of the point."""
         cx, cy = (math.floor(float(v) / self.cell_m) for v in point_m[:2])
-        found = [self._cells[k] for k in ((cx + i, cy + j) for i in (-1, 0, 1) for j in (-1, 0, 1)) if k in self._cells]
-        if not found:
+        candidates = self._neighbourhood(cx, cy)
+        if not len(candidates):
             return None
-        candidates = np.unique(np.concatenate(found))
         a, b = self.start_m[candidates], self.end_m[candidates]
         seg = b - a
         seg2 = np.einsum("ij,ij->i", seg, seg)

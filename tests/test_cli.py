@@ -103,6 +103,13 @@ def test_logs_record_in_two_workers_then_info_skips_a_bad_file(tmp_path, capsys)
     captured = capsys.readouterr()
     assert "broken.mcap" in captured.err and "skipped" in captured.err
     assert logs[0].name in captured.out and "2 logs" in captured.out
+    # the scores written while recording are those of replaying the logs
+    recorded = json.loads((out / "results.json").read_text())["_checkpoint"]["records"]
+    assert main(["score", str(out), "--out", str(tmp_path / "rescored.json")]) == 0
+    rescored = json.loads((tmp_path / "rescored.json").read_text())["_checkpoint"]["records"]
+    assert [(r["save_name"], r["scores"], r["events"]) for r in recorded] == [
+        (r["save_name"], r["scores"], r["events"]) for r in rescored
+    ]
     # one worker writes the same logs as two
     again = tmp_path / "again"
     assert main([*args, "--seed", "9", "--workers", "1", "--out", str(again)]) == 0
