@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from logs.frame import ACTOR_CLASS_NAMES, ActorClass, Frame
-from metrics.context import RouteContext, ego_extent_m, ego_pose
+from metrics.context import Detector, RouteContext, ego_extent_m, ego_pose
 from metrics.events import Infraction, InfractionKind
 from priboot.geometry import boxes_penetration_m
 
@@ -38,10 +38,11 @@ class Contacts:
         return last is None or time_s - last > CONTACT_SEPARATION_S
 
 
-class ActorCollisions:
+class ActorCollisions(Detector):
     """Collisions with vehicles (bicycles included) and pedestrians."""
 
     def __init__(self, context: RouteContext) -> None:
+        super().__init__(context)
         self._contacts = Contacts()
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
@@ -70,28 +71,16 @@ class ActorCollisions:
             )
             class_name = ACTOR_CLASS_NAMES[actor_class]
             other_speed = float(np.hypot(*actors.velocity_mps[i]))
-            events.append(
-                Infraction(
-                    kind=kind,
-                    time_s=frame.time_s,
-                    x_m=ego.x_m,
-                    y_m=ego.y_m,
-                    other_id=actor_id,
-                    other_class=class_name,
-                    description=f"hit {class_name} {actor_id} at {ego.speed_mps:.1f} m/s (it moved at "
-                    f"{other_speed:.1f} m/s)",
-                )
-            )
+            description = f"hit {class_name} {actor_id} at {ego.speed_mps:.1f} m/s (it moved at {other_speed:.1f} m/s)"
+            events.append(Infraction.at_ego(frame, kind, description, other_id=actor_id, other_class=class_name))
         return events
 
-    def finish(self, last: Frame | None) -> list[Infraction]:
-        return []
 
-
-class LayoutCollisions:
+class LayoutCollisions(Detector):
     """Collisions with the map: the footprint leaves the drivable area."""
 
     def __init__(self, context: RouteContext) -> None:
+        super().__init__(context)
         self._area = context.town.drivable_area
         self._contacts = Contacts()
 
@@ -100,18 +89,9 @@ class LayoutCollisions:
         off = 1.0 - float(self._area.footprint_fraction(ego_pose(ego)[None], ego_extent_m(ego)[None])[0])
         if off <= LAYOUT_OFF_FRACTION or not self._contacts.touch(LAYOUT_ID, frame.time_s):
             return []
+        description = f"left the road: {100 * off:.0f}% of the footprint off drivable ground at {ego.speed_mps:.1f} m/s"
         return [
-            Infraction(
-                kind=InfractionKind.COLLISION_LAYOUT,
-                time_s=frame.time_s,
-                x_m=ego.x_m,
-                y_m=ego.y_m,
-                other_id=LAYOUT_ID,
-                other_class="static",
-                description=f"left the road: {100 * off:.0f}% of the footprint off drivable ground "
-                f"at {ego.speed_mps:.1f} m/s",
+            Infraction.at_ego(
+                frame, InfractionKind.COLLISION_LAYOUT, description, other_id=LAYOUT_ID, other_class="static"
             )
         ]
-
-    def finish(self, last: Frame | None) -> list[Infraction]:
-        return []

@@ -8,7 +8,8 @@ from functools import cached_property
 
 import numpy as np
 
-from logs.frame import EgoState
+from logs.frame import EgoState, Frame
+from metrics.events import Infraction
 from priboot.route_path import RoutePath
 from priboot.town import Town
 
@@ -58,3 +59,17 @@ def ego_pose(ego: EgoState) -> np.ndarray:
 
 def ego_extent_m(ego: EgoState) -> np.ndarray:
     return np.array([ego.length_m, ego.width_m])
+
+
+class Detector:
+    """One family of infractions over a drive's Frames, in order. `update` sees each Frame with
+    the one before it; `finish` gives what is known only at the end of the drive."""
+
+    def __init__(self, context: RouteContext) -> None:
+        self.context = context
+
+    def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
+        raise NotImplementedError
+
+    def finish(self, last: Frame | None) -> list[Infraction]:
+        return []

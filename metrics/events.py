@@ -5,7 +5,10 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from logs.frame import Frame
 
 
 class InfractionKind(StrEnum):
@@ -55,6 +58,11 @@ class Infraction:
     other_class: str = ""
     percentage: float | None = None
     distance_m: float | None = None
+
+    @classmethod
+    def at_ego(cls, frame: Frame, kind: InfractionKind, description: str, **details: Any) -> Infraction:
+        """An event at the ego's place and time in `frame`."""
+        return cls(kind, frame.time_s, frame.ego.x_m, frame.ego.y_m, description, **details)
 
     def leaderboard_message(self) -> str:
         """The message the leaderboard writes for this event (its tools parse some of them)."""

@@ -12,15 +12,16 @@ from __future__ import annotations
 import math
 
 from logs.frame import Frame
-from metrics.context import RouteContext
+from metrics.context import Detector, RouteContext
 from metrics.events import Infraction, InfractionKind
 
 ALLOWED_OUT_M = 0.5
 WRONG_WAY_DEG = 120.0
 
 
-class OutsideRouteLanes:
+class OutsideRouteLanes(Detector):
     def __init__(self, context: RouteContext) -> None:
+        super().__init__(context)
         self._lanes = context.town.car_lane_index
         self._best_progress_m: float | None = None
         self.completed_m = 0.0

@@ -9,13 +9,12 @@ rule set. A route counts as completed, as the leaderboard's, once the ego's prog
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
 from logs.frame import Frame
 from metrics.collisions import ActorCollisions, LayoutCollisions
-from metrics.context import RouteContext
+from metrics.context import Detector, RouteContext
 from metrics.events import FAILURE_REASONS, ROUTE_ENDING, Infraction, InfractionKind
 from metrics.lanes import OutsideRouteLanes
 from metrics.route_end import Blocked, RouteDeviation, RouteTimeout
@@ -26,14 +25,6 @@ from priboot.town import Town
 
 GOAL_FRACTION = 0.99
 GOAL_DISTANCE_M = 10.0
-
-
-class Detector(Protocol):
-    def __init__(self, context: RouteContext) -> None: ...
-
-    def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]: ...
-
-    def finish(self, last: Frame | None) -> list[Infraction]: ...
 
 
 DETECTORS: tuple[type[Detector], ...] = (

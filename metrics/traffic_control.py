@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from logs.frame import Frame, SignalLinks, SignalState
-from metrics.context import RouteContext, front_bumper_m
+from metrics.context import Detector, RouteContext, front_bumper_m
 from metrics.events import Infraction, InfractionKind
 from priboot.town import StopLines, Town
 
@@ -82,16 +82,16 @@ def _signal_state(signals: SignalLinks, tls_id: str, link_index: int) -> SignalS
     return SignalState(int(signals.state[hit[0]])) if len(hit) else SignalState.UNKNOWN
 
 
-class RedLights:
+class RedLights(Detector):
     def __init__(self, context: RouteContext) -> None:
-        self._context = context
+        super().__init__(context)
         self._town = context.town
         self._lines = context.town.signal_stop_lines
         self._geometry = StopLineGeometry(context.town, self._lines)
 
     def _governing_links(self, lane_id: str) -> np.ndarray:
         links = np.flatnonzero(self._lines.lane_ids == lane_id)
-        next_edge = self._context.next_edge(self._town.lanes[lane_id].edge_id)
+        next_edge = self.context.next_edge(self._town.lanes[lane_id].edge_id)
         mine = [i for i in links.tolist() if self._town.lanes[str(self._lines.to_lane_ids[i])].edge_id == next_edge]
         return np.array(mine) if mine else links
 
@@ -125,12 +125,10 @@ class RedLights:
             )
         return events
 
-    def finish(self, last: Frame | None) -> list[Infraction]:
-        return []
 
-
-class StopSigns:
+class StopSigns(Detector):
     def __init__(self, context: RouteContext) -> None:
+        super().__init__(context)
         self._lines = context.town.stop_sign_lines
         self._geometry = StopLineGeometry(context.town, self._lines)
         self._stopped: set[int] = set()  # lines at which the ego has stopped in the zone
@@ -164,6 +162,3 @@ class StopSigns:
                 )
             )
         return events
-
-    def finish(self, last: Frame | None) -> list[Infraction]:
-        return []

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from logs.frame import ActorClass, Frame
-from metrics.context import RouteContext
+from metrics.context import Detector, RouteContext
 from metrics.events import Infraction, InfractionKind
 
 MIN_SPEED_CHECKPOINTS = 4
@@ -33,8 +33,9 @@ EV_HEADING_DEG = 45.0
 EV_WAIT_S = 15.0
 
 
-class MinimumSpeed:
+class MinimumSpeed(Detector):
     def __init__(self, context: RouteContext) -> None:
+        super().__init__(context)
         self._route_length_m = context.route_length_m
         self._stretch_m = context.route_length_m / MIN_SPEED_CHECKPOINTS
         self._stretch_start_m = 0.0
@@ -51,17 +52,11 @@ class MinimumSpeed:
         pct = round(100.0 * ego_mean / traffic_mean, 2)
         if pct >= 100.0:
             return []
-        return [
-            Infraction(
-                kind=InfractionKind.MIN_SPEED,
-                time_s=frame.time_s,
-                x_m=frame.ego.x_m,
-                y_m=frame.ego.y_m,
-                description=f"mean speed {ego_mean:.1f} m/s against traffic's {traffic_mean:.1f} m/s ({pct:.1f}%) "
-                f"up to {frame.route.distance_along_m:.0f} m along the route",
-                percentage=pct,
-            )
-        ]
+        description = (
+            f"mean speed {ego_mean:.1f} m/s against traffic's {traffic_mean:.1f} m/s ({pct:.1f}%) "
+            f"up to {frame.route.distance_along_m:.0f} m along the route"
+        )
+        return [Infraction.at_ego(frame, InfractionKind.MIN_SPEED, description, percentage=pct)]
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         events = []
@@ -84,8 +79,9 @@ class MinimumSpeed:
         return self._judge(last)
 
 
-class EmergencyVehicleYield:
+class EmergencyVehicleYield(Detector):
     def __init__(self, context: RouteContext) -> None:
+        super().__init__(context)
         self._behind_since_s: dict[str, float] = {}
         self._reported: set[str] = set()
 
@@ -108,19 +104,12 @@ class EmergencyVehicleYield:
             if ev_id in self._reported or frame.time_s - since < EV_WAIT_S:
                 continue
             self._reported.add(ev_id)
+            description = (
+                f"emergency vehicle {ev_id} with its blue light on was held behind the ego for {EV_WAIT_S:.0f} s"
+            )
             events.append(
-                Infraction(
-                    kind=InfractionKind.YIELD_EMERGENCY_VEHICLE,
-                    time_s=frame.time_s,
-                    x_m=ego.x_m,
-                    y_m=ego.y_m,
-                    other_id=ev_id,
-                    other_class="emergency",
-                    description=f"emergency vehicle {ev_id} with its blue light on was held behind the ego "
-                    f"for {EV_WAIT_S:.0f} s",
+                Infraction.at_ego(
+                    frame, InfractionKind.YIELD_EMERGENCY_VEHICLE, description, other_id=ev_id, other_class="emergency"
                 )
             )
         return events
-
-    def finish(self, last: Frame | None) -> list[Infraction]:
-        return []
