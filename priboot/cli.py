@@ -134,6 +134,29 @@ def _add_bev(sub: argparse._SubParsersAction) -> None:
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
 
 
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    export = sub.add_parser("export", help="export drives for other tools: ROS bags")
+    esub = export.add_subparsers(dest="export_command", required=True, metavar="FORMAT")
+    bag = esub.add_parser(
+        "rosbag",
+        help="logs as ROS bags (rosbag2 with mcap or sqlite3 storage, or ROS 1)",
+        description="Export logs as ROS bags with standard messages: /clock, /tf (map -> base_link), /ego/odom, "
+        "/route, /actors (MarkerArray), /signals (priboot_msgs/TrafficSignalArray), /bev/image (bgr8) and, with "
+        "--bev-channels, one mono8 image per BEV channel. One log file: --out is the bag. Several logs or a "
+        "directory: --out is a directory with one bag per log; unreadable logs in a directory are skipped with "
+        "a warning. Streams: memory does not grow with the log.",
+    )
+    bag.add_argument("inputs", nargs="+", type=Path, metavar="LOG|DIR", help="log files (.mcap) or directories of logs")
+    bag.add_argument(
+        "--format", default="rosbag2-mcap", help="rosbag2-mcap (default), rosbag2-sqlite3 or rosbag1 (a .bag file)"
+    )
+    bag.add_argument("--out", type=Path, required=True, help="the bag (one log) or a directory of bags")
+    bag.add_argument("--preset", default="default", help="BEV preset of /bev/image (default, roach, priboot)")
+    bag.add_argument("--no-bev", action="store_true", help="leave out the BEV images (much faster, smaller bags)")
+    bag.add_argument("--bev-channels", action="store_true", help="also one mono8 image per BEV channel")
+    bag.add_argument("--overwrite", action="store_true", help="replace bags that already exist")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priboot", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"priboot {_version()}")
@@ -144,6 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_score(sub)
     _add_logs(sub)
     _add_bev(sub)
+    _add_export(sub)
     return parser
 
 
@@ -420,6 +444,31 @@ def cmd_bev(args: argparse.Namespace) -> None:
         print(f"wrote {args.out}")
 
 
+def cmd_export(args: argparse.Namespace) -> None:
+    from datagen.rosbag.bag import bag_format
+    from datagen.rosbag.export import ExportOptions, export_logs
+    from priboot.table import format_table
+
+    if args.no_bev and args.bev_channels:
+        raise PribootError("--bev-channels needs the BEV: drop --no-bev")
+    options = ExportOptions(
+        fmt=bag_format(args.format),
+        bev_preset=None if args.no_bev else args.preset,
+        bev_channels=args.bev_channels,
+        overwrite=args.overwrite,
+    )
+    options.bev_config  # noqa: B018 - an unknown preset is reported before anything is written
+    done = export_logs(args.inputs, args.out, options)
+    rows = [[d.source.name, str(d.path), d.frames, sum(d.messages.values()), f"{_disk_bytes(d.path) / 1e6:.1f}"]
+            for d in done]  # fmt: skip
+    print(format_table(["log", "bag", "frames", "messages", "MB"], rows))
+    print(f"wrote {len(done)} {options.fmt.value} bag{'s' if len(done) != 1 else ''}")
+
+
+def _disk_bytes(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
+
+
 COMMANDS = {
     "towns": cmd_towns,
     "routes": cmd_routes,
@@ -427,6 +476,7 @@ COMMANDS = {
     "score": cmd_score,
     "logs": cmd_logs,
     "bev": cmd_bev,
+    "export": cmd_export,
 }
 
 

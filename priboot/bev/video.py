@@ -14,22 +14,15 @@ from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.bev.visual import colourise
-from priboot.route_path import build_route_path
+from priboot.log_town import route_path_for_log, town_for_log
 from priboot.town import Town
 
 
-def renderer_for_log(reader: LogReader, config: BevConfig) -> BevRenderer:
-    """The log's town (checked against the network hash it was recorded on) and its route."""
-    meta = reader.metadata
-    town = Town.load(str(meta.route.get("town") or meta.town))
-    if town.network_hash != meta.network_hash:
-        raise PribootError(
-            f"log {reader.path} was recorded on another version of town {meta.town!r} (network hash differs)"
-        )
+def renderer_for_log(reader: LogReader, config: BevConfig, towns: dict[str, Town] | None = None) -> BevRenderer:
+    """A renderer on the log's town (checked against its network hash) with the log's route."""
+    town = town_for_log(reader.metadata, reader.path, towns)
     renderer = BevRenderer(town, config)
-    edges = meta.route.get("edges")
-    if edges:
-        renderer.set_route(build_route_path(town, edges, float(meta.route.get("start_offset_m", 0.0))))
+    renderer.set_route(route_path_for_log(town, reader.metadata, reader.path))
     return renderer
 
 

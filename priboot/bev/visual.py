@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -28,40 +31,79 @@ _TL_SINGLE = {"tl_red": 255, "tl_yellow": 170, "tl_green": 80}  # one-state chan
 
 
 def colourise(raster: np.ndarray, config: BevConfig, scale: int = 3) -> np.ndarray:
-    """(C, H, W) uint8 -> (H*scale, W*scale + legend, 3) BGR picture. History channels are
-    drawn fainter the older they are, so motion shows as a trail."""
+    """(C, H, W) uint8 -> (H*scale, W*scale + legend, 3) BGR picture."""
     h, w = config.size_px
-    image = np.empty((h, w, 3), np.float32)
-    image[:] = BACKGROUND
+    picture = cv2.resize(composite(raster, config), (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+    return np.hstack([picture, _legend(config, h * scale)])
+
+
+@dataclass(frozen=True)
+class _Paint:
+    """One coat of the composite: where `channel` has `value` (None: any non-zero value), paint
+    `colour` with opacity `alpha`."""
+
+    channel: int
+    value: int | None
+    colour: tuple[int, int, int]
+    alpha: float
+
+
+@lru_cache(maxsize=16)
+def _paint_plan(config: BevConfig) -> tuple[_Paint, ...]:
+    """The coats, bottom first: kinds in KIND_COLOURS order, then traffic lights; older history
+    frames first and fainter (opacity 1 now, 0.35 at the oldest)."""
     order = {k: i for i, k in enumerate([*KIND_COLOURS, "tl_stop_lines", "tl_green", "tl_yellow", "tl_red"])}
     channels = sorted(enumerate(config.channels), key=lambda ic: (order.get(ic[1].kind, 99), ic[1].time_s))
     oldest = min(config.history_s, default=0.0)
+    plan = []
     for ci, channel in channels:
-        plane = raster[ci]
-        mask = plane > 0
-        if not mask.any():
-            continue
         age = 0.0 if oldest == 0 else channel.time_s / oldest  # 0 now .. 1 oldest
         strength = 1.0 - 0.65 * age
         if channel.kind in _TL_SINGLE:
-            layers = [(mask, TL_COLOURS[_TL_SINGLE[channel.kind]])]
+            plan.append(_Paint(ci, None, TL_COLOURS[_TL_SINGLE[channel.kind]], strength))
         elif channel.kind == "tl_stop_lines":
-            layers = [(plane == value, colour) for value, colour in TL_COLOURS.items()]
+            plan += [_Paint(ci, value, colour, strength) for value, colour in TL_COLOURS.items()]
+        elif channel.kind == "lane_markings":
+            white = KIND_COLOURS["lane_markings"]
+            plan.append(_Paint(ci, None, white, 1.0))
+            plan.append(_Paint(ci, BROKEN_MARKING, tuple(int(0.6 * c) for c in white), 1.0))  # type: ignore[arg-type]
         else:
-            layers = []
-        for sel, colour in layers:
-            image[sel] = np.array(colour) * strength + image[sel] * (1 - strength)
-        if layers or channel.kind == "tl_stop_lines":
+            plan.append(_Paint(ci, None, KIND_COLOURS[channel.kind], _TRANSLUCENT.get(channel.kind, 1.0) * strength))
+    return tuple(plan)
+
+
+@lru_cache(maxsize=16)
+def _paint_images(config: BevConfig) -> tuple[np.ndarray, ...]:
+    """A solid image of each coat's colour (filling one per frame would cost more than painting)."""
+    h, w = config.size_px
+    images = []
+    for paint in _paint_plan(config):
+        solid = np.empty((h, w, 3), np.uint8)
+        solid[:] = paint.colour
+        solid.flags.writeable = False
+        images.append(solid)
+    return tuple(images)
+
+
+def composite(raster: np.ndarray, config: BevConfig) -> np.ndarray:
+    """(C, H, W) uint8 -> (H, W, 3) BGR: every channel painted in its colour with OpenCV's
+    masked copies. History channels are drawn fainter the older they are, so motion shows as a
+    trail."""
+    h, w = config.size_px
+    image = np.empty((h, w, 3), np.uint8)
+    image[:] = BACKGROUND
+    blend = np.empty_like(image)
+    for paint, solid in zip(_paint_plan(config), _paint_images(config), strict=True):
+        plane = raster[paint.channel]
+        mask = plane if paint.value is None else cv2.compare(plane, paint.value, cv2.CMP_EQ)
+        if not cv2.countNonZero(mask):
             continue
-        colour = np.array(KIND_COLOURS[channel.kind], np.float32)
-        if channel.kind == "lane_markings":
-            colour = np.where(plane[mask, None] == BROKEN_MARKING, colour * 0.6, colour)
-            image[mask] = colour
-            continue
-        alpha = _TRANSLUCENT.get(channel.kind, 1.0) * strength
-        image[mask] = colour * alpha + image[mask] * (1 - alpha)
-    picture = cv2.resize(image.astype(np.uint8), (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
-    return np.hstack([picture, _legend(config, h * scale)])
+        if paint.alpha < 1.0:
+            cv2.addWeighted(solid, paint.alpha, image, 1.0 - paint.alpha, 0.0, dst=blend)
+            cv2.copyTo(blend, mask, image)
+        else:
+            cv2.copyTo(solid, mask, image)
+    return image
 
 
 def _legend(config: BevConfig, height: int) -> np.ndarray:

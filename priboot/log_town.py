@@ -1,0 +1,40 @@
+"""The map and route a log was recorded on: what replaying, rendering and exporting a log need."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from logs.errors import PribootError
+from logs.mcap_log import LogMetadata
+from priboot.route_path import RoutePath, build_route_path
+from priboot.town import Town
+
+
+def town_for_log(meta: LogMetadata, path: Path, towns: dict[str, Town] | None = None) -> Town:
+    """The log's town, checked against the network hash it was recorded on. `towns` caches
+    loaded towns by the name or path the route gives."""
+    source = str(meta.route.get("town") or meta.town)
+    towns = towns if towns is not None else {}
+    town = towns.get(source) or towns.setdefault(source, Town.load(source))
+    if town.network_hash != meta.network_hash:
+        raise PribootError(
+            f"{path}: recorded on another version of town {meta.town!r} than {town.path} (network hash differs)"
+        )
+    return town
+
+
+def route_edges(meta: LogMetadata, path: Path) -> tuple[tuple[str, ...], float]:
+    """The log's route edges and start offset (metres)."""
+    try:
+        edges = tuple(str(e) for e in meta.route["edges"])
+        start_m = float(meta.route.get("start_offset_m", 0.0))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PribootError(f"{path}: the log's route record is incomplete ({exc})") from None
+    if not edges:
+        raise PribootError(f"{path}: the log's route has no edges")
+    return edges, start_m
+
+
+def route_path_for_log(town: Town, meta: LogMetadata, path: Path) -> RoutePath:
+    edges, start_m = route_edges(meta, path)
+    return build_route_path(town, edges, start_m)
