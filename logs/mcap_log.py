@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -216,3 +216,20 @@ def log_files(path: Path | str) -> list[Path]:
     if not path.exists():
         raise PribootError(f"log {path} does not exist")
     return [path]
+
+
+def named_log_files(paths: Sequence[Path]) -> list[tuple[Path, bool]]:
+    """(log, named by the user) for log files and directories of logs. A named log that fails
+    should stop a command; one found in a directory may be skipped with a warning."""
+    found: list[tuple[Path, bool]] = []
+    for path in map(Path, paths):
+        if path.is_dir():
+            logs = log_files(path)
+            if not logs:
+                raise PribootError(f"{path} holds no logs (*{LOG_SUFFIX})")
+            found += [(log, False) for log in logs]
+        elif not path.exists():
+            raise PribootError(f"log {path} does not exist")
+        else:
+            found.append((path, True))
+    return found

@@ -286,21 +286,11 @@ def _report_scores(args: argparse.Namespace, scored: list[ScoredRoute], rules: R
 def cmd_score(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from logs.mcap_log import log_files
+    from logs.mcap_log import named_log_files
     from metrics.replay import score_log
 
     rules = _scoring_rules(args)
-    files: list[tuple[Path, bool]] = []  # (log, named by the user)
-    for path in args.logs:
-        if path.is_dir():
-            found = log_files(path)
-            if not found:
-                raise PribootError(f"{path} holds no logs (*.mcap)")
-            files += [(f, False) for f in found]
-        elif not path.exists():
-            raise PribootError(f"log {path} does not exist")
-        else:
-            files.append((path, True))
+    files = named_log_files(args.logs)
     towns: dict[str, Town] = {}
     scored = []
     for path, named in tqdm(files, desc="scoring", unit="log", disable=len(files) < 2):

@@ -35,7 +35,7 @@ from datagen.rosbag.messages import EGO_FRAME, MAP_FRAME, RosMessages
 from datagen.rosbag.wire import SignalsWire, actor_markers_bytes
 from logs.errors import PribootError
 from logs.frame import Frame
-from logs.mcap_log import LogMetadata, LogReader, log_files
+from logs.mcap_log import LogMetadata, LogReader, named_log_files
 from priboot.bev.config import BevConfig, preset
 from priboot.bev.render import BevRenderer
 from priboot.bev.visual import composite
@@ -183,17 +183,7 @@ def export_log(log: Path, path: Path, options: ExportOptions, towns: dict[str, T
 def plan_export(inputs: Sequence[Path], out: Path, fmt: BagFormat) -> list[tuple[Path, Path, bool]]:
     """(log, bag path, named by the user) for each log. One log file -> `out` is the bag; several
     logs or a directory -> `out` is a directory with one bag per log."""
-    logs: list[tuple[Path, bool]] = []
-    for item in inputs:
-        if item.is_dir():
-            found = log_files(item)
-            if not found:
-                raise PribootError(f"{item} holds no logs (*.mcap)")
-            logs += [(f, False) for f in found]
-        elif not item.exists():
-            raise PribootError(f"log {item} does not exist")
-        else:
-            logs.append((item, True))
+    logs = named_log_files(inputs)
     if len(logs) == 1 and logs[0][1]:
         # ROS 1 tools know bags by their suffix (`rosbag record -O name` appends it too)
         bag = out if not fmt.ros1 or out.suffix == ".bag" else out.with_name(out.name + ".bag")
