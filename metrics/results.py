@@ -165,7 +165,10 @@ def global_record(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def results_document(scored: Sequence[ScoredRoute], rules: RuleSet, irs_lambda: float) -> dict[str, Any]:
+def results_document(
+    scored: Sequence[ScoredRoute], rules: RuleSet, irs_lambda: float, run: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """`run` describes the run (agent, checkpoint, safety overrides) in the `priboot` block."""
     from priboot import __version__
 
     ids = route_scenario_ids([s.outcome.route_id for s in scored])
@@ -183,12 +186,14 @@ def results_document(scored: Sequence[ScoredRoute], rules: RuleSet, irs_lambda: 
         "sensors": [],
         "values": values,
         "labels": [label for label, _ in LABELS],
-        "priboot": {"version": __version__, "rules": rules.name, "irs_lambda": irs_lambda},
+        "priboot": {"version": __version__, "rules": rules.name, "irs_lambda": irs_lambda, **(run or {})},
     }
 
 
-def write_results(path: Path, scored: Sequence[ScoredRoute], rules: RuleSet, irs_lambda: float) -> dict[str, Any]:
-    document = results_document(scored, rules, irs_lambda)
+def write_results(
+    path: Path, scored: Sequence[ScoredRoute], rules: RuleSet, irs_lambda: float, run: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    document = results_document(scored, rules, irs_lambda, run)
     write_atomically(Path(path), (json.dumps(document, indent=2) + "\n").encode())
     return document
 

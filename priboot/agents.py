@@ -98,8 +98,18 @@ class Blind:
 AGENTS: dict[str, type] = {a.name: a for a in (Autopilot, Idle, Blind)}
 
 
-def make_agent(name: str) -> Agent:
+AGENT_NAMES = (*AGENTS, "expert")  # the expert (torch) is imported only when asked for
+
+
+def make_agent(name: str, checkpoint: str | None = None) -> Agent:
+    """An agent by name; `checkpoint` is the expert's (default: the shipped one)."""
+    if name == "expert":
+        from priboot.expert.policy import ExpertAgent
+
+        return ExpertAgent(checkpoint)
+    if checkpoint is not None:
+        raise PribootError(f"--checkpoint is for the expert agent, not {name!r}")
     try:
         return AGENTS[name]()
     except KeyError:
-        raise PribootError(f"unknown agent {name!r}; known agents: {', '.join(sorted(AGENTS))}") from None
+        raise PribootError(f"unknown agent {name!r}; known agents: {', '.join(sorted(AGENT_NAMES))}") from None

@@ -13,6 +13,9 @@ from logs.errors import PribootError
 if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
     from metrics.results import ScoredRoute
     from metrics.rules import RuleSet
+    from priboot.agents import Agent
+    from priboot.routes import Route
+    from priboot.runner import DriveResult
     from priboot.town import Town
 
 DESCRIPTION = """\
@@ -54,7 +57,9 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
         description="Drive an agent over routes in the live SUMO world. Without --routes, samples "
         "--count routes on --town with --seed.",
     )
-    drive.add_argument("--agent", default="autopilot", help="agent name (default autopilot)")
+    drive.add_argument("--agent", default="autopilot", help="autopilot (default), expert, blind or idle")
+    drive.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
+    drive.add_argument("--log-dir", type=Path, default=None, help="also write a log (.mcap) of each drive here")
     drive.add_argument("--town", default=None, help="town for sampled routes (default grid)")
     drive.add_argument("--routes", type=Path, default=None, help="route-set JSON file")
     drive.add_argument("--count", type=int, default=1, help="routes to sample without --routes (default 1)")
@@ -77,6 +82,28 @@ def _add_scoring_options(parser: argparse.ArgumentParser) -> None:
         help="lambda of the Infraction Rate Score (default 1.0; larger punishes infraction rates harder)",
     )  # fmt: skip
     parser.add_argument("--plot", type=Path, default=None, help="PNG map of the routes with infractions marked")
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    train = sub.add_parser(
+        "train",
+        help="train the expert on logs (behaviour cloning, then bootstrapping rounds)",
+        description="Train the expert: samples from the logs (BEV, measurements, future waypoints and target speed, "
+        "plus perturbed recovery copies), epochs with early stopping on held-out logs, then --rounds bootstrapping "
+        "rounds in which the expert drives new routes and SUMO's driver model labels what it saw. Writes the "
+        "checkpoint and a PNG of the loss curves beside it. Deterministic for a seed.",
+    )
+    train.add_argument("--logs", type=Path, required=True, help="directory of logs (priboot logs record)")
+    train.add_argument("--out", type=Path, required=True, help="checkpoint to write (.pt)")
+    train.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
+    train.add_argument("--epochs", type=int, default=8, help="behaviour-cloning epochs at most (default 8)")
+    train.add_argument("--rounds", type=int, default=0, help="bootstrapping rounds after it (default 0)")
+    train.add_argument("--round-routes", type=int, default=12, help="routes driven per round (default 12)")
+    train.add_argument("--round-epochs", type=int, default=3, help="epochs per round (default 3)")
+    train.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
+    train.add_argument("--lr", type=float, default=1e-3, help="learning rate (default 1e-3)")
+    train.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
+    train.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
 
 
 def _add_score(sub: argparse._SubParsersAction) -> None:
@@ -165,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_routes(sub)
     _add_drive(sub)
     _add_score(sub)
+    _add_train(sub)
     _add_logs(sub)
     _add_bev(sub)
     _add_export(sub)
@@ -239,12 +267,11 @@ def cmd_drive(args: argparse.Namespace) -> None:
     from metrics.results import score_outcome
     from priboot.agents import make_agent
     from priboot.routes import load_routes, sample_routes
-    from priboot.runner import drive_route
     from priboot.town import Town
     from priboot.towns import DEFAULT_TOWN
 
     rules = _scoring_rules(args)
-    agent = make_agent(args.agent)
+    agent = make_agent(args.agent, args.checkpoint)
     towns: dict[str, Town] = {}
     if args.routes is not None:
         routes = load_routes(args.routes)
@@ -255,12 +282,29 @@ def cmd_drive(args: argparse.Namespace) -> None:
     scored, teleports = [], 0
     for route in tqdm(routes, desc=f"driving ({agent.name})", unit="route", disable=len(routes) < 2):
         town = towns.get(route.town) or towns.setdefault(route.town, Town.load(route.town))
-        result = drive_route(town, route, agent)
+        result = _drive_logged(town, route, agent, args.log_dir)
         teleports += result.teleports
         scored.append(score_outcome(result.outcome, rules, args.irs_lambda, result.duration_system_s))
-    _report_scores(args, scored, rules, towns)
+    run = {"agent": agent.name, "safety_overrides": False}  # priboot's agents have no hand-written overrides
+    if agent.name == "expert":
+        run["checkpoint"] = str(args.checkpoint or "shipped")
+    _report_scores(args, scored, rules, towns, run)
     if teleports:
         print(f"warning: SUMO teleported the ego {teleports} times", file=sys.stderr)
+
+
+def _drive_logged(town: Town, route: Route, agent: Agent, log_dir: Path | None) -> DriveResult:
+    from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
+    from priboot import __version__
+    from priboot.routes import route_to_dict
+    from priboot.runner import drive_route
+
+    if log_dir is None:
+        return drive_route(town, route, agent)
+    meta = LogMetadata(town.name, town.network_hash, route_to_dict(route), route.density, route.seed, 0.1,
+                       agent.name, __version__, source="closed-loop")  # fmt: skip
+    with LogWriter(log_dir / f"{route.id}{LOG_SUFFIX}", meta) as writer:
+        return drive_route(town, route, agent, on_frame=writer.write)
 
 
 def _scoring_rules(args: argparse.Namespace) -> RuleSet:
@@ -271,11 +315,13 @@ def _scoring_rules(args: argparse.Namespace) -> RuleSet:
     return rule_set(args.rules)
 
 
-def _report_scores(args: argparse.Namespace, scored: list[ScoredRoute], rules: RuleSet, towns: dict[str, Town]) -> None:
+def _report_scores(
+    args: argparse.Namespace, scored: list[ScoredRoute], rules: RuleSet, towns: dict[str, Town], run: dict | None = None
+) -> None:
     from metrics.results import write_results
     from priboot.score_report import results_table, write_route_plots
 
-    document = write_results(args.out, scored, rules, args.irs_lambda)
+    document = write_results(args.out, scored, rules, args.irs_lambda, run)
     print(results_table(document))
     print(f"wrote {args.out}")
     if args.plot is not None:
@@ -434,6 +480,19 @@ def cmd_bev(args: argparse.Namespace) -> None:
         print(f"wrote {args.out}")
 
 
+def cmd_train(args: argparse.Namespace) -> None:
+    from priboot.expert.train import TrainArgs, train
+
+    metrics = train(TrainArgs(
+        logs=args.logs, out=args.out, preset=args.preset, epochs=args.epochs, rounds=args.rounds, seed=args.seed,
+        batch_size=args.batch_size, lr=args.lr, round_routes=args.round_routes, round_epochs=args.round_epochs,
+        threads=args.threads,
+    ))  # fmt: skip
+    print(f"wrote {args.out} and {args.out.with_suffix('.png')}: validation waypoint L1 "
+          f"{metrics['val_waypoint_l1_m']:.2f} m, speed L1 {metrics['val_speed_l1_mps']:.2f} m/s, "
+          f"{metrics['train_time_s'] / 60:.1f} min")  # fmt: skip
+
+
 def cmd_export(args: argparse.Namespace) -> None:
     from datagen.rosbag.bag import bag_format
     from datagen.rosbag.export import ExportOptions, export_logs
@@ -464,6 +523,7 @@ COMMANDS = {
     "routes": cmd_routes,
     "drive": cmd_drive,
     "score": cmd_score,
+    "train": cmd_train,
     "logs": cmd_logs,
     "bev": cmd_bev,
     "export": cmd_export,

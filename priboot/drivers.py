@@ -10,9 +10,10 @@
 | deceleration | uniform [3.5, 5.5] m/s^2 | comfortable braking |
 | lane-change assertiveness | uniform [0.7, 1.5] | `lcAssertive`: accepts smaller gaps when > 1 |
 | lane-change eagerness | uniform [0.5, 2.0] | `lcSpeedGain`: changes lane for speed |
-| lateral wander | std uniform [0.05, 0.25] m, time constant uniform [2, 6] s | a smooth offset within the lane |
+| lateral wander | std uniform [0.05, 0.25] m, time constant uniform [2, 6] s at 10 m/s | a smooth offset in the lane |
 
-SUMO's models keep a car on its lane centre; the wander (an Ornstein-Uhlenbeck offset,
+SUMO's models keep a car on its lane centre; the wander (an Ornstein-Uhlenbeck offset that
+evolves per metre driven, so a standing car does not slide,
 clipped so the car stays inside its lane) is added to the recorded ego pose across the
 heading. It is below what changes SUMO traffic's reactions, so it is applied to the record,
 not fed back to SUMO.
@@ -77,19 +78,27 @@ def sample_profile(rng: np.random.Generator, step_length_s: float = 0.1) -> Driv
     )
 
 
+WANDER_SPEED_MPS = 10.0  # the wander's time constant holds at this speed; it evolves per metre driven
+
+
 class LateralWander:
-    """An Ornstein-Uhlenbeck lateral offset with the profile's stationary std and time constant."""
+    """An Ornstein-Uhlenbeck lateral offset with the profile's stationary std, evolving with the
+    distance driven (its time constant holds at WANDER_SPEED_MPS): a standing car keeps its
+    offset instead of sliding sideways."""
 
     def __init__(self, profile: DriverProfile, rng: np.random.Generator, step_length_s: float, limit_m: float = 0.5):
         self.std_m = profile.lateral_wander_m
-        self.decay = math.exp(-step_length_s / profile.wander_time_s)
-        self.noise_m = self.std_m * math.sqrt(1.0 - self.decay**2)
+        self.length_m = profile.wander_time_s * WANDER_SPEED_MPS
+        self.step_length_s = step_length_s
         self.limit_m = limit_m
         self.rng = rng
         self.offset_m = 0.0
 
-    def step(self) -> float:
-        if self.std_m > 0:
-            self.offset_m = self.decay * self.offset_m + self.noise_m * float(self.rng.standard_normal())
-            self.offset_m = max(-self.limit_m, min(self.limit_m, self.offset_m))
+    def step(self, speed_mps: float) -> float:
+        """The offset after one step at speed_mps."""
+        distance_m = abs(speed_mps) * self.step_length_s
+        if self.std_m > 0 and distance_m > 0:
+            decay = math.exp(-distance_m / self.length_m)
+            noise = self.std_m * math.sqrt(1.0 - decay**2) * float(self.rng.standard_normal())
+            self.offset_m = max(-self.limit_m, min(self.limit_m, decay * self.offset_m + noise))
         return self.offset_m

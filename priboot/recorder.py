@@ -64,7 +64,7 @@ def record_route(
     with LogWriter(path, metadata) as writer:
         result = drive_route(
             town, route, Autopilot(), config, on_frame=writer.write, profile=profile,
-            frame_view=lambda f: with_lateral_offset(f, wander.step()),
+            frame_view=lambda f: with_lateral_offset(f, wander.step(f.ego.speed_mps)),
         )  # fmt: skip
     return RecordedLog(path, writer.frames, result, profile)
 

@@ -23,6 +23,9 @@ class RoutePath:
     lane_ids: tuple[str, ...]
     start_m: float  # arc length of the route's start (its start offset on the first edge)
     speed_limit_mps: np.ndarray
+    # (arc length where the route enters a junction, SUMO direction of the movement: s, l, r, t,
+    # L, R) for every junction it crosses, in order
+    turns: tuple[tuple[float, str], ...] = ()
 
     @property
     def length_m(self) -> float:
@@ -118,6 +121,7 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
     points: list[np.ndarray] = []
     speeds: list[np.ndarray] = []
     lane_ids: list[str] = []
+    turn_points: list[tuple[int, str]] = []  # (index of the junction-entry point, direction)
 
     def add(lane_id: str, shape: np.ndarray) -> None:
         points.append(shape)
@@ -142,13 +146,16 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
                 add(lane, town.lanes[lane].shape_m[-1:])
                 conns = _movements(town, edges[i], lane, reachable[i + 1])
             conn = conns[0]
+            turn_points.append((sum(len(p) for p in points) - 1, conn.direction))
             for via in conn.via_lanes:
                 if via in town.lanes:
                     add(via, town.lanes[via].shape_m)
             lane = conn.to_lane
     polyline = np.concatenate(points)
+    raw_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))])
+    turns = tuple((float(raw_arc[i]), direction) for i, direction in turn_points)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(polyline, axis=0), axis=1) > 1e-6])
     polyline = polyline[keep]
     speed = np.concatenate(speeds)[keep]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))])
-    return RoutePath(polyline, arc, tuple(lane_ids), start_m, speed)
+    return RoutePath(polyline, arc, tuple(lane_ids), start_m, speed, turns)

@@ -349,6 +349,18 @@ class World:
             self._remove_stuck()
             self._populate(initial=False)
 
+    # ---- the ego's driver model, as functions ---------------------------------------------
+    def follow_speed_mps(
+        self, speed_mps: float, gap_m: float, leader_speed_mps: float, leader_decel_mps2: float
+    ) -> float:
+        """The speed SUMO's car-following model (the ego's, with its profile) would choose next
+        step behind a leader `gap_m` ahead (bumper to bumper, minus the minimum gap)."""
+        return float(libsumo.vehicle.getFollowSpeed(EGO_ID, speed_mps, gap_m, leader_speed_mps, leader_decel_mps2))
+
+    def stop_speed_mps(self, speed_mps: float, gap_m: float) -> float:
+        """The speed the ego's car-following model would choose next step to stop `gap_m` ahead."""
+        return float(libsumo.vehicle.getStopSpeed(EGO_ID, speed_mps, gap_m))
+
     # ---- observing ---------------------------------------------------------------------
     def _ego_state(self) -> EgoState:
         params, dt = self.config.vehicle, self.config.step_length_s

@@ -78,6 +78,9 @@ class FrameHistory:
         while self._frames and self._frames[0].time_s < frame.time_s - self.horizon_s - 1e-6:
             self._frames.popleft()
 
+    def clear(self) -> None:
+        self._frames.clear()
+
     def at(self, time_s: float) -> Frame | None:
         """The first frame at or after time_s (the oldest one if the drive is younger than that)."""
         for frame in self._frames:

@@ -1,0 +1,1 @@
+"""The behaviour-cloning expert: samples from logs, the network, its controllers, training."""

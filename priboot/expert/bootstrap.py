@@ -1,0 +1,64 @@
+"""DAgger-style bootstrapping: the expert drives, the driver model labels what it sees.
+
+One rollout drives a route in the live world with the current expert (the ego externally
+driven), scores it with the route monitor as any drive is scored, and turns every
+`SampleConfig.every`-th Frame into a sample: the BEV the expert saw, its measurements, and
+the driver model's waypoints and target speed for that state (priboot.expert.labels).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from metrics.monitor import RouteMonitor, RouteOutcome
+from priboot.expert.labels import DriverModelLabeller
+from priboot.expert.policy import ExpertAgent
+from priboot.expert.samples import Samples, compress_raster
+from priboot.routes import Route
+from priboot.town import Town
+from priboot.world import World, WorldConfig
+
+
+@dataclass(frozen=True)
+class Rollout:
+    outcome: RouteOutcome
+    samples: Samples
+
+
+def rollout(town: Town, route: Route, agent: ExpertAgent, every: int = 2, config: WorldConfig | None = None) -> Rollout:
+    rasters, meas, wps, speeds = [], [], [], []
+    with World(town, route, agent.driver, config) as world:
+        agent.reset(town, world.path)
+        labeller = DriverModelLabeller(world, town, world.path)
+        monitor = RouteMonitor(town, world.path, route.id, route.edges)
+        step = 0
+        while True:
+            frame = world.frame()
+            monitor.update(frame)
+            if monitor.ended:
+                break
+            command = agent.act(frame)
+            if step % every == 0 and agent.last is not None:
+                waypoints, target_speed = labeller.label(frame)
+                raster, measurement, _ = agent.last
+                rasters.append(compress_raster(raster))
+                meas.append(measurement)
+                wps.append(waypoints)
+                speeds.append(target_speed)
+            world.step(command)
+            step += 1
+            if world.ego_arrived:
+                break
+    n = len(rasters)
+    samples = Samples(
+        rasters,
+        np.array(meas, np.float32).reshape(n, -1),
+        np.array(wps, np.float32).reshape(n, -1, 2),
+        np.array(speeds, np.float32),
+        np.ones(n, np.float32),
+        np.zeros(n, bool),
+        np.zeros((n, 2), np.float32),
+    )
+    return Rollout(monitor.finish(), samples)

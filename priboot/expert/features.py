@@ -1,0 +1,71 @@
+"""What the expert is told besides its BEV, from a Frame and its route: the measurements.
+
+measurements (MEASUREMENT_SIZE,) float32:
+  0   speed / 10 m/s
+  1   front-wheel angle / 0.6 rad            (the previous command's steering, as the car holds it)
+  2   longitudinal acceleration / 3 m/s^2     (the previous command's throttle or brake)
+  3-4 route point NEAR_TARGET_M ahead, ego frame (x forward, y left) / 20 m
+  5-6 route point FAR_TARGET_M ahead, ego frame / 40 m
+  7-10 navigation command one-hot: follow lane, turn left, turn right, go straight (through the
+       next junction, from COMMAND_RANGE_M before it until the route leaves it)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from logs.frame import Frame
+from priboot.route_path import RoutePath
+
+NEAR_TARGET_M = 10.0
+FAR_TARGET_M = 25.0
+COMMAND_RANGE_M = 25.0
+COMMANDS = ("follow", "left", "right", "straight")
+MEASUREMENT_SIZE = 11
+_DIRECTION_COMMAND = {"l": 1, "L": 1, "t": 1, "r": 2, "R": 2, "s": 3}
+JUNCTION_LENGTH_M = 25.0  # a command lasts this far past the junction entry at most
+
+
+def to_ego_frame(points_m: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+    """(..., 2) world points -> the frame of a pose (x forward, y left)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    d = np.asarray(points_m, float) - (x_m, y_m)
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def to_world_frame(points_ego: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    p = np.asarray(points_ego, float)
+    return np.stack([x_m + c * p[..., 0] - s * p[..., 1], y_m + s * p[..., 0] + c * p[..., 1]], axis=-1)
+
+
+def navigation_command(path: RoutePath, progress_m: float) -> int:
+    """Index into COMMANDS for the ego `progress_m` along its route."""
+    s = progress_m + path.start_m
+    for entry_m, direction in path.turns:
+        if entry_m - COMMAND_RANGE_M <= s <= entry_m + JUNCTION_LENGTH_M:
+            return _DIRECTION_COMMAND.get(direction, 0)
+        if entry_m > s:
+            break
+    return 0
+
+
+def measurements(
+    frame: Frame, path: RoutePath, pose: tuple[float, float, float] | None = None, progress_m: float | None = None
+) -> np.ndarray:
+    """The measurement vector of a Frame, optionally as seen from another ego pose (a
+    perturbed one) at another route progress."""
+    ego = frame.ego
+    x, y, yaw = pose if pose is not None else (ego.x_m, ego.y_m, ego.yaw_rad)
+    s = frame.route.distance_along_m if progress_m is None else progress_m
+    near, far = to_ego_frame(path.point_at(path.start_m + s + np.array([NEAR_TARGET_M, FAR_TARGET_M])), x, y, yaw)
+    out = np.zeros(MEASUREMENT_SIZE, np.float32)
+    out[0] = ego.speed_mps / 10.0
+    out[1] = ego.steer_rad / 0.6
+    out[2] = ego.accel_mps2 / 3.0
+    out[3:5] = near / 20.0
+    out[5:7] = far / 40.0
+    out[7 + navigation_command(path, s)] = 1.0
+    return out

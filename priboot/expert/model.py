@@ -1,0 +1,132 @@
+"""The expert network: a compact CNN on the BEV plus a measurement encoder, predicting
+waypoints and a target speed.
+
+    BEV (C, H, W) /255 -> 4x4 stride-4 stem (patchify) -> three 3x3 stride-2 conv blocks
+      (BatchNorm, ReLU) -> flatten -> 256
+    measurements (11,) -> 64
+    concat -> 256 -> waypoints (K, 2) in metres (ego frame) and target speed (m/s)
+
+With the `default` preset (16 x 144 x 144) it has about 1.0 M parameters, costs about 30 M
+multiply-adds a sample, and trains at about 290 samples/s on 2 CPU cores (BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from logs.errors import PribootError
+
+WAYPOINT_SCALE_M = 10.0  # outputs are learned in these units
+SPEED_SCALE_MPS = 10.0
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    channels: int
+    height_px: int
+    width_px: int
+    measurement_size: int
+    waypoints: int
+    widths: tuple[int, ...] = (32, 64, 96, 128)
+    hidden: int = 256
+    measurement_hidden: int = 64
+
+    def __post_init__(self) -> None:
+        if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.waypoints) < 1:
+            raise PribootError(f"model config sizes must be positive: {self}")
+        if len(self.widths) < 2:
+            raise PribootError("model config needs at least two conv widths")
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "widths": list(self.widths)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ModelConfig:
+        try:
+            return cls(**{**data, "widths": tuple(data["widths"])})
+        except (TypeError, KeyError) as exc:
+            raise PribootError(f"model config is malformed: {exc}") from None
+
+
+def _block(c_in: int, c_out: int, kernel: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, kernel, stride, padding=(kernel - 1) // 2 if stride < kernel else 0, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+class ExpertNet(nn.Module):
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        w = config.widths
+        layers = [_block(config.channels, w[0], 4, 4)]
+        layers += [_block(a, b, 3, 2) for a, b in zip(w[:-1], w[1:], strict=True)]
+        self.trunk = nn.Sequential(*layers)
+        with torch.no_grad():
+            flat = self.trunk(torch.zeros(1, config.channels, config.height_px, config.width_px)).numel()
+        self.bev_head = nn.Sequential(nn.Flatten(), nn.Linear(flat, config.hidden), nn.ReLU(inplace=True))
+        self.measurement_encoder = nn.Sequential(
+            nn.Linear(config.measurement_size, config.measurement_hidden), nn.ReLU(inplace=True)
+        )
+        self.fuse = nn.Sequential(
+            nn.Linear(config.hidden + config.measurement_hidden, config.hidden), nn.ReLU(inplace=True)
+        )
+        self.waypoint_head = nn.Linear(config.hidden, 2 * config.waypoints)
+        self.speed_head = nn.Linear(config.hidden, 1)
+
+    def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns waypoints (B, K, 2) m
+        and target speed (B,) m/s."""
+        c = self.config
+        if bev_u8.ndim != 4 or tuple(bev_u8.shape[1:]) != (c.channels, c.height_px, c.width_px):
+            raise PribootError(
+                f"BEV batch must be (B, {c.channels}, {c.height_px}, {c.width_px}), got {tuple(bev_u8.shape)}"
+            )
+        if measurements.ndim != 2 or measurements.shape[1] != c.measurement_size:
+            raise PribootError(f"measurements must be (B, {c.measurement_size}), got {tuple(measurements.shape)}")
+        x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
+        h = self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
+        waypoints = self.waypoint_head(h).view(-1, c.waypoints, 2) * WAYPOINT_SCALE_M
+        speed = self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS
+        return waypoints, speed
+
+
+def parameter_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def multiply_adds_per_sample(model: ExpertNet) -> int:
+    """Multiply-adds of one forward pass (conv and linear layers)."""
+    total = 0
+    hooks = []
+
+    def conv_hook(module: nn.Conv2d, _inp: tuple, out: torch.Tensor) -> None:
+        nonlocal total
+        k = module.kernel_size[0] * module.kernel_size[1] * module.in_channels // module.groups
+        total += out.numel() * k
+
+    def linear_hook(module: nn.Linear, _inp: tuple, out: torch.Tensor) -> None:
+        nonlocal total
+        total += out.numel() * module.in_features
+
+    for m in model.modules():
+        if isinstance(m, nn.Conv2d):
+            hooks.append(m.register_forward_hook(conv_hook))
+        elif isinstance(m, nn.Linear):
+            hooks.append(m.register_forward_hook(linear_hook))
+    c = model.config
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        model(
+            torch.zeros(1, c.channels, c.height_px, c.width_px, dtype=torch.uint8), torch.zeros(1, c.measurement_size)
+        )
+    model.train(was_training)
+    for h in hooks:
+        h.remove()
+    return total

@@ -1,0 +1,143 @@
+"""The expert policy: the network's waypoints and target speed turned into commands.
+
+Controllers (no privileged state, no rules about lights or traffic: the network drives):
+- Longitudinal: the predicted target speed, floored at 0; below STOP_BELOW_MPS it is 0, so a
+  predicted crawl becomes a stop. The car's speed loop (SpeedSteer) closes the gap at 1.5 /s.
+- Lateral: pure pursuit from the rear axle to the point `lookahead` along the predicted
+  waypoint polyline (from the ego's centre), lookahead = clip(LOOKAHEAD_S x speed,
+  MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M), or its end if shorter; wheels straight when the polyline
+  is shorter than MIN_PATH_M (the car stands).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import torch
+
+from logs.errors import PribootError
+from logs.frame import Frame
+from priboot.bev.config import BevConfig
+from priboot.bev.render import BevRenderer
+from priboot.expert.checkpoint import load_checkpoint
+from priboot.expert.features import measurements
+from priboot.expert.model import ExpertNet
+from priboot.route_path import RoutePath
+from priboot.town import Town
+from priboot.vehicle import SpeedSteer, VehicleParams
+from priboot.world import EgoDriver
+
+STOP_BELOW_MPS = 0.5
+LOOKAHEAD_S = 0.9
+MIN_LOOKAHEAD_M = 3.0
+MAX_LOOKAHEAD_M = 12.0
+MIN_PATH_M = 0.5
+
+
+def point_along(polyline: np.ndarray, distance_m: float) -> tuple[np.ndarray, float]:
+    """The point distance_m along a polyline (or its end), and the polyline's length."""
+    seg = np.diff(polyline, axis=0)
+    lengths = np.hypot(seg[:, 0], seg[:, 1])
+    total = float(lengths.sum())
+    if total <= distance_m or total == 0.0:
+        return polyline[-1], total
+    cum = np.cumsum(lengths)
+    i = int(np.searchsorted(cum, distance_m))
+    before = cum[i] - lengths[i]
+    t = (distance_m - before) / max(lengths[i], 1e-9)
+    return polyline[i] + t * seg[i], total
+
+
+def steer_to_waypoints(waypoints_m: np.ndarray, speed_mps: float, vehicle: VehicleParams) -> float:
+    """Steer in [-1, 1] that pure pursuit gives for ego-frame waypoints (K, 2)."""
+    polyline = np.vstack([np.zeros((1, 2)), waypoints_m])
+    lookahead = min(MAX_LOOKAHEAD_M, max(MIN_LOOKAHEAD_M, LOOKAHEAD_S * abs(speed_mps)))
+    aim, length = point_along(polyline, lookahead)
+    if length < MIN_PATH_M:
+        return 0.0
+    x = float(aim[0]) + vehicle.centre_ahead_of_rear_axle_m  # to the rear axle
+    y = float(aim[1])
+    distance = max(1e-3, math.hypot(x, y))
+    steer_rad = math.atan2(2.0 * vehicle.wheelbase_m * (y / distance), distance)
+    return max(-1.0, min(1.0, steer_rad / vehicle.max_steer_rad))
+
+
+@dataclass(frozen=True)
+class ExpertAction:
+    command: SpeedSteer
+    waypoints_m: np.ndarray  # (K, 2) ego frame
+    target_speed_mps: float  # the network's, before the stop floor
+
+
+class ExpertPolicy:
+    """A checkpoint's network with its controllers. `act` takes a batch of observations."""
+
+    def __init__(self, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None) -> None:
+        self.model, self.bev_config, self.record = load_checkpoint(checkpoint)
+        self.checkpoint = Path(checkpoint) if checkpoint is not None else None
+        self.vehicle = vehicle or VehicleParams()
+
+    @classmethod
+    def from_model(cls, model: ExpertNet, bev: BevConfig, vehicle: VehicleParams | None = None) -> ExpertPolicy:
+        policy = cls.__new__(cls)
+        policy.model, policy.bev_config, policy.record = model.eval(), bev, {}
+        policy.checkpoint, policy.vehicle = None, vehicle or VehicleParams()
+        return policy
+
+    def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched network outputs: waypoints (B, K, 2) m, target speed (B,) m/s."""
+        with torch.inference_mode():
+            waypoints, speed = self.model(torch.from_numpy(np.ascontiguousarray(bev_u8)),
+                                          torch.from_numpy(np.ascontiguousarray(measurement, np.float32)))  # fmt: skip
+        return waypoints.numpy(), speed.numpy()
+
+    def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAction]:
+        """bev_u8: (B, C, H, W) uint8 rasters of the checkpoint's BEV config; measurement: (B, M)."""
+        bev_u8, measurement = np.asarray(bev_u8), np.asarray(measurement, np.float32)
+        if bev_u8.ndim == 3:
+            bev_u8, measurement = bev_u8[None], measurement.reshape(1, -1)
+        waypoints, speeds = self.predict(bev_u8, measurement)
+        actions = []
+        for wp, target, m in zip(waypoints, speeds, measurement, strict=True):
+            speed_now = float(m[0]) * 10.0
+            target_speed = max(0.0, float(target))
+            if target_speed < STOP_BELOW_MPS:
+                target_speed = 0.0
+            command = SpeedSteer(target_speed, steer_to_waypoints(wp, speed_now, self.vehicle))
+            actions.append(ExpertAction(command, wp, float(target)))
+        return actions
+
+
+class ExpertAgent:
+    """The expert as a `priboot drive` agent: renders its BEV from each Frame and acts."""
+
+    name: ClassVar[str] = "expert"
+    driver: ClassVar[EgoDriver] = EgoDriver.EXTERNAL
+
+    def __init__(self, checkpoint: Path | str | None = None, policy: ExpertPolicy | None = None) -> None:
+        self.policy = policy or ExpertPolicy(checkpoint)
+        self._renderers: dict[str, BevRenderer] = {}
+        self.renderer: BevRenderer | None = None
+        self.path: RoutePath | None = None
+        self.last: tuple[np.ndarray, np.ndarray, ExpertAction] | None = None  # what it saw and did
+
+    def reset(self, town: Town, path: RoutePath) -> None:
+        renderer = self._renderers.get(town.network_hash)
+        if renderer is None:
+            renderer = self._renderers[town.network_hash] = BevRenderer(town, self.policy.bev_config)
+        renderer.history.clear()
+        renderer.set_route(path)
+        self.renderer, self.path = renderer, path
+
+    def act(self, frame: Frame) -> SpeedSteer:
+        if self.renderer is None or self.path is None:
+            raise PribootError("the expert agent was not reset onto a route")
+        raster = self.renderer.push(frame)
+        meas = measurements(frame, self.path)
+        action = self.policy.act(raster[None], meas[None])[0]
+        self.last = (raster, meas, action)
+        return action.command

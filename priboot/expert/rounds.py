@@ -1,0 +1,70 @@
+"""Bootstrapping rounds (DAgger): drive, label with the driver model, aggregate, retrain."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from logs.mcap_log import LogReader
+from metrics.results import score_outcome
+from metrics.rules import rule_set
+from priboot.bev.config import BevConfig
+from priboot.expert.bootstrap import rollout
+from priboot.expert.model import ExpertNet
+from priboot.expert.policy import ExpertAgent, ExpertPolicy
+from priboot.expert.samples import Samples
+from priboot.routes import sample_routes
+from priboot.town import Town
+
+ROUND_ROUTE_LENGTH_M = 400.0
+
+
+def _log_towns(logs: list[Path]) -> list[str]:
+    sources = []
+    for path in logs:
+        with LogReader(path) as reader:
+            sources.append(str(reader.metadata.route.get("town") or reader.metadata.town))
+    return sorted(set(sources))
+
+
+def bootstrap_rounds(model: ExpertNet, bev: BevConfig, train_samples: Samples, val_loader: DataLoader,
+                     logs: list[Path], args, history, generator: torch.Generator) -> Samples:  # noqa: ANN001  # fmt: skip
+    from priboot.expert.train import fit
+
+    towns = {source: Town.load(source) for source in _log_towns(logs)}
+    rules = rule_set("lb2")
+    for r in range(1, args.rounds + 1):
+        model.eval()
+        agent = ExpertAgent(policy=ExpertPolicy.from_model(model, bev))
+        parts, scores, kinds = [], [], Counter()
+        routes = []
+        for k, town in enumerate(towns.values()):
+            count = args.round_routes // len(towns) + (1 if k < args.round_routes % len(towns) else 0)
+            routes += [(town, route) for route in sample_routes(town, count, ROUND_ROUTE_LENGTH_M,
+                                                                 args.seed * 1000 + r, args.round_density)]  # fmt: skip
+        for town, route in tqdm(routes, desc=f"round {r}: expert drives", unit="route"):
+            result = rollout(town, route, agent, every=args.sample.every)
+            parts.append(result.samples)
+            scored = score_outcome(result.outcome, rules, 1.0)
+            scores.append((scored.score.driving_score, scored.score.route_completion_pct,
+                           scored.score.infraction_rate_score))  # fmt: skip
+            kinds.update(e.kind.value for e in result.outcome.events)
+        new = Samples.concat(parts)
+        ds, rc, irs = (float(np.mean([s[i] for s in scores])) for i in range(3))
+        report = {"round": r, "routes": len(routes), "ds": ds, "rc": rc, "irs": irs, "infractions": dict(kinds),
+                  "new_samples": len(new)}  # fmt: skip
+        history.rounds.append(report)
+        tqdm.write(
+            f"round {r}: the expert drove {len(routes)} routes: DS {ds:.1f}, RC {rc:.1f}, IRS {irs:.1f}, "
+            f"infractions {dict(kinds) or 'none'}; {len(new)} labelled samples join the training set"
+        )
+        train_samples = Samples.concat([train_samples, new])
+        history.markers.append((len(history.train), f"round {r}"))
+        fit(model, train_samples, val_loader, bev, args, args.round_epochs, args.lr * 0.5, history, generator,
+            f"round {r}")  # fmt: skip
+    return train_samples
