@@ -29,7 +29,7 @@ _towns: dict = {}
 _agents: dict = {}
 
 
-def _drive(job: tuple[str, str, str | None, dict]) -> dict:
+def _drive(job: tuple[str, str, str | None, dict, float | None, float | None]) -> dict:
     import torch
 
     from priboot.agents import make_agent
@@ -38,10 +38,16 @@ def _drive(job: tuple[str, str, str | None, dict]) -> dict:
     from priboot.town import Town
 
     torch.set_num_threads(1)
-    condition, agent_name, checkpoint, route_dict = job
+    condition, agent_name, checkpoint, route_dict, stop_below, lookahead_s = job
     route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
     town = _towns.get(route.town) or _towns.setdefault(route.town, Town.load(route.town))
-    agent = _agents.get(agent_name) or _agents.setdefault(agent_name, make_agent(agent_name, checkpoint))
+    agent = _agents.get(agent_name)
+    if agent is None:
+        agent = _agents[agent_name] = make_agent(agent_name, checkpoint)
+        if agent_name == "expert" and stop_below is not None:
+            agent.policy.stop_below_mps = stop_below
+        if agent_name == "expert" and lookahead_s is not None:
+            agent.policy.lookahead_s = lookahead_s
     result = drive_route(town, route, agent)
     scored = score_outcome(result.outcome, rule_set("lb2"), 1.0)
     return {
@@ -65,6 +71,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--json", default=None, help="also write the per-route rows here")
+    parser.add_argument("--stop-below-mps", type=float, default=None, help="the expert's stop floor (default: its own)")
+    parser.add_argument("--lookahead-s", type=float, default=None, help="the expert's pure-pursuit lookahead time")
+    parser.add_argument("--expert-only", action="store_true", help="skip the autopilot")
+    parser.add_argument("--conditions", default="regular,dense,unseen", help="which of regular, dense, unseen")
     args = parser.parse_args()
     _, _, record = load_checkpoint(args.checkpoint)
     trained = record.get("towns") or ["grid"]
@@ -73,13 +83,19 @@ def main() -> None:
         count = args.routes // len(trained) + (1 if k < args.routes % len(trained) else 0)
         routes += sample_routes(Town.load(name), count, 400.0, args.seed + k, "regular")
     unseen = sample_routes(Town.load(args.unseen_town), args.unseen_routes, 400.0, args.seed, "regular")
+    wanted = set(args.conditions.split(","))
     conditions = {
-        "regular": routes,
-        "dense": [replace(r, density="dense") for r in routes],
-        f"unseen town {args.unseen_town}": unseen,
+        name: rs
+        for key, name, rs in (
+            ("regular", "regular", routes),
+            ("dense", "dense", [replace(r, density="dense") for r in routes]),
+            ("unseen", f"unseen town {args.unseen_town}", unseen),
+        )
+        if key in wanted
     }
-    jobs = [(c, agent, args.checkpoint, route_to_dict(r)) for c, rs in conditions.items() for r in rs
-            for agent in ("expert", "autopilot")]  # fmt: skip
+    agents = ("expert",) if args.expert_only else ("expert", "autopilot")
+    jobs = [(c, agent, args.checkpoint, route_to_dict(r), args.stop_below_mps, args.lookahead_s)
+            for c, rs in conditions.items() for r in rs for agent in agents]  # fmt: skip
     rows = []
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=get_context("spawn")) as pool:
         for row in tqdm(pool.map(_drive, jobs), total=len(jobs), desc="driving", unit="route"):
@@ -87,7 +103,7 @@ def main() -> None:
     kinds = [k.value for k in InfractionKind if k is not InfractionKind.OUTSIDE_ROUTE_LANES]
     table = []
     for condition in conditions:
-        for agent in ("expert", "autopilot"):
+        for agent in agents:
             sel = [r for r in rows if r["condition"] == condition and r["agent"] == agent]
             km = max(sum(r["km"] for r in sel), 1e-3)
             counts = sum((r["kinds"] for r in sel), Counter())

@@ -52,10 +52,12 @@ def point_along(polyline: np.ndarray, distance_m: float) -> tuple[np.ndarray, fl
     return polyline[i] + t * seg[i], total
 
 
-def steer_to_waypoints(waypoints_m: np.ndarray, speed_mps: float, vehicle: VehicleParams) -> float:
+def steer_to_waypoints(
+    waypoints_m: np.ndarray, speed_mps: float, vehicle: VehicleParams, lookahead_s: float = LOOKAHEAD_S
+) -> float:
     """Steer in [-1, 1] that pure pursuit gives for ego-frame waypoints (K, 2)."""
     polyline = np.vstack([np.zeros((1, 2)), waypoints_m])
-    lookahead = min(MAX_LOOKAHEAD_M, max(MIN_LOOKAHEAD_M, LOOKAHEAD_S * abs(speed_mps)))
+    lookahead = min(MAX_LOOKAHEAD_M, max(MIN_LOOKAHEAD_M, lookahead_s * abs(speed_mps)))
     aim, length = point_along(polyline, lookahead)
     if length < MIN_PATH_M:
         return 0.0
@@ -76,16 +78,22 @@ class ExpertAction:
 class ExpertPolicy:
     """A checkpoint's network with its controllers. `act` takes a batch of observations."""
 
-    def __init__(self, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None) -> None:
+    def __init__(
+        self, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None,
+        stop_below_mps: float = STOP_BELOW_MPS,
+    ) -> None:  # fmt: skip
         self.model, self.bev_config, self.record = load_checkpoint(checkpoint)
         self.checkpoint = Path(checkpoint) if checkpoint is not None else None
         self.vehicle = vehicle or VehicleParams()
+        self.stop_below_mps = stop_below_mps
+        self.lookahead_s = LOOKAHEAD_S
 
     @classmethod
     def from_model(cls, model: ExpertNet, bev: BevConfig, vehicle: VehicleParams | None = None) -> ExpertPolicy:
         policy = cls.__new__(cls)
         policy.model, policy.bev_config, policy.record = model.eval(), bev, {}
         policy.checkpoint, policy.vehicle = None, vehicle or VehicleParams()
+        policy.stop_below_mps, policy.lookahead_s = STOP_BELOW_MPS, LOOKAHEAD_S
         return policy
 
     def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -105,9 +113,9 @@ class ExpertPolicy:
         for wp, target, m in zip(waypoints, speeds, measurement, strict=True):
             speed_now = float(m[0]) * 10.0
             target_speed = max(0.0, float(target))
-            if target_speed < STOP_BELOW_MPS:
+            if target_speed < self.stop_below_mps:
                 target_speed = 0.0
-            command = SpeedSteer(target_speed, steer_to_waypoints(wp, speed_now, self.vehicle))
+            command = SpeedSteer(target_speed, steer_to_waypoints(wp, speed_now, self.vehicle, self.lookahead_s))
             actions.append(ExpertAction(command, wp, float(target)))
         return actions
 

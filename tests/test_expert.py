@@ -1,0 +1,235 @@
+"""The expert: samples, perturbations, privileged labels, model, checkpoints, training, driving."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from logs.errors import PribootError
+from logs.frame import ActorClass, Actors, Frame, SignalLinks, SignalState
+from logs.mcap_log import read_log
+from priboot.bev.config import preset
+from priboot.expert.features import MEASUREMENT_SIZE, navigation_command, to_ego_frame, to_world_frame
+from priboot.expert.model import ExpertNet, ModelConfig
+from priboot.expert.policy import steer_to_waypoints
+from priboot.expert.samples import (
+    WAYPOINT_TIMES_S,
+    SampleConfig,
+    decompress_raster,
+    path_curvatures,
+    samples_from_log,
+)
+from priboot.vehicle import VehicleParams
+
+BEV = preset("default")
+
+
+@pytest.fixture(scope="module")
+def small_logs(tmp_path_factory, grid_town, grid_routes):
+    from priboot.recorder import profile_for, record_route
+
+    directory = tmp_path_factory.mktemp("expert-logs")
+    return [record_route(grid_town, route, profile_for(5, i), directory / f"{route.id}.mcap").path
+            for i, route in enumerate(grid_routes[:2])]  # fmt: skip
+
+
+def test_samples_have_the_shapes_and_the_logged_future_as_labels(small_logs):
+    config = SampleConfig(perturb_fraction=0.0)
+    samples = samples_from_log(small_logs[0], BEV, config)
+    meta, frames = read_log(small_logs[0])
+    assert len(samples) == len(range(0, len(frames) - 20, 2))
+    raster = decompress_raster(samples.rasters[0], BEV)
+    assert raster.shape == (len(BEV.channels), *BEV.size_px) and raster.dtype == np.uint8
+    assert samples.measurements.shape == (len(samples), MEASUREMENT_SIZE)
+    assert samples.waypoints.shape == (len(samples), len(WAYPOINT_TIMES_S), 2)
+    k = 100  # sample k is frame 2k
+    frame = frames[2 * k]
+    future = np.array([[frames[2 * k + s].ego.x_m, frames[2 * k + s].ego.y_m] for s in (5, 10, 15, 20)])
+    expected = to_ego_frame(future, frame.ego.x_m, frame.ego.y_m, frame.ego.yaw_rad)
+    assert np.allclose(samples.waypoints[k], expected, atol=1e-4)
+    assert samples.target_speed[k] == pytest.approx(frames[2 * k + 10].ego.speed_mps)
+    assert samples.measurements[k, 0] == pytest.approx(frame.ego.speed_mps / 10.0)
+    assert samples.measurements[k, 7:].sum() == 1.0  # one navigation command
+
+
+def test_perturbed_copies_rejoin_the_logged_path_and_stay_feasible(small_logs):
+    config = SampleConfig(perturb_fraction=1.0, lateral_m=1.0, heading_deg=12.0)
+    samples = samples_from_log(small_logs[0], BEV, config)
+    meta, frames = read_log(small_logs[0])
+    plain = samples_from_log(small_logs[0], BEV, SampleConfig(perturb_fraction=0.0))
+    assert samples.perturbed.sum() > 50 and np.all(samples.weight[samples.perturbed] == config.perturbed_weight)
+    perturbed_rows = np.flatnonzero(samples.perturbed)
+    for row in perturbed_rows[:40]:
+        assert path_curvatures(samples.waypoints[row]).max() <= config.max_curvature_per_m + 1e-6
+    # a copy follows the plain sample of its frame; its waypoints, taken back to the world from the
+    # perturbed pose, start beside the logged path and end on it at recovery_s (the 2 s waypoint)
+    plain_rows = np.flatnonzero(~samples.perturbed)
+    for row in perturbed_rows[:40]:
+        k = int(np.searchsorted(plain_rows, row)) - 1
+        frame = frames[2 * k]
+        offset, dyaw = samples.perturbation[row]
+        yaw = frame.ego.yaw_rad
+        pose = (frame.ego.x_m - offset * math.sin(yaw), frame.ego.y_m + offset * math.cos(yaw), yaw + dyaw)
+        world = to_world_frame(samples.waypoints[row], *pose)
+        logged = [frames[2 * k + s] for s in (5, 10, 15, 20)]
+        assert np.allclose(world[-1], [logged[-1].ego.x_m, logged[-1].ego.y_m], atol=1e-3)
+        first_gap = math.hypot(world[0][0] - logged[0].ego.x_m, world[0][1] - logged[0].ego.y_m)
+        assert first_gap == pytest.approx(abs(offset) * (1 - (0.25**2) * (3 - 2 * 0.25)), abs=1e-3)
+    assert len(plain) == (~samples.perturbed).sum()
+
+
+def test_recovery_reaches_the_logged_point_at_the_recovery_time():
+    from priboot.expert.samples import recovery_waypoints
+
+    logged = np.array([[5.0, 0.0], [10.0, 0.0], [15.0, 0.0], [20.0, 0.0]])
+    normals = np.tile([0.0, 1.0], (4, 1))
+    shifted = recovery_waypoints(logged, normals, 1.0, 2.0)
+    assert np.allclose(shifted[-1], logged[-1]) and 0.0 < shifted[0, 1] < 1.0
+    assert np.all(np.diff(shifted[:, 1]) < 0)  # the offset fades monotonically
+
+
+def test_navigation_commands_come_from_the_route_turns(grid_town, grid_routes):
+    from priboot.route_path import build_route_path
+
+    path = build_route_path(grid_town, grid_routes[0].edges, 5.0)
+    entry, direction = path.turns[0]
+    expected = {"l": 1, "r": 2, "s": 3}[direction]
+    assert navigation_command(path, entry - path.start_m - 10.0) == expected
+    assert navigation_command(path, entry - path.start_m - 60.0) == 0
+
+
+def test_pure_pursuit_steers_towards_the_waypoints():
+    v = VehicleParams()
+    straight = np.array([[5.0, 0.0], [10.0, 0.0], [15.0, 0.0], [20.0, 0.0]])
+    assert steer_to_waypoints(straight, 10.0, v) == pytest.approx(0.0)
+    left = np.array([[5.0, 0.5], [10.0, 2.0], [14.0, 4.5], [18.0, 8.0]])
+    assert steer_to_waypoints(left, 10.0, v) > 0.05
+    assert steer_to_waypoints(left * [1, -1], 10.0, v) < -0.05
+    assert steer_to_waypoints(np.zeros((4, 2)), 0.0, v) == 0.0  # standing: wheels straight
+
+
+def _frame_on_route(frame: Frame, path, s_m: float, speed: float, actors=None, signals=None) -> Frame:
+    from dataclasses import replace
+
+    p, q = path.point_at(path.start_m + s_m), path.point_at(path.start_m + s_m + 1.0)
+    yaw = math.atan2(q[1] - p[1], q[0] - p[0])
+    ego = replace(frame.ego, x_m=float(p[0]), y_m=float(p[1]), yaw_rad=yaw, speed_mps=speed)
+    route = replace(frame.route, distance_along_m=s_m, lateral_offset_m=0.0)
+    return replace(frame, ego=ego, route=route, actors=actors or Actors.empty(), signals=signals or SignalLinks.empty())
+
+
+def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(grid_town, grid_routes):
+    from priboot.expert.labels import MIN_GAP_M, STOP_LINE_MARGIN_M, DriverModelLabeller
+    from priboot.routes import Route
+    from priboot.world import EgoDriver, World
+
+    route = Route(**{**grid_routes[0].__dict__, "density": "empty"})
+    with World(grid_town, route, EgoDriver.EXTERNAL) as world:
+        labeller = DriverModelLabeller(world, grid_town, world.path)
+        base = world.frame()
+        path = world.path
+        free = labeller.label(_frame_on_route(base, path, 20.0, 8.0))[1]
+        assert free > 8.0  # the open road: speed up towards the limit
+
+        def with_leader(gap_m):  # a standing car gap_m ahead, bumper to bumper
+            centre = path.point_at(path.start_m + 20.0 + gap_m + 4.6)
+            car = Actors(np.array(["v"]), np.array([ActorClass.CAR], np.uint8), np.array([[*centre, 0.0]]),
+                         np.zeros((1, 2)), np.array([[4.6, 1.8]]), np.array([False]))  # fmt: skip
+            return _frame_on_route(base, path, 20.0, 8.0, actors=car)
+
+        accel = world.profile.accel_mps2
+
+        def rolled(step):  # the driver model rolled forward 1 s at the world's 0.1 s step
+            v, done = 8.0, 0.0
+            for _ in range(10):
+                v = max(0.0, min(v + accel * 0.1, step(v, done)))
+                done += v * 0.1
+            return v
+
+        gap = 15.0
+        waypoints, target = labeller.label(with_leader(gap))
+        assert target == pytest.approx(rolled(lambda v, d: world.follow_speed_mps(v, gap - MIN_GAP_M - d, 0.0, 4.5)))
+        assert target < 8.0 < free
+        assert waypoints[-1, 0] < gap + 2.3  # it does not reach the car within 2 s
+        assert labeller.label(with_leader(2.0))[1] == pytest.approx(0.0, abs=0.3)  # too close: stop
+
+        # a red light on the route's movement: the driver model's stop speed for the line
+        lines = grid_town.signal_stop_lines
+        rows, arcs = labeller._signal_rows, labeller._signal_arc
+        row, arc = int(rows[np.argmin(arcs)]), float(arcs.min())
+        signals = SignalLinks(lines.tls_ids[[row]], lines.link_index[[row]].astype(np.int32),
+                              np.array([SignalState.RED], np.uint8))  # fmt: skip
+        s = arc - 2.3 - 12.0  # front bumper 12 m before the line
+        waypoints, target = labeller.label(_frame_on_route(base, path, s, 8.0, signals=signals))
+        assert target == pytest.approx(rolled(lambda v, d: world.stop_speed_mps(v, 12.0 - STOP_LINE_MARGIN_M - d)))
+        assert target < 8.0
+        assert waypoints[-1, 0] < 12.0 + 2.3  # it stops before the line
+        green = SignalLinks(signals.tls_ids, signals.link_index, np.array([SignalState.GREEN_PRIORITY], np.uint8))
+        assert labeller.label(_frame_on_route(base, path, s, 8.0, signals=green))[1] > 7.0
+
+
+def test_a_tiny_training_run_lowers_the_loss_and_the_checkpoint_round_trips(tmp_path, small_logs):
+    from priboot.expert.checkpoint import load_checkpoint
+    from priboot.expert.train import TrainArgs, train
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for p in small_logs:
+        (logs / p.name).write_bytes(p.read_bytes())
+    out = tmp_path / "tiny.pt"
+    args = TrainArgs(logs=logs, out=out, epochs=3, patience=3, val_fraction=0.5, render_workers=1,
+                     sample=SampleConfig(every=4, perturb_fraction=0.3))  # fmt: skip
+    metrics = train(args)
+    model, bev, record = load_checkpoint(out)
+    assert record["curves"]["train"][-1] < record["curves"]["train"][0]
+    assert bev == BEV and record["metrics"]["val_loss"] == pytest.approx(metrics["val_loss"])
+    assert {d["name"] for d in record["training_data"]} == {p.name for p in small_logs}
+    assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+    x = torch.randint(0, 255, (2, len(bev.channels), *bev.size_px), dtype=torch.uint8)
+    m = torch.rand(2, MEASUREMENT_SIZE)
+    again, _, _ = load_checkpoint(out)
+    with torch.no_grad():
+        assert torch.equal(model(x, m)[0], again(x, m)[0])
+    # the same seed trains the same weights
+    out2 = tmp_path / "tiny2.pt"
+    train(TrainArgs(**{**args.__dict__, "out": out2}))
+    second, _, _ = load_checkpoint(out2)
+    for a, b in zip(model.state_dict().values(), second.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_bad_checkpoints_get_clear_errors(tmp_path):
+    from priboot.expert.checkpoint import load_checkpoint, save_checkpoint
+
+    with pytest.raises(PribootError, match="does not exist"):
+        load_checkpoint(tmp_path / "none.pt")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"\x00garbage" * 10)
+    with pytest.raises(PribootError, match="corrupt.pt"):
+        load_checkpoint(corrupt)
+    model = ExpertNet(ModelConfig(len(BEV.channels), *BEV.size_px, MEASUREMENT_SIZE, 4))
+    mismatched = tmp_path / "roach.pt"
+    save_checkpoint(mismatched, model, preset("roach"), {})
+    with pytest.raises(PribootError, match="does not match its model's input"):
+        load_checkpoint(mismatched)
+    future = tmp_path / "future.pt"
+    save_checkpoint(future, model, BEV, {"format_version": 99})
+    with pytest.raises(PribootError, match="format version 99"):
+        load_checkpoint(future)
+    with pytest.raises(PribootError, match=r"BEV batch must be \(B, 16, 144, 144\)"):
+        model(torch.zeros(1, 3, 144, 144, dtype=torch.uint8), torch.zeros(1, MEASUREMENT_SIZE))
+
+
+def test_the_shipped_checkpoint_completes_a_short_route_at_empty_density_without_infraction(grid_town):
+    from metrics.events import InfractionKind
+    from priboot.agents import make_agent
+    from priboot.routes import sample_routes
+    from priboot.runner import drive_route
+
+    route = sample_routes(grid_town, 1, min_length_m=300.0, seed=11, density="empty")[0]
+    result = drive_route(grid_town, route, make_agent("expert"))
+    assert result.finished, result.end_reason
+    assert [e.description for e in result.outcome.events if e.kind is not InfractionKind.MIN_SPEED] == []
