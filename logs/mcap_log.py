@@ -143,7 +143,7 @@ class LogReader:
             )
         self._file.seek(0)
         try:
-            self._reader = make_reader(self._file)
+            self._reader = make_reader(self._file, validate_crcs=True)  # damaged chunks are errors, not frames
             summary = self._reader.get_summary()
             records = [m for m in self._reader.iter_metadata() if m.name == METADATA_NAME]
         except Exception as exc:  # noqa: BLE001 - mcap raises many types for damaged bytes

@@ -88,8 +88,12 @@ def test_truncated_and_corrupt_logs_get_a_clear_error(recorded, tmp_path):
     garbage.write_bytes(b"not an mcap at all" * 10)
     with pytest.raises(PribootError, match="garbage.mcap"):
         LogReader(garbage)
+    from mcap.reader import make_reader
+
+    with open(log.path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[0]
     flipped = bytearray(data)
-    middle = len(flipped) // 3
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2  # inside the first chunk's frames
     flipped[middle : middle + 64] = bytes(64)
     damaged = tmp_path / "damaged.mcap"
     damaged.write_bytes(bytes(flipped))
