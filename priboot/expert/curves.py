@@ -11,8 +11,11 @@ SERIES_COLOURS = [(200, 120, 30), (30, 140, 240), (60, 180, 60), (180, 60, 180)]
 
 
 def curves_picture(
-    series: dict[str, Sequence[float]], title: str, markers: Sequence[tuple[int, str]] = (), size=(900, 520)
-) -> np.ndarray:  # noqa: ANN001
+    series: dict[str, Sequence[float]],
+    title: str,
+    markers: Sequence[tuple[int, str]] = (),
+    size: tuple[int, int] = (900, 520),
+) -> np.ndarray:
     """Lines over epochs (x = index) for each named series; markers: (epoch, label) vertical lines."""
     width, height = size
     left, right, top, bottom = 70, 20, 40, 50

@@ -29,7 +29,7 @@ from priboot.expert.features import to_ego_frame
 from priboot.expert.samples import TARGET_SPEED_AHEAD_S, WAYPOINT_TIMES_S, smoothstep
 from priboot.geometry import project_onto_polyline
 from priboot.route_path import RoutePath
-from priboot.town import Town
+from priboot.town import StopLines, Town
 from priboot.world import World
 
 CORRIDOR_M = 1.4
@@ -63,7 +63,7 @@ class DriverModelLabeller:
         self._stop_arc = self._arcs(stop_lines.segment_m[on_route]) if on_route else np.zeros(0)
         self._stopped_at: dict[int, float] = {}  # stop-sign index -> time the ego stood there since
 
-    def _route_lines(self, lines, movements: set[tuple[str, str]]) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    def _route_lines(self, lines: StopLines, movements: set[tuple[str, str]]) -> tuple[np.ndarray, np.ndarray]:
         rows = [
             i for i, (a, b) in enumerate(zip(lines.lane_ids.tolist(), lines.to_lane_ids.tolist(), strict=True))
             if (self.town.lanes[a].edge_id, self.town.lanes[b].edge_id) in movements

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -21,6 +22,9 @@ from priboot.expert.samples import Samples
 from priboot.routes import sample_routes
 from priboot.town import Town
 
+if TYPE_CHECKING:
+    from priboot.expert.train import History, TrainArgs
+
 ROUND_ROUTE_LENGTH_M = 400.0
 
 
@@ -32,8 +36,17 @@ def _log_towns(logs: list[Path]) -> list[str]:
     return sorted(set(sources))
 
 
-def bootstrap_rounds(model: ExpertNet, bev: BevConfig, train_samples: Samples, val_loader: DataLoader,
-                     logs: list[Path], args, history, generator: torch.Generator) -> Samples:  # noqa: ANN001  # fmt: skip
+def bootstrap_rounds(
+    model: ExpertNet,
+    bev: BevConfig,
+    train_samples: Samples,
+    val_loader: DataLoader,
+    logs: list[Path],
+    args: TrainArgs,
+    history: History,
+    generator: torch.Generator,
+) -> Samples:
+    """Run args.rounds rounds; returns the training set with every round's samples added."""
     from priboot.expert.train import fit
 
     towns = {source: Town.load(source) for source in _log_towns(logs)}
