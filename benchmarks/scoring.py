@@ -14,15 +14,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from logs.mcap_log import LogMetadata, LogWriter, read_log
+from logs.mcap_log import read_log
 from metrics.monitor import RouteMonitor
 from metrics.replay import score_log
 from metrics.rules import rule_set
-from priboot import __version__
 from priboot.agents import make_agent
+from priboot.recorder import record_drive
 from priboot.route_path import build_route_path
-from priboot.routes import route_to_dict, sample_routes
-from priboot.runner import drive_route
+from priboot.routes import sample_routes
 from priboot.town import Town
 
 
@@ -38,11 +37,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
         for route in routes:
-            meta = LogMetadata(town.name, town.network_hash, route_to_dict(route), route.density, route.seed, 0.1,
-                               "blind", __version__, source="closed-loop")  # fmt: skip
             path = Path(tmp) / f"{route.id}.mcap"
-            with LogWriter(path, meta) as writer:
-                drive_route(town, route, make_agent("blind"), on_frame=writer.write)
+            record_drive(town, route, make_agent("blind"), path)
             paths.append(path)
         logs = [read_log(p) for p in paths]
         frames = sum(len(f) for _, f in logs)

@@ -61,19 +61,25 @@ def counted_kinds(events: Sequence[Infraction], rules: RuleSet) -> Counter[Infra
     return Counter(e.kind for e in scored_events(events, rules) if e.kind in rules.factors)
 
 
+def _share_factor(events: Sequence[Infraction], rules: RuleSet) -> float:
+    """The product-form factor of the terms that are shares, not counts: outside lanes, minimum speed."""
+    value = 1.0 - _outside_share(events)
+    for cost in _min_speed_costs(events, rules.min_speed_weight):
+        value *= 1.0 - cost
+    return value
+
+
 def penalty(events: Sequence[Infraction], rules: RuleSet) -> float:
     events = scored_events(events, rules)
     counts = counted_kinds(events, rules)
-    outside = 1.0 - _outside_share(events)
-    min_speed = _min_speed_costs(events, rules.min_speed_weight)
     if rules.combine == "sum":
-        total = sum(rules.values[k] * n for k, n in counts.items()) + sum(min_speed)
-        return outside / (1.0 + total)
-    value = outside
+        total = sum(rules.values[k] * n for k, n in counts.items()) + sum(
+            _min_speed_costs(events, rules.min_speed_weight)
+        )
+        return (1.0 - _outside_share(events)) / (1.0 + total)
+    value = _share_factor(events, rules)
     for kind, n in counts.items():
         value *= rules.factors[kind] ** n
-    for cost in min_speed:
-        value *= 1.0 - cost
     return value
 
 
@@ -87,10 +93,7 @@ def infraction_rate_score(
     events = scored_events(events, rules)
     km = max(km_driven(route_length_m, completion_pct), MIN_KM)
     exponent = sum(n / km * (1.0 - rules.factors[k]) for k, n in counted_kinds(events, rules).items())
-    value = completion_pct * math.exp(-irs_lambda * exponent) * (1.0 - _outside_share(events))
-    for cost in _min_speed_costs(events, rules.min_speed_weight):
-        value *= 1.0 - cost
-    return value
+    return completion_pct * math.exp(-irs_lambda * exponent) * _share_factor(events, rules)
 
 
 def score_route(

@@ -9,7 +9,7 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.route_path import RoutePath
 from priboot.town import Town
-from priboot.vehicle import Command, SpeedSteer, VehicleParams
+from priboot.vehicle import Command, SpeedSteer, VehicleParams, pure_pursuit_steer
 from priboot.world import EgoDriver
 
 
@@ -83,16 +83,10 @@ class Blind:
         lookahead = min(self.MAX_LOOKAHEAD_M, max(self.MIN_LOOKAHEAD_M, abs(ego.speed_mps) * self.LOOKAHEAD_S))
         progress = frame.route.distance_along_m
         target = self.path.point_at(self.path.start_m + progress + lookahead)
-        back = v.centre_ahead_of_rear_axle_m
-        rear = (ego.x_m - back * math.cos(ego.yaw_rad), ego.y_m - back * math.sin(ego.yaw_rad))
-        dx, dy = float(target[0]) - rear[0], float(target[1]) - rear[1]
-        alpha = math.atan2(dy, dx) - ego.yaw_rad
-        distance = max(1e-3, math.hypot(dx, dy))
-        steer_rad = math.atan2(2.0 * v.wheelbase_m * math.sin(alpha), distance)
-        return SpeedSteer(
-            target_speed_mps=self.path.speed_limit_at(progress),
-            steer=max(-1.0, min(1.0, steer_rad / v.max_steer_rad)),
-        )
+        dx, dy = float(target[0]) - ego.x_m, float(target[1]) - ego.y_m
+        c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
+        steer = pure_pursuit_steer(v, c * dx + s * dy, -s * dx + c * dy)
+        return SpeedSteer(target_speed_mps=self.path.speed_limit_at(progress), steer=steer)
 
 
 AGENTS: dict[str, type] = {a.name: a for a in (Autopilot, Idle, Blind)}

@@ -223,23 +223,13 @@ def cmd_towns(args: argparse.Namespace) -> None:
         for name in names:
             print(f"{name}: {build_town(name, force=args.force)}")
     elif args.towns_command == "show":
+        from priboot.png import write_png
         from priboot.town import Town
         from priboot.townmap import town_picture
 
         town = Town.load(args.name)
-        _write_png(args.out, town_picture(town))
+        write_png(args.out, town_picture(town))
         print(f"wrote {args.out}")
-
-
-def _write_png(path: Path, image: object) -> None:
-    import cv2
-
-    from logs.atomic import write_atomically
-
-    ok, encoded = cv2.imencode(".png", image)
-    if not ok:
-        raise PribootError(f"could not encode {path}")
-    write_atomically(path, encoded.tobytes())
 
 
 def cmd_routes(args: argparse.Namespace) -> None:
@@ -294,17 +284,13 @@ def cmd_drive(args: argparse.Namespace) -> None:
 
 
 def _drive_logged(town: Town, route: Route, agent: Agent, log_dir: Path | None) -> DriveResult:
-    from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
-    from priboot import __version__
-    from priboot.routes import route_to_dict
+    from logs.mcap_log import LOG_SUFFIX
+    from priboot.recorder import record_drive
     from priboot.runner import drive_route
 
     if log_dir is None:
         return drive_route(town, route, agent)
-    meta = LogMetadata(town.name, town.network_hash, route_to_dict(route), route.density, route.seed, 0.1,
-                       agent.name, __version__, source="closed-loop")  # fmt: skip
-    with LogWriter(log_dir / f"{route.id}{LOG_SUFFIX}", meta) as writer:
-        return drive_route(town, route, agent, on_frame=writer.write)
+    return record_drive(town, route, agent, log_dir / f"{route.id}{LOG_SUFFIX}")
 
 
 def _scoring_rules(args: argparse.Namespace) -> RuleSet:
@@ -476,7 +462,9 @@ def cmd_bev(args: argparse.Namespace) -> None:
         import math
 
         town = Town.load(args.town or DEFAULT_TOWN)
-        _write_png(args.out, pose_picture(town, config, x, y, math.radians(yaw_deg)))
+        from priboot.png import write_png
+
+        write_png(args.out, pose_picture(town, config, x, y, math.radians(yaw_deg)))
         print(f"wrote {args.out}")
 
 
@@ -506,7 +494,6 @@ def cmd_export(args: argparse.Namespace) -> None:
         bev_channels=args.bev_channels,
         overwrite=args.overwrite,
     )
-    options.bev_config  # noqa: B018 - an unknown preset is reported before anything is written
     done = export_logs(args.inputs, args.out, options)
     rows = [[d.source.name, str(d.path), d.frames, sum(d.messages.values()), f"{_disk_bytes(d.path) / 1e6:.1f}"]
             for d in done]  # fmt: skip

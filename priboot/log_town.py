@@ -5,15 +5,25 @@ from __future__ import annotations
 from pathlib import Path
 
 from logs.errors import PribootError
-from logs.mcap_log import LogMetadata
+from logs.mcap_log import LogMetadata, LogReader
 from priboot.route_path import RoutePath, build_route_path
 from priboot.town import Town
+
+
+def town_source(meta: LogMetadata) -> str:
+    """The built-in town name or network path a log's route was recorded on."""
+    return str(meta.route.get("town") or meta.town)
+
+
+def log_town_source(path: Path) -> str:
+    with LogReader(path) as reader:
+        return town_source(reader.metadata)
 
 
 def town_for_log(meta: LogMetadata, path: Path, towns: dict[str, Town] | None = None) -> Town:
     """The log's town, checked against the network hash it was recorded on. `towns` caches
     loaded towns by the name or path the route gives."""
-    source = str(meta.route.get("town") or meta.town)
+    source = town_source(meta)
     towns = towns if towns is not None else {}
     town = towns.get(source) or towns.setdefault(source, Town.load(source))
     if town.network_hash != meta.network_hash:

@@ -14,7 +14,7 @@ from tqdm import tqdm
 from logs.frame import Frame
 from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
 from priboot import __version__
-from priboot.agents import Autopilot
+from priboot.agents import Agent, Autopilot
 from priboot.drivers import DriverProfile, LateralWander, sample_profile
 from priboot.routes import Route, route_to_dict
 from priboot.runner import DriveResult, drive_route
@@ -44,22 +44,36 @@ def profile_for(seed: int, index: int) -> DriverProfile:
     return sample_profile(np.random.default_rng([seed, index]))
 
 
-def record_route(
-    town: Town, route: Route, profile: DriverProfile, path: Path, config: WorldConfig | None = None
-) -> RecordedLog:
-    config = config or WorldConfig()
-    metadata = LogMetadata(
+def drive_metadata(
+    town: Town, route: Route, agent: str, config: WorldConfig, source: str, profile: DriverProfile | None = None
+) -> LogMetadata:
+    """What a log says about a drive of `route` by `agent`."""
+    return LogMetadata(
         town=town.name,
         network_hash=town.network_hash,
         route=route_to_dict(route),
         density=route.density,
         seed=route.seed,
         step_length_s=config.step_length_s,
-        agent="autopilot",
+        agent=agent,
         priboot_version=__version__,
-        driver_profile=asdict(profile),
-        source="recorded",
+        driver_profile=asdict(profile) if profile is not None else {},
+        source=source,
     )
+
+
+def record_drive(town: Town, route: Route, agent: Agent, path: Path, config: WorldConfig | None = None) -> DriveResult:
+    """Drive a route with any agent and write the drive as a closed-loop log."""
+    config = config or WorldConfig()
+    with LogWriter(path, drive_metadata(town, route, agent.name, config, "closed-loop")) as writer:
+        return drive_route(town, route, agent, config, on_frame=writer.write)
+
+
+def record_route(
+    town: Town, route: Route, profile: DriverProfile, path: Path, config: WorldConfig | None = None
+) -> RecordedLog:
+    config = config or WorldConfig()
+    metadata = drive_metadata(town, route, "autopilot", config, "recorded", profile)
     wander = LateralWander(profile, np.random.default_rng([route.seed, 1]), config.step_length_s)
     with LogWriter(path, metadata) as writer:
         result = drive_route(

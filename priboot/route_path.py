@@ -86,6 +86,12 @@ class RoutePath:
         return self.arc_m.tolist()
 
 
+def route_movements(town: Town, path: RoutePath) -> tuple[list[str], set[tuple[str, str]]]:
+    """The edges a route path follows, and its movements (edge, next edge) through junctions."""
+    edges = [town.lanes[ln].edge_id for ln in path.lane_ids]
+    return edges, set(zip(edges, edges[1:], strict=False))
+
+
 def _lanes_reaching(town: Town, from_edge: str, to_lanes: set[str]) -> dict[str, str]:
     """Lanes of from_edge with a connection into one of to_lanes -> that connection's to_lane."""
     result: dict[str, str] = {}

@@ -10,10 +10,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from logs.atomic import write_atomically
 from logs.errors import PribootError
 from metrics.events import InfractionKind as K
 from metrics.results import ScoredRoute
+from priboot.png import write_png
 from priboot.table import format_table
 from priboot.town import Town
 from priboot.townmap import draw_legend, draw_town
@@ -125,9 +125,6 @@ def write_route_plots(path: Path, scored: Sequence[ScoredRoute], towns: dict[str
         if town is None:
             raise PribootError(f"no map loaded for town {name!r}")
         target = path if len(by_town) == 1 else path.with_name(f"{path.stem}-{name}{path.suffix or '.png'}")
-        ok, encoded = cv2.imencode(".png", draw_scored_routes(town, items))
-        if not ok:
-            raise PribootError(f"could not encode {target}")
-        write_atomically(target, encoded.tobytes())
+        write_png(target, draw_scored_routes(town, items))
         written.append(target)
     return written

@@ -138,3 +138,12 @@ def state_from_centre(params: VehicleParams, x_m: float, y_m: float, yaw_rad: fl
         yaw_rad=yaw_rad,
         speed_mps=speed_mps,
     )
+
+
+def pure_pursuit_steer(params: VehicleParams, aim_x_m: float, aim_y_m: float) -> float:
+    """Steer in [-1, 1] that puts the rear axle on the arc through an aim point, the point given
+    in the frame of the vehicle's centre (x forward, y left)."""
+    x = aim_x_m + params.centre_ahead_of_rear_axle_m  # to the rear axle
+    distance = max(1e-3, math.hypot(x, aim_y_m))
+    steer_rad = math.atan2(2.0 * params.wheelbase_m * (aim_y_m / distance), distance)
+    return _clip(steer_rad / params.max_steer_rad, -1.0, 1.0)

@@ -76,6 +76,8 @@ class ExportOptions:
     def __post_init__(self) -> None:
         if self.bev_channels and self.bev_preset is None:
             raise PribootError("BEV channel images need a BEV preset")
+        if self.bev_preset is not None:
+            preset(self.bev_preset)  # an unknown preset is reported before anything is written
 
     @property
     def bev_config(self) -> BevConfig | None:

@@ -20,7 +20,7 @@ from priboot.bev.config import STATIC_KINDS, BevConfig
 from priboot.bev.static import StaticLayers, static_layers
 from priboot.geometry import footprint_corners
 from priboot.raster import fill_convex, fill_polygons
-from priboot.route_path import RoutePath
+from priboot.route_path import RoutePath, route_movements
 from priboot.town import Town, lane_polygon
 
 _SHIFT = 4
@@ -194,8 +194,7 @@ class BevRenderer:
             self._route_skip = np.zeros(len(lines), bool)
             self._geometry.clear()
             return
-        edges = [self.town.lanes[ln].edge_id for ln in path.lane_ids]
-        movements = set(zip(edges, edges[1:], strict=False))
+        edges, movements = route_movements(self.town, path)
         on_route = np.isin(self._tl_from_edge, edges)
         taken = np.array([(a, b) in movements for a, b in zip(self._tl_from_edge, self._tl_to_edge, strict=True)])
         self._route_skip = on_route & ~taken

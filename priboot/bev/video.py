@@ -8,13 +8,13 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from logs.atomic import write_atomically
 from logs.errors import PribootError
 from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.bev.visual import colourise
 from priboot.log_town import route_path_for_log, town_for_log
+from priboot.png import write_png
 from priboot.town import Town
 
 
@@ -55,8 +55,7 @@ def render_log(
                             raise PribootError(f"cannot write video {video}: no encoder for {video.suffix}")
                     writer.write(picture)
                 if png_dir is not None and count % every == 0:
-                    ok, data = cv2.imencode(".png", picture)
-                    write_atomically(png_dir / f"{log.stem}-{frame.step:06d}.png", data.tobytes())
+                    write_png(png_dir / f"{log.stem}-{frame.step:06d}.png", picture)
                 count += 1
         finally:
             if writer is not None:

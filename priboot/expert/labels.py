@@ -28,7 +28,7 @@ from logs.frame import ActorClass, Frame, SignalState
 from priboot.expert.features import to_ego_frame
 from priboot.expert.samples import TARGET_SPEED_AHEAD_S, WAYPOINT_TIMES_S, smoothstep
 from priboot.geometry import project_onto_polyline
-from priboot.route_path import RoutePath
+from priboot.route_path import RoutePath, route_movements
 from priboot.town import StopLines, Town
 from priboot.world import World
 
@@ -55,8 +55,7 @@ class DriverModelLabeller:
         self.dt = world.config.step_length_s
         self.accel = world.profile.accel_mps2
         self.decel = world.profile.decel_mps2
-        edges = [town.lanes[ln].edge_id for ln in path.lane_ids]
-        movements = set(zip(edges, edges[1:], strict=False))
+        edges, movements = route_movements(town, path)
         self._signal_rows, self._signal_arc = self._route_lines(town.signal_stop_lines, movements)
         stop_lines = town.stop_sign_lines
         on_route = [i for i, ln in enumerate(stop_lines.lane_ids.tolist()) if town.lanes[ln].edge_id in edges]

@@ -11,7 +11,6 @@ Controllers (no privileged state, no rules about lights or traffic: the network 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -28,7 +27,7 @@ from priboot.expert.features import measurements
 from priboot.expert.model import ExpertNet
 from priboot.route_path import RoutePath
 from priboot.town import Town
-from priboot.vehicle import SpeedSteer, VehicleParams
+from priboot.vehicle import SpeedSteer, VehicleParams, pure_pursuit_steer
 from priboot.world import EgoDriver
 
 STOP_BELOW_MPS = 0.5
@@ -61,11 +60,7 @@ def steer_to_waypoints(
     aim, length = point_along(polyline, lookahead)
     if length < MIN_PATH_M:
         return 0.0
-    x = float(aim[0]) + vehicle.centre_ahead_of_rear_axle_m  # to the rear axle
-    y = float(aim[1])
-    distance = max(1e-3, math.hypot(x, y))
-    steer_rad = math.atan2(2.0 * vehicle.wheelbase_m * (y / distance), distance)
-    return max(-1.0, min(1.0, steer_rad / vehicle.max_steer_rad))
+    return pure_pursuit_steer(vehicle, float(aim[0]), float(aim[1]))
 
 
 @dataclass(frozen=True)
@@ -79,22 +74,19 @@ class ExpertPolicy:
     """A checkpoint's network with its controllers. `act` takes a batch of observations."""
 
     def __init__(
-        self, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None,
-        stop_below_mps: float = STOP_BELOW_MPS,
+        self, model: ExpertNet, bev_config: BevConfig, record: dict | None = None,
+        vehicle: VehicleParams | None = None,
     ) -> None:  # fmt: skip
-        self.model, self.bev_config, self.record = load_checkpoint(checkpoint)
-        self.checkpoint = Path(checkpoint) if checkpoint is not None else None
+        self.model, self.bev_config, self.record = model.eval(), bev_config, record or {}
         self.vehicle = vehicle or VehicleParams()
-        self.stop_below_mps = stop_below_mps
+        self.stop_below_mps = STOP_BELOW_MPS
         self.lookahead_s = LOOKAHEAD_S
 
     @classmethod
-    def from_model(cls, model: ExpertNet, bev: BevConfig, vehicle: VehicleParams | None = None) -> ExpertPolicy:
-        policy = cls.__new__(cls)
-        policy.model, policy.bev_config, policy.record = model.eval(), bev, {}
-        policy.checkpoint, policy.vehicle = None, vehicle or VehicleParams()
-        policy.stop_below_mps, policy.lookahead_s = STOP_BELOW_MPS, LOOKAHEAD_S
-        return policy
+    def load(cls, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None) -> ExpertPolicy:
+        """The policy of a checkpoint (None: the shipped one)."""
+        model, bev, record = load_checkpoint(checkpoint)
+        return cls(model, bev, record, vehicle)
 
     def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched network outputs: waypoints (B, K, 2) m, target speed (B,) m/s."""
@@ -127,7 +119,7 @@ class ExpertAgent:
     driver: ClassVar[EgoDriver] = EgoDriver.EXTERNAL
 
     def __init__(self, checkpoint: Path | str | None = None, policy: ExpertPolicy | None = None) -> None:
-        self.policy = policy or ExpertPolicy(checkpoint)
+        self.policy = policy or ExpertPolicy.load(checkpoint)
         self._renderers: dict[str, BevRenderer] = {}
         self.renderer: BevRenderer | None = None
         self.path: RoutePath | None = None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections import Counter
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -11,7 +10,6 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from logs.mcap_log import LogReader
 from metrics.results import score_outcome
 from metrics.rules import rule_set
 from priboot.bev.config import BevConfig
@@ -28,32 +26,25 @@ if TYPE_CHECKING:
 ROUND_ROUTE_LENGTH_M = 400.0
 
 
-def _log_towns(logs: list[Path]) -> list[str]:
-    sources = []
-    for path in logs:
-        with LogReader(path) as reader:
-            sources.append(str(reader.metadata.route.get("town") or reader.metadata.town))
-    return sorted(set(sources))
-
-
 def bootstrap_rounds(
     model: ExpertNet,
     bev: BevConfig,
     train_samples: Samples,
     val_loader: DataLoader,
-    logs: list[Path],
+    town_sources: list[str],
     args: TrainArgs,
     history: History,
     generator: torch.Generator,
 ) -> Samples:
-    """Run args.rounds rounds; returns the training set with every round's samples added."""
+    """Run args.rounds rounds on the towns the logs came from; returns the training set with every
+    round's samples added."""
     from priboot.expert.train import fit
 
-    towns = {source: Town.load(source) for source in _log_towns(logs)}
+    towns = {source: Town.load(source) for source in town_sources}
     rules = rule_set("lb2")
     for r in range(1, args.rounds + 1):
         model.eval()
-        agent = ExpertAgent(policy=ExpertPolicy.from_model(model, bev))
+        agent = ExpertAgent(policy=ExpertPolicy(model, bev))
         parts, scores, kinds = [], [], Counter()
         routes = []
         for k, town in enumerate(towns.values()):

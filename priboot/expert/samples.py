@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import math
 import zlib
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +28,9 @@ from logs.frame import Frame
 from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
-from priboot.expert.features import measurements, to_ego_frame
+from priboot.expert.features import MEASUREMENT_SIZE, measurements, to_ego_frame
 from priboot.log_town import route_path_for_log, town_for_log
+from priboot.route_path import RoutePath
 from priboot.town import Town
 
 WAYPOINT_TIMES_S = (0.5, 1.0, 1.5, 2.0)
@@ -140,15 +141,12 @@ def _future(frames: list[Frame], i: int, steps: list[int]) -> list[Frame] | None
 
 
 def samples_from_frames(
-    frames: list[Frame], renderer: BevRenderer, route, config: SampleConfig, rng: np.random.Generator,
+    frames: list[Frame], renderer: BevRenderer, route: RoutePath, config: SampleConfig, rng: np.random.Generator,
     step_length_s: float,
 ) -> Samples:  # fmt: skip
     """Samples of one drive; `renderer` must be fresh for this drive (history is fed in order)."""
-    from priboot.expert.features import MEASUREMENT_SIZE
-
     steps = [int(round(t / step_length_s)) for t in WAYPOINT_TIMES_S]
     speed_step = int(round(TARGET_SPEED_AHEAD_S / step_length_s))
-    out = Samples.empty(MEASUREMENT_SIZE)
     rasters, meas, wps, speeds, weights, perturbed, perturbation = [], [], [], [], [], [], []
     max_curv = config.max_curvature_per_m
     for i, frame in enumerate(frames):
@@ -188,11 +186,11 @@ def samples_from_frames(
         weights.append(config.perturbed_weight)
         perturbed.append(True)
         perturbation.append((offset, dyaw))
-    if rasters:
-        out = Samples(rasters, np.array(meas, np.float32), np.array(wps, np.float32), np.array(speeds, np.float32),
-                      np.array(weights, np.float32), np.array(perturbed, bool),
-                      np.array(perturbation, np.float32).reshape(-1, 2))  # fmt: skip
-    return out
+    if not rasters:
+        return Samples.empty(MEASUREMENT_SIZE)
+    return Samples(rasters, np.array(meas, np.float32), np.array(wps, np.float32), np.array(speeds, np.float32),
+                   np.array(weights, np.float32), np.array(perturbed, bool),
+                   np.array(perturbation, np.float32).reshape(-1, 2))  # fmt: skip
 
 
 def log_hash(path: Path) -> str:
@@ -213,7 +211,3 @@ def samples_from_log(path: Path, bev: BevConfig, config: SampleConfig, towns: di
     renderer.set_route(route)
     rng = np.random.default_rng([config.seed, int(log_hash(path)[:8], 16)])
     return samples_from_frames(frames, renderer, route, config, rng, step_length_s)
-
-
-def sample_config_dict(config: SampleConfig) -> dict:
-    return asdict(config)

@@ -18,15 +18,13 @@ from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from logs.atomic import write_atomically
 from logs.errors import PribootError
-from logs.mcap_log import LogReader, log_files
+from logs.mcap_log import log_files
 from priboot.bev.config import BevConfig, preset
 from priboot.expert.checkpoint import save_checkpoint
 from priboot.expert.curves import curves_picture
@@ -40,6 +38,8 @@ from priboot.expert.samples import (
     log_hash,
     samples_from_log,
 )
+from priboot.log_town import log_town_source
+from priboot.png import write_png
 
 
 @dataclass(frozen=True)
@@ -207,6 +207,7 @@ def train(args: TrainArgs) -> dict:
     if not logs:
         raise PribootError(f"{args.logs} holds no logs (*.mcap)")
     train_logs, val_logs = split_logs(logs, args.val_fraction, args.seed)
+    towns = sorted({log_town_source(p) for p in logs})
     started = time.perf_counter()
     train_samples = build_samples(train_logs, bev, args.sample, args.render_workers, "rendering training logs")
     val_samples = build_samples(val_logs, bev, args.sample, args.render_workers, "rendering validation logs")
@@ -224,7 +225,7 @@ def train(args: TrainArgs) -> dict:
     if args.rounds:
         from priboot.expert.rounds import bootstrap_rounds
 
-        train_samples = bootstrap_rounds(model, bev, train_samples, val_loader, logs, args, history, generator)
+        train_samples = bootstrap_rounds(model, bev, train_samples, val_loader, towns, args, history, generator)
     elapsed = time.perf_counter() - started
     val, val_wp, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
     metrics = {
@@ -234,7 +235,6 @@ def train(args: TrainArgs) -> dict:
         "train_samples_per_s": float(np.mean(history.samples_per_s)) if history.samples_per_s else 0.0,
     }  # fmt: skip
     data = [{"name": p.name, "sha256": log_hash(p), "split": "val" if p in val_logs else "train"} for p in logs]
-    towns = sorted({_log_town(p) for p in logs})
     train_args = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
     save_checkpoint(args.out, model, bev, {
         "training_data": data, "towns": towns, "metrics": metrics, "train_args": train_args,
@@ -243,12 +243,5 @@ def train(args: TrainArgs) -> dict:
     })  # fmt: skip
     picture = curves_picture({"train loss": history.train, "validation loss": history.val},
                              f"{args.out.name}: weighted L1 (waypoints m + speed m/s)", history.markers)  # fmt: skip
-    ok, png = cv2.imencode(".png", picture)
-    if ok:
-        write_atomically(args.out.with_suffix(".png"), png.tobytes())
+    write_png(args.out.with_suffix(".png"), picture)
     return metrics
-
-
-def _log_town(path: Path) -> str:
-    with LogReader(path) as reader:
-        return str(reader.metadata.route.get("town") or reader.metadata.town)
