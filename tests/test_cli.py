@@ -160,3 +160,26 @@ def test_bev_render_show_and_presets(tmp_path, capsys):
     assert "--at must be X,Y,YAW" in capsys.readouterr().err
     assert main(["bev", "render", str(log), "--preset", "carla", "--out", str(video)]) == 2
     assert "unknown BEV preset 'carla'" in capsys.readouterr().err
+
+
+def test_drive_log_dir_writes_logs_that_score_as_driven(tmp_path, capsys):
+    logs, results = tmp_path / "logs", tmp_path / "drive.json"
+    args = ["drive", "--agent", "blind", "--count", "1", "--min-length-m", "250", "--seed", "4"]
+    assert main([*args, "--log-dir", str(logs), "--out", str(results)]) == 0
+    assert main(["score", str(logs), "--out", str(tmp_path / "score.json")]) == 0
+    driven = json.loads(results.read_text())
+    scored = json.loads((tmp_path / "score.json").read_text())["_checkpoint"]["records"]
+    assert driven["priboot"]["agent"] == "blind" and driven["priboot"]["safety_overrides"] is False
+    assert [r["scores"] for r in driven["_checkpoint"]["records"]] == [r["scores"] for r in scored]
+    capsys.readouterr()
+    assert main(["drive", "--agent", "idle", "--checkpoint", "x.pt"]) == 2
+    assert "--checkpoint is for the expert agent" in capsys.readouterr().err
+
+
+def test_train_reports_bad_input(tmp_path, capsys):
+    assert main(["train", "--logs", str(tmp_path), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "holds no logs" in capsys.readouterr().err
+    assert main(["train", "--logs", str(tmp_path), "--out", str(tmp_path / "x.pt"), "--epochs", "0"]) == 2
+    assert "epochs must be >= 1" in capsys.readouterr().err
+    assert main(["drive", "--agent", "expert", "--checkpoint", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt does not exist" in capsys.readouterr().err
