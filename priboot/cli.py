@@ -184,6 +184,40 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     bag.add_argument("--overwrite", action="store_true", help="replace bags that already exist")
 
 
+def _add_generate(sub: argparse._SubParsersAction) -> None:
+    generate = sub.add_parser(
+        "generate",
+        help="generate a dataset: the expert drives many routes, every frame is stored and every route scored",
+        description="Run a generation job (TOML; see --print-default-job). Without JOB, the built-in default job "
+        "runs: 4 routes on grid with the shipped expert, into ./priboot-dataset. Rerunning a job into its "
+        "directory resumes: completed routes are skipped. Shards are WebDataset tars; read them with "
+        "datagen.dataset.GeneratedDataset.",
+    )
+    generate.add_argument("job", nargs="?", type=Path, default=None, help="job file (.toml); default: the built-in job")
+    generate.add_argument(
+        "--print-default-job", action="store_true", help="print the default job, documented, and exit"
+    )
+    generate.add_argument("--out", default=None, help="output directory (overrides the job's out)")
+    generate.add_argument("--workers", type=int, default=None, help="worker processes (overrides the job's workers)")
+    generate.add_argument(
+        "--min-ds", type=float, default=None, help="keep only routes with DS >= this (overrides min_ds)"
+    )
+    generate.add_argument("--backend", default="local", choices=("local", "ray"), help="local process pool or Ray")
+    generate.add_argument(
+        "--address", default=None, help="with --backend ray: the cluster's address (default: start one)"
+    )
+    generate.add_argument("--no-progress", action="store_true", help="no progress bar (for logs of batch systems)")
+
+
+def _add_dataset(sub: argparse._SubParsersAction) -> None:
+    dataset = sub.add_parser("dataset", help="inspect generated datasets")
+    dsub = dataset.add_subparsers(dest="dataset_command", required=True, metavar="ACTION")
+    info = dsub.add_parser("info", help="frames, routes, scores and disk size of a dataset")
+    info.add_argument("dir", type=Path, help="a directory written by priboot generate")
+    info.add_argument("--plot", type=Path, default=None, help="PNG of the routes' DS and IRS distribution")
+    info.add_argument("--failed", action="store_true", help="also list the failed routes with their reasons")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priboot", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"priboot {_version()}")
@@ -196,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_logs(sub)
     _add_bev(sub)
     _add_export(sub)
+    _add_generate(sub)
+    _add_dataset(sub)
     return parser
 
 
@@ -501,6 +537,53 @@ def cmd_export(args: argparse.Namespace) -> None:
     print(f"wrote {len(done)} {options.fmt.value} bag{'s' if len(done) != 1 else ''}")
 
 
+def cmd_generate(args: argparse.Namespace) -> None:
+    from dataclasses import replace
+
+    from datagen.generate import run_job
+    from datagen.job import JobSpec, job_toml, load_job
+    from datagen.report import dataset_table
+
+    if args.print_default_job:
+        print(job_toml(JobSpec(), "the default job of priboot generate"), end="")
+        return
+    job = load_job(args.job) if args.job is not None else JobSpec()
+    overrides = {"out": args.out, "workers": args.workers, "min_ds": args.min_ds}
+    job = replace(job, **{k: v for k, v in overrides.items() if v is not None})
+    report = run_job(job, args.backend, args.address, progress=not args.no_progress)
+    print(dataset_table(report.manifest))
+    if report.ran:
+        print(f"{report.ran} routes driven, {report.frames_written} frames stored in {report.duration_s:.0f} s "
+              f"({report.frames_per_s:.0f} frames/s); {report.skipped} were already done")  # fmt: skip
+    else:
+        print(f"nothing to do: all {report.skipped} routes were already done")
+    print(f"dataset: {report.out} ({report.manifest['frames']} frames, {_disk_bytes(report.out) / 1e6:.1f} MB)")
+    if report.failed:
+        raise PribootError(f"{len(report.failed)} routes failed (see {report.out}/manifest.json); rerun to retry them")
+
+
+def cmd_dataset(args: argparse.Namespace) -> None:
+    from datagen.manifest import dataset_bytes, read_manifest
+    from datagen.report import dataset_table, score_distribution_picture
+
+    manifest = read_manifest(args.dir)
+    print(dataset_table(manifest))
+    size = dataset_bytes(args.dir)
+    frames = manifest["frames"]
+    per_frame = f", {size / frames / 1e3:.1f} KB/frame" if frames else ""
+    print(f"{args.dir}: {frames} frames in {len(manifest['shards'])} shards, {size / 1e6:.1f} MB{per_frame}; "
+          f"fields: {', '.join(manifest['fields'])}")  # fmt: skip
+    if args.failed:
+        for r in manifest["routes"]:
+            if r["status"] == "failed":
+                print(f"failed: {r['id']}: {r.get('error', '?')}")
+    if args.plot is not None:
+        from priboot.png import write_png
+
+        write_png(args.plot, score_distribution_picture(manifest))
+        print(f"wrote {args.plot}")
+
+
 def _disk_bytes(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
 
@@ -514,6 +597,8 @@ COMMANDS = {
     "logs": cmd_logs,
     "bev": cmd_bev,
     "export": cmd_export,
+    "generate": cmd_generate,
+    "dataset": cmd_dataset,
 }
 
 

@@ -1,0 +1,131 @@
+"""Where routes run: a local process pool (default) or a Ray cluster. Both run the same
+`generate_route` and hand back (task, record or error) pairs as routes finish."""
+
+from __future__ import annotations
+
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from multiprocessing import get_context
+from typing import Any, Protocol
+
+from datagen.job import JobSpec
+from datagen.tasks import RouteTask
+from datagen.worker import generate_route
+from logs.errors import PribootError
+
+Finished = tuple[RouteTask, int, dict[str, Any] | None, str | None]  # task, attempt, record, error
+
+
+class Backend(Protocol):
+    slots: int
+
+    def submit(self, task: RouteTask, attempt: int) -> None: ...
+
+    def finished(self) -> list[Finished]:
+        """Block until at least one submitted route is done; return every done one."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class LocalBackend:
+    """`workers` spawned processes; a pool broken by a dying worker (killed, out of memory) is
+    replaced, and the routes it held come back as failed attempts."""
+
+    def __init__(self, job: JobSpec, out_dir: str) -> None:
+        self.job, self.out_dir, self.slots = job, out_dir, job.workers
+        self._pool: ProcessPoolExecutor | None = None
+        self._running: dict[Future, tuple[RouteTask, int]] = {}
+
+    def _executor(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.slots, mp_context=get_context("spawn"))
+        return self._pool
+
+    def submit(self, task: RouteTask, attempt: int) -> None:
+        future = self._executor().submit(generate_route, task, self.job, self.out_dir, attempt)
+        self._running[future] = (task, attempt)
+
+    def finished(self) -> list[Finished]:
+        done, _ = wait(self._running, return_when=FIRST_COMPLETED)
+        out: list[Finished] = []
+        broken = False
+        for future in done:
+            task, attempt = self._running.pop(future)
+            try:
+                out.append((task, attempt, future.result(), None))
+            except BrokenProcessPool:
+                broken = True
+                out.append((task, attempt, None, "its worker process died (killed or out of memory)"))
+            except PribootError as exc:
+                out.append((task, attempt, None, str(exc)))
+        if broken:
+            self._replace_pool()
+        return out
+
+    def _replace_pool(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = None
+
+
+class RayBackend:
+    """Routes as Ray tasks (one CPU each) on a running cluster (`address`) or a local one that
+    Ray starts. Every node needs priboot installed and the output directory at the same path
+    (a shared file system): workers write shards there directly."""
+
+    def __init__(self, job: JobSpec, out_dir: str, address: str | None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise PribootError("--backend ray needs Ray: pip install 'priboot[ray]'") from None
+        self.ray, self.job, self.out_dir = ray, job, out_dir
+        try:
+            if not ray.is_initialized():
+                ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                         configure_logging=False)  # fmt: skip
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise PribootError(f"cannot reach the Ray cluster at {address or 'a local one'}: {exc}") from None
+        self.slots = job.workers
+        self._remote = ray.remote(num_cpus=1, max_retries=0)(generate_route)
+        self._running: dict[Any, tuple[RouteTask, int]] = {}
+
+    def submit(self, task: RouteTask, attempt: int) -> None:
+        ref = self._remote.remote(task, self.job, self.out_dir, attempt)
+        self._running[ref] = (task, attempt)
+
+    def finished(self) -> list[Finished]:
+        ray = self.ray
+        done, _ = ray.wait(list(self._running), num_returns=1)
+        out: list[Finished] = []
+        for ref in done:
+            task, attempt = self._running.pop(ref)
+            try:
+                out.append((task, attempt, ray.get(ref), None))
+            except ray.exceptions.RayTaskError as exc:
+                cause = exc.cause if isinstance(exc.cause, Exception) else exc
+                out.append((task, attempt, None, str(cause).strip().splitlines()[-1]))
+            except ray.exceptions.RayError as exc:  # a worker or node died
+                out.append((task, attempt, None, f"its Ray worker failed ({type(exc).__name__})"))
+        return out
+
+    def close(self) -> None:
+        for ref in self._running:
+            self.ray.cancel(ref, force=True)
+        self._running.clear()
+        self.ray.shutdown()
+
+
+def make_backend(name: str, job: JobSpec, out_dir: str, address: str | None = None) -> Backend:
+    if name == "local":
+        if address is not None:
+            raise PribootError("--address is for --backend ray")
+        return LocalBackend(job, out_dir)
+    if name == "ray":
+        return RayBackend(job, out_dir, address)
+    raise PribootError(f"unknown backend {name!r}; known: local, ray")

@@ -1,0 +1,118 @@
+"""Read a generated dataset for training: a map-style torch Dataset over the manifest's shards.
+
+    from torch.utils.data import DataLoader
+    from datagen.dataset import GeneratedDataset, collate_samples
+
+    data = GeneratedDataset("priboot-dataset", fields=("bev_default", "measurements", "expert"))
+    loader = DataLoader(data, batch_size=64, shuffle=True, num_workers=4, collate_fn=collate_samples)
+
+A sample is a dict: "key", "meta" (route, step, time_s, command), then per stored member
+"bev_<preset>" (C, H, W) uint8, "measurements" (11,) float32, "expert" (waypoints_m (K, 2),
+target_speed_mps, command), "boxes" (N, 9) float32 (manifest["box_columns"]), "signals",
+"frame" (a logs.frame.Frame). Only the routes the manifest lists as completed are read, so a
+dataset being written or left by a killed job reads as the routes finished so far. The shards
+are plain WebDataset tars: the `webdataset` library reads them too.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from datagen.manifest import read_manifest
+from datagen.samples import BEV_SUFFIX, decode_member
+from datagen.shards import SampleIndex, index_shard
+from datagen.worker import SHARDS_DIR
+from logs.errors import PribootError
+
+
+def _field(member: str) -> str:
+    """The sample key of a member: its name without the extension."""
+    if member.endswith(BEV_SUFFIX):
+        return member[: -len(BEV_SUFFIX)]
+    return member.split(".", 1)[0]
+
+
+class GeneratedDataset(Dataset):
+    """Every stored frame of the completed routes, in manifest order (route by route, step by
+    step). `fields` picks members by key ("bev_default", "expert", ...); None reads them all."""
+
+    def __init__(self, root: Path | str, fields: Sequence[str] | None = None) -> None:
+        self.root = Path(root)
+        self.manifest = read_manifest(self.root)
+        self.fields = None if fields is None else set(fields)
+        self.shards: list[Path] = []
+        self.samples: list[tuple[int, SampleIndex]] = []
+        for record in self.manifest["routes"]:
+            if record["status"] != "completed":
+                continue
+            for name in record["shards"]:
+                path = self.root / SHARDS_DIR / name
+                self.shards.append(path)
+                self.samples.extend((len(self.shards) - 1, s) for s in index_shard(path))
+        if self.fields is not None and self.samples:
+            present = {_field(m) for m in self.samples[0][1].members}
+            missing = self.fields - present
+            if missing:
+                raise PribootError(
+                    f"{self.root}: no field {', '.join(sorted(missing))}; stored: {', '.join(sorted(present))}"
+                )
+        self._files: dict[int, Any] = {}
+        self._pid = os.getpid()
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def _file(self, shard: int) -> Any:
+        if self._pid != os.getpid():  # a DataLoader worker: never share the parent's handles
+            self._files, self._pid = {}, os.getpid()
+        f = self._files.get(shard)
+        if f is None:
+            f = self._files[shard] = open(self.shards[shard], "rb")  # noqa: SIM115 (kept open for reads)
+        return f
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"sample {index} of {len(self)}")
+        shard, sample = self.samples[index]
+        f = self._file(shard)
+        out: dict[str, Any] = {"key": sample.key}
+        for member, (offset, size) in sample.members.items():
+            key = _field(member)
+            if self.fields is not None and key not in self.fields and key != "meta":
+                continue
+            f.seek(offset)
+            data = f.read(size)
+            if len(data) != size:
+                raise PribootError(f"shard {self.shards[shard]}: truncated at {sample.key}.{member}")
+            try:
+                out[key] = decode_member(member, data)
+            except PribootError as exc:
+                raise PribootError(f"shard {self.shards[shard]}: {sample.key}.{exc}") from None
+        return out
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_files": {}}
+
+
+def collate_samples(batch: list[dict[str, Any]]) -> dict[str, Any]:
+    """A DataLoader batch: arrays of one shape are stacked into tensors (the BEV, measurements);
+    expert labels become waypoints_m (B, K, 2) and target_speed_mps (B,); anything ragged
+    (boxes, signals, meta, frames) stays a list."""
+    out: dict[str, Any] = {}
+    for key in batch[0]:
+        values = [b[key] for b in batch]
+        if key == "expert":
+            out["waypoints_m"] = torch.as_tensor(np.stack([np.asarray(v["waypoints_m"], np.float32) for v in values]))
+            out["target_speed_mps"] = torch.tensor([v["target_speed_mps"] for v in values], dtype=torch.float32)
+        elif isinstance(values[0], np.ndarray) and all(v.shape == values[0].shape for v in values):
+            out[key] = torch.from_numpy(np.stack(values))
+        else:
+            out[key] = values
+    return out

@@ -1,0 +1,95 @@
+"""The generation job's coordinator: plan routes, skip the done ones, run the rest on a backend,
+retry failures a bounded number of times, and keep the manifest current after every route."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from datagen.backends import make_backend
+from datagen.job import JobSpec
+from datagen.manifest import (
+    DatasetLock,
+    build_manifest,
+    claim_directory,
+    is_done,
+    read_record,
+    write_failure,
+    write_manifest,
+)
+from datagen.shards import remove_parts
+from datagen.tasks import RouteTask, plan_tasks
+from datagen.worker import SHARDS_DIR
+
+
+@dataclass
+class GenerateReport:
+    out: Path
+    manifest: dict[str, Any]
+    skipped: int = 0
+    ran: int = 0
+    frames_written: int = 0
+    duration_s: float = 0.0
+    failed: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames_written / self.duration_s if self.duration_s > 0 else 0.0
+
+
+def run_job(job: JobSpec, backend: str = "local", address: str | None = None, progress: bool = True) -> GenerateReport:
+    out = Path(job.out)
+    with DatasetLock(out):
+        claim_directory(out, job)
+        remove_parts(out / SHARDS_DIR)
+        tasks = plan_tasks(job)
+        pending = deque(t for t in tasks if not is_done(out, read_record(out, t.id)))
+        report = GenerateReport(out, build_manifest(out, job, tasks), skipped=len(tasks) - len(pending))
+        write_manifest(out, report.manifest)
+        if pending:
+            _run(job, tasks, pending, report, backend, address, progress)
+        return report
+
+
+def _run(
+    job: JobSpec, tasks: list[RouteTask], pending: deque[RouteTask], report: GenerateReport,
+    backend_name: str, address: str | None, progress: bool,
+) -> None:  # fmt: skip
+    out = report.out
+    started = time.perf_counter()
+    bar = tqdm(total=len(tasks), initial=report.skipped, desc="generating", unit="route", disable=not progress)
+    backend = make_backend(backend_name, job, str(out), address)
+    in_flight = 0
+    retry: deque[tuple[RouteTask, int]] = deque()
+    try:
+        while pending or retry or in_flight:
+            while in_flight < backend.slots and (retry or pending):
+                task, attempt = retry.popleft() if retry else (pending.popleft(), 1)
+                backend.submit(task, attempt)
+                in_flight += 1
+            for task, attempt, record, error in backend.finished():
+                in_flight -= 1
+                if record is None:
+                    if attempt <= job.retries:
+                        bar.write(f"priboot: route {task.id} failed (attempt {attempt}), retrying: {error}")
+                        retry.append((task, attempt + 1))
+                        continue
+                    record = write_failure(out, task, attempt, error or "unknown error")
+                    report.failed.append(record)
+                    bar.write(f"priboot: route {task.id} failed after {attempt} attempts: {error}")
+                report.ran += 1
+                report.frames_written += record.get("frames", 0)
+                report.manifest = build_manifest(out, job, tasks)
+                write_manifest(out, report.manifest)
+                elapsed = time.perf_counter() - started
+                bar.set_postfix(frames=report.frames_written, fps=f"{report.frames_written / max(elapsed, 1e-9):.0f}")
+                bar.update()
+    finally:
+        backend.close()
+        bar.close()
+        report.duration_s = time.perf_counter() - started

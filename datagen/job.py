@@ -1,0 +1,248 @@
+"""The generation job: what to drive, how to store it, and where; read from TOML and validated.
+
+Every key is optional (the defaults are the built-in job that `priboot generate` runs with no
+file); an unknown key or a value of the wrong kind is an error that names the file and the key.
+Relative paths (route files, network towns, the checkpoint, the output) are relative to the
+directory `priboot generate` runs in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from logs.errors import PribootError
+
+FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
+DEFAULT_FIELDS = ("bev", "measurements", "expert", "boxes", "signals")
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    towns: tuple[str, ...] = ("grid",)
+    densities: tuple[str, ...] = ("regular",)
+    seeds: tuple[int, ...] = (0,)
+    count: int = 4
+    min_length_m: float = 400.0
+    files: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class StoreSpec:
+    fields: tuple[str, ...] = DEFAULT_FIELDS
+    bev_presets: tuple[str, ...] = ("default",)
+    every_n_steps: int = 1
+    frames_per_shard: int = 1000
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    out: str = "priboot-dataset"
+    agent: str = "expert"
+    checkpoint: str = ""
+    workers: int = 2
+    retries: int = 2
+    min_ds: float = 0.0
+    rules: str = "lb2"
+    routes: RouteSpec = field(default_factory=RouteSpec)
+    store: StoreSpec = field(default_factory=StoreSpec)
+
+    def __post_init__(self) -> None:
+        validate_job(self, "job")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def fingerprint(self) -> str:
+        """What makes two jobs write the same dataset: everything but where and how fast (out,
+        workers, retries), plus the checkpoint's bytes (a retrained expert is another job)."""
+        data = self.to_dict()
+        for key in ("out", "workers", "retries"):
+            data.pop(key)
+        data["checkpoint_sha256"] = _checkpoint_digest(self)
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _checkpoint_digest(job: JobSpec) -> str:
+    if job.agent != "expert" and "expert" not in job.store.fields:
+        return ""
+    if not job.checkpoint:
+        from priboot.expert.checkpoint import DEFAULT_CHECKPOINT
+
+        path = Path(DEFAULT_CHECKPOINT)
+    else:
+        path = Path(job.checkpoint)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise PribootError(f"checkpoint {path}: {exc.strerror}") from None
+
+
+def _fail(where: str, key: str, message: str) -> PribootError:
+    return PribootError(f"{where}: {key} {message}")
+
+
+def validate_job(job: JobSpec, where: str) -> None:
+    """Check every value; `where` names the file in the error."""
+    from metrics.rules import RULE_SETS
+    from priboot.agents import AGENT_NAMES
+    from priboot.bev.config import PRESETS
+    from priboot.traffic import DENSITIES
+
+    if job.agent not in AGENT_NAMES:
+        raise _fail(where, "agent", f"must be one of {', '.join(AGENT_NAMES)}, got {job.agent!r}")
+    if job.checkpoint and not Path(job.checkpoint).is_file():
+        raise _fail(where, "checkpoint", f"names no file: {job.checkpoint}")
+    if job.workers < 1:
+        raise _fail(where, "workers", f"must be >= 1, got {job.workers}")
+    if job.retries < 0:
+        raise _fail(where, "retries", f"must be >= 0, got {job.retries}")
+    if not 0.0 <= job.min_ds <= 100.0:
+        raise _fail(where, "min_ds", f"must be within 0-100, got {job.min_ds}")
+    if job.rules not in RULE_SETS:
+        raise _fail(where, "rules", f"must be one of {', '.join(RULE_SETS)}, got {job.rules!r}")
+    if not job.out:
+        raise _fail(where, "out", "must name a directory")
+    r = job.routes
+    for density in r.densities:
+        if density not in DENSITIES:
+            raise _fail(where, "routes.densities", f"has unknown density {density!r}; known: {', '.join(DENSITIES)}")
+    if r.count < 0:
+        raise _fail(where, "routes.count", f"must be >= 0, got {r.count}")
+    if r.min_length_m <= 0:
+        raise _fail(where, "routes.min_length_m", f"must be positive, got {r.min_length_m}")
+    for path in r.files:
+        if not Path(path).is_file():
+            raise _fail(where, "routes.files", f"names no file: {path}")
+    if not r.files and (r.count == 0 or not r.towns or not r.densities or not r.seeds):
+        raise _fail(where, "routes", "samples no route: give towns, densities, seeds and count >= 1, or files")
+    s = job.store
+    for name in s.fields:
+        if name not in FIELDS:
+            raise _fail(where, "store.fields", f"has unknown field {name!r}; known: {', '.join(FIELDS)}")
+    if not s.fields:
+        raise _fail(where, "store.fields", "is empty: nothing would be stored")
+    for name in s.bev_presets:
+        if name not in PRESETS:
+            raise _fail(where, "store.bev_presets", f"has unknown preset {name!r}; known: {', '.join(PRESETS)}")
+    if "bev" in s.fields and not s.bev_presets:
+        raise _fail(where, "store.bev_presets", "is empty but store.fields has 'bev'")
+    if s.every_n_steps < 1:
+        raise _fail(where, "store.every_n_steps", f"must be >= 1, got {s.every_n_steps}")
+    if s.frames_per_shard < 1:
+        raise _fail(where, "store.frames_per_shard", f"must be >= 1, got {s.frames_per_shard}")
+
+
+# ---- TOML -------------------------------------------------------------------------------
+_SECTIONS = {"routes": RouteSpec, "store": StoreSpec}
+
+
+def _coerce(where: str, key: str, value: Any, default: Any) -> Any:
+    """A TOML value as the type of the field's default, or an error naming the key."""
+    if isinstance(default, tuple):
+        if not isinstance(value, list):
+            raise _fail(where, key, f"must be a list, got {value!r}")
+        kind = type(default[0]) if default else str
+        if key == "routes.seeds":
+            kind = int
+        return tuple(_coerce(where, key, v, kind()) for v in value)
+    if isinstance(default, bool) or isinstance(value, bool):
+        if type(value) is not type(default):
+            raise _fail(where, key, f"must be {type(default).__name__}, got {value!r}")
+        return value
+    if isinstance(default, float) and isinstance(value, int):
+        return float(value)
+    if not isinstance(value, type(default)):
+        raise _fail(where, key, f"must be {type(default).__name__}, got {value!r}")
+    return value
+
+
+def _section(where: str, cls: type, table: Any, prefix: str) -> Any:
+    if not isinstance(table, dict):
+        raise _fail(where, prefix.rstrip("."), "must be a table")
+    defaults = cls()
+    known = {f.name for f in fields(cls)}
+    values = {}
+    for key, value in table.items():
+        if key not in known:
+            raise _fail(where, f"{prefix}{key}", f"is not a job key; known: {', '.join(sorted(known))}")
+        if key in _SECTIONS and not prefix:
+            values[key] = _section(where, _SECTIONS[key], value, f"{key}.")
+        else:
+            values[key] = _coerce(where, f"{prefix}{key}", value, getattr(defaults, key))
+    return values
+
+
+def job_from_dict(data: dict[str, Any], where: str = "job") -> JobSpec:
+    values = _section(where, JobSpec, data, "")
+    for key, cls in _SECTIONS.items():
+        if key in values:
+            values[key] = cls(**values[key])
+    try:
+        return JobSpec(**values)
+    except PribootError as exc:  # validated as "job": name the file instead
+        raise PribootError(f"{where}{str(exc).removeprefix('job')}") from None
+
+
+def load_job(path: Path) -> JobSpec:
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise PribootError(f"job file {path}: {exc.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise PribootError(f"job file {path}: not valid TOML ({exc})") from None
+    return job_from_dict(data, f"job file {path}")
+
+
+_COMMENTS = {
+    "out": "output directory; rerunning the job into it resumes (completed routes are skipped)",
+    "agent": "who drives: expert (the BEV expert), autopilot (SUMO's driver), blind or idle",
+    "checkpoint": 'the expert\'s checkpoint (.pt); "" is the shipped one',
+    "workers": "worker processes, one SUMO world each (with --backend ray: routes in flight)",
+    "retries": "extra tries for a route whose world fails, before it is marked failed",
+    "min_ds": "keep only routes whose Driving Score is at least this (0 keeps every route)",
+    "rules": "scoring rule set: lb2, lb1, lb21 or bench2drive",
+    "routes.towns": "built-in town names (priboot towns list) or .net.xml paths",
+    "routes.densities": "background traffic: empty, regular, dense",
+    "routes.seeds": "each seed samples its own routes and traffic",
+    "routes.count": "routes sampled per town, density and seed",
+    "routes.min_length_m": "length of sampled routes",
+    "routes.files": "route-set JSON files (priboot routes sample), driven as they are, besides the sampled ones",
+    "store.fields": "per stored frame: bev, measurements, expert (waypoints, target speed, command), "
+    "boxes (every actor, ego frame), signals, frame (the full Frame)",
+    "store.bev_presets": "BEV presets stored with the bev field (priboot bev presets)",
+    "store.every_n_steps": "store every Nth simulation step (10 Hz / N)",
+    "store.frames_per_shard": "frames per shard file at most",
+}
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+def job_toml(job: JobSpec, title: str = "a priboot generate job") -> str:
+    """The job as documented TOML that `load_job` reads back to the same job."""
+    lines = [f"# {title}", "# every key is optional: a missing one takes its built-in default", ""]
+    data = job.to_dict()
+
+    def emit(prefix: str, table: dict[str, Any]) -> None:
+        for key, value in table.items():
+            if not isinstance(value, dict):
+                lines.extend([f"# {_COMMENTS[prefix + key]}", f"{key} = {_toml_value(value)}"])
+
+    emit("", data)
+    for section in _SECTIONS:
+        lines += ["", f"[{section}]"]
+        emit(f"{section}.", data[section])
+    return "\n".join(lines) + "\n"

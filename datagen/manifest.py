@@ -1,0 +1,155 @@
+"""A dataset directory: the job that made it, one record per route, and the manifest.
+
+    DIR/job.toml          a copy of the job (documented TOML)
+    DIR/job.json          the job and its fingerprint, which a rerun must match to resume
+    DIR/routes/<id>.json  a route's record, written (atomically) after its shards are in place
+    DIR/shards/<id>-NNN.tar
+    DIR/manifest.json     every route in job order: status, DS, IRS, frames, shards, seed, ...
+    DIR/.lock             held by the running job (a second one is refused)
+
+Records are the truth: the manifest is rebuilt from them, so a job killed between the two
+loses nothing.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+from datagen.job import JobSpec, job_toml
+from datagen.samples import BOX_COLUMNS
+from datagen.shards import SHARD_SUFFIX
+from datagen.tasks import RouteTask
+from datagen.worker import RECORDS_DIR, SHARDS_DIR
+from logs.atomic import write_atomically
+from logs.errors import PribootError
+
+MANIFEST = "manifest.json"
+FORMAT = "priboot-dataset/1"
+DONE = ("completed", "filtered")
+
+
+class DatasetLock:
+    """An exclusive lock on a dataset directory; the kernel drops it if the job dies."""
+
+    def __init__(self, directory: Path) -> None:
+        self.path = directory / ".lock"
+        self._fd: int | None = None
+
+    def __enter__(self) -> DatasetLock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise PribootError(
+                f"{self.path.parent} is being written by another priboot generate (pid {holder}); wait for it or "
+                "use another output directory"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def claim_directory(directory: Path, job: JobSpec) -> None:
+    """Make `directory` this job's, or check that it already is (a rerun resumes)."""
+    fingerprint = job.fingerprint()
+    stamp = directory / "job.json"
+    if stamp.is_file():
+        try:
+            theirs = orjson.loads(stamp.read_bytes())["fingerprint"]
+        except (orjson.JSONDecodeError, KeyError, TypeError):
+            raise PribootError(f"{stamp}: unreadable; not a priboot dataset directory?") from None
+        if theirs != fingerprint:
+            raise PribootError(
+                f"{directory} holds the dataset of another job (fingerprint {theirs}, this job {fingerprint}); "
+                "give another output directory or delete it"
+            )
+        return
+    if directory.is_dir() and any(p.name != ".lock" for p in directory.iterdir()):
+        raise PribootError(f"{directory} is not empty and holds no priboot dataset; give another output directory")
+    write_atomically(
+        directory / "job.toml", job_toml(job, f"the job that generated this dataset ({fingerprint})").encode()
+    )
+    write_atomically(
+        stamp, orjson.dumps({"fingerprint": fingerprint, "job": job.to_dict()}, option=orjson.OPT_INDENT_2)
+    )
+
+
+def read_record(directory: Path, task_id: str) -> dict[str, Any] | None:
+    path = directory / RECORDS_DIR / f"{task_id}.json"
+    try:
+        return orjson.loads(path.read_bytes())
+    except FileNotFoundError:
+        return None
+    except orjson.JSONDecodeError:
+        return None  # cannot happen with atomic writes; treat as not done
+
+
+def is_done(directory: Path, record: dict[str, Any] | None) -> bool:
+    """A route is done when its record says so and every shard it names is in place."""
+    if record is None or record.get("status") not in DONE:
+        return False
+    return all((directory / SHARDS_DIR / name).is_file() for name in record.get("shards", []))
+
+
+def write_failure(directory: Path, task: RouteTask, attempts: int, error: str) -> dict[str, Any]:
+    record = {**task.to_dict(), "status": "failed", "attempts": attempts, "error": error, "frames": 0, "shards": []}
+    write_atomically(directory / RECORDS_DIR / f"{task.id}.json", orjson.dumps(record, option=orjson.OPT_INDENT_2))
+    return record
+
+
+def build_manifest(directory: Path, job: JobSpec, tasks: Sequence[RouteTask]) -> dict[str, Any]:
+    routes = []
+    for task in tasks:
+        record = read_record(directory, task.id)
+        if record is not None and record.get("status") in DONE and not is_done(directory, record):
+            record = None  # a shard went missing: the route is redone
+        routes.append(record or {**task.to_dict(), "status": "pending", "frames": 0, "shards": []})
+    kept = [r for r in routes if r["status"] == "completed"]
+    return {
+        "format": FORMAT,
+        "fingerprint": job.fingerprint(),
+        "fields": list(job.store.fields),
+        "bev_presets": list(job.store.bev_presets) if "bev" in job.store.fields else [],
+        "every_n_steps": job.store.every_n_steps,
+        "box_columns": list(BOX_COLUMNS),
+        "frames": sum(r["frames"] for r in kept),
+        "shards": [s for r in kept for s in r["shards"]],
+        "routes": routes,
+    }
+
+
+def write_manifest(directory: Path, manifest: dict[str, Any]) -> None:
+    write_atomically(directory / MANIFEST, orjson.dumps(manifest, option=orjson.OPT_INDENT_2))
+
+
+def read_manifest(directory: Path) -> dict[str, Any]:
+    path = directory / MANIFEST
+    try:
+        manifest = orjson.loads(path.read_bytes())
+    except FileNotFoundError:
+        raise PribootError(f"{directory}: no {MANIFEST}; not a dataset written by priboot generate") from None
+    except orjson.JSONDecodeError as exc:
+        raise PribootError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise PribootError(f"{path}: not a {FORMAT} manifest")
+    return manifest
+
+
+def dataset_bytes(directory: Path) -> int:
+    shards = directory / SHARDS_DIR
+    return sum(p.stat().st_size for p in shards.glob(f"*{SHARD_SUFFIX}")) if shards.is_dir() else 0

@@ -1,0 +1,65 @@
+"""What a dataset holds, as a table per town and density, and its score distribution as a picture."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Any
+
+import cv2
+import numpy as np
+
+from priboot.expert.curves import SERIES_COLOURS
+from priboot.table import format_table
+
+HEADERS = ["town", "density", "routes", "kept", "filtered", "failed", "pending", "frames", "km", "DS", "IRS"]
+
+
+def _row(name: tuple[str, str], routes: list[dict[str, Any]]) -> list[object]:
+    scored = [r for r in routes if "ds" in r and r["status"] in ("completed", "filtered")]
+    kept = [r for r in routes if r["status"] == "completed"]
+
+    def mean(key: str) -> object:
+        return sum(r[key] for r in scored) / len(scored) if scored else "-"
+
+    count = {s: sum(r["status"] == s for r in routes) for s in ("completed", "filtered", "failed", "pending")}
+    km = sum(r.get("km", 0.0) for r in scored)
+    statuses = [count[s] for s in ("completed", "filtered", "failed", "pending")]
+    return [*name, len(routes), *statuses, sum(r["frames"] for r in kept), f"{km:.2f}", mean("ds"), mean("irs")]
+
+
+def dataset_table(manifest: dict[str, Any]) -> str:
+    """Routes by status, stored frames, km driven and mean DS / IRS of the scored routes."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in manifest["routes"]:
+        town = r.get("town") or str(r["route"]["town"])
+        groups[(town, r.get("density") or r["route"].get("density", "?"))].append(r)
+    rows = [_row(key, routes) for key, routes in groups.items()]
+    if len(rows) > 1:
+        rows.append(_row(("all", ""), manifest["routes"]))
+    return format_table(HEADERS, rows)
+
+
+def score_distribution_picture(manifest: dict[str, Any], size: tuple[int, int] = (900, 420)) -> np.ndarray:
+    """Histograms of the routes' DS and IRS (10-point bins), side by side."""
+    width, height = size
+    image = np.full((height, width, 3), 255, np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    scored = [r for r in manifest["routes"] if "ds" in r]
+    panel_w = (width - 100) // 2
+    for k, (key, label) in enumerate((("ds", "Driving Score"), ("irs", "Infraction Rate Score"))):
+        values = np.array([r[key] for r in scored], float)
+        counts = np.histogram(values, bins=10, range=(0.0, 100.0))[0] if len(values) else np.zeros(10, int)
+        x0, y0, w, h = 40 + k * (panel_w + 20), 50, panel_w, height - 100
+        mean = f"mean {values.mean():.1f}" if len(values) else "no scored route"
+        cv2.putText(image, f"{label} ({len(values)} routes, {mean})", (x0, 30), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.rectangle(image, (x0, y0), (x0 + w, y0 + h), (0, 0, 0), 1)
+        top = max(1, int(counts.max()))
+        for b, c in enumerate(counts):
+            bx = x0 + b * w // 10
+            by = y0 + h - int(round(h * c / top))
+            cv2.rectangle(image, (bx + 2, by), (bx + w // 10 - 2, y0 + h), SERIES_COLOURS[k], -1)
+            if c:
+                cv2.putText(image, str(c), (bx + 4, by - 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+            cv2.putText(image, str(b * 10), (bx - 6, y0 + h + 16), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(image, "100", (x0 + w - 12, y0 + h + 16), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return image

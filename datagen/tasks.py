@@ -1,0 +1,62 @@
+"""The job's routes as tasks: one route, one SUMO world, one id that names its shards."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from datagen.job import JobSpec
+from logs.errors import PribootError
+from priboot.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
+from priboot.town import Town
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9_-]+")
+
+
+@dataclass(frozen=True)
+class RouteTask:
+    """`id` is unique in the job and safe in file names and WebDataset keys (no dots)."""
+
+    index: int
+    id: str
+    route: Route
+    source: str  # "sampled" or the route file
+
+    def to_dict(self) -> dict:
+        return {"index": self.index, "id": self.id, "route": route_to_dict(self.route), "source": self.source}
+
+
+def safe_id(text: str) -> str:
+    return _UNSAFE.sub("_", text).strip("_") or "route"
+
+
+def plan_tasks(job: JobSpec, towns: dict[str, Town] | None = None) -> list[RouteTask]:
+    """Every route of the job in a fixed order: sampled ones by town, density and seed, then the
+    route files' own. The same job always gives the same tasks."""
+    towns = towns if towns is not None else {}
+
+    def town(source: str) -> Town:
+        return towns.get(source) or towns.setdefault(source, Town.load(source))
+
+    planned: list[tuple[str, Route, str]] = []
+    r = job.routes
+    if r.count:
+        for source in r.towns:
+            t = town(source)
+            for density in r.densities:
+                for seed in r.seeds:
+                    for i, route in enumerate(sample_routes(t, r.count, r.min_length_m, seed, density)):
+                        planned.append((f"{t.name}-{density}-s{seed}-{i:03d}", route, "sampled"))
+    for file in r.files:
+        for route in load_routes(Path(file)):
+            validate_route(town(route.town), route)
+            planned.append((route.id, route, file))
+    tasks, seen = [], set()
+    for index, (name, route, source) in enumerate(planned):
+        task_id = safe_id(name)
+        if task_id in seen:
+            raise PribootError(f"route id {name!r} ({source}) appears twice in the job")
+        seen.add(task_id)
+        tasks.append(RouteTask(index, task_id, replace(route, id=task_id), source))
+    return tasks

@@ -1,0 +1,178 @@
+"""A worker's job: drive one route in its own SUMO world, store the frames, score the drive.
+
+Runs in a worker process (libsumo allows one simulation per process): towns, the agent and
+BEV renderers are kept between the routes a process drives, and torch runs on one thread, so
+a route's samples are the same bytes whichever process drives it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import orjson
+
+from datagen.job import JobSpec
+from datagen.samples import encode_sample
+from datagen.shards import RouteShardWriter
+from datagen.tasks import RouteTask
+from logs.atomic import write_atomically
+from logs.errors import PribootError
+from logs.frame import Frame
+from metrics.results import score_outcome
+from metrics.rules import rule_set
+from metrics.scores import DEFAULT_IRS_LAMBDA
+from priboot.agents import Agent, make_agent
+from priboot.bev.config import preset
+from priboot.bev.render import BevRenderer
+from priboot.expert.features import measurements
+from priboot.route_path import RoutePath
+from priboot.runner import drive_route
+from priboot.town import Town
+from priboot.vehicle import Command, SpeedSteer
+from priboot.world import EgoDriver
+
+SHARDS_DIR = "shards"
+RECORDS_DIR = "routes"
+
+
+class RouteFailed(PribootError):
+    """A route's world or drive failed; the message says why (kept picklable: one str)."""
+
+
+@dataclass
+class _Process:
+    towns: dict[str, Town]
+    agents: dict[tuple[str, str], Any]
+    renderers: dict[tuple[str, str], BevRenderer]
+
+
+_process = _Process({}, {}, {})
+
+
+def _town(source: str) -> Town:
+    return _process.towns.get(source) or _process.towns.setdefault(source, Town.load(source))
+
+
+def _agent(name: str, checkpoint: str) -> Any:
+    key = (name, checkpoint)
+    if key not in _process.agents:
+        if name == "expert":
+            import torch
+
+            torch.set_num_threads(1)  # the same arithmetic in every worker: byte-identical shards
+        _process.agents[key] = make_agent(name, checkpoint or None)
+    return _process.agents[key]
+
+
+def _renderer(town: Town, preset_name: str) -> BevRenderer:
+    key = (town.network_hash, preset_name)
+    if key not in _process.renderers:
+        _process.renderers[key] = BevRenderer(town, preset(preset_name))
+    return _process.renderers[key]
+
+
+class StoringAgent:
+    """Drives with `agent` and stores every Nth frame the agent acts on, with what it saw and
+    did. The expert's own raster is stored for its preset; `labeller` (the expert, when another
+    agent drives) adds the expert's waypoints, target speed and command to each frame."""
+
+    name: ClassVar[str] = "storing"
+
+    def __init__(self, task: RouteTask, job: JobSpec, agent: Agent, labeller: Any | None, writer: RouteShardWriter):
+        self.task, self.job, self.agent, self.labeller, self.writer = task, job, agent, labeller, writer
+        self.driver: EgoDriver = agent.driver
+        self.expert = agent if agent.name == "expert" else labeller
+        self.renderers: dict[str, BevRenderer] = {}
+        self.path: RoutePath | None = None
+
+    def reset(self, town: Town, path: RoutePath) -> None:
+        self.agent.reset(town, path)
+        if self.labeller is not None:
+            self.labeller.reset(town, path)
+        self.path = path
+        self.renderers = {}
+        if "bev" in self.job.store.fields:
+            expert_preset = self.expert.policy.bev_config.name if self.expert is not None else None
+            for name in self.job.store.bev_presets:
+                if name != expert_preset:
+                    renderer = self.renderers[name] = _renderer(town, name)
+                    renderer.history.clear()
+                    renderer.set_route(path)
+
+    def act(self, frame: Frame) -> Command | None:
+        command = self.agent.act(frame)
+        if self.labeller is not None:
+            self.labeller.act(frame)
+        for renderer in self.renderers.values():
+            renderer.history.push(frame)
+        if frame.step % self.job.store.every_n_steps == 0:
+            self._store(frame, command)
+        return command
+
+    def _store(self, frame: Frame, command: Command | None) -> None:
+        assert self.path is not None
+        bev: dict[str, np.ndarray] = {}
+        expert, measurement = None, None
+        if self.expert is not None and self.expert.last is not None:
+            raster, measurement, action = self.expert.last
+            expert = (action.waypoints_m, action.target_speed_mps, action.command)
+            bev[self.expert.policy.bev_config.name] = raster
+        if "bev" in self.job.store.fields:
+            for name, renderer in self.renderers.items():
+                bev[name] = renderer.render(frame)
+            bev = {name: bev[name] for name in self.job.store.bev_presets}
+        if measurement is None and "measurements" in self.job.store.fields:
+            measurement = measurements(frame, self.path)
+        executed = command if isinstance(command, SpeedSteer) else None
+        members = encode_sample(self.task.id, frame, self.job.store.fields, bev, measurement, expert, executed)
+        self.writer.add(f"{self.task.id}-{frame.step:06d}", members)
+
+
+def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1) -> dict[str, Any]:
+    """Drive, store and score one route; write its record; return the record. Raises
+    RouteFailed (nothing of the route is left) when its world or drive fails."""
+    started = time.perf_counter()
+    out = Path(out_dir)
+    writer = RouteShardWriter(out / SHARDS_DIR, task.id, job.store.frames_per_shard)
+    try:
+        town = _town(task.route.town)
+        agent = _agent(job.agent, job.checkpoint)
+        labeller = _agent("expert", job.checkpoint) if job.agent != "expert" and "expert" in job.store.fields else None
+        storing = StoringAgent(task, job, agent, labeller, writer)
+        result = drive_route(town, task.route, storing)
+        scored = score_outcome(result.outcome, rule_set(job.rules), DEFAULT_IRS_LAMBDA, result.duration_system_s)
+        kept = scored.score.driving_score >= job.min_ds
+        shards = writer.commit() if kept else []
+        if not kept:
+            writer.abort()
+    except Exception as exc:
+        writer.abort()
+        reason = str(exc) if isinstance(exc, PribootError) else f"{type(exc).__name__}: {exc}"
+        raise RouteFailed(f"route {task.id}: {reason}") from None
+    s = scored.score
+    record = {
+        **task.to_dict(),
+        "status": "completed" if kept else "filtered",
+        "seed": task.route.seed,
+        "town": town.name,
+        "density": task.route.density,
+        "frames": writer.frames if kept else 0,
+        "frames_driven": result.frames,
+        "shards": shards,
+        "bytes": writer.bytes if kept else 0,
+        "end": result.end_reason,
+        "ds": s.driving_score,
+        "rc": s.route_completion_pct,
+        "irs": s.infraction_rate_score,
+        "km": s.km_driven,
+        "infractions": dict(sorted(Counter(e.kind.value for e in result.outcome.events).items())),
+        "attempts": attempt,
+        "duration_s": time.perf_counter() - started,
+    }
+    write_atomically(out / RECORDS_DIR / f"{task.id}.json", orjson.dumps(record, option=orjson.OPT_INDENT_2))
+    return record
