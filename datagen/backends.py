@@ -28,6 +28,29 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
+class InlineBackend:
+    """Routes one after another in this process: for debugging (pdb, profilers) and tests."""
+
+    slots = 1
+
+    def __init__(self, job: JobSpec, out_dir: str) -> None:
+        self.job, self.out_dir = job, out_dir
+        self._queue: list[tuple[RouteTask, int]] = []
+
+    def submit(self, task: RouteTask, attempt: int) -> None:
+        self._queue.append((task, attempt))
+
+    def finished(self) -> list[Finished]:
+        task, attempt = self._queue.pop(0)
+        try:
+            return [(task, attempt, generate_route(task, self.job, self.out_dir, attempt), None)]
+        except PribootError as exc:
+            return [(task, attempt, None, str(exc))]
+
+    def close(self) -> None:
+        self._queue.clear()
+
+
 class LocalBackend:
     """`workers` spawned processes; a pool broken by a dying worker (killed, out of memory) is
     replaced, and the routes it held come back as failed attempts."""
@@ -121,11 +144,16 @@ class RayBackend:
         self.ray.shutdown()
 
 
+BACKENDS = ("local", "ray", "inline")
+
+
 def make_backend(name: str, job: JobSpec, out_dir: str, address: str | None = None) -> Backend:
+    if name != "ray" and address is not None:
+        raise PribootError("--address is for --backend ray")
     if name == "local":
-        if address is not None:
-            raise PribootError("--address is for --backend ray")
         return LocalBackend(job, out_dir)
+    if name == "inline":
+        return InlineBackend(job, out_dir)
     if name == "ray":
         return RayBackend(job, out_dir, address)
-    raise PribootError(f"unknown backend {name!r}; known: local, ray")
+    raise PribootError(f"unknown backend {name!r}; known: {', '.join(BACKENDS)}")

@@ -19,7 +19,6 @@ from logs.errors import PribootError
 
 FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
 DEFAULT_FIELDS = ("bev", "measurements", "expert", "boxes", "signals")
-BACKENDS = ("local", "ray")
 
 
 @dataclass(frozen=True)

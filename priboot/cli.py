@@ -202,7 +202,10 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     generate.add_argument(
         "--min-ds", type=float, default=None, help="keep only routes with DS >= this (overrides min_ds)"
     )
-    generate.add_argument("--backend", default="local", choices=("local", "ray"), help="local process pool or Ray")
+    generate.add_argument(
+        "--backend", default="local", choices=("local", "ray", "inline"),
+        help="local: a process pool (default); ray: a Ray cluster; inline: this process, one route at a time (debug)",
+    )  # fmt: skip
     generate.add_argument(
         "--address", default=None, help="with --backend ray: the cluster's address (default: start one)"
     )

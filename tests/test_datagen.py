@@ -1,0 +1,293 @@
+"""Dataset generation: jobs, shards, resume after kill -9, determinism, failures, the reader, Ray."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datagen.job import JobSpec, RouteSpec, StoreSpec, job_from_dict, job_toml, load_job
+from logs.errors import PribootError
+
+# Three short routes in traffic, every field stored: small, but every path of the job runs.
+SMALL = JobSpec(
+    workers=2,
+    routes=RouteSpec(towns=("grid",), densities=("regular",), seeds=(5,), count=3, min_length_m=150.0),
+    store=StoreSpec(fields=("bev", "measurements", "expert", "boxes", "signals", "frame"), frames_per_shard=120),
+)
+
+
+def small_job(out: Path, **changes) -> JobSpec:
+    return replace(SMALL, out=str(out), **changes)
+
+
+def shard_bytes(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((out / "shards").iterdir())}
+
+
+def write_job(path: Path, job: JobSpec) -> Path:
+    path.write_text(job_toml(job))
+    return path
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    from datagen.generate import run_job
+
+    out = tmp_path_factory.mktemp("gen") / "data"
+    report = run_job(small_job(out), progress=False)
+    return out, report
+
+
+# ---- jobs ---------------------------------------------------------------------------------
+def test_the_documented_default_job_reads_back_as_the_default(tmp_path, capsys):
+    from priboot.cli import main
+
+    assert main(["generate", "--print-default-job"]) == 0
+    text = capsys.readouterr().out
+    assert "# who drives" in text and "[store]" in text
+    assert job_from_dict(tomllib.loads(text)) == JobSpec()
+    assert load_job(write_job(tmp_path / "small.toml", SMALL)) == SMALL
+    assert SMALL.fingerprint() == replace(SMALL, out="elsewhere", workers=7).fingerprint()
+    assert SMALL.fingerprint() != replace(SMALL, min_ds=50.0).fingerprint()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('agnt = "expert"', "agnt is not a job key"),
+        ("workers = 0", "workers must be >= 1"),
+        ('workers = "2"', "workers must be int"),
+        ("[routes]\ntwons = ['grid']", "routes.twons is not a job key"),
+        ("[routes]\ndensities = ['rush']", "routes.densities has unknown density 'rush'"),
+        ("[routes]\ncount = 1.5", "routes.count must be int"),
+        ("[routes]\nfiles = ['missing.json']", "routes.files names no file"),
+        ("[store]\nfields = ['bev', 'lidar']", "store.fields has unknown field 'lidar'"),
+        ("[store]\nbev_presets = ['huge']", "store.bev_presets has unknown preset 'huge'"),
+        ("[store]\nevery_n_steps = 0", "store.every_n_steps must be >= 1"),
+        ("store = 3", "store must be a table"),
+        ('agent = "teleport"', "agent must be one of"),
+        ("min_ds = 120", "min_ds must be within 0-100"),
+        ("workers = [", "not valid TOML"),
+    ],
+)
+def test_malformed_job_files_are_rejected_naming_the_key(tmp_path, capsys, text, message):
+    from priboot.cli import main
+
+    path = tmp_path / "bad.toml"
+    path.write_text(text + "\n")
+    assert main(["generate", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and str(path) in err
+    assert not (tmp_path / "out").exists()
+
+
+# ---- a small job ---------------------------------------------------------------------------
+def test_small_job_writes_whole_shards_a_manifest_and_the_job(small_dataset):
+    from datagen.manifest import read_manifest
+    from datagen.shards import index_shard
+
+    out, report = small_dataset
+    manifest = read_manifest(out)
+    assert [r["status"] for r in manifest["routes"]] == ["completed"] * 3
+    assert report.ran == 3 and not report.failed
+    assert load_job(out / "job.toml") == small_job(out)
+    assert not list(out.rglob("*.part"))
+    for r in manifest["routes"]:
+        assert r["frames"] > 100 and 0 <= r["ds"] <= 100 and 0 <= r["irs"] <= 100 and r["seed"] == r["route"]["seed"]
+        counts = [len(index_shard(out / "shards" / name)) for name in r["shards"]]
+        assert sum(counts) == r["frames"] and max(counts) <= 120  # frames_per_shard
+    assert manifest["frames"] == sum(r["frames"] for r in manifest["routes"])
+
+
+def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
+    from torch.utils.data import DataLoader
+
+    from datagen.dataset import GeneratedDataset, collate_samples
+    from datagen.manifest import read_manifest
+    from datagen.samples import BOX_COLUMNS, decode_member
+    from datagen.shards import iter_shard
+    from priboot.bev.config import preset
+    from priboot.bev.render import BevRenderer
+    from priboot.route_path import build_route_path
+
+    out, _ = small_dataset
+    manifest = read_manifest(out)
+    written = [(key, members) for name in manifest["shards"] for key, members in iter_shard(out / "shards" / name)]
+    data = GeneratedDataset(out)
+    assert len(data) == len(written) == manifest["frames"]
+    loader = DataLoader(data, batch_size=50, shuffle=False, num_workers=2, collate_fn=collate_samples)
+    keys, bevs = [], []
+    for batch in loader:
+        keys += batch["key"]
+        bevs.append(batch["bev_default"].numpy())
+        assert batch["measurements"].shape[1:] == (11,) and batch["waypoints_m"].shape[2] == 2
+    assert keys == [k for k, _ in written] and len(set(keys)) == len(keys)
+    bev = np.concatenate(bevs)
+    for i in (0, len(written) // 2, len(written) - 1):  # every member decodes to what was written
+        key, members = written[i]
+        np.testing.assert_array_equal(bev[i], decode_member("bev_default.npy.zst", members["bev_default.npy.zst"]))
+        sample = data[i]
+        assert sample["frame"] == decode_member("frame.bin", members["frame.bin"])
+        assert sample["meta"]["step"] == sample["frame"].step and sample["boxes"].shape == (
+            len(sample["frame"].actors), len(BOX_COLUMNS))  # fmt: skip
+    # The stored BEV is lossless: the first route's Frames, rendered again in order, give it back.
+    route = manifest["routes"][0]
+    renderer = BevRenderer(grid_town, preset("default"))
+    renderer.set_route(build_route_path(grid_town, route["route"]["edges"], route["route"]["start_offset_m"]))
+    for i in range(route["frames"]):
+        np.testing.assert_array_equal(renderer.push(data[i]["frame"]), bev[i])
+
+
+def test_same_shards_whatever_the_worker_count_and_a_rerun_skips_done_routes(small_dataset, tmp_path):
+    from datagen.generate import run_job
+
+    out, _ = small_dataset
+    one = run_job(small_job(tmp_path / "one", workers=1), progress=False)
+    assert shard_bytes(tmp_path / "one") == shard_bytes(out)
+    again = run_job(small_job(tmp_path / "one", workers=2), progress=False)
+    assert (again.skipped, again.ran) == (3, 0) and again.manifest["frames"] == one.manifest["frames"]
+
+
+def test_kill_9_mid_job_then_resume_completes_with_every_shard_whole(small_dataset, tmp_path):
+    from datagen.dataset import GeneratedDataset
+    from datagen.generate import run_job
+    from datagen.shards import index_shard
+
+    reference, _ = small_dataset
+    out = tmp_path / "data"
+    job_file = write_job(tmp_path / "job.toml", small_job(out))
+    proc = subprocess.Popen([sys.executable, "-m", "priboot", "generate", str(job_file), "--no-progress"],
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.monotonic() + 240
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:  # kill while a route is half written
+            records = list((out / "routes").glob("*.json")) if (out / "routes").is_dir() else []
+            if records and list((out / "shards").glob("*.part")):
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the job ended before it could be killed mid-way"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    for shard in (out / "shards").glob("*.tar"):  # whatever is named .tar is whole
+        assert index_shard(shard)
+    done_before = len(GeneratedDataset(out))  # readable as the routes finished so far
+    report = run_job(small_job(out), progress=False)
+    assert report.skipped >= 1 and report.ran >= 1 and not report.failed
+    assert not list(out.rglob("*.part"))
+    data = GeneratedDataset(out, fields=("meta",))
+    keys = [data[i]["key"] for i in range(len(data))]
+    assert len(keys) == len(set(keys)) == report.manifest["frames"] > done_before
+    assert shard_bytes(out) == shard_bytes(reference)
+
+
+def test_a_failing_route_is_retried_then_marked_failed_and_the_job_goes_on(tmp_path, monkeypatch):
+    import datagen.backends as backends
+    from datagen.generate import run_job
+    from datagen.worker import RouteFailed, generate_route
+
+    job = small_job(tmp_path / "data", agent="autopilot", retries=1,
+                    store=StoreSpec(fields=("measurements", "boxes")))  # fmt: skip
+    calls: list[str] = []
+
+    def flaky(task, job, out_dir, attempt=1):
+        calls.append(task.id)
+        if task.index == 1:
+            raise RouteFailed(f"route {task.id}: SUMO world failed to start (injected)")
+        return generate_route(task, job, out_dir, attempt)
+
+    monkeypatch.setattr(backends, "generate_route", flaky)
+    report = run_job(job, backend="inline", progress=False)
+    statuses = [r["status"] for r in report.manifest["routes"]]
+    assert statuses == ["completed", "failed", "completed"]
+    failed = report.manifest["routes"][1]
+    assert failed["attempts"] == 2 and "injected" in failed["error"] and calls.count(failed["id"]) == 2
+    monkeypatch.setattr(backends, "generate_route", generate_route)
+    rerun = run_job(job, backend="inline", progress=False)  # a rerun retries only the failed route
+    assert rerun.ran == 1 and [r["status"] for r in rerun.manifest["routes"]] == ["completed"] * 3
+
+
+def test_min_ds_keeps_only_routes_that_score_and_records_the_others(tmp_path):
+    from datagen.generate import run_job
+
+    job = small_job(tmp_path / "data", agent="idle", min_ds=1.0, store=StoreSpec(fields=("measurements",)),
+                    routes=replace(SMALL.routes, count=1, densities=("empty",)))  # fmt: skip
+    report = run_job(job, backend="inline", progress=False)
+    (record,) = report.manifest["routes"]
+    assert record["status"] == "filtered" and record["ds"] == 0 and record["shards"] == []
+    assert report.manifest["frames"] == 0 and not list((tmp_path / "data" / "shards").iterdir())
+
+
+def test_a_second_job_into_the_same_directory_is_refused(small_dataset, tmp_path):
+    from datagen.generate import run_job
+    from datagen.manifest import DatasetLock
+
+    out, _ = small_dataset
+    with DatasetLock(out), pytest.raises(PribootError, match="being written by another priboot generate"):
+        run_job(small_job(out), progress=False)
+    with pytest.raises(PribootError, match="holds the dataset of another job"):
+        run_job(small_job(out, min_ds=10.0), progress=False)
+    (tmp_path / "stuff").mkdir()
+    (tmp_path / "stuff" / "notes.txt").write_text("mine")
+    with pytest.raises(PribootError, match="not empty and holds no priboot dataset"):
+        run_job(small_job(tmp_path / "stuff"), progress=False)
+    assert (tmp_path / "stuff" / "notes.txt").read_text() == "mine"
+
+
+def test_dataset_info_summarises_and_plots(small_dataset, tmp_path, capsys):
+    from priboot.cli import main
+
+    out, report = small_dataset
+    assert main(["dataset", "info", str(out), "--plot", str(tmp_path / "scores.png")]) == 0
+    text = capsys.readouterr().out
+    assert f"{report.manifest['frames']} frames" in text and "KB/frame" in text and "grid" in text
+    assert (tmp_path / "scores.png").read_bytes().startswith(b"\x89PNG")
+    assert main(["dataset", "info", str(tmp_path)]) == 2
+    assert "no manifest.json" in capsys.readouterr().err
+
+
+# ---- Ray -----------------------------------------------------------------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def ray_cluster(tmp_path_factory):
+    pytest.importorskip("ray")
+    ray_bin = Path(sys.executable).with_name("ray")
+    port = _free_port()
+    # A throwaway loopback cluster: no auth token to share between the CLI and this process.
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
+    temp = tmp_path_factory.mktemp("ray")
+    start = [str(ray_bin), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
+             "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"]  # fmt: skip
+    subprocess.run(start, check=True, env=env, capture_output=True)
+    try:
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setenv("RAY_AUTH_MODE", "disabled")
+            yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_the_ray_backend_on_a_local_cluster_writes_the_same_dataset(small_dataset, ray_cluster, tmp_path):
+    from datagen.generate import run_job
+
+    out, _ = small_dataset
+    report = run_job(small_job(tmp_path / "ray"), backend="ray", address=ray_cluster, progress=False)
+    assert report.ran == 3 and not report.failed
+    assert shard_bytes(tmp_path / "ray") == shard_bytes(out)
