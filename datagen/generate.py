@@ -24,7 +24,7 @@ from datagen.manifest import (
 )
 from datagen.shards import remove_parts
 from datagen.tasks import RouteTask, plan_tasks
-from datagen.worker import SHARDS_DIR
+from datagen.worker import RECORDS_DIR, SHARDS_DIR
 
 
 @dataclass
@@ -46,9 +46,12 @@ def run_job(job: JobSpec, backend: str = "local", address: str | None = None, pr
     out = Path(job.out)
     with DatasetLock(out):
         claim_directory(out, job)
-        remove_parts(out / SHARDS_DIR)
+        for directory in (out, out / SHARDS_DIR, out / RECORDS_DIR):  # what a killed run was writing
+            remove_parts(directory)
         tasks = plan_tasks(job)
         pending = deque(t for t in tasks if not is_done(out, read_record(out, t.id)))
+        # Longest routes first: the last routes to finish are short ones, so workers idle less.
+        pending = deque(sorted(pending, key=lambda t: -t.length_m))
         report = GenerateReport(out, build_manifest(out, job, tasks), skipped=len(tasks) - len(pending))
         write_manifest(out, report.manifest)
         if pending:

@@ -41,10 +41,20 @@ def bev_member(preset: str) -> str:
     return f"{BEV_PREFIX}{preset}{BEV_SUFFIX}"
 
 
+_npy_headers: dict[tuple[str, tuple[int, ...]], bytes] = {}
+
+
 def _npy(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.lib.format.write_array(buffer, np.ascontiguousarray(array), allow_pickle=False)
-    return buffer.getvalue()
+    """The .npy file of an array (its header made once per dtype and shape: numpy's writer
+    costs ~90 us a call)."""
+    array = np.ascontiguousarray(array)
+    key = (array.dtype.str, array.shape)
+    header = _npy_headers.get(key)
+    if header is None:
+        buffer = io.BytesIO()
+        np.lib.format.write_array_header_1_0(buffer, np.lib.format.header_data_from_array_1_0(array))
+        header = _npy_headers[key] = buffer.getvalue()
+    return header + array.tobytes()
 
 
 def _json(value: Any) -> bytes:

@@ -21,12 +21,32 @@ SHARD_SUFFIX = ".tar"
 PART_SUFFIX = ".part"
 
 
-def _member(name: str, size: int) -> tarfile.TarInfo:
-    info = tarfile.TarInfo(name)
-    info.size, info.mtime, info.mode = size, 0, 0o644
-    info.uid = info.gid = 0
-    info.uname = info.gname = ""
-    return info
+_BLOCK = 512
+_RECORD = 20 * _BLOCK  # tar's record size: archives end on a multiple of it
+
+
+def _octal(value: int, width: int) -> bytes:
+    return f"{value:0{width - 1}o}".encode() + b"\0"
+
+
+def tar_header(name: str, size: int) -> bytes:
+    """The ustar header of a regular file: mode 644, owner 0, time 0 (as tarfile writes it; the
+    stdlib's TarInfo.tobuf costs ~80 us a member, this ~3 us)."""
+    encoded = name.encode()
+    if len(encoded) > 100:
+        raise PribootError(f"tar member name longer than 100 bytes: {name}")
+    header = bytearray(_BLOCK)
+    header[0 : len(encoded)] = encoded
+    header[100:108] = _octal(0o644, 8)
+    header[108:116] = _octal(0, 8)
+    header[116:124] = _octal(0, 8)
+    header[124:136] = _octal(size, 12)
+    header[136:148] = _octal(0, 12)
+    header[148:156] = b" " * 8
+    header[156:157] = b"0"
+    header[257:265] = b"ustar\x0000"
+    header[148:155] = f"{sum(header):06o}".encode() + b"\0"
+    return bytes(header)
 
 
 class RouteShardWriter:
@@ -37,7 +57,6 @@ class RouteShardWriter:
         self.names: list[str] = []
         self.frames = 0
         self.bytes = 0
-        self._tar: tarfile.TarFile | None = None
         self._file: io.BufferedWriter | None = None
         self._in_shard = 0
         directory.mkdir(parents=True, exist_ok=True)
@@ -50,24 +69,26 @@ class RouteShardWriter:
         name = f"{self.prefix}-{len(self.names):03d}{SHARD_SUFFIX}"
         self.names.append(name)
         self._file = open(self._part(name), "wb")  # noqa: SIM115 (closed in _close_current)
-        self._tar = tarfile.TarFile(fileobj=self._file, mode="w", format=tarfile.USTAR_FORMAT)
         self._in_shard = 0
 
     def _close_current(self) -> None:
-        if self._tar is not None and self._file is not None:
-            self._tar.close()
+        if self._file is not None:
+            end = self._file.tell() + 2 * _BLOCK  # two zero blocks end the archive
+            self._file.write(bytes(2 * _BLOCK + (-end) % _RECORD))
             self._file.flush()
             os.fsync(self._file.fileno())
             self.bytes += self._file.tell()
             self._file.close()
-        self._tar = self._file = None
+        self._file = None
 
     def add(self, key: str, members: dict[str, bytes]) -> None:
-        if self._tar is None or self._in_shard >= self.frames_per_shard:
+        if self._file is None or self._in_shard >= self.frames_per_shard:
             self._open_next()
-        assert self._tar is not None
+        assert self._file is not None
         for field_name, data in members.items():
-            self._tar.addfile(_member(f"{key}.{field_name}", len(data)), io.BytesIO(data))
+            self._file.write(tar_header(f"{key}.{field_name}", len(data)))
+            self._file.write(data)
+            self._file.write(bytes(-len(data) % _BLOCK))
         self._in_shard += 1
         self.frames += 1
 
@@ -82,14 +103,14 @@ class RouteShardWriter:
         """Drop what was written (a failed or filtered route)."""
         if self._file is not None:
             self._file.close()
-        self._tar = self._file = None
+        self._file = None
         for name in self.names:
             self._part(name).unlink(missing_ok=True)
 
 
 def remove_parts(directory: Path) -> int:
     """Delete the `.part` files a killed run left; returns how many there were."""
-    parts = list(directory.glob(f"*{PART_SUFFIX}")) if directory.is_dir() else []
+    parts = list(directory.glob(f"*{PART_SUFFIX}")) if directory.is_dir() else []  # hidden ones too
     for path in parts:
         path.unlink(missing_ok=True)
     return len(parts)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from datagen.job import JobSpec
 from logs.errors import PribootError
+from priboot.route_path import build_route_path
 from priboot.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
 from priboot.town import Town
 
@@ -22,9 +23,11 @@ class RouteTask:
     id: str
     route: Route
     source: str  # "sampled" or the route file
+    length_m: float
 
     def to_dict(self) -> dict:
-        return {"index": self.index, "id": self.id, "route": route_to_dict(self.route), "source": self.source}
+        return {"index": self.index, "id": self.id, "route": route_to_dict(self.route), "source": self.source,
+                "length_m": self.length_m}  # fmt: skip
 
 
 def safe_id(text: str) -> str:
@@ -58,5 +61,6 @@ def plan_tasks(job: JobSpec, towns: dict[str, Town] | None = None) -> list[Route
         if task_id in seen:
             raise PribootError(f"route id {name!r} ({source}) appears twice in the job")
         seen.add(task_id)
-        tasks.append(RouteTask(index, task_id, replace(route, id=task_id), source))
+        length_m = build_route_path(town(route.town), route.edges, route.start_offset_m).length_m
+        tasks.append(RouteTask(index, task_id, replace(route, id=task_id), source, round(length_m, 2)))
     return tasks

@@ -291,3 +291,31 @@ def test_the_ray_backend_on_a_local_cluster_writes_the_same_dataset(small_datase
     report = run_job(small_job(tmp_path / "ray"), backend="ray", address=ray_cluster, progress=False)
     assert report.ran == 3 and not report.failed
     assert shard_bytes(tmp_path / "ray") == shard_bytes(out)
+
+
+def test_shards_are_the_tars_the_standard_library_writes(tmp_path):
+    import io
+    import tarfile
+
+    from datagen.shards import RouteShardWriter, index_shard, iter_shard
+
+    members = {"meta.json": b'{"step":0}', "bev_default.npy.zst": bytes(range(256)) * 3, "boxes.npy": b""}
+    writer = RouteShardWriter(tmp_path, "r", frames_per_shard=2)
+    for step in range(3):
+        writer.add(f"r-{step:06d}", members)
+    assert list(tmp_path.iterdir()) and all(p.suffix == ".part" for p in tmp_path.iterdir())  # not whole yet
+    names = writer.commit()
+    assert names == ["r-000.tar", "r-001.tar"] and writer.frames == 3
+    expected = io.BytesIO()
+    with tarfile.open(fileobj=expected, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+        for step in range(2):
+            for name, data in members.items():
+                info = tarfile.TarInfo(f"r-{step:06d}.{name}")
+                info.size, info.mtime, info.mode, info.uname, info.gname = len(data), 0, 0o644, "", ""
+                tar.addfile(info, io.BytesIO(data))
+    assert (tmp_path / "r-000.tar").read_bytes() == expected.getvalue()
+    assert [len(s.members) for s in index_shard(tmp_path / "r-001.tar")] == [3]
+    assert dict(iter_shard(tmp_path / "r-001.tar"))["r-000002"] == members
+    (tmp_path / "broken.tar").write_bytes(b"not a tar at all" * 40)
+    with pytest.raises(PribootError, match="broken.tar"):
+        index_shard(tmp_path / "broken.tar")

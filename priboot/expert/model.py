@@ -12,6 +12,7 @@ multiply-adds a sample, and trains at about 290 samples/s on 2 CPU cores (BENCHM
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass
 
 import torch
@@ -94,6 +95,19 @@ class ExpertNet(nn.Module):
         waypoints = self.waypoint_head(h).view(-1, c.waypoints, 2) * WAYPOINT_SCALE_M
         speed = self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS
         return waypoints, speed
+
+
+def for_inference(model: ExpertNet) -> ExpertNet:
+    """An eval-mode copy that computes the same function faster on CPU (about 8 % at batch 1,
+    measured): each BatchNorm folded into its convolution, weights in channels-last layout.
+    Outputs agree with the original to float rounding (~1e-6)."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    fast = copy.deepcopy(model).eval()
+    for block in fast.trunk:
+        block[0] = fuse_conv_bn_eval(block[0], block[1])
+        block[1] = nn.Identity()
+    return fast.to(memory_format=torch.channels_last)
 
 
 def parameter_count(model: nn.Module) -> int:

@@ -24,7 +24,7 @@ from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.expert.checkpoint import load_checkpoint
 from priboot.expert.features import measurements
-from priboot.expert.model import ExpertNet
+from priboot.expert.model import ExpertNet, for_inference
 from priboot.route_path import RoutePath
 from priboot.town import Town
 from priboot.vehicle import SpeedSteer, VehicleParams, pure_pursuit_steer
@@ -77,7 +77,7 @@ class ExpertPolicy:
         self, model: ExpertNet, bev_config: BevConfig, record: dict | None = None,
         vehicle: VehicleParams | None = None,
     ) -> None:  # fmt: skip
-        self.model, self.bev_config, self.record = model.eval(), bev_config, record or {}
+        self.model, self.bev_config, self.record = for_inference(model), bev_config, record or {}
         self.vehicle = vehicle or VehicleParams()
         self.stop_below_mps = STOP_BELOW_MPS
         self.lookahead_s = LOOKAHEAD_S
