@@ -221,6 +221,22 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
     info.add_argument("--failed", action="store_true", help="also list the failed routes with their reasons")
 
 
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    serve = sub.add_parser(
+        "serve",
+        help="serve the expert to trainer processes (ZeroMQ + msgpack, dynamic batching)",
+        description="Answer 'what would the expert do' for many clients at once: requests carry an observation "
+        "(BEV + measurements) or a Frame with its town and route (the server rasterises). Protocol: "
+        "priboot/serve/protocol.md; Python client: priboot.serve.client.ExpertClient. Stops on SIGTERM or Ctrl-C.",
+    )
+    serve.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
+    serve.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
+    serve.add_argument("--port", type=int, default=7701, help="port (default 7701)")
+    serve.add_argument("--max-batch", type=int, default=32, help="observations per network call at most (default 32)")
+    serve.add_argument("--max-wait-ms", type=float, default=2.0, help="longest a request waits for a batch (default 2)")
+    serve.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priboot", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"priboot {_version()}")
@@ -235,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_export(sub)
     _add_generate(sub)
     _add_dataset(sub)
+    _add_serve(sub)
     return parser
 
 
@@ -587,6 +604,21 @@ def cmd_dataset(args: argparse.Namespace) -> None:
         print(f"wrote {args.plot}")
 
 
+def cmd_serve(args: argparse.Namespace) -> None:
+    import signal
+
+    from priboot.serve.server import make_server
+
+    server = make_server(args.checkpoint, args.host, args.port, args.max_batch, args.max_wait_ms, args.threads)
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    print(f"serving the expert (model {server.model_hash}) on {server.address}; "
+          f"batches of up to {args.max_batch}, {args.max_wait_ms:g} ms wait", flush=True)  # fmt: skip
+    server.serve_forever()
+    stats = server.stats
+    print(f"stopped: {stats.requests} requests, {stats.batches} batches, {stats.errors} errors", flush=True)
+
+
 def _disk_bytes(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
 
@@ -602,6 +634,7 @@ COMMANDS = {
     "export": cmd_export,
     "generate": cmd_generate,
     "dataset": cmd_dataset,
+    "serve": cmd_serve,
 }
 
 

@@ -1,0 +1,1 @@
+"""The expert as a network service: protocol, server and client."""

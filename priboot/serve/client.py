@@ -1,0 +1,123 @@
+"""A Python client of `priboot serve`. One client per thread or process (ZeroMQ sockets are
+not shared between threads).
+
+    client = ExpertClient("tcp://127.0.0.1:7701")
+    reply = client.act(bev_u8, measurements)      # (C, H, W) uint8, (11,) float32
+    reply.target_speed_mps, reply.steer, reply.waypoints_m
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zmq
+
+from logs.codec import encode_frame
+from logs.errors import PribootError
+from logs.frame import Frame
+from priboot.serve import protocol as wire
+
+
+@dataclass(frozen=True)
+class ExpertReply:
+    target_speed_mps: float  # the command (after the expert's stop floor)
+    steer: float
+    waypoints_m: np.ndarray  # (K, 2) ego frame
+    network_target_speed_mps: float
+    model: str
+    batch_size: int
+
+
+class ExpertClient:
+    """Requests time out after `timeout_s`; the socket is then replaced (a fresh connection)
+    and the request is sent again up to `retries` times before a PribootError."""
+
+    def __init__(self, address: str, timeout_s: float = 5.0, retries: int = 1) -> None:
+        if not address.startswith(("tcp://", "ipc://", "inproc://")):
+            raise PribootError(f"expert server address must look like tcp://HOST:PORT, got {address!r}")
+        self.address, self.timeout_s, self.retries = address, timeout_s, retries
+        self._context = zmq.Context.instance()
+        self._ids = itertools.count(1)
+        self._socket: zmq.Socket | None = None
+        self._connect()
+
+    def _connect(self) -> None:
+        if self._socket is not None:
+            self._socket.close(linger=0)
+        self._socket = self._context.socket(zmq.DEALER)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.connect(self.address)
+
+    def request(self, message: dict[str, Any] | bytes) -> dict[str, Any]:
+        """Send one request (a map, or packed bytes with their own id) and return the reply map."""
+        payload = wire.pack(message) if isinstance(message, dict) else message
+        request_id = message.get("id") if isinstance(message, dict) else None
+        for attempt in range(self.retries + 1):
+            assert self._socket is not None
+            self._socket.send(payload)
+            deadline = time.monotonic() + self.timeout_s
+            while (left := deadline - time.monotonic()) > 0:
+                if not self._socket.poll(left * 1000.0):
+                    break
+                reply = wire.unpack(self._socket.recv(), 1 << 30)
+                if request_id is None or reply.get("id") == request_id:  # a late answer to an old request is dropped
+                    return reply
+            self._connect()  # the server may have restarted: a fresh connection for the next try
+            if attempt == self.retries:
+                break
+        raise PribootError(f"the expert server at {self.address} did not answer within {self.timeout_s:g} s")
+
+    def _checked(self, message: dict[str, Any]) -> dict[str, Any]:
+        reply = self.request(message)
+        if not reply.get("ok"):
+            raise PribootError(f"expert server: {reply.get('error', 'malformed reply')}")
+        return reply
+
+    def info(self) -> dict[str, Any]:
+        return self._checked({"v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "info"})
+
+    def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> ExpertReply:
+        request_id = next(self._ids)
+        bev_u8 = np.ascontiguousarray(bev_u8, np.uint8)
+        return self._parse(self._checked({
+            "v": wire.SCHEMA_VERSION, "id": request_id, "op": "act", "bev": bev_u8.tobytes(),
+            "bev_shape": list(bev_u8.shape), "measurements": np.ascontiguousarray(measurement, "<f4").tobytes(),
+        }))  # fmt: skip
+
+    def act_frame(self, session: str, town: str, edges: list[str], start_offset_m: float, frame: Frame) -> ExpertReply:
+        """The server rasterises `frame` (send a session's frames in order: history channels)."""
+        return self._parse(self._checked({
+            "v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "act_frame", "session": session, "town": town,
+            "route": {"edges": list(edges), "start_offset_m": float(start_offset_m)}, "frame": encode_frame(frame),
+        }))  # fmt: skip
+
+    def end_session(self, session: str) -> None:
+        self._checked({"v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "end_session", "session": session})
+
+    @staticmethod
+    def _parse(reply: dict[str, Any]) -> ExpertReply:
+        try:
+            shape = tuple(reply["waypoints_shape"])
+            waypoints = np.frombuffer(reply["waypoints_m"], "<f4").reshape(shape)
+            command = reply["command"]
+            return ExpertReply(
+                float(command["target_speed_mps"]), float(command["steer"]), waypoints,
+                float(reply["target_speed_mps"]), str(reply["model"]), int(reply["batch_size"]),
+            )  # fmt: skip
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PribootError(f"expert server: malformed reply ({exc})") from None
+
+    def close(self) -> None:
+        if self._socket is not None:
+            self._socket.close(linger=0)
+            self._socket = None
+
+    def __enter__(self) -> ExpertClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

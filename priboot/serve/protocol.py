@@ -1,0 +1,93 @@
+"""The expert server's wire protocol: msgpack maps over ZeroMQ (the client a DEALER, the server
+a ROUTER). Published in priboot/serve/protocol.md; nothing is ever pickled.
+
+Requests carry "v" (SCHEMA_VERSION), "id" (any int, echoed) and "op":
+  "info"       -> model hash, BEV config, measurement size, batching settings and statistics
+  "act"        "bev": bin (C*H*W uint8, C order), "bev_shape": [C, H, W],
+               "measurements": bin (M float32, little-endian)
+  "act_frame"  "session": str, "town": str, "route": {"edges": [str], "start_offset_m": float},
+               "frame": bin (a logs.codec Frame: JSON). The server rasterises with a history
+               per session (send a session's frames in order; a new session per episode).
+  "end_session" "session": str
+Replies carry "v", "id", "ok"; on error "error" (one line); act replies "command"
+{"target_speed_mps", "steer"}, "waypoints_m": bin (K*2 float32), "waypoints_shape": [K, 2],
+"target_speed_mps" (the network's, before the stop floor), "model", "batch_size".
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from logs.errors import PribootError
+
+SCHEMA_VERSION = 1
+DEFAULT_PORT = 7701
+MAX_REQUEST_BYTES = 4 * 1024 * 1024
+OPS = ("info", "act", "act_frame", "end_session")
+
+
+class ProtocolError(PribootError):
+    """A request the server cannot take; the reply says why."""
+
+
+def pack(message: dict[str, Any]) -> bytes:
+    return msgpack.packb(message, use_bin_type=True)
+
+
+def unpack(data: bytes, max_bytes: int = MAX_REQUEST_BYTES) -> dict[str, Any]:
+    if len(data) > max_bytes:
+        raise ProtocolError(f"request of {len(data)} bytes is over the limit of {max_bytes}")
+    try:
+        message = msgpack.unpackb(data, raw=False, strict_map_key=True, max_bin_len=max_bytes, max_str_len=1 << 16)
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as exc:
+        raise ProtocolError(f"not a msgpack message ({type(exc).__name__})") from None
+    if not isinstance(message, dict):
+        raise ProtocolError("a message must be a msgpack map")
+    return message
+
+
+def field(message: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
+    value = message.get(key)
+    if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+        raise ProtocolError(f"field {key!r} is missing or not {getattr(kind, '__name__', kind)}")
+    return value
+
+
+def check_header(message: dict[str, Any]) -> tuple[int, str]:
+    version = message.get("v")
+    if version != SCHEMA_VERSION:
+        raise ProtocolError(f"schema version {version!r} is not {SCHEMA_VERSION}")
+    request_id = field(message, "id", int)
+    op = message.get("op")
+    if op not in OPS:
+        raise ProtocolError(f"unknown op {op!r}; known: {', '.join(OPS)}")
+    return request_id, op
+
+
+def observation(
+    message: dict[str, Any], shape: tuple[int, int, int], measurement_size: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The BEV (C, H, W) uint8 and measurements (M,) float32 of an act request, checked
+    against the model's input."""
+    bev_shape = field(message, "bev_shape", list)
+    if tuple(bev_shape) != shape:
+        raise ProtocolError(f"bev_shape {bev_shape} is not the model's {list(shape)}")
+    bev = field(message, "bev", bytes)
+    if len(bev) != shape[0] * shape[1] * shape[2]:
+        raise ProtocolError(f"bev has {len(bev)} bytes, expected {shape[0] * shape[1] * shape[2]}")
+    meas = field(message, "measurements", bytes)
+    if len(meas) != 4 * measurement_size:
+        raise ProtocolError(
+            f"measurements has {len(meas)} bytes, expected {4 * measurement_size} ({measurement_size} float32)"
+        )
+    m = np.frombuffer(meas, "<f4")
+    if not np.all(np.isfinite(m)):
+        raise ProtocolError("measurements must be finite")
+    return np.frombuffer(bev, np.uint8).reshape(shape), m
+
+
+def error_reply(request_id: int | None, message: str) -> bytes:
+    return pack({"v": SCHEMA_VERSION, "id": request_id, "ok": False, "error": message})

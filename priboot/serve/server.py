@@ -1,0 +1,230 @@
+"""`priboot serve`: the expert answering many trainer processes at once, with dynamic batching.
+
+One thread owns the ROUTER socket: it drains every request that has arrived, answers `info`
+and bad requests at once, and runs the network on the observations gathered, as soon as
+`max_batch` are waiting or the oldest has waited `max_wait_ms`. A bad request gets an error
+reply and nobody else notices.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from threading import Event
+from typing import Any
+
+import numpy as np
+import zmq
+
+from logs.codec import decode_frame
+from logs.errors import PribootError
+from priboot.bev.render import BevRenderer
+from priboot.expert.features import MEASUREMENT_SIZE, measurements
+from priboot.expert.policy import ExpertPolicy
+from priboot.route_path import build_route_path
+from priboot.serve import protocol as wire
+from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
+from priboot.town import Town
+
+MAX_SESSIONS = 256
+
+
+@dataclass
+class BatchStats:
+    requests: int = 0
+    errors: int = 0
+    batches: int = 0
+    largest_batch: int = 0
+    recent_sizes: deque = field(default_factory=lambda: deque(maxlen=1000))
+
+    def to_dict(self) -> dict[str, Any]:
+        mean = float(np.mean(self.recent_sizes)) if self.recent_sizes else 0.0
+        return {"requests": self.requests, "errors": self.errors, "batches": self.batches,
+                "largest_batch": self.largest_batch, "mean_batch_recent": round(mean, 2)}  # fmt: skip
+
+
+@dataclass
+class _Pending:
+    identity: bytes
+    request_id: int
+    bev: np.ndarray
+    measurement: np.ndarray
+    received_s: float
+
+
+class ExpertServer:
+    def __init__(
+        self, policy: ExpertPolicy, address: str, max_batch: int = 32, max_wait_ms: float = 2.0,
+        max_request_bytes: int = wire.MAX_REQUEST_BYTES, model_hash: str = "",
+    ) -> None:  # fmt: skip
+        if max_batch < 1 or max_wait_ms < 0:
+            raise PribootError(f"max_batch must be >= 1 and max_wait_ms >= 0, got {max_batch}, {max_wait_ms}")
+        self.policy, self.max_batch, self.max_wait_s = policy, max_batch, max_wait_ms / 1000.0
+        self.max_request_bytes = max_request_bytes
+        self.model_hash = model_hash
+        c = policy.model.config
+        self.bev_shape = (c.channels, c.height_px, c.width_px)
+        self.stats = BatchStats()
+        self.stopping = Event()
+        self._context = zmq.Context.instance()
+        self._socket = self._context.socket(zmq.ROUTER)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.setsockopt(zmq.MAXMSGSIZE, 4 * max_request_bytes)  # beyond this zmq drops the peer
+        try:
+            self._socket.bind(address)
+        except zmq.ZMQError as exc:
+            self._socket.close()
+            raise PribootError(f"cannot listen on {address}: {exc}") from None
+        self.address = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._pending: list[_Pending] = []
+        self._towns: dict[str, Town] = {}
+        self._sessions: OrderedDict[str, tuple[tuple, BevRenderer, Any]] = OrderedDict()
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def serve_forever(self) -> None:
+        poller = zmq.Poller()
+        poller.register(self._socket, zmq.POLLIN)
+        try:
+            while not self.stopping.is_set():
+                timeout_ms = 100.0
+                if self._pending:
+                    timeout_ms = max(0.0, (self._pending[0].received_s + self.max_wait_s - time.perf_counter()) * 1e3)
+                if poller.poll(timeout_ms):
+                    self._drain()
+                if self._pending and self._batch_due():
+                    self._run_batch()
+            while self._pending:  # answer what was accepted before stopping
+                self._run_batch()
+        finally:
+            self._socket.close()
+
+    def _batch_due(self) -> bool:
+        full = len(self._pending) >= self.max_batch
+        return full or time.perf_counter() - self._pending[0].received_s >= self.max_wait_s
+
+    def stop(self) -> None:
+        self.stopping.set()
+
+    def _drain(self) -> None:
+        while len(self._pending) < self.max_batch:
+            try:
+                parts = self._socket.recv_multipart(zmq.NOBLOCK, copy=True)
+            except zmq.Again:
+                return
+            if len(parts) < 2:
+                continue
+            identity, payload = parts[0], parts[-1]
+            self.stats.requests += 1
+            self._handle(identity, payload)
+
+    def _handle(self, identity: bytes, payload: bytes) -> None:
+        request_id = None
+        try:
+            message = wire.unpack(payload, self.max_request_bytes)
+            request_id = message.get("id") if isinstance(message.get("id"), int) else None
+            request_id, op = wire.check_header(message)
+            if op == "info":
+                self._reply(identity, {"v": SCHEMA_VERSION, "id": request_id, "ok": True, **self.info()})
+            elif op == "act":
+                bev, meas = wire.observation(message, self.bev_shape, MEASUREMENT_SIZE)
+                self._pending.append(_Pending(identity, request_id, bev, meas, time.perf_counter()))
+            elif op == "act_frame":
+                bev, meas = self._rasterise(message)
+                self._pending.append(_Pending(identity, request_id, bev, meas, time.perf_counter()))
+            else:
+                self._sessions.pop(wire.field(message, "session", str), None)
+                self._reply(identity, {"v": SCHEMA_VERSION, "id": request_id, "ok": True})
+        except PribootError as exc:  # ProtocolError, and a bad town, route or frame
+            self.stats.errors += 1
+            self._send(identity, wire.error_reply(request_id, str(exc)))
+        except Exception as exc:  # a request must never take the server down
+            self.stats.errors += 1
+            self._send(identity, wire.error_reply(request_id, f"request could not be handled ({type(exc).__name__})"))
+
+    def _rasterise(self, message: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        session = wire.field(message, "session", str)
+        town_name = wire.field(message, "town", str)
+        route = wire.field(message, "route", dict)
+        edges = tuple(wire.field(route, "edges", list))
+        start_m = float(wire.field(route, "start_offset_m", (int, float)))
+        if not edges or not all(isinstance(e, str) for e in edges):
+            raise ProtocolError("route.edges must be a non-empty list of edge ids")
+        key = (town_name, edges, start_m)
+        entry = self._sessions.get(session)
+        if entry is None or entry[0] != key:
+            town = self._towns.get(town_name) or self._towns.setdefault(town_name, Town.load(town_name))
+            unknown = next((e for e in edges if e not in town.edge_lanes), None)
+            if unknown is not None:
+                raise ProtocolError(f"route edge {unknown!r} is not in town {town_name!r}")
+            path = build_route_path(town, edges, start_m)
+            renderer = BevRenderer(town, self.policy.bev_config)
+            renderer.set_route(path)
+            entry = (key, renderer, path)
+            self._sessions[session] = entry
+            while len(self._sessions) > MAX_SESSIONS:
+                self._sessions.popitem(last=False)
+        self._sessions.move_to_end(session)
+        _, renderer, path = entry
+        try:
+            frame = decode_frame(wire.field(message, "frame", bytes))
+        except PribootError:
+            raise
+        except Exception as exc:
+            raise ProtocolError(f"frame cannot be decoded ({type(exc).__name__})") from None
+        return renderer.push(frame), measurements(frame, path)
+
+    def _run_batch(self) -> None:
+        batch, self._pending = self._pending[: self.max_batch], self._pending[self.max_batch :]
+        try:
+            actions = self.policy.act(np.stack([p.bev for p in batch]), np.stack([p.measurement for p in batch]))
+        except Exception as exc:  # cannot happen with checked inputs; if it does, say so and serve on
+            self.stats.errors += len(batch)
+            for p in batch:
+                self._send(p.identity, wire.error_reply(p.request_id, f"inference failed ({type(exc).__name__})"))
+            return
+        self.stats.batches += 1
+        self.stats.largest_batch = max(self.stats.largest_batch, len(batch))
+        self.stats.recent_sizes.append(len(batch))
+        for p, a in zip(batch, actions, strict=True):
+            waypoints = np.ascontiguousarray(a.waypoints_m, "<f4")
+            self._reply(p.identity, {
+                "v": SCHEMA_VERSION, "id": p.request_id, "ok": True,
+                "command": {"target_speed_mps": a.command.target_speed_mps, "steer": a.command.steer},
+                "waypoints_m": waypoints.tobytes(), "waypoints_shape": list(waypoints.shape),
+                "target_speed_mps": a.target_speed_mps, "model": self.model_hash, "batch_size": len(batch),
+            })  # fmt: skip
+
+    def _reply(self, identity: bytes, message: dict[str, Any]) -> None:
+        self._send(identity, wire.pack(message))
+
+    def _send(self, identity: bytes, payload: bytes) -> None:
+        with contextlib.suppress(zmq.ZMQError):  # the client went away (or its queue is full)
+            self._socket.send_multipart([identity, payload], zmq.NOBLOCK)
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "schema": SCHEMA_VERSION, "model": self.model_hash, "bev_config": self.policy.bev_config.to_dict(),
+            "bev_shape": list(self.bev_shape), "measurement_size": MEASUREMENT_SIZE,
+            "max_batch": self.max_batch, "max_wait_ms": self.max_wait_s * 1000.0, "stats": self.stats.to_dict(),
+        }  # fmt: skip
+
+
+def checkpoint_hash(checkpoint: Path | str | None) -> str:
+    from priboot.expert.checkpoint import DEFAULT_CHECKPOINT
+
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def make_server(
+    checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int
+) -> ExpertServer:
+    import torch
+
+    torch.set_num_threads(threads)
+    policy = ExpertPolicy.load(checkpoint)
+    return ExpertServer(policy, f"tcp://{host}:{port}", max_batch, max_wait_ms, model_hash=checkpoint_hash(checkpoint))
