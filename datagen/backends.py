@@ -27,6 +27,10 @@ class Backend(Protocol):
 
     def close(self) -> None: ...
 
+    def abort(self) -> None:
+        """Stop now (Ctrl-C): running routes are dropped, their .part files stay for the next run."""
+        ...
+
 
 class InlineBackend:
     """Routes one after another in this process: for debugging (pdb, profilers) and tests."""
@@ -49,6 +53,8 @@ class InlineBackend:
 
     def close(self) -> None:
         self._queue.clear()
+
+    abort = close
 
 
 class LocalBackend:
@@ -94,6 +100,15 @@ class LocalBackend:
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = None
+
+    def abort(self) -> None:
+        # Do not wait for running routes: a worker that missed the Ctrl-C (another process
+        # group, a blocked signal) would hold the job until its route ends.
+        if self._pool is not None:
+            for process in list(getattr(self._pool, "_processes", {}).values()):
+                process.kill()
+            self._pool.shutdown(wait=False, cancel_futures=True)
         self._pool = None
 
 
@@ -142,6 +157,8 @@ class RayBackend:
             self.ray.cancel(ref, force=True)
         self._running.clear()
         self.ray.shutdown()
+
+    abort = close
 
 
 BACKENDS = ("local", "ray", "inline")

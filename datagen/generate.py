@@ -92,7 +92,11 @@ def _run(
                 elapsed = time.perf_counter() - started
                 bar.set_postfix(frames=report.frames_written, fps=f"{report.frames_written / max(elapsed, 1e-9):.0f}")
                 bar.update()
-    finally:
+    except BaseException:
+        backend.abort()
+        raise
+    else:
         backend.close()
+    finally:
         bar.close()
         report.duration_s = time.perf_counter() - started

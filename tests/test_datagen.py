@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -190,6 +191,27 @@ def test_kill_9_mid_job_then_resume_completes_with_every_shard_whole(small_datas
     keys = [data[i]["key"] for i in range(len(data))]
     assert len(keys) == len(set(keys)) == report.manifest["frames"] > done_before
     assert shard_bytes(out) == shard_bytes(reference)
+
+
+def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):
+    out = tmp_path / "data"
+    job_file = write_job(tmp_path / "job.toml", small_job(out))
+    command = [sys.executable, "-m", "priboot", "generate", str(job_file), "--no-progress"]
+    proc = subprocess.Popen(
+        command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and not list((out / "shards").glob("*.part")) and proc.poll() is None:
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "interrupted" in output
+    # the routes in flight were stopped, not driven to their end
+    assert list((out / "shards").glob("*.part")) and not list(out.glob("routes/*.json"))
 
 
 def test_a_failing_route_is_retried_then_marked_failed_and_the_job_goes_on(tmp_path, monkeypatch):

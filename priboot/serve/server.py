@@ -31,6 +31,7 @@ from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
 from priboot.town import Town
 
 MAX_SESSIONS = 256
+ACTIVE_S = 1.0  # a client that sent within this long counts as active
 
 
 @dataclass
@@ -81,6 +82,7 @@ class ExpertServer:
             raise PribootError(f"cannot listen on {address}: {exc}") from None
         self.address = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self._pending: list[_Pending] = []
+        self._active: dict[bytes, float] = {}  # client identity -> when it last sent, oldest first
         self._towns: dict[str, Town] = {}
         self._sessions: OrderedDict[str, tuple[tuple, BevRenderer, Any]] = OrderedDict()
 
@@ -103,8 +105,14 @@ class ExpertServer:
             self._socket.close()
 
     def _batch_due(self) -> bool:
-        full = len(self._pending) >= self.max_batch
-        return full or time.perf_counter() - self._pending[0].received_s >= self.max_wait_s
+        """Full, or every client active in the last second is waiting (a trainer has one
+        request out at a time, so waiting longer only adds latency), or max_wait is up."""
+        now = time.perf_counter()
+        if len(self._active) > 4 * self.max_batch or next(iter(self._active.values()), now) < now - ACTIVE_S:
+            self._active = {k: t for k, t in self._active.items() if t >= now - ACTIVE_S}
+        waiting = {p.identity for p in self._pending}
+        everyone = waiting >= set(self._active)
+        return len(self._pending) >= self.max_batch or everyone or now - self._pending[0].received_s >= self.max_wait_s
 
     def stop(self) -> None:
         self.stopping.set()
@@ -119,6 +127,8 @@ class ExpertServer:
                 continue
             identity, payload = parts[0], parts[-1]
             self.stats.requests += 1
+            self._active.pop(identity, None)
+            self._active[identity] = time.perf_counter()  # re-inserted: the dict stays oldest first
             self._handle(identity, payload)
 
     def _handle(self, identity: bytes, payload: bytes) -> None:

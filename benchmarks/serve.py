@@ -1,0 +1,112 @@
+"""The expert server on loopback: actions/s and latency with 1, 8 and 32 concurrent clients;
+and the Gymnasium environment's steps/s with and without the expert in info.
+
+    python benchmarks/serve.py [--seconds 10] [--clients 1,8,32] [--threads 2] [--max-batch 32]
+
+The server runs as `priboot serve` in its own process (CPU inference, --threads torch
+threads); the clients are threads of one other process, each a synchronous trainer with one
+request out at a time, sending an observation already rasterised (the `act` call). Both share
+the machine's cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from priboot.serve.client import ExpertClient
+
+
+def _observation(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    bev = (rng.random((16, 144, 144)) < 0.05).astype(np.uint8) * 255
+    meas = np.zeros(11, np.float32)
+    meas[0], meas[3], meas[5], meas[7] = 0.5, 0.5, 0.6, 1.0
+    return bev, meas
+
+
+def load(address: str, clients: int, seconds: float) -> tuple[float, float, float, float]:
+    latencies: list[list[float]] = [[] for _ in range(clients)]
+    start = threading.Barrier(clients + 1)
+    stop_at = [0.0]
+
+    def trainer(i: int) -> None:
+        bev, meas = _observation(i)
+        with ExpertClient(address, timeout_s=30) as client:
+            client.act(bev, meas)
+            start.wait()
+            while time.perf_counter() < stop_at[0]:
+                t = time.perf_counter()
+                client.act(bev, meas)
+                latencies[i].append(time.perf_counter() - t)
+
+    threads = [threading.Thread(target=trainer, args=(i,)) for i in range(clients)]
+    for t in threads:
+        t.start()
+    stop_at[0] = time.perf_counter() + seconds + 1e3  # set properly once everyone is connected
+    start.wait()
+    began = time.perf_counter()
+    stop_at[0] = began + seconds
+    for t in threads:
+        t.join()
+    elapsed = time.perf_counter() - began
+    every = np.concatenate([np.array(x) for x in latencies]) * 1e3
+    batch = ExpertClient(address).info()["stats"]["mean_batch_recent"]
+    return len(every) / elapsed, float(np.percentile(every, 50)), float(np.percentile(every, 99)), batch
+
+
+def env_steps(expert: str | None, steps: int) -> float:
+    import gymnasium as gym
+
+    import priboot.env  # noqa: F401
+
+    env = gym.make("priboot/UrbanDrive-v0", density="regular", expert=expert)
+    _, info = env.reset(seed=0)
+    cruise = np.array([6.0, 0.0], np.float32)  # without an expert: drive straight on at 6 m/s
+    t = time.perf_counter()
+    for _ in range(steps):
+        action = info["expert"]["command"] if "expert" in info else cruise
+        _, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            _, info = env.reset()
+    rate = steps / (time.perf_counter() - t)
+    env.close()
+    return rate
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--clients", default="1,8,32")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--max-batch", type=int, default=32)
+    parser.add_argument("--env-steps", type=int, default=600)
+    args = parser.parse_args()
+    cmd = [sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", str(args.threads),
+           "--max-batch", str(args.max_batch)]  # fmt: skip
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        line = server.stdout.readline()
+        address = line.split(" on ")[1].split(";")[0]
+        print(f"server: {line.strip()}")
+        for clients in (int(c) for c in args.clients.split(",")):
+            rate, p50, p99, batch = load(address, clients, args.seconds)
+            print(f"{clients:3d} clients: {rate:7.0f} actions/s  p50 {p50:6.2f} ms  p99 {p99:6.2f} ms  "
+                  f"mean batch {batch:.1f}")  # fmt: skip
+    finally:
+        server.terminate()
+        server.wait(30)
+    import torch
+
+    torch.set_num_threads(1)
+    for expert in (None, "local"):
+        print(f"env steps/s, expert={expert}: {env_steps(expert, args.env_steps):.0f} (one torch thread)")
+
+
+if __name__ == "__main__":
+    main()
