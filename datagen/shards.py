@@ -4,6 +4,11 @@ mistaken for a whole one, and byte-identical for the same samples.
 A route's shards are written as `<name>.tar.part` and renamed to `<name>.tar` only when the
 route is complete (and kept), so a worker killed at any instant leaves only `.part` files,
 which the next run of the job deletes. Tar headers carry no time, owner or host.
+
+Beside each shard, `<name>.tar.idx` (JSON) says where every member lies, so that a reader
+opens a dataset without scanning the tars (measured: 280 us a sample to scan the headers with
+tarfile; a dataset of a million frames would take minutes to open). A missing or stale index
+(its byte count differs from the tar's) falls back to the scan.
 """
 
 from __future__ import annotations
@@ -15,10 +20,15 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import orjson
+
+from logs.atomic import write_atomically
 from logs.errors import PribootError
 
 SHARD_SUFFIX = ".tar"
 PART_SUFFIX = ".part"
+INDEX_SUFFIX = ".idx"
+INDEX_FORMAT = "priboot-shard-index/1"
 
 
 _BLOCK = 512
@@ -59,6 +69,7 @@ class RouteShardWriter:
         self.bytes = 0
         self._file: io.BufferedWriter | None = None
         self._in_shard = 0
+        self._indexes: list[dict] = []  # per shard: layouts, samples, bytes
         directory.mkdir(parents=True, exist_ok=True)
 
     def _part(self, name: str) -> Path:
@@ -70,6 +81,7 @@ class RouteShardWriter:
         self.names.append(name)
         self._file = open(self._part(name), "wb")  # noqa: SIM115 (closed in _close_current)
         self._in_shard = 0
+        self._indexes.append({"format": INDEX_FORMAT, "bytes": 0, "layouts": [], "samples": []})
 
     def _close_current(self) -> None:
         if self._file is not None:
@@ -78,6 +90,7 @@ class RouteShardWriter:
             self._file.flush()
             os.fsync(self._file.fileno())
             self.bytes += self._file.tell()
+            self._indexes[-1]["bytes"] = self._file.tell()
             self._file.close()
         self._file = None
 
@@ -85,17 +98,26 @@ class RouteShardWriter:
         if self._file is None or self._in_shard >= self.frames_per_shard:
             self._open_next()
         assert self._file is not None
+        index = self._indexes[-1]
+        layout = list(members)
+        if layout not in index["layouts"]:
+            index["layouts"].append(layout)
+        offsets, sizes = [], []
         for field_name, data in members.items():
             self._file.write(tar_header(f"{key}.{field_name}", len(data)))
+            offsets.append(self._file.tell())
+            sizes.append(len(data))
             self._file.write(data)
             self._file.write(bytes(-len(data) % _BLOCK))
+        index["samples"].append([key, index["layouts"].index(layout), offsets, sizes])
         self._in_shard += 1
         self.frames += 1
 
     def commit(self) -> list[str]:
         """Rename the route's shards into place; returns their names."""
         self._close_current()
-        for name in self.names:
+        for name, index in zip(self.names, self._indexes, strict=True):
+            write_atomically(self.directory / f"{name}{INDEX_SUFFIX}", orjson.dumps(index))
             os.replace(self._part(name), self.directory / name)
         return list(self.names)
 
@@ -124,7 +146,35 @@ class SampleIndex:
     members: dict[str, tuple[int, int]]
 
 
+def _read_index(path: Path) -> list[SampleIndex] | None:
+    """The shard's sidecar index, or None when it is missing or does not match the tar."""
+    try:
+        index = orjson.loads((path.parent / f"{path.name}{INDEX_SUFFIX}").read_bytes())
+        if index.get("format") != INDEX_FORMAT or index.get("bytes") != path.stat().st_size:
+            return None
+        layouts = index["layouts"]
+        samples = [SampleIndex(key, {m: (o, n) for m, o, n in zip(layouts[layout], offsets, sizes, strict=True)})
+                   for key, layout, offsets, sizes in index["samples"]]  # fmt: skip
+        with open(path, "rb") as f:  # the first and last samples' headers must name what the index says
+            for sample in (samples[0], samples[-1]) if samples else ():
+                member, (offset, _) = next(iter(sample.members.items()))
+                f.seek(offset - _BLOCK)
+                if f.read(100).rstrip(b"\0") != f"{sample.key}.{member}".encode():
+                    return None
+        return samples
+    except (OSError, orjson.JSONDecodeError, KeyError, TypeError, ValueError, IndexError, AttributeError):
+        return None
+
+
 def index_shard(path: Path) -> list[SampleIndex]:
+    """The samples of a shard, in order: from its index, else from its tar headers."""
+    indexed = _read_index(path)
+    if indexed is not None:
+        return indexed
+    return scan_shard(path)
+
+
+def scan_shard(path: Path) -> list[SampleIndex]:
     """The samples of a shard, in order, from its tar headers (no member is read)."""
     samples: list[SampleIndex] = []
     try:

@@ -163,7 +163,7 @@ def test_same_shards_whatever_the_worker_count_and_a_rerun_skips_done_routes(sma
 def test_kill_9_mid_job_then_resume_completes_with_every_shard_whole(small_dataset, tmp_path):
     from datagen.dataset import GeneratedDataset
     from datagen.generate import run_job
-    from datagen.shards import index_shard
+    from datagen.shards import index_shard, scan_shard
 
     reference, _ = small_dataset
     out = tmp_path / "data"
@@ -182,7 +182,7 @@ def test_kill_9_mid_job_then_resume_completes_with_every_shard_whole(small_datas
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     for shard in (out / "shards").glob("*.tar"):  # whatever is named .tar is whole
-        assert index_shard(shard)
+        assert scan_shard(shard) == index_shard(shard)
     done_before = len(GeneratedDataset(out))  # readable as the routes finished so far
     report = run_job(small_job(out), progress=False)
     assert report.skipped >= 1 and report.ran >= 1 and not report.failed
@@ -319,7 +319,7 @@ def test_shards_are_the_tars_the_standard_library_writes(tmp_path):
     import io
     import tarfile
 
-    from datagen.shards import RouteShardWriter, index_shard, iter_shard
+    from datagen.shards import RouteShardWriter, index_shard, iter_shard, scan_shard
 
     members = {"meta.json": b'{"step":0}', "bev_default.npy.zst": bytes(range(256)) * 3, "boxes.npy": b""}
     writer = RouteShardWriter(tmp_path, "r", frames_per_shard=2)
@@ -338,6 +338,11 @@ def test_shards_are_the_tars_the_standard_library_writes(tmp_path):
     assert (tmp_path / "r-000.tar").read_bytes() == expected.getvalue()
     assert [len(s.members) for s in index_shard(tmp_path / "r-001.tar")] == [3]
     assert dict(iter_shard(tmp_path / "r-001.tar"))["r-000002"] == members
+    # The sidecar index says what a scan of the tar headers says; a stale one is not trusted.
+    assert index_shard(tmp_path / "r-000.tar") == scan_shard(tmp_path / "r-000.tar")
+    (tmp_path / "r-000.tar.idx").write_bytes((tmp_path / "r-001.tar.idx").read_bytes())
+    assert index_shard(tmp_path / "r-000.tar") == scan_shard(tmp_path / "r-000.tar")
+    assert [s.key for s in index_shard(tmp_path / "r-000.tar")] == ["r-000000", "r-000001"]
     (tmp_path / "broken.tar").write_bytes(b"not a tar at all" * 40)
     with pytest.raises(PribootError, match="broken.tar"):
         index_shard(tmp_path / "broken.tar")
