@@ -77,6 +77,16 @@ class RewardConfig:
         }
     )  # fmt: skip
 
+    def __post_init__(self) -> None:
+        weights = {k: v for k, v in vars(self).items() if k != "infraction_penalties"}
+        for name, value in {**weights, **self.infraction_penalties}.items():
+            if not (isinstance(value, int | float) and value >= 0 and np.isfinite(value)):
+                raise PribootError(f"reward {name} must be a finite number >= 0 (a weight), got {value!r}")
+        known = {k.value for k in InfractionKind}
+        unknown = set(self.infraction_penalties) - known
+        if unknown:
+            raise PribootError(f"reward infraction_penalties: unknown kinds {sorted(unknown)}; known: {sorted(known)}")
+
 
 class UrbanDriveEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}

@@ -79,3 +79,7 @@ def test_bad_settings_are_refused():
         gym.make("priboot/UrbanDrive-v0", action_type="teleport")
     with pytest.raises(PribootError, match="needs an expert"):
         gym.make("priboot/UrbanDrive-v0", speed_reference="expert")
+    with pytest.raises(PribootError, match="reward speed must be a finite number >= 0"):
+        priboot.env.RewardConfig(speed=-1.0)
+    with pytest.raises(PribootError, match="unknown kinds"):
+        priboot.env.RewardConfig(infraction_penalties={"sneezing": 1.0})
