@@ -123,6 +123,7 @@ def build_manifest(directory: Path, job: JobSpec, tasks: Sequence[RouteTask]) ->
     return {
         "format": FORMAT,
         "fingerprint": job.fingerprint(),
+        "agent": job.agent,
         "fields": list(job.store.fields),
         "bev_presets": list(job.store.bev_presets) if "bev" in job.store.fields else [],
         "every_n_steps": job.store.every_n_steps,

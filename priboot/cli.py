@@ -173,7 +173,10 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         "directory: --out is a directory with one bag per log; unreadable logs in a directory are skipped with "
         "a warning. Streams: memory does not grow with the log.",
     )
-    bag.add_argument("inputs", nargs="+", type=Path, metavar="LOG|DIR", help="log files (.mcap) or directories of logs")
+    bag.add_argument(
+        "inputs", nargs="+", type=Path, metavar="LOG|DIR|DATASET",
+        help="log files (.mcap), directories of logs, or one dataset of priboot generate (stored with 'frame')",
+    )  # fmt: skip
     bag.add_argument(
         "--format", default="rosbag2-mcap", help="rosbag2-mcap (default), rosbag2-sqlite3 or rosbag1 (a .bag file)"
     )
@@ -550,10 +553,15 @@ def cmd_export(args: argparse.Namespace) -> None:
         bev_channels=args.bev_channels,
         overwrite=args.overwrite,
     )
-    done = export_logs(args.inputs, args.out, options)
+    from datagen.rosbag.dataset_export import export_dataset, is_dataset
+
+    datasets = [p for p in args.inputs if is_dataset(p)]
+    if datasets and len(args.inputs) > 1:
+        raise PribootError("export one dataset at a time, and logs separately")
+    done = export_dataset(datasets[0], args.out, options) if datasets else export_logs(args.inputs, args.out, options)
     rows = [[d.source.name, str(d.path), d.frames, sum(d.messages.values()), f"{_disk_bytes(d.path) / 1e6:.1f}"]
             for d in done]  # fmt: skip
-    print(format_table(["log", "bag", "frames", "messages", "MB"], rows))
+    print(format_table(["source", "bag", "frames", "messages", "MB"], rows))
     print(f"wrote {len(done)} {options.fmt.value} bag{'s' if len(done) != 1 else ''}")
 
 

@@ -346,3 +346,29 @@ def test_shards_are_the_tars_the_standard_library_writes(tmp_path):
     (tmp_path / "broken.tar").write_bytes(b"not a tar at all" * 40)
     with pytest.raises(PribootError, match="broken.tar"):
         index_shard(tmp_path / "broken.tar")
+
+
+def test_a_dataset_with_frames_exports_as_ros_bags_with_the_experts_steps(small_dataset, tmp_path, capsys):
+    from rosbags.highlevel import AnyReader
+
+    from datagen.dataset import GeneratedDataset
+    from datagen.manifest import read_manifest
+    from datagen.rosbag.types import typestore
+    from priboot.cli import main
+
+    out, _ = small_dataset
+    manifest = read_manifest(out)
+    assert main(["export", "rosbag", str(out), "--out", str(tmp_path / "bags"), "--no-bev"]) == 0
+    first = GeneratedDataset(out, fields=("expert",))[0]["expert"]["waypoints_m"]
+    for record in manifest["routes"]:
+        with AnyReader([tmp_path / "bags" / record["id"]], default_typestore=typestore(False)) as reader:
+            counts = {c.topic: c.msgcount for c in reader.connections}
+            (connection,) = [c for c in reader.connections if c.topic == "/expert/waypoints"]
+            _, _, raw = next(reader.messages(connections=[connection]))
+            path = reader.deserialize(raw, connection.msgtype)
+        assert counts["/ego/odom"] == counts["/expert/cmd"] == counts["/expert/waypoints"] == record["frames"]
+        if record is manifest["routes"][0]:  # the bag's waypoints are the stored ones
+            got = [[p.pose.position.x, p.pose.position.y] for p in path.poses]
+            np.testing.assert_allclose(got, first, atol=1e-9)
+    assert main(["export", "rosbag", str(out), "--out", str(tmp_path / "bags"), "--no-bev"]) == 2  # exists
+    assert "already exists" in capsys.readouterr().err

@@ -1,0 +1,99 @@
+"""A generated dataset as ROS bags: one bag per kept route, from the stored Frames, with the
+expert's waypoints and command where the dataset has them. Needs the `frame` field."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from datagen.manifest import MANIFEST, read_manifest
+from datagen.rosbag.export import ExpertStep, ExportOptions, ExportSummary, export_drive
+from datagen.samples import decode_member
+from datagen.shards import iter_shard
+from datagen.worker import SHARDS_DIR
+from logs.errors import PribootError
+from logs.frame import Frame
+from priboot.recorder import drive_metadata
+from priboot.routes import Route
+from priboot.town import Town
+from priboot.vehicle import VehicleParams
+from priboot.world import WorldConfig
+
+
+def is_dataset(path: Path) -> bool:
+    return path.is_dir() and (path / MANIFEST).is_file()
+
+
+def _route_samples(root: Path, record: dict, vehicle: VehicleParams) -> Iterator[tuple[Frame, ExpertStep | None]]:
+    for shard in record["shards"]:
+        for key, members in iter_shard(root / SHARDS_DIR / shard):
+            if "frame.bin" not in members:
+                raise PribootError(f"{root}: sample {key} has no frame.bin")
+            frame = decode_member("frame.bin", members["frame.bin"])
+            step = None
+            if "expert.json" in members:
+                expert = decode_member("expert.json", members["expert.json"])
+                command = expert["command"]
+                step = ExpertStep(
+                    waypoints_m=np.asarray(expert["waypoints_m"], float),
+                    steer_rad=float(command["steer"]) * vehicle.max_steer_rad,
+                    speed_mps=float(command["target_speed_mps"]),
+                )
+            yield frame, step
+
+
+class _Lockstep:
+    """A route's Frames, streamed, and beside them the expert's step at the Frame last handed
+    out (export_drive takes one step after each Frame)."""
+
+    def __init__(self, samples: Iterator[tuple[Frame, ExpertStep | None]]) -> None:
+        self._samples = samples
+        self.step: ExpertStep | None = None
+
+    def frames(self) -> Iterator[Frame]:
+        for frame, step in self._samples:
+            self.step = step
+            yield frame
+
+    def experts(self) -> Iterator[ExpertStep | None]:
+        while True:
+            yield self.step
+
+
+def export_dataset(root: Path, out: Path, options: ExportOptions) -> list[ExportSummary]:
+    """One bag per kept route of the dataset at `root`, named by route id, in directory `out`."""
+    manifest = read_manifest(root)
+    if "frame" not in manifest["fields"]:
+        raise PribootError(
+            f"{root}: the dataset stores no full Frames (store.fields has no 'frame'); generate it with "
+            "'frame' in store.fields to export ROS bags"
+        )
+    records = [r for r in manifest["routes"] if r["status"] == "completed"]
+    if not records:
+        raise PribootError(f"{root}: the dataset has no completed route to export")
+    plan = [(r, out / options.fmt.bag_name(r["id"])) for r in records]
+    if not options.overwrite:
+        for _, bag in plan:
+            if bag.exists():
+                raise PribootError(f"{bag} already exists; pass --overwrite to replace it")
+    out.mkdir(parents=True, exist_ok=True)
+    towns: dict[str, Town] = {}
+    vehicle, config = VehicleParams(), WorldConfig()
+    done = []
+    for record, bag in tqdm(plan, desc="exporting", unit="route", disable=len(plan) < 2):
+        route_dict = record["route"]
+        route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
+        town = towns.get(route.town) or towns.setdefault(route.town, Town.load(route.town))
+        meta = drive_metadata(town, route, str(manifest.get("agent", "expert")), config, "generated")
+        drive = _Lockstep(_route_samples(root, record, vehicle))
+        try:
+            done.append(export_drive(drive.frames(), meta, town, bag, options,
+                                     experts=drive.experts() if "expert" in manifest["fields"] else None,
+                                     source=root / SHARDS_DIR / record["shards"][0]))  # fmt: skip
+        except PribootError as exc:
+            print(f"priboot: warning: skipped route {record['id']}: {exc}", file=sys.stderr)
+    return done
