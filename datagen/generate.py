@@ -44,11 +44,11 @@ class GenerateReport:
 
 def run_job(job: JobSpec, backend: str = "local", address: str | None = None, progress: bool = True) -> GenerateReport:
     out = Path(job.out)
+    tasks = plan_tasks(job)  # first: a job with a bad town or route file leaves no directory behind
     with DatasetLock(out):
         claim_directory(out, job)
         for directory in (out, out / SHARDS_DIR, out / RECORDS_DIR):  # what a killed run was writing
             remove_parts(directory)
-        tasks = plan_tasks(job)
         pending = deque(t for t in tasks if not is_done(out, read_record(out, t.id)))
         # Longest routes first: the last routes to finish are short ones, so workers idle less.
         pending = deque(sorted(pending, key=lambda t: -t.length_m))

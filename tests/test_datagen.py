@@ -80,6 +80,7 @@ def test_the_documented_default_job_reads_back_as_the_default(tmp_path, capsys):
         ('agent = "teleport"', "agent must be one of"),
         ("min_ds = 120", "min_ds must be within 0-100"),
         ("workers = [", "not valid TOML"),
+        ("[routes]\ntowns = ['atlantis']", "atlantis"),
     ],
 )
 def test_malformed_job_files_are_rejected_naming_the_key(tmp_path, capsys, text, message):
