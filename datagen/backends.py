@@ -16,6 +16,10 @@ from logs.errors import PribootError
 Finished = tuple[RouteTask, int, dict[str, Any] | None, str | None]  # task, attempt, record, error
 
 
+def _reason(exc: Exception) -> str:
+    return str(exc) if isinstance(exc, PribootError) else f"{type(exc).__name__}: {exc}"
+
+
 class Backend(Protocol):
     slots: int
 
@@ -48,8 +52,8 @@ class InlineBackend:
         task, attempt = self._queue.pop(0)
         try:
             return [(task, attempt, generate_route(task, self.job, self.out_dir, attempt), None)]
-        except PribootError as exc:
-            return [(task, attempt, None, str(exc))]
+        except Exception as exc:  # RouteFailed, or writing the record failed (disk full, ...)
+            return [(task, attempt, None, _reason(exc))]
 
     def close(self) -> None:
         self._queue.clear()
@@ -86,8 +90,8 @@ class LocalBackend:
             except BrokenProcessPool:
                 broken = True
                 out.append((task, attempt, None, "its worker process died (killed or out of memory)"))
-            except PribootError as exc:
-                out.append((task, attempt, None, str(exc)))
+            except Exception as exc:  # RouteFailed, or writing the record failed (disk full, ...)
+                out.append((task, attempt, None, _reason(exc)))
         if broken:
             self._replace_pool()
         return out
