@@ -238,6 +238,9 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--max-batch", type=int, default=32, help="observations per network call at most (default 32)")
     serve.add_argument("--max-wait-ms", type=float, default=2.0, help="longest a request waits for a batch (default 2)")
     serve.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    serve.add_argument(
+        "--towns", default="", help="towns to load at start for act_frame, comma-separated (otherwise on first use)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -617,7 +620,8 @@ def cmd_serve(args: argparse.Namespace) -> None:
 
     from priboot.serve.server import make_server
 
-    server = make_server(args.checkpoint, args.host, args.port, args.max_batch, args.max_wait_ms, args.threads)
+    towns = tuple(t for t in args.towns.split(",") if t)
+    server = make_server(args.checkpoint, args.host, args.port, args.max_batch, args.max_wait_ms, args.threads, towns)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     print(f"serving the expert (model {server.model_hash}) on {server.address}; "

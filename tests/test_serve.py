@@ -171,15 +171,16 @@ def test_a_client_times_out_then_reconnects():
 
 
 def test_priboot_serve_answers_and_stops_on_sigterm():
-    proc = subprocess.Popen([sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    command = [sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", "1", "--towns", "grid"]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         assert "serving the expert" in line, line + proc.stderr.read()
         address = line.split(" on ")[1].split(";")[0]
         assert address.startswith("tcp://127.0.0.1:")  # loopback unless told otherwise
         with ExpertClient(address) as client:
-            assert client.info()["ok"]
+            info = client.info()
+            assert info["ok"] and info["towns"] == ["grid"]
             client.act(*observation(1))
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=30)

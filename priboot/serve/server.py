@@ -215,11 +215,15 @@ class ExpertServer:
         with contextlib.suppress(zmq.ZMQError):  # the client went away (or its queue is full)
             self._socket.send_multipart([identity, payload], zmq.NOBLOCK)
 
+    def preload(self, towns: dict[str, Town]) -> None:
+        self._towns.update(towns)
+
     def info(self) -> dict[str, Any]:
         return {
             "schema": SCHEMA_VERSION, "model": self.model_hash, "bev_config": self.policy.bev_config.to_dict(),
             "bev_shape": list(self.bev_shape), "measurement_size": MEASUREMENT_SIZE,
             "max_batch": self.max_batch, "max_wait_ms": self.max_wait_s * 1000.0, "stats": self.stats.to_dict(),
+            "towns": sorted(self._towns),
         }  # fmt: skip
 
 
@@ -231,10 +235,18 @@ def checkpoint_hash(checkpoint: Path | str | None) -> str:
 
 
 def make_server(
-    checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int
-) -> ExpertServer:
+    checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int,
+    towns: tuple[str, ...] = (),
+) -> ExpertServer:  # fmt: skip
+    """A server listening on host:port; `towns` are loaded now rather than on the first
+    act_frame that names them (a town takes seconds to load, which would stall every client)."""
     import torch
 
     torch.set_num_threads(threads)
     policy = ExpertPolicy.load(checkpoint)
-    return ExpertServer(policy, f"tcp://{host}:{port}", max_batch, max_wait_ms, model_hash=checkpoint_hash(checkpoint))
+    loaded = {name: Town.load(name) for name in towns}
+    server = ExpertServer(
+        policy, f"tcp://{host}:{port}", max_batch, max_wait_ms, model_hash=checkpoint_hash(checkpoint)
+    )
+    server.preload(loaded)
+    return server
