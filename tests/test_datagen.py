@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from dataclasses import replace
@@ -213,6 +214,33 @@ def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):
     assert proc.returncode == 130 and "interrupted" in output
     # the routes in flight were stopped, not driven to their end
     assert list((out / "shards").glob("*.part")) and not list(out.glob("routes/*.json"))
+
+
+def test_a_worker_killed_mid_route_is_replaced_and_its_route_retried(small_dataset, tmp_path):
+    import multiprocessing
+
+    from datagen.generate import run_job
+
+    reference, _ = small_dataset
+    out = tmp_path / "data"
+    killed: list[int] = []
+
+    def kill_a_worker() -> None:  # as the OOM killer would: SIGKILL while a route is half written
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and not list((out / "shards").glob("*.part")):
+            time.sleep(0.02)
+        workers = [p for p in multiprocessing.active_children() if "resource_tracker" not in p.name]
+        if workers:
+            os.kill(workers[0].pid, signal.SIGKILL)
+            killed.append(workers[0].pid)
+
+    killer = threading.Thread(target=kill_a_worker)
+    killer.start()
+    report = run_job(small_job(out), progress=False)
+    killer.join()
+    assert killed and not report.failed
+    assert max(r["attempts"] for r in report.manifest["routes"]) == 2  # the routes it held ran again
+    assert shard_bytes(out) == shard_bytes(reference)
 
 
 def test_a_failing_route_is_retried_then_marked_failed_and_the_job_goes_on(tmp_path, monkeypatch):
