@@ -43,6 +43,7 @@ class GenerateReport:
 
 
 def run_job(job: JobSpec, backend: str = "local", address: str | None = None, progress: bool = True) -> GenerateReport:
+    job = job.with_absolute_paths()
     out = Path(job.out)
     tasks = plan_tasks(job)  # first: a job with a bad town or route file leaves no directory behind
     with DatasetLock(out):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,18 @@ class JobSpec:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def with_absolute_paths(self) -> JobSpec:
+        """The same job with every path absolute: workers (Ray's above all) need not share the
+        directory the job was started in."""
+        from datagen.tasks import absolute_town
+
+        def absolute(path: str) -> str:
+            return str(Path(path).resolve()) if path else path
+
+        towns = tuple(absolute_town(t) for t in self.routes.towns)
+        routes = replace(self.routes, towns=towns, files=tuple(absolute(f) for f in self.routes.files))
+        return replace(self, out=absolute(self.out), checkpoint=absolute(self.checkpoint), routes=routes)
 
     def fingerprint(self) -> str:
         """What makes two jobs write the same dataset: everything but where and how fast (out,

@@ -11,6 +11,7 @@ from logs.errors import PribootError
 from priboot.route_path import build_route_path
 from priboot.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
 from priboot.town import Town
+from priboot.towns import is_network_path, recipe_names
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_-]+")
 
@@ -28,6 +29,13 @@ class RouteTask:
     def to_dict(self) -> dict:
         return {"index": self.index, "id": self.id, "route": route_to_dict(self.route), "source": self.source,
                 "length_m": self.length_m}  # fmt: skip
+
+
+def absolute_town(source: str) -> str:
+    """A built-in town name as it is; a network path made absolute."""
+    if source in recipe_names() or not is_network_path(source):
+        return source
+    return str(Path(source).resolve())
 
 
 def safe_id(text: str) -> str:
@@ -53,6 +61,7 @@ def plan_tasks(job: JobSpec, towns: dict[str, Town] | None = None) -> list[Route
                         planned.append((f"{t.name}-{density}-s{seed}-{i:03d}", route, "sampled"))
     for file in r.files:
         for route in load_routes(Path(file)):
+            route = replace(route, town=absolute_town(route.town))  # workers may run elsewhere (Ray)
             validate_route(town(route.town), route)
             planned.append((route.id, route, file))
     tasks, seen = [], set()

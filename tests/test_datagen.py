@@ -335,11 +335,12 @@ def ray_cluster(tmp_path_factory):
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_the_ray_backend_on_a_local_cluster_writes_the_same_dataset(small_dataset, ray_cluster, tmp_path):
+def test_the_ray_backend_on_a_local_cluster_writes_the_same_dataset(small_dataset, ray_cluster, tmp_path, monkeypatch):
     from datagen.generate import run_job
 
     out, _ = small_dataset
-    report = run_job(small_job(tmp_path / "ray"), backend="ray", address=ray_cluster, progress=False)
+    monkeypatch.chdir(tmp_path)  # a relative output directory: Ray's workers run in other directories
+    report = run_job(small_job(Path("ray")), backend="ray", address=ray_cluster, progress=False)
     assert report.ran == 3 and not report.failed
     assert shard_bytes(tmp_path / "ray") == shard_bytes(out)
 
