@@ -10,14 +10,10 @@ from typing import Any, Protocol
 
 from datagen.job import JobSpec
 from datagen.tasks import RouteTask
-from datagen.worker import generate_route
+from datagen.worker import failure_reason, generate_route
 from logs.errors import PribootError
 
 Finished = tuple[RouteTask, int, dict[str, Any] | None, str | None]  # task, attempt, record, error
-
-
-def _reason(exc: Exception) -> str:
-    return str(exc) if isinstance(exc, PribootError) else f"{type(exc).__name__}: {exc}"
 
 
 class Backend(Protocol):
@@ -53,7 +49,7 @@ class InlineBackend:
         try:
             return [(task, attempt, generate_route(task, self.job, self.out_dir, attempt), None)]
         except Exception as exc:  # RouteFailed, or writing the record failed (disk full, ...)
-            return [(task, attempt, None, _reason(exc))]
+            return [(task, attempt, None, failure_reason(exc))]
 
     def close(self) -> None:
         self._queue.clear()
@@ -91,7 +87,7 @@ class LocalBackend:
                 broken = True
                 out.append((task, attempt, None, "its worker process died (killed or out of memory)"))
             except Exception as exc:  # RouteFailed, or writing the record failed (disk full, ...)
-                out.append((task, attempt, None, _reason(exc)))
+                out.append((task, attempt, None, failure_reason(exc)))
         if broken:
             self._replace_pool()
         return out

@@ -13,15 +13,7 @@ from tqdm import tqdm
 
 from datagen.backends import make_backend
 from datagen.job import JobSpec
-from datagen.manifest import (
-    DatasetLock,
-    build_manifest,
-    claim_directory,
-    is_done,
-    read_record,
-    write_failure,
-    write_manifest,
-)
+from datagen.manifest import DatasetLock, DatasetRecords, claim_directory, write_failure, write_manifest
 from datagen.shards import remove_parts
 from datagen.tasks import RouteTask, plan_tasks
 from datagen.worker import RECORDS_DIR, SHARDS_DIR
@@ -46,27 +38,28 @@ def run_job(job: JobSpec, backend: str = "local", address: str | None = None, pr
     job = job.with_absolute_paths()
     out = Path(job.out)
     tasks = plan_tasks(job)  # first: a job with a bad town or route file leaves no directory behind
+    fingerprint = job.fingerprint()
     with DatasetLock(out):
-        claim_directory(out, job)
+        claim_directory(out, job, fingerprint)
         for directory in (out, out / SHARDS_DIR, out / RECORDS_DIR):  # what a killed run was writing
             remove_parts(directory)
-        pending = deque(t for t in tasks if not is_done(out, read_record(out, t.id)))
+        records = DatasetRecords(out, job, fingerprint, tasks)
         # Longest routes first: the last routes to finish are short ones, so workers idle less.
-        pending = deque(sorted(pending, key=lambda t: -t.length_m))
-        report = GenerateReport(out, build_manifest(out, job, tasks), skipped=len(tasks) - len(pending))
+        pending = deque(sorted((t for t in tasks if not records.is_done(t)), key=lambda t: -t.length_m))
+        report = GenerateReport(out, records.manifest(), skipped=len(tasks) - len(pending))
         write_manifest(out, report.manifest)
         if pending:
-            _run(job, tasks, pending, report, backend, address, progress)
+            _run(job, records, pending, report, backend, address, progress)
         return report
 
 
 def _run(
-    job: JobSpec, tasks: list[RouteTask], pending: deque[RouteTask], report: GenerateReport,
+    job: JobSpec, records: DatasetRecords, pending: deque[RouteTask], report: GenerateReport,
     backend_name: str, address: str | None, progress: bool,
 ) -> None:  # fmt: skip
     out = report.out
     started = time.perf_counter()
-    bar = tqdm(total=len(tasks), initial=report.skipped, desc="generating", unit="route", disable=not progress)
+    bar = tqdm(total=len(records.tasks), initial=report.skipped, desc="generating", unit="route", disable=not progress)
     backend = make_backend(backend_name, job, str(out), address)
     in_flight = 0
     retry: deque[tuple[RouteTask, int]] = deque()
@@ -88,7 +81,8 @@ def _run(
                     bar.write(f"priboot: route {task.id} failed after {attempt} attempts: {error}")
                 report.ran += 1
                 report.frames_written += record.get("frames", 0)
-                report.manifest = build_manifest(out, job, tasks)
+                records.add(record)
+                report.manifest = records.manifest()
                 write_manifest(out, report.manifest)
                 elapsed = time.perf_counter() - started
                 bar.set_postfix(frames=report.frames_written, fps=f"{report.frames_written / max(elapsed, 1e-9):.0f}")

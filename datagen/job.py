@@ -82,16 +82,9 @@ class JobSpec:
 def _checkpoint_digest(job: JobSpec) -> str:
     if job.agent != "expert" and "expert" not in job.store.fields:
         return ""
-    if not job.checkpoint:
-        from priboot.expert.checkpoint import DEFAULT_CHECKPOINT
+    from priboot.expert.checkpoint import checkpoint_sha256
 
-        path = Path(DEFAULT_CHECKPOINT)
-    else:
-        path = Path(job.checkpoint)
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError as exc:
-        raise PribootError(f"checkpoint {path}: {exc.strerror}") from None
+    return checkpoint_sha256(job.checkpoint or None)
 
 
 def _fail(where: str, key: str, message: str) -> PribootError:

@@ -64,9 +64,8 @@ class DatasetLock:
             self._fd = None
 
 
-def claim_directory(directory: Path, job: JobSpec) -> None:
+def claim_directory(directory: Path, job: JobSpec, fingerprint: str) -> None:
     """Make `directory` this job's, or check that it already is (a rerun resumes)."""
-    fingerprint = job.fingerprint()
     stamp = directory / "job.json"
     if stamp.is_file():
         try:
@@ -89,21 +88,11 @@ def claim_directory(directory: Path, job: JobSpec) -> None:
     )
 
 
-def read_record(directory: Path, task_id: str) -> dict[str, Any] | None:
-    path = directory / RECORDS_DIR / f"{task_id}.json"
+def _read_record(directory: Path, task_id: str) -> dict[str, Any] | None:
     try:
-        return orjson.loads(path.read_bytes())
-    except FileNotFoundError:
+        return orjson.loads((directory / RECORDS_DIR / f"{task_id}.json").read_bytes())
+    except (FileNotFoundError, orjson.JSONDecodeError):  # unreadable cannot happen with atomic writes: not done
         return None
-    except orjson.JSONDecodeError:
-        return None  # cannot happen with atomic writes; treat as not done
-
-
-def is_done(directory: Path, record: dict[str, Any] | None) -> bool:
-    """A route is done when its record says so and every shard it names is in place."""
-    if record is None or record.get("status") not in DONE:
-        return False
-    return all((directory / SHARDS_DIR / name).is_file() for name in record.get("shards", []))
 
 
 def write_failure(directory: Path, task: RouteTask, attempts: int, error: str) -> dict[str, Any]:
@@ -112,26 +101,44 @@ def write_failure(directory: Path, task: RouteTask, attempts: int, error: str) -
     return record
 
 
-def build_manifest(directory: Path, job: JobSpec, tasks: Sequence[RouteTask]) -> dict[str, Any]:
-    routes = []
-    for task in tasks:
-        record = read_record(directory, task.id)
-        if record is not None and record.get("status") in DONE and not is_done(directory, record):
-            record = None  # a shard went missing: the route is redone
-        routes.append(record or {**task.to_dict(), "status": "pending", "frames": 0, "shards": []})
-    kept = [r for r in routes if r["status"] == "completed"]
-    return {
-        "format": FORMAT,
-        "fingerprint": job.fingerprint(),
-        "agent": job.agent,
-        "fields": list(job.store.fields),
-        "bev_presets": list(job.store.bev_presets) if "bev" in job.store.fields else [],
-        "every_n_steps": job.store.every_n_steps,
-        "box_columns": list(BOX_COLUMNS),
-        "frames": sum(r["frames"] for r in kept),
-        "shards": [s for r in kept for s in r["shards"]],
-        "routes": routes,
-    }
+class DatasetRecords:
+    """The routes' records of a dataset directory, read once when the job starts and kept
+    current as routes finish; the manifest is made from them."""
+
+    def __init__(self, directory: Path, job: JobSpec, fingerprint: str, tasks: Sequence[RouteTask]) -> None:
+        self.directory, self.job, self.fingerprint, self.tasks = directory, job, fingerprint, tasks
+        self.records: dict[str, dict[str, Any]] = {}
+        for task in tasks:
+            record = _read_record(directory, task.id)
+            if record is not None and not (record.get("status") in DONE and not self._shards_in_place(record)):
+                self.records[task.id] = record  # (a done route whose shard went missing is redone)
+
+    def _shards_in_place(self, record: dict[str, Any]) -> bool:
+        return all((self.directory / SHARDS_DIR / name).is_file() for name in record.get("shards", []))
+
+    def is_done(self, task: RouteTask) -> bool:
+        return self.records.get(task.id, {}).get("status") in DONE
+
+    def add(self, record: dict[str, Any]) -> None:
+        self.records[record["id"]] = record
+
+    def manifest(self) -> dict[str, Any]:
+        routes = [self.records.get(t.id) or {**t.to_dict(), "status": "pending", "frames": 0, "shards": []}
+                  for t in self.tasks]  # fmt: skip
+        kept = [r for r in routes if r["status"] == "completed"]
+        store = self.job.store
+        return {
+            "format": FORMAT,
+            "fingerprint": self.fingerprint,
+            "agent": self.job.agent,
+            "fields": list(store.fields),
+            "bev_presets": list(store.bev_presets) if "bev" in store.fields else [],
+            "every_n_steps": store.every_n_steps,
+            "box_columns": list(BOX_COLUMNS),
+            "frames": sum(r["frames"] for r in kept),
+            "shards": [s for r in kept for s in r["shards"]],
+            "routes": routes,
+        }
 
 
 def write_manifest(directory: Path, manifest: dict[str, Any]) -> None:

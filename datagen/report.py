@@ -15,15 +15,14 @@ HEADERS = ["town", "density", "routes", "kept", "filtered", "failed", "pending",
 
 
 def _row(name: tuple[str, str], routes: list[dict[str, Any]]) -> list[object]:
-    scored = [r for r in routes if "ds" in r and r["status"] in ("completed", "filtered")]
+    scored = [r for r in routes if "ds" in r]  # completed and filtered routes
     kept = [r for r in routes if r["status"] == "completed"]
 
     def mean(key: str) -> object:
         return sum(r[key] for r in scored) / len(scored) if scored else "-"
 
-    count = {s: sum(r["status"] == s for r in routes) for s in ("completed", "filtered", "failed", "pending")}
-    km = sum(r.get("km", 0.0) for r in scored)
-    statuses = [count[s] for s in ("completed", "filtered", "failed", "pending")]
+    statuses = [sum(r["status"] == s for r in routes) for s in ("completed", "filtered", "failed", "pending")]
+    km = sum(r["km"] for r in scored)
     return [*name, len(routes), *statuses, sum(r["frames"] for r in kept), f"{km:.2f}", mean("ds"), mean("irs")]
 
 

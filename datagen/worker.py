@@ -44,6 +44,11 @@ class RouteFailed(PribootError):
     """A route's world or drive failed; the message says why (kept picklable: one str)."""
 
 
+def failure_reason(exc: Exception) -> str:
+    """One line for an error: priboot's own messages as they are, others with their type."""
+    return str(exc) if isinstance(exc, PribootError) else f"{type(exc).__name__}: {exc}"
+
+
 @dataclass
 class _Process:
     towns: dict[str, Town]
@@ -147,13 +152,14 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
         result = drive_route(town, task.route, storing)
         scored = score_outcome(result.outcome, rule_set(job.rules), DEFAULT_IRS_LAMBDA, result.duration_system_s)
         kept = scored.score.driving_score >= job.min_ds
-        shards = writer.commit() if kept else []
-        if not kept:
+        if kept:
+            shards = writer.commit()
+        else:
             writer.abort()
+            shards = []
     except Exception as exc:
         writer.abort()
-        reason = str(exc) if isinstance(exc, PribootError) else f"{type(exc).__name__}: {exc}"
-        raise RouteFailed(f"route {task.id}: {reason}") from None
+        raise RouteFailed(f"route {task.id}: {failure_reason(exc)}") from None
     s = scored.score
     record = {
         **task.to_dict(),

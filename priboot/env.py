@@ -157,8 +157,6 @@ class UrbanDriveEnv(gym.Env):
             if renderer is not None:
                 renderer.history.clear()
                 renderer.set_route(path)
-        if self.expert is not None:
-            self.expert.reset()
         self._previous_steer, self._best_progress_m = 0.0, 0.0
         self._observe()
         assert self.monitor is not None and self._frame is not None
@@ -273,9 +271,6 @@ class LocalExpert:
         self.policy = ExpertPolicy.load(checkpoint)
         self.bev_config = self.policy.bev_config
 
-    def reset(self) -> None:
-        pass
-
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         a = self.policy.act(bev_u8[None], measurement[None])[0]
         return (np.array([a.command.target_speed_mps, a.command.steer], np.float32),
@@ -293,9 +288,6 @@ class RemoteExpert:
 
         self.client = ExpertClient(address)
         self.bev_config = bev_preset(self.client.info()["bev_config"]["name"])
-
-    def reset(self) -> None:
-        pass
 
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         reply = self.client.act(bev_u8, measurement)

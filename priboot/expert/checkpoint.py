@@ -7,6 +7,7 @@ sha256), training arguments, the loss curves, and metrics at save time.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import pickle
 from pathlib import Path
@@ -24,6 +25,15 @@ from priboot.expert.model import ExpertNet, ModelConfig
 FORMAT = "priboot-expert"
 FORMAT_VERSION = 1
 DEFAULT_CHECKPOINT = Path(__file__).with_name("default.pt")
+
+
+def checkpoint_sha256(path: Path | str | None = None) -> str:
+    """The SHA-256 (hex) of a checkpoint file (None: the shipped one): what names a model."""
+    path = Path(path) if path else DEFAULT_CHECKPOINT
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise PribootError(f"checkpoint {path}: {exc.strerror}") from None
 
 
 def _plain(value: Any) -> Any:

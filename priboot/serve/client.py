@@ -56,7 +56,7 @@ class ExpertClient:
         """Send one request (a map, or packed bytes with their own id) and return the reply map."""
         payload = wire.pack(message) if isinstance(message, dict) else message
         request_id = message.get("id") if isinstance(message, dict) else None
-        for attempt in range(self.retries + 1):
+        for _ in range(self.retries + 1):
             assert self._socket is not None
             self._socket.send(payload)
             deadline = time.monotonic() + self.timeout_s
@@ -67,8 +67,6 @@ class ExpertClient:
                 if request_id is None or reply.get("id") == request_id:  # a late answer to an old request is dropped
                     return reply
             self._connect()  # the server may have restarted: a fresh connection for the next try
-            if attempt == self.retries:
-                break
         raise PribootError(f"the expert server at {self.address} did not answer within {self.timeout_s:g} s")
 
     def _checked(self, message: dict[str, Any]) -> dict[str, Any]:

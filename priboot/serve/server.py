@@ -9,11 +9,9 @@ reply and nobody else notices.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
-from pathlib import Path
 from threading import Event
 from typing import Any
 
@@ -23,6 +21,7 @@ import zmq
 from logs.codec import decode_frame
 from logs.errors import PribootError
 from priboot.bev.render import BevRenderer
+from priboot.expert.checkpoint import checkpoint_sha256
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.expert.policy import ExpertPolicy
 from priboot.route_path import build_route_path
@@ -227,13 +226,6 @@ class ExpertServer:
         }  # fmt: skip
 
 
-def checkpoint_hash(checkpoint: Path | str | None) -> str:
-    from priboot.expert.checkpoint import DEFAULT_CHECKPOINT
-
-    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-
-
 def make_server(
     checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int,
     towns: tuple[str, ...] = (),
@@ -246,7 +238,7 @@ def make_server(
     policy = ExpertPolicy.load(checkpoint)
     loaded = {name: Town.load(name) for name in towns}
     server = ExpertServer(
-        policy, f"tcp://{host}:{port}", max_batch, max_wait_ms, model_hash=checkpoint_hash(checkpoint)
+        policy, f"tcp://{host}:{port}", max_batch, max_wait_ms, model_hash=checkpoint_sha256(checkpoint)[:16]
     )
     server.preload(loaded)
     return server
