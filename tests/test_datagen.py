@@ -243,10 +243,11 @@ def test_a_worker_killed_mid_route_is_replaced_and_its_route_retried(small_datas
     assert shard_bytes(out) == shard_bytes(reference)
 
 
-def test_a_failing_route_is_retried_then_marked_failed_and_the_job_goes_on(tmp_path, monkeypatch):
+def test_a_failing_route_is_retried_then_marked_failed_and_the_job_goes_on(tmp_path, monkeypatch, capsys):
     import datagen.backends as backends
     from datagen.generate import run_job
     from datagen.worker import RouteFailed, generate_route
+    from priboot.cli import main
 
     job = small_job(tmp_path / "data", agent="autopilot", retries=1,
                     store=StoreSpec(fields=("measurements", "boxes")))  # fmt: skip
@@ -265,19 +266,27 @@ def test_a_failing_route_is_retried_then_marked_failed_and_the_job_goes_on(tmp_p
     failed = report.manifest["routes"][1]
     assert failed["attempts"] == 2 and "injected" in failed["error"] and calls.count(failed["id"]) == 2
     monkeypatch.setattr(backends, "generate_route", generate_route)
+    assert main(["dataset", "info", job.out, "--failed"]) == 0
+    assert f"failed: {failed['id']}: " in capsys.readouterr().out
     rerun = run_job(job, backend="inline", progress=False)  # a rerun retries only the failed route
     assert rerun.ran == 1 and [r["status"] for r in rerun.manifest["routes"]] == ["completed"] * 3
 
 
-def test_min_ds_keeps_only_routes_that_score_and_records_the_others(tmp_path):
-    from datagen.generate import run_job
+def test_min_ds_keeps_only_routes_that_score_and_records_the_others(tmp_path, capsys):
+    from datagen.manifest import read_manifest
+    from priboot.cli import main
 
-    job = small_job(tmp_path / "data", agent="idle", min_ds=1.0, store=StoreSpec(fields=("measurements",)),
+    job = small_job(tmp_path / "elsewhere", agent="idle", store=StoreSpec(fields=("measurements",)),
                     routes=replace(SMALL.routes, count=1, densities=("empty",)))  # fmt: skip
-    report = run_job(job, backend="inline", progress=False)
-    (record,) = report.manifest["routes"]
+    job_file = write_job(tmp_path / "job.toml", job)
+    out = tmp_path / "data"  # the command line's --out and --min-ds win over the job's
+    args = ["generate", str(job_file), "--out", str(out), "--min-ds", "1", "--backend", "inline", "--no-progress"]
+    assert main(args) == 0
+    manifest = read_manifest(out)
+    (record,) = manifest["routes"]
     assert record["status"] == "filtered" and record["ds"] == 0 and record["shards"] == []
-    assert report.manifest["frames"] == 0 and not list((tmp_path / "data" / "shards").iterdir())
+    assert manifest["frames"] == 0 and not list((out / "shards").iterdir())
+    assert "filtered" in capsys.readouterr().out and not (tmp_path / "elsewhere").exists()
 
 
 def test_a_second_job_into_the_same_directory_is_refused(small_dataset, tmp_path):

@@ -171,7 +171,8 @@ def test_a_client_times_out_then_reconnects():
 
 
 def test_priboot_serve_answers_and_stops_on_sigterm():
-    command = [sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", "1", "--towns", "grid"]
+    command = [sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", "1", "--towns", "grid",
+               "--max-batch", "8", "--max-wait-ms", "1"]  # fmt: skip
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
@@ -180,7 +181,7 @@ def test_priboot_serve_answers_and_stops_on_sigterm():
         assert address.startswith("tcp://127.0.0.1:")  # loopback unless told otherwise
         with ExpertClient(address) as client:
             info = client.info()
-            assert info["ok"] and info["towns"] == ["grid"]
+            assert info["ok"] and info["towns"] == ["grid"] and (info["max_batch"], info["max_wait_ms"]) == (8, 1.0)
             client.act(*observation(1))
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=30)
