@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import tomllib
@@ -324,23 +325,47 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _processes_of(marker: str) -> set[int]:
+    """Pids whose command line names `marker` (every process `ray start` spawns names its temp
+    dir), and their descendants (Ray's agents and workers rename themselves)."""
+    parents: dict[int, int] = {}
+    marked: set[int] = set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        with contextlib.suppress(OSError):
+            parents[int(proc.name)] = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            if marker.encode() in (proc / "cmdline").read_bytes():
+                marked.add(int(proc.name))
+    grown = True
+    while grown:
+        children = {pid for pid, parent in parents.items() if parent in marked} - marked
+        marked |= children
+        grown = bool(children)
+    return marked
+
+
 @pytest.fixture(scope="module")
-def ray_cluster(tmp_path_factory):
+def ray_cluster():
+    """A throwaway loopback cluster, stopped by its own handle (its temp dir): `ray stop` would
+    stop every Ray process on the machine, not only this test's. Ray >= 2.61 turns token
+    authentication on by default and reads RAY_AUTH_MODE once, so it is set before `import ray`
+    (here and in the cluster's processes) and the throwaway cluster needs no token."""
+    os.environ["RAY_AUTH_MODE"] = "disabled"
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     pytest.importorskip("ray")
     ray_bin = Path(sys.executable).with_name("ray")
     port = _free_port()
-    # A throwaway loopback cluster: no auth token to share between the CLI and this process.
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
-    temp = tmp_path_factory.mktemp("ray")
+    temp = tempfile.mkdtemp(prefix="priboot-ray-", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
     start = [str(ray_bin), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
              "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"]  # fmt: skip
-    subprocess.run(start, check=True, env=env, capture_output=True)
+    subprocess.run(start, check=True, capture_output=True)
     try:
-        with pytest.MonkeyPatch.context() as patch:
-            patch.setenv("RAY_AUTH_MODE", "disabled")
-            yield f"127.0.0.1:{port}"
+        yield f"127.0.0.1:{port}"
     finally:
-        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True)
+        for pid in _processes_of(temp):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
         shutil.rmtree(temp, ignore_errors=True)
 
 
