@@ -3,6 +3,10 @@
 
 from __future__ import annotations
 
+import ctypes
+import os
+import signal
+import sys
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
@@ -57,6 +61,21 @@ class InlineBackend:
     abort = close
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """A pool worker's initializer: the kernel kills this process when the job's process dies,
+    even by kill -9 (a parent-death signal; Linux). Without it, orphaned workers drove on and
+    renamed shards into a dataset that a rerun was writing."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    if os.getppid() != parent_pid:  # the job died before the signal was armed
+        os._exit(1)
+
+
 class LocalBackend:
     """`workers` spawned processes; a pool broken by a dying worker (killed, out of memory) is
     replaced, and the routes it held come back as failed attempts."""
@@ -68,7 +87,12 @@ class LocalBackend:
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.slots, mp_context=get_context("spawn"))
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.slots,
+                mp_context=get_context("spawn"),
+                initializer=die_with_parent,
+                initargs=(os.getpid(),),
+            )
         return self._pool
 
     def submit(self, task: RouteTask, attempt: int) -> None:

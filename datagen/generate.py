@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from datagen.backends import make_backend
 from datagen.job import JobSpec
-from datagen.manifest import DatasetLock, DatasetRecords, claim_directory, write_failure, write_manifest
+from datagen.manifest import DatasetLock, DatasetRecords, check_writable, claim_directory, write_failure, write_manifest
 from datagen.shards import remove_parts
 from datagen.tasks import RouteTask, plan_tasks
 from datagen.worker import RECORDS_DIR, SHARDS_DIR
@@ -40,7 +40,9 @@ def run_job(job: JobSpec, backend: str = "local", address: str | None = None, pr
     tasks = plan_tasks(job)  # first: a job with a bad town or route file leaves no directory behind
     fingerprint = job.fingerprint()
     with DatasetLock(out):
+        check_writable([out])
         claim_directory(out, job, fingerprint)
+        check_writable([out / SHARDS_DIR, out / RECORDS_DIR])
         for directory in (out, out / SHARDS_DIR, out / RECORDS_DIR):  # what a killed run was writing
             remove_parts(directory)
         records = DatasetRecords(out, job, fingerprint, tasks)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ import orjson
 
 from datagen.job import JobSpec, job_toml
 from datagen.samples import BOX_COLUMNS
-from datagen.shards import SHARD_SUFFIX
+from datagen.shards import PART_SUFFIX, SHARD_SUFFIX, shard_problem
 from datagen.tasks import RouteTask
 from datagen.worker import RECORDS_DIR, SHARDS_DIR
 from logs.atomic import write_atomically
@@ -42,8 +43,11 @@ class DatasetLock:
         self._fd: int | None = None
 
     def __enter__(self) -> DatasetLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise unwritable(self.path.parent, exc) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -62,6 +66,24 @@ class DatasetLock:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+
+def unwritable(directory: Path, exc: OSError) -> PribootError:
+    return PribootError(f"{directory}: cannot write the dataset there ({exc.strerror or exc}); "
+                        "give a writable output directory (--out)")  # fmt: skip
+
+
+def check_writable(directories: Sequence[Path]) -> None:
+    """Create each directory and a file in it, or fail now with one line: before any route is
+    driven, not after every route has been driven `retries` + 1 times."""
+    for directory in directories:
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            fd, probe = tempfile.mkstemp(dir=directory, prefix=".write-probe-", suffix=PART_SUFFIX)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise unwritable(directory, exc) from None
 
 
 def claim_directory(directory: Path, job: JobSpec, fingerprint: str) -> None:
@@ -95,10 +117,29 @@ def _read_record(directory: Path, task_id: str) -> dict[str, Any] | None:
         return None
 
 
+def record_problems(directory: Path, record: dict[str, Any]) -> list[str]:
+    """What is wrong with a done route's shards on disk: missing, cut short, overwritten (a
+    record of before digests were kept is checked for its shards' presence only)."""
+    shards = directory / SHARDS_DIR
+    digests = record.get("shard_digests")
+    if digests is None:
+        return [f"{name} is missing" for name in record.get("shards", []) if not (shards / name).is_file()]
+    if [d.get("name") for d in digests] != record.get("shards", []):
+        return ["its record's shard list and digests disagree"]
+    return [problem for d in digests if (problem := shard_problem(shards / d["name"], d)) is not None]
+
+
 def write_failure(directory: Path, task: RouteTask, attempts: int, error: str) -> dict[str, Any]:
     record = {**task.to_dict(), "status": "failed", "attempts": attempts, "error": error, "frames": 0, "shards": []}
-    write_atomically(directory / RECORDS_DIR / f"{task.id}.json", orjson.dumps(record, option=orjson.OPT_INDENT_2))
+    _write_json(directory / RECORDS_DIR / f"{task.id}.json", record)
     return record
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    try:
+        write_atomically(path, orjson.dumps(data, option=orjson.OPT_INDENT_2))
+    except OSError as exc:  # disk full, read-only, ...: one line, and the job stops
+        raise unwritable(path.parent, exc) from None
 
 
 class DatasetRecords:
@@ -110,11 +151,8 @@ class DatasetRecords:
         self.records: dict[str, dict[str, Any]] = {}
         for task in tasks:
             record = _read_record(directory, task.id)
-            if record is not None and not (record.get("status") in DONE and not self._shards_in_place(record)):
-                self.records[task.id] = record  # (a done route whose shard went missing is redone)
-
-    def _shards_in_place(self, record: dict[str, Any]) -> bool:
-        return all((self.directory / SHARDS_DIR / name).is_file() for name in record.get("shards", []))
+            if record is not None and not (record.get("status") in DONE and record_problems(directory, record)):
+                self.records[task.id] = record  # (a done route whose shards are missing or damaged is redone)
 
     def is_done(self, task: RouteTask) -> bool:
         return self.records.get(task.id, {}).get("status") in DONE
@@ -142,7 +180,7 @@ class DatasetRecords:
 
 
 def write_manifest(directory: Path, manifest: dict[str, Any]) -> None:
-    write_atomically(directory / MANIFEST, orjson.dumps(manifest, option=orjson.OPT_INDENT_2))
+    _write_json(directory / MANIFEST, manifest)
 
 
 def read_manifest(directory: Path) -> dict[str, Any]:

@@ -13,6 +13,7 @@ tarfile; a dataset of a million frames would take minutes to open). A missing or
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import tarfile
@@ -59,6 +60,40 @@ def tar_header(name: str, size: int) -> bytes:
     return bytes(header)
 
 
+@dataclass(frozen=True)
+class ShardDigest:
+    """What a whole shard is: a route record keeps it, so resume and `dataset verify` can tell
+    a shard that was cut short or overwritten from the one the route wrote."""
+
+    name: str
+    bytes: int
+    sha256: str
+
+    def to_dict(self) -> dict[str, str | int]:
+        return {"name": self.name, "bytes": self.bytes, "sha256": self.sha256}
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def shard_problem(path: Path, expected: dict) -> str | None:
+    """Why the shard at `path` is not the one a record describes (`ShardDigest.to_dict`), or None."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        return f"{path.name} is missing"
+    if size != expected.get("bytes"):
+        return f"{path.name} has {size} bytes, its route wrote {expected.get('bytes')}"
+    if file_sha256(path) != expected.get("sha256"):
+        return f"{path.name} does not have the sha256 its route wrote"
+    return None
+
+
 class RouteShardWriter:
     """Samples of one route into `<prefix>-NNN.tar` shards of at most `frames_per_shard`."""
 
@@ -70,6 +105,8 @@ class RouteShardWriter:
         self._file: io.BufferedWriter | None = None
         self._in_shard = 0
         self._indexes: list[dict] = []  # per shard: layouts, samples, bytes
+        self._hash = hashlib.sha256()
+        self.digests: list[ShardDigest] = []  # of each closed shard, in order
         directory.mkdir(parents=True, exist_ok=True)
 
     def _part(self, name: str) -> Path:
@@ -81,16 +118,24 @@ class RouteShardWriter:
         self.names.append(name)
         self._file = open(self._part(name), "wb")  # noqa: SIM115 (closed in _close_current)
         self._in_shard = 0
+        self._hash = hashlib.sha256()
         self._indexes.append({"format": INDEX_FORMAT, "bytes": 0, "layouts": [], "samples": []})
+
+    def _write(self, data: bytes) -> None:
+        assert self._file is not None
+        self._file.write(data)
+        self._hash.update(data)
 
     def _close_current(self) -> None:
         if self._file is not None:
             end = self._file.tell() + 2 * _BLOCK  # two zero blocks end the archive
-            self._file.write(bytes(2 * _BLOCK + (-end) % _RECORD))
+            self._write(bytes(2 * _BLOCK + (-end) % _RECORD))
             self._file.flush()
             os.fsync(self._file.fileno())
-            self.bytes += self._file.tell()
-            self._indexes[-1]["bytes"] = self._file.tell()
+            size = self._file.tell()
+            self.bytes += size
+            self._indexes[-1]["bytes"] = size
+            self.digests.append(ShardDigest(self.names[-1], size, self._hash.hexdigest()))
             self._file.close()
         self._file = None
 
@@ -104,11 +149,11 @@ class RouteShardWriter:
             index["layouts"].append(layout)
         offsets, sizes = [], []
         for field_name, data in members.items():
-            self._file.write(tar_header(f"{key}.{field_name}", len(data)))
+            self._write(tar_header(f"{key}.{field_name}", len(data)))
             offsets.append(self._file.tell())
             sizes.append(len(data))
-            self._file.write(data)
-            self._file.write(bytes(-len(data) % _BLOCK))
+            self._write(data)
+            self._write(bytes(-len(data) % _BLOCK))
         index["samples"].append([key, index["layouts"].index(layout), offsets, sizes])
         self._in_shard += 1
         self.frames += 1

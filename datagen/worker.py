@@ -170,6 +170,7 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
         "frames": writer.frames if kept else 0,
         "frames_driven": result.frames,
         "shards": shards,
+        "shard_digests": [d.to_dict() for d in writer.digests] if kept else [],
         "bytes": writer.bytes if kept else 0,
         "end": result.end_reason,
         "ds": s.driving_score,

@@ -222,6 +222,15 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
     info.add_argument("dir", type=Path, help="a directory written by priboot generate")
     info.add_argument("--plot", type=Path, default=None, help="PNG of the routes' DS and IRS distribution")
     info.add_argument("--failed", action="store_true", help="also list the failed routes with their reasons")
+    verify = dsub.add_parser(
+        "verify", help="check a dataset end to end: records, shard sizes and sha256, tar headers, indexes, frames",
+        description="Checks that every kept route's record agrees with the manifest and that its shards are the "
+        "bytes it wrote (size and sha256), readable tars whose index matches their headers, holding the frames "
+        "the record counts. Lists each problem on a line and exits 2 if there is one; rerunning the job redoes "
+        "the routes with damaged shards.",
+    )  # fmt: skip
+    verify.add_argument("dir", type=Path, help="a directory written by priboot generate")
+    verify.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:
@@ -595,6 +604,10 @@ def cmd_generate(args: argparse.Namespace) -> None:
 
 def cmd_dataset(args: argparse.Namespace) -> None:
     from datagen.manifest import dataset_bytes, read_manifest
+
+    if args.dataset_command == "verify":
+        _verify_dataset(args.dir, not args.no_progress)
+        return
     from datagen.report import dataset_table, score_distribution_picture
 
     manifest = read_manifest(args.dir)
@@ -613,6 +626,19 @@ def cmd_dataset(args: argparse.Namespace) -> None:
 
         write_png(args.plot, score_distribution_picture(manifest))
         print(f"wrote {args.plot}")
+
+
+def _verify_dataset(directory: Path, progress: bool) -> None:
+    from datagen.verify import verify_dataset
+
+    report = verify_dataset(directory, progress)
+    for problem in report.problems:
+        print(f"problem: {problem}")
+    verdict = "OK" if report.ok else f"{len(report.problems)} problems"
+    print(f"{directory}: {report.routes} routes, {report.shards} shards, {report.frames} frames, "
+          f"{report.bytes / 1e6:.1f} MB checked: {verdict}")  # fmt: skip
+    if not report.ok:
+        raise PribootError(f"{directory}: {len(report.problems)} problems; rerun its job to redo the damaged routes")
 
 
 def cmd_serve(args: argparse.Namespace) -> None:

@@ -163,7 +163,17 @@ def test_same_shards_whatever_the_worker_count_and_a_rerun_skips_done_routes(sma
     assert (again.skipped, again.ran) == (3, 0) and again.manifest["frames"] == one.manifest["frames"]
 
 
-def test_kill_9_mid_job_then_resume_completes_with_every_shard_whole(small_dataset, tmp_path):
+def _session_processes(session_id: int) -> list[int]:
+    """Pids of the processes in a session (a job started with start_new_session: its workers)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            if proc.name.isdigit() and int((proc / "stat").read_text().rsplit(")", 1)[1].split()[3]) == session_id:
+                pids.append(int(proc.name))
+    return pids
+
+
+def test_kill_9_of_the_job_ends_its_workers_and_resume_gives_the_same_bytes(small_dataset, tmp_path):
     from datagen.dataset import GeneratedDataset
     from datagen.generate import run_job
     from datagen.shards import index_shard, scan_shard
@@ -181,9 +191,16 @@ def test_kill_9_mid_job_then_resume_completes_with_every_shard_whole(small_datas
                 break
             time.sleep(0.02)
         assert proc.poll() is None, "the job ended before it could be killed mid-way"
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+        assert len(_session_processes(proc.pid)) >= 3  # the job and its two workers
+        proc.send_signal(signal.SIGKILL)  # the job's process only, as a user's kill -9 <pid> does
         proc.wait()
+        deadline = time.monotonic() + 10
+        while _session_processes(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _session_processes(proc.pid) == [], "the job's workers outlived it"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
     for shard in (out / "shards").glob("*.tar"):  # whatever is named .tar is whole
         assert scan_shard(shard) == index_shard(shard)
     done_before = len(GeneratedDataset(out))  # readable as the routes finished so far
@@ -194,6 +211,54 @@ def test_kill_9_mid_job_then_resume_completes_with_every_shard_whole(small_datas
     keys = [data[i]["key"] for i in range(len(data))]
     assert len(keys) == len(set(keys)) == report.manifest["frames"] > done_before
     assert shard_bytes(out) == shard_bytes(reference)
+
+
+def test_a_damaged_shard_is_found_by_verify_and_its_route_redone_on_resume(small_dataset, tmp_path, capsys):
+    from datagen.generate import run_job
+    from priboot.cli import main
+
+    reference, _ = small_dataset
+    out = tmp_path / "data"
+    shutil.copytree(reference, out)
+    assert main(["dataset", "verify", str(out), "--no-progress"]) == 0
+    assert "OK" in capsys.readouterr().out
+    shards = sorted((out / "shards").glob("*.tar"))
+    with open(shards[0], "r+b") as f:  # cut short, as an orphaned worker's rename left one
+        f.truncate(shards[0].stat().st_size // 2)
+    flipped = bytearray(shards[-1].read_bytes())  # same size, one byte different
+    flipped[700] ^= 0xFF
+    shards[-1].write_bytes(bytes(flipped))
+    assert main(["dataset", "verify", str(out), "--no-progress"]) == 2
+    captured = capsys.readouterr()
+    assert f"{shards[0].name} has" in captured.out and f"{shards[-1].name} does not have the sha256" in captured.out
+    assert "problems" in captured.err and len(captured.err.strip().splitlines()) == 1
+    report = run_job(small_job(out), progress=False)  # resume redoes exactly the damaged routes
+    damaged_routes = {shards[0].name.rsplit("-", 1)[0], shards[-1].name.rsplit("-", 1)[0]}
+    assert report.ran == len(damaged_routes) and report.skipped == 3 - len(damaged_routes)
+    assert shard_bytes(out) == shard_bytes(reference)
+    assert main(["dataset", "verify", str(out), "--no-progress"]) == 0
+
+
+def test_an_unwritable_output_directory_fails_at_once_in_one_line(tmp_path, capsys):
+    from priboot.cli import main
+
+    out = tmp_path / "readonly"
+    out.mkdir()
+    if subprocess.run(["chattr", "+i", str(out)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not available here (needed to make a directory unwritable for root)")
+    try:
+        started = time.monotonic()
+        assert main(["generate", "--out", str(out), "--no-progress"]) == 2
+        assert time.monotonic() - started < 30  # no route was driven (one takes longer than this)
+    finally:
+        subprocess.run(["chattr", "-i", str(out)], check=True)
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot write the dataset there" in err and str(out) in err
+    assert list(out.iterdir()) == []
+    file_parent = tmp_path / "a-file"
+    file_parent.write_text("x")
+    assert main(["generate", "--out", str(file_parent / "data"), "--no-progress"]) == 2
+    assert "cannot write the dataset there" in capsys.readouterr().err
 
 
 def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):

@@ -1,0 +1,73 @@
+"""`priboot dataset verify`: check a dataset end to end, from the manifest down to the bytes of
+every shard, without trusting any one file's word for another's."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import orjson
+from tqdm import tqdm
+
+from datagen.manifest import read_manifest, record_problems
+from datagen.shards import PART_SUFFIX, index_shard, scan_shard
+from datagen.worker import RECORDS_DIR, SHARDS_DIR
+from logs.errors import PribootError
+
+
+@dataclass
+class VerifyReport:
+    routes: int = 0
+    shards: int = 0
+    frames: int = 0
+    bytes: int = 0
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
+    """Every kept route: its record agrees with the manifest; its shards are the bytes it wrote
+    (size and sha256), readable tars whose sidecar index agrees with their headers, and hold
+    the frames the record counts. Left-over `.part` files are reported too."""
+    manifest = read_manifest(directory)
+    report = VerifyReport()
+    kept = [r for r in manifest["routes"] if r.get("status") == "completed"]
+    for route in tqdm(kept, desc="verifying", unit="route", disable=not progress):
+        report.routes += 1
+        rid = route.get("id", "?")
+        try:
+            record = orjson.loads((directory / RECORDS_DIR / f"{rid}.json").read_bytes())
+        except (OSError, orjson.JSONDecodeError) as exc:
+            report.problems.append(f"route {rid}: its record cannot be read ({exc})")
+            continue
+        if record.get("status") != "completed" or record.get("shards") != route.get("shards"):
+            report.problems.append(f"route {rid}: its record and the manifest disagree")
+        damaged = record_problems(directory, record)
+        report.problems += [f"route {rid}: {problem}" for problem in damaged]
+        if damaged:
+            continue
+        frames = 0
+        for name in record.get("shards", []):
+            shard = directory / SHARDS_DIR / name
+            report.shards += 1
+            report.bytes += shard.stat().st_size
+            try:
+                samples = scan_shard(shard)
+            except PribootError as exc:
+                report.problems.append(f"route {rid}: {exc}")
+                continue
+            if index_shard(shard) != samples:
+                report.problems.append(f"route {rid}: {name}.idx does not describe {name}")
+            frames += len(samples)
+        report.frames += frames
+        if frames != record.get("frames"):
+            said = record.get("frames")
+            report.problems.append(f"route {rid}: its shards hold {frames} frames, its record says {said}")
+    if report.frames != manifest.get("frames"):
+        report.problems.append(f"the manifest counts {manifest.get('frames')} frames, the shards hold {report.frames}")
+    for part in sorted(directory.rglob(f"*{PART_SUFFIX}")):
+        report.problems.append(f"{part.relative_to(directory)}: a partly written file (the next run deletes it)")
+    return report
