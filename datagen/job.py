@@ -76,7 +76,14 @@ class JobSpec:
         for key in ("out", "workers", "retries"):
             data.pop(key)
         data["checkpoint_sha256"] = _checkpoint_digest(self)
+        # the files' content, not just their names: a route file or network edited in place is another job
+        files = (*self.routes.files, *(t for t in self.routes.towns if t.endswith((".net.xml", ".net.xml.gz"))))
+        data["file_sha256"] = {path: _file_digest(path) for path in files if Path(path).is_file()}
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _file_digest(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _checkpoint_digest(job: JobSpec) -> str:
@@ -96,6 +103,7 @@ def validate_job(job: JobSpec, where: str) -> None:
     from metrics.rules import RULE_SETS
     from priboot.agents import AGENT_NAMES
     from priboot.bev.config import PRESETS
+    from priboot.routes import MAX_SEED
     from priboot.towns import is_network_path, recipe_names
     from priboot.traffic import DENSITIES
 
@@ -122,6 +130,9 @@ def validate_job(job: JobSpec, where: str) -> None:
     for density in r.densities:
         if density not in DENSITIES:
             raise _fail(where, "routes.densities", f"has unknown density {density!r}; known: {', '.join(DENSITIES)}")
+    for seed in r.seeds:
+        if not 0 <= seed <= MAX_SEED:
+            raise _fail(where, "routes.seeds", f"must be within 0-{MAX_SEED}, got {seed}")
     if r.count < 0:
         raise _fail(where, "routes.count", f"must be >= 0, got {r.count}")
     if r.min_length_m <= 0:

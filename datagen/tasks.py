@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -38,8 +39,16 @@ def absolute_town(source: str) -> str:
     return str(Path(source).resolve())
 
 
+MAX_TASK_ID_BYTES = 64  # shard members are named <id>-<step>.<field>, in tar's 100 bytes
+
+
 def safe_id(text: str) -> str:
-    return _UNSAFE.sub("_", text).strip("_") or "route"
+    """A task id from a route id: letters, digits, _ and - only; a long one is cut and given a
+    hash of the whole, so ids stay unique and fit the shards' member names."""
+    cleaned = _UNSAFE.sub("_", text).strip("_") or "route"
+    if len(cleaned) <= MAX_TASK_ID_BYTES:
+        return cleaned
+    return f"{cleaned[: MAX_TASK_ID_BYTES - 9]}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
 
 
 def plan_tasks(job: JobSpec, towns: dict[str, Town] | None = None) -> list[RouteTask]:

@@ -234,6 +234,8 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:
+    from priboot.serve.protocol import DEFAULT_PORT
+
     serve = sub.add_parser(
         "serve",
         help="serve the expert to trainer processes (ZeroMQ + msgpack, dynamic batching)",
@@ -243,7 +245,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     )
     serve.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
-    serve.add_argument("--port", type=int, default=7701, help="port (default 7701)")
+    port_help = f"TCP port, 0-65535, 0 for any free one (default {DEFAULT_PORT})"
+    serve.add_argument("--port", type=int, default=DEFAULT_PORT, help=port_help)
     serve.add_argument("--max-batch", type=int, default=32, help="observations per network call at most (default 32)")
     serve.add_argument("--max-wait-ms", type=float, default=2.0, help="longest a request waits for a batch (default 2)")
     serve.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
@@ -357,11 +360,12 @@ def cmd_drive(args: argparse.Namespace) -> None:
 def _drive_logged(town: Town, route: Route, agent: Agent, log_dir: Path | None) -> DriveResult:
     from logs.mcap_log import LOG_SUFFIX
     from priboot.recorder import record_drive
+    from priboot.routes import route_file_name
     from priboot.runner import drive_route
 
     if log_dir is None:
         return drive_route(town, route, agent)
-    return record_drive(town, route, agent, log_dir / f"{route.id}{LOG_SUFFIX}")
+    return record_drive(town, route, agent, log_dir / route_file_name(route.id, LOG_SUFFIX))
 
 
 def _scoring_rules(args: argparse.Namespace) -> RuleSet:

@@ -16,7 +16,7 @@ from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
 from priboot import __version__
 from priboot.agents import Agent, Autopilot
 from priboot.drivers import DriverProfile, LateralWander, sample_profile
-from priboot.routes import Route, route_to_dict
+from priboot.routes import Route, route_file_name, route_to_dict
 from priboot.runner import DriveResult, drive_route
 from priboot.town import Town
 from priboot.world import WorldConfig
@@ -96,7 +96,9 @@ def record_logs(routes: list[Route], out_dir: Path, seed: int, workers: int = 1)
     simulation per process). Profiles depend on (seed, route position) only, so the logs are the
     same whatever the number of workers."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(route, profile_for(seed, i), out_dir / f"{route.id}{LOG_SUFFIX}") for i, route in enumerate(routes)]
+    jobs = [
+        (route, profile_for(seed, i), out_dir / route_file_name(route.id, LOG_SUFFIX)) for i, route in enumerate(routes)
+    ]
     results: list[RecordedLog] = []
     bar = tqdm(total=len(jobs), desc="recording", unit="log")
     if workers <= 1:

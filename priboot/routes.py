@@ -21,6 +21,7 @@ Format (version 1)::
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -30,6 +31,10 @@ from logs.errors import PribootError
 from priboot.route_path import build_route_path
 from priboot.town import Town
 from priboot.traffic import DENSITIES
+
+MAX_ROUTE_ID_BYTES = 100
+MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit int
+_ID_FORBIDDEN = frozenset("/\\\0") | frozenset(chr(c) for c in range(32)) | {chr(127)}
 
 FORMAT = "priboot-routes"
 VERSION = 1
@@ -46,14 +51,37 @@ class Route:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not self.id:
-            raise PribootError("a route needs a non-empty id")
+        check_route_id(self.id)
         if not self.edges:
             raise PribootError(f"route {self.id!r}: the edge list is empty")
         if self.density not in DENSITIES:
             raise PribootError(f"route {self.id!r}: unknown density {self.density!r}; known: {', '.join(DENSITIES)}")
-        if self.start_offset_m < 0:
-            raise PribootError(f"route {self.id!r}: start_offset_m must be >= 0")
+        if not math.isfinite(self.start_offset_m) or self.start_offset_m < 0:
+            raise PribootError(f"route {self.id!r}: start_offset_m must be finite and >= 0, got {self.start_offset_m}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
+            raise PribootError(f"route {self.id!r}: seed must be an integer within 0-{MAX_SEED}, got {self.seed!r}")
+
+
+def check_route_id(route_id: object) -> str:
+    """A route id names files (logs, records, bags, shards), so it must be a safe file name: a
+    non-empty string of at most 100 bytes, without path separators or control characters, not
+    starting with a dot (".." or a hidden file). Raises PribootError naming the id."""
+    if not isinstance(route_id, str) or not route_id:
+        raise PribootError(f"a route needs a non-empty string id, got {route_id!r}")
+    shown = route_id if len(route_id) <= 40 else f"{route_id[:40]}..."
+    if len(route_id.encode()) > MAX_ROUTE_ID_BYTES:
+        raise PribootError(f"route id {shown!r} is longer than {MAX_ROUTE_ID_BYTES} bytes")
+    if route_id.startswith(".") or any(c in _ID_FORBIDDEN for c in route_id):
+        raise PribootError(
+            f"route id {shown!r} cannot name a file: no path separators, control characters or leading dot"
+        )
+    return route_id
+
+
+def route_file_name(route_id: object, suffix: str = "") -> str:
+    """The one way a route id becomes a file name (`suffix` like ".mcap"): the id as it is,
+    once checked, so no id can reach outside the directory it is written in."""
+    return check_route_id(route_id) + suffix
 
 
 def validate_route(town: Town, route: Route) -> None:
@@ -66,6 +94,10 @@ def validate_route(town: Town, route: Route) -> None:
     for a, b in zip(route.edges, route.edges[1:], strict=False):
         if b not in town.successors.get(a, {}):
             raise PribootError(f"route {route.id!r}: broken link, edge {a!r} does not connect to {b!r}")
+    first_m = town.lanes[town.edge_lanes[route.edges[0]][0]].length_m
+    if route.start_offset_m >= first_m:
+        raise PribootError(f"route {route.id!r}: start_offset_m {route.start_offset_m} is beyond its first edge "
+                           f"{route.edges[0]!r} ({first_m:.1f} m long)")  # fmt: skip
 
 
 def route_to_dict(route: Route) -> dict:
@@ -77,6 +109,12 @@ def save_routes(routes: list[Route], path: Path) -> None:
 
     data = {"format": FORMAT, "version": VERSION, "routes": [route_to_dict(r) for r in routes]}
     write_atomically(Path(path), (json.dumps(data, indent=1) + "\n").encode())
+
+
+def _number(value: object, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{key} must be a number, got {value!r}")
+    return float(value)
 
 
 def load_routes(path: Path | str) -> list[Route]:
@@ -97,7 +135,10 @@ def load_routes(path: Path | str) -> list[Route]:
         )
     routes: list[Route] = []
     known = {"id", "town", "edges", "start_offset_m", "density", "seed"}
-    for i, item in enumerate(data.get("routes", [])):
+    items = data.get("routes", [])
+    if not isinstance(items, list):
+        raise PribootError(f'route file {path}: "routes" must be a list of route objects, got {type(items).__name__}')
+    for i, item in enumerate(items):
         if not isinstance(item, dict):
             raise PribootError(f"route file {path}: route #{i} is not an object")
         unknown = set(item) - known
@@ -106,12 +147,12 @@ def load_routes(path: Path | str) -> list[Route]:
         try:
             routes.append(
                 Route(
-                    id=str(item["id"]),
+                    id=item["id"],
                     town=str(item["town"]),
                     edges=tuple(str(e) for e in item["edges"]),
-                    start_offset_m=float(item.get("start_offset_m", 5.0)),
+                    start_offset_m=_number(item.get("start_offset_m", 5.0), "start_offset_m"),
                     density=str(item.get("density", "regular")),
-                    seed=int(item.get("seed", 0)),
+                    seed=item.get("seed", 0),
                 )
             )
         except KeyError as exc:

@@ -29,6 +29,8 @@ def test_help_lists_every_command():
         (["drive", "--lambda", "-1"], "--lambda must be >= 0"),
         (["score", "nowhere.mcap"], "log nowhere.mcap does not exist"),
         (["towns", "show", "/nonexistent/x.net.xml", "--out", "x.png"], "does not exist"),
+        (["serve", "--port", "99999"], "--port must be within 0-65535 (0: any free port), got 99999"),
+        (["serve", "--port", "-1"], "--port must be within 0-65535 (0: any free port), got -1"),
     ],
 )
 def test_bad_input_gets_one_line_and_a_non_zero_exit(capsys, args, message):

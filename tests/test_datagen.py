@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import orjson
 import pytest
 
 from datagen.job import JobSpec, RouteSpec, StoreSpec, job_from_dict, job_toml, load_job
@@ -83,16 +84,22 @@ def test_the_documented_default_job_reads_back_as_the_default(tmp_path, capsys):
         ("min_ds = 120", "min_ds must be within 0-100"),
         ("workers = [", "not valid TOML"),
         ("[routes]\ntowns = ['atlantis']", "atlantis"),
+        ("[routes]\nseeds = [-1]", "routes.seeds must be within 0-2147483647, got -1"),
+        (f"[routes]\nseeds = [{2**62}]", "routes.seeds must be within 0-2147483647"),
+        ("[routes]\nfiles = ['ROUTES']", "seed must be an integer within 0-2147483647"),
     ],
 )
 def test_malformed_job_files_are_rejected_naming_the_key(tmp_path, capsys, text, message):
     from priboot.cli import main
 
+    routes = tmp_path / "routes.json"  # a route file whose seed SUMO cannot take
+    routes.write_text('{"format": "priboot-routes", "version": 1, "routes": [{"id": "a", "town": "grid", '
+                      f'"edges": ["A0A1"], "seed": {2**70}}}]}}')  # fmt: skip
     path = tmp_path / "bad.toml"
-    path.write_text(text + "\n")
+    path.write_text(text.replace("ROUTES", str(routes)) + "\n")
     assert main(["generate", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and message in err and str(path) in err
+    assert len(err.splitlines()) == 1 and message in err and (str(path) in err or str(routes) in err)
     assert not (tmp_path / "out").exists()
 
 
@@ -501,3 +508,25 @@ def test_a_dataset_with_frames_exports_as_ros_bags_with_the_experts_steps(small_
             np.testing.assert_allclose(got, first, atol=1e-9)
     assert main(["export", "rosbag", str(out), "--out", str(tmp_path / "bags"), "--no-bev"]) == 2  # exists
     assert "already exists" in capsys.readouterr().err
+    # A manifest whose route id walks out of --out (edited, or from elsewhere) names no file there.
+    hostile = tmp_path / "hostile"
+    shutil.copytree(out, hostile)
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "precious.txt").write_text("mine")
+    manifest["routes"][0]["id"] = "../victim"
+    (hostile / "manifest.json").write_bytes(orjson.dumps(manifest))
+    assert main(["export", "rosbag", str(hostile), "--out", str(tmp_path / "bags2"), "--no-bev", "--overwrite"]) == 2
+    assert "cannot name a file" in capsys.readouterr().err
+    assert (victim / "precious.txt").read_text() == "mine" and not (tmp_path / "bags2").exists()
+
+
+def test_the_fingerprint_covers_the_route_files_content(tmp_path, grid_routes):
+    from priboot.routes import save_routes
+
+    routes = tmp_path / "routes.json"
+    save_routes(grid_routes[:1], routes)
+    job = JobSpec(routes=RouteSpec(count=0, files=(str(routes),)))
+    before = job.fingerprint()
+    save_routes([replace(grid_routes[0], edges=grid_routes[0].edges[:-1])], routes)  # edited in place
+    assert job.fingerprint() != before

@@ -166,6 +166,21 @@ def test_export_cli_refuses_to_overwrite_skips_bad_logs_and_leaves_no_partial_ba
     assert "unknown bag format 'ros3'" in capsys.readouterr().err
 
 
+def test_overwrite_replaces_only_bags(tmp_path, short_log, capsys):
+    log, _, _ = short_log
+    mine = tmp_path / "mine"  # a directory of the user's where the bag would go
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    assert main(["export", "rosbag", str(log), "--out", str(mine), "--no-bev", "--overwrite"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is not a ROS bag; --overwrite replaces only bags" in err and str(mine) in err and "\n" not in err
+    assert (mine / "notes.txt").read_text() == "keep me"
+    for fmt in ("rosbag2-mcap", "rosbag1"):  # a bag priboot wrote is replaced
+        bag = tmp_path / f"bag-{fmt}"
+        assert main(["export", "rosbag", str(log), "--out", str(bag), "--no-bev", "--format", fmt]) == 0
+        assert main(["export", "rosbag", str(log), "--out", str(bag), "--no-bev", "--format", fmt, "--overwrite"]) == 0
+
+
 def test_export_logs_names_one_bag_per_log(tmp_path, short_log):
     log, _, _ = short_log
     done = export_logs([log], tmp_path / "one", ExportOptions(fmt=BagFormat.ROSBAG1, bev_preset=None))

@@ -75,6 +75,16 @@ ONE = '{"format": "priboot-routes", "version": 1, "routes": [{"id": "a", "town":
             "unknown key",
         ),
         ('{"format": "priboot-routes", "version": 1, "routes": []}', "holds no routes"),
+        ('{"format": "priboot-routes", "version": 1, "routes": 5}', '"routes" must be a list'),
+        (ONE.replace('"id": "a"', '"id": null') % "", "non-empty string id, got None"),
+        (ONE.replace('"id": "a"', '"id": "../x"') % "", "cannot name a file"),
+        (ONE.replace('"id": "a"', '"id": "/abs/x"') % "", "cannot name a file"),
+        (ONE.replace('"id": "a"', '"id": "%s"' % ("r" * 101)) % "", "longer than 100 bytes"),
+        (ONE % ', "seed": -1', "seed must be an integer within 0-2147483647, got -1"),
+        (ONE % f', "seed": {2**70}', "seed must be an integer within 0-2147483647"),
+        (ONE % ', "seed": 1.5', "seed must be an integer"),
+        (ONE % ', "start_offset_m": NaN', "start_offset_m must be finite"),
+        (ONE % ', "start_offset_m": "5"', "start_offset_m must be a number"),
     ],
 )
 def test_malformed_route_files_are_refused_with_the_file_named(tmp_path, content, message):
@@ -83,6 +93,15 @@ def test_malformed_route_files_are_refused_with_the_file_named(tmp_path, content
     with pytest.raises(PribootError, match=message) as info:
         load_routes(path)
     assert str(path) in str(info.value)
+
+
+def test_a_start_offset_beyond_the_first_edge_is_refused(grid_town, grid_routes):
+    from dataclasses import replace
+
+    from priboot.routes import validate_route
+
+    with pytest.raises(PribootError, match="start_offset_m 1000000000.0 is beyond its first edge"):
+        validate_route(grid_town, replace(grid_routes[0], start_offset_m=1e9))
 
 
 def test_impossible_sampling_request_says_what_to_change(grid_town):

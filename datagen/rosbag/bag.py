@@ -54,13 +54,49 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
+_ROS1_MAGIC = b"#ROSBAG V2.0\n"
+_ROSBAG2_FILES = (".mcap", ".db3", ".yaml", ".zstd")
+
+
+def is_bag(path: Path) -> bool:
+    """A ROS 1 bag file, or a rosbag2 directory (metadata.yaml beside storage files only)."""
+    if path.is_symlink():
+        return False
+    if path.is_file():
+        with open(path, "rb") as f:
+            return f.read(len(_ROS1_MAGIC)) == _ROS1_MAGIC
+    if path.is_dir():
+        entries = list(path.iterdir())
+        return (path / "metadata.yaml").is_file() and all(
+            e.is_file() and not e.is_symlink() and e.name.endswith(_ROSBAG2_FILES) for e in entries
+        )
+    return False
+
+
+def check_replaceable(path: Path) -> None:
+    """--overwrite replaces bags, never anything else a path may name (a directory of the
+    user's, a file, a link)."""
+    if not is_bag(path):
+        raise PribootError(
+            f"{path} exists and is not a ROS bag; --overwrite replaces only bags: move or remove it yourself"
+        )
+
+
+def check_bag_paths(paths: list[Path], overwrite: bool) -> None:
+    """Before the first bag is written: none exists, or (with --overwrite) each that exists is a bag."""
+    for path in paths:
+        if path.exists() or path.is_symlink():
+            if not overwrite:
+                raise PribootError(f"{path} already exists; pass --overwrite to replace it")
+            check_replaceable(path)
+
+
 class BagWriter:
     """Use as a context manager; `topic` registers a topic, `write` adds a message to it."""
 
     def __init__(self, path: Path, fmt: BagFormat, overwrite: bool = False) -> None:
         self.path, self.fmt, self.overwrite = Path(path), fmt, overwrite
-        if self.path.exists() and not overwrite:
-            raise PribootError(f"{self.path} already exists; pass --overwrite to replace it")
+        check_bag_paths([self.path], overwrite)
         self.store = typestore(fmt.ros1)
         self._serialize = self.store.serialize_ros1 if fmt.ros1 else self.store.serialize_cdr
         self._work = self.path.with_name(f".{self.path.name}.part")

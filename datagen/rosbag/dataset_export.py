@@ -11,6 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from datagen.manifest import MANIFEST, read_manifest
+from datagen.rosbag.bag import check_bag_paths
 from datagen.rosbag.export import ExpertStep, ExportOptions, ExportSummary, export_drive
 from datagen.samples import decode_member
 from datagen.shards import iter_shard
@@ -18,7 +19,7 @@ from datagen.worker import SHARDS_DIR
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.recorder import drive_metadata
-from priboot.routes import Route
+from priboot.routes import Route, route_file_name
 from priboot.town import Town
 from priboot.vehicle import VehicleParams
 from priboot.world import WorldConfig
@@ -75,11 +76,8 @@ def export_dataset(root: Path, out: Path, options: ExportOptions) -> list[Export
     records = [r for r in manifest["routes"] if r["status"] == "completed"]
     if not records:
         raise PribootError(f"{root}: the dataset has no completed route to export")
-    plan = [(r, out / options.fmt.bag_name(r["id"])) for r in records]
-    if not options.overwrite:
-        for _, bag in plan:
-            if bag.exists():
-                raise PribootError(f"{bag} already exists; pass --overwrite to replace it")
+    plan = [(r, out / options.fmt.bag_name(route_file_name(r["id"]))) for r in records]
+    check_bag_paths([bag for _, bag in plan], options.overwrite)
     out.mkdir(parents=True, exist_ok=True)
     towns: dict[str, Town] = {}
     vehicle, config = VehicleParams(), WorldConfig()

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from datagen.rosbag.bag import BagFormat, BagWriter
+from datagen.rosbag.bag import BagFormat, BagWriter, check_bag_paths
 from datagen.rosbag.messages import EGO_FRAME, MAP_FRAME, RosMessages
 from datagen.rosbag.wire import SignalsWire, actor_markers_bytes
 from logs.errors import PribootError
@@ -200,10 +200,7 @@ def plan_export(inputs: Sequence[Path], out: Path, fmt: BagFormat) -> list[tuple
 def export_logs(inputs: Sequence[Path], out: Path, options: ExportOptions) -> list[ExportSummary]:
     """Export every log; a bad log inside a directory is reported and skipped."""
     plan = plan_export(inputs, out, options.fmt)
-    if not options.overwrite:
-        for _, bag_path, _ in plan:
-            if bag_path.exists():
-                raise PribootError(f"{bag_path} already exists; pass --overwrite to replace it")
+    check_bag_paths([bag_path for _, bag_path, _ in plan], options.overwrite)
     towns: dict[str, Town] = {}
     done = []
     for log, bag_path, named in tqdm(plan, desc="exporting", unit="log", disable=len(plan) < 2):

@@ -234,6 +234,8 @@ def make_server(
     act_frame that names them (a town takes seconds to load, which would stall every client)."""
     import torch
 
+    if not 0 <= port <= 65535:
+        raise PribootError(f"--port must be within 0-65535 (0: any free port), got {port}")
     torch.set_num_threads(threads)
     policy = ExpertPolicy.load(checkpoint)
     loaded = {name: Town.load(name) for name in towns}
