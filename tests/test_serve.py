@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import threading
+from dataclasses import replace
 
 import msgpack
 import numpy as np
@@ -19,6 +20,7 @@ from priboot.expert.policy import ExpertAgent, ExpertPolicy
 from priboot.serve.client import ExpertClient
 from priboot.serve.protocol import SCHEMA_VERSION, pack
 from priboot.serve.server import make_server
+from priboot.towns import recipe_names
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +80,9 @@ def test_frames_rasterised_by_the_server_give_the_experts_own_actions(server, gr
             np.testing.assert_array_equal(reply.waypoints_m, action.waypoints_m)
             assert reply.steer == action.command.steer
         client.end_session("episode-1")
+        far = replace(frames[-1], ego=replace(frames[-1].ego, x_m=1e308))  # finite, but no place on earth
+        with pytest.raises(PribootError, match="ego pose and speed must be finite"):
+            client.act_frame("episode-2", "grid", list(route.edges), route.start_offset_m, far)
 
 
 def test_32_concurrent_clients_all_get_their_answers_batched(server, policy):
@@ -160,6 +165,39 @@ def test_malformed_requests_get_errors_and_the_server_goes_on(server):
         assert client.info()["stats"]["errors"] >= errors_before + len(bad)
         reply = client.act(bev, meas)  # still serving
         assert reply.waypoints_m.shape == (4, 2)
+
+
+def test_hostile_requests_get_short_errors_the_served_towns_only_and_never_nan(server, tmp_path):
+    bev, meas = observation(0)
+    good = {"bev": bev.tobytes(), "bev_shape": [16, 144, 144], "measurements": meas.tobytes()}
+    frame_request = {**_request(op="act_frame"), "session": "s", "frame": b"{}",
+                     "route": {"edges": ["a"], "start_offset_m": 0.0}}  # fmt: skip
+    with ExpertClient(server.address) as client:
+        for request in (_request(op="x" * (3 << 20)), {**_request(**good), "v": "v" * (3 << 20)},
+                        {**_request(**good), "bev_shape": ["s" * (3 << 20)]}):  # fmt: skip
+            reply = client.request(pack(request))
+            assert reply["ok"] is False and len(reply["error"]) <= 300 and len(pack(reply)) < 1024
+        # act_frame opens no file a client names: a real file, a missing one and a spelling of a
+        # built-in town all get the same answer, and nothing is loaded
+        (tmp_path / "real.net.xml").write_text("<net></net>")
+        answers = set()
+        for town in (str(tmp_path / "real.net.xml"), str(tmp_path / "missing.net.xml"), "./grid", "/etc/passwd"):
+            reply = client.request(pack({**frame_request, "town": town}))
+            assert reply["ok"] is False and "is not served here" in reply["error"]
+            answers.add(reply["error"].split(" is not served")[1])
+        assert len(answers) == 1 and set(client.info()["towns"]) <= set(recipe_names())
+        # finite inputs far out of range: an error, never NaN
+        for value in (3e38, -3e38):
+            huge = np.full(MEASUREMENT_SIZE, value, np.float32)
+            reply = client.request(pack(_request(**{**good, "measurements": huge.tobytes()})))
+            if reply["ok"]:
+                values = [reply["target_speed_mps"], *reply["command"].values()]
+                assert np.all(np.isfinite(values)) and np.all(np.isfinite(np.frombuffer(reply["waypoints_m"], "<f4")))
+            else:
+                assert "not finite" in reply["error"]
+        with pytest.raises(PribootError, match="over the server's limit"):  # ZeroMQ would drop it unanswered
+            client.request(pack(_request(**{**good, "bev": b"\0" * (17 << 20)})))
+        assert client.act(bev, meas).waypoints_m.shape == (4, 2)  # still serving
 
 
 def test_a_client_times_out_then_reconnects():

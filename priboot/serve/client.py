@@ -55,6 +55,10 @@ class ExpertClient:
     def request(self, message: dict[str, Any] | bytes) -> dict[str, Any]:
         """Send one request (a map, or packed bytes with their own id) and return the reply map."""
         payload = wire.pack(message) if isinstance(message, dict) else message
+        if len(payload) > wire.MAX_MESSAGE_BYTES:  # the server's ZeroMQ would drop the connection unanswered
+            raise PribootError(
+                f"request of {len(payload)} bytes is over the server's limit of {wire.MAX_MESSAGE_BYTES}; not sent"
+            )
         request_id = message.get("id") if isinstance(message, dict) else None
         for _ in range(self.retries + 1):
             assert self._socket is not None

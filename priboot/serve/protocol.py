@@ -25,7 +25,10 @@ from logs.errors import PribootError
 
 SCHEMA_VERSION = 1
 DEFAULT_PORT = 7701
-MAX_REQUEST_BYTES = 4 * 1024 * 1024
+MAX_REQUEST_BYTES = 4 * 1024 * 1024  # larger requests get an error reply ...
+MAX_MESSAGE_BYTES = 4 * MAX_REQUEST_BYTES  # ... up to this; beyond it ZeroMQ drops the connection unanswered
+MAX_ERROR_CHARS = 300
+MAX_QUEUED_REPLIES = 64  # per client; replies are at most a few KB, so a queue is bounded in bytes
 OPS = ("info", "act", "act_frame", "end_session")
 
 
@@ -59,11 +62,11 @@ def field(message: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> A
 def check_header(message: dict[str, Any]) -> tuple[int, str]:
     version = message.get("v")
     if version != SCHEMA_VERSION:
-        raise ProtocolError(f"schema version {version!r} is not {SCHEMA_VERSION}")
+        raise ProtocolError(f"schema version {shown(version)} is not {SCHEMA_VERSION}")
     request_id = field(message, "id", int)
     op = message.get("op")
     if op not in OPS:
-        raise ProtocolError(f"unknown op {op!r}; known: {', '.join(OPS)}")
+        raise ProtocolError(f"unknown op {shown(op)}; known: {', '.join(OPS)}")
     return request_id, op
 
 
@@ -74,7 +77,7 @@ def observation(
     against the model's input."""
     bev_shape = field(message, "bev_shape", list)
     if tuple(bev_shape) != shape:
-        raise ProtocolError(f"bev_shape {bev_shape} is not the model's {list(shape)}")
+        raise ProtocolError(f"bev_shape {shown(bev_shape)} is not the model's {list(shape)}")
     bev = field(message, "bev", bytes)
     if len(bev) != shape[0] * shape[1] * shape[2]:
         raise ProtocolError(f"bev has {len(bev)} bytes, expected {shape[0] * shape[1] * shape[2]}")
@@ -90,4 +93,15 @@ def observation(
 
 
 def error_reply(request_id: int | None, message: str) -> bytes:
+    """An error reply of bounded size, whatever the request held: a message that quotes a
+    client's field is cut to MAX_ERROR_CHARS (replies that echoed a 4 MiB field grew a
+    client's send queue by 16 MB a request)."""
+    if len(message) > MAX_ERROR_CHARS:
+        message = message[: MAX_ERROR_CHARS - 3] + "..."
     return pack({"v": SCHEMA_VERSION, "id": request_id, "ok": False, "error": message})
+
+
+def shown(value: Any) -> str:
+    """A client's value as an error message quotes it: a short repr."""
+    text = repr(value)
+    return text if len(text) <= 60 else f"{text[:57]}..."

@@ -28,6 +28,8 @@ from priboot.route_path import build_route_path
 from priboot.serve import protocol as wire
 from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
 from priboot.town import Town
+from priboot.towns import recipe_names
+from priboot.towns.build import cached_town_path
 
 MAX_SESSIONS = 256
 ACTIVE_S = 1.0  # a client that sent within this long counts as active
@@ -74,6 +76,7 @@ class ExpertServer:
         self._socket = self._context.socket(zmq.ROUTER)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.MAXMSGSIZE, 4 * max_request_bytes)  # beyond this zmq drops the peer
+        self._socket.setsockopt(zmq.SNDHWM, wire.MAX_QUEUED_REPLIES)  # a client that never reads: replies dropped
         try:
             self._socket.bind(address)
         except zmq.ZMQError as exc:
@@ -165,10 +168,10 @@ class ExpertServer:
         key = (town_name, edges, start_m)
         entry = self._sessions.get(session)
         if entry is None or entry[0] != key:
-            town = self._towns.get(town_name) or self._towns.setdefault(town_name, Town.load(town_name))
+            town = self._town(town_name)
             unknown = next((e for e in edges if e not in town.edge_lanes), None)
             if unknown is not None:
-                raise ProtocolError(f"route edge {unknown!r} is not in town {town_name!r}")
+                raise ProtocolError(f"route edge {wire.shown(unknown)} is not in town {town_name!r}")
             path = build_route_path(town, edges, start_m)
             renderer = BevRenderer(town, self.policy.bev_config)
             renderer.set_route(path)
@@ -184,7 +187,30 @@ class ExpertServer:
             raise
         except Exception as exc:
             raise ProtocolError(f"frame cannot be decoded ({type(exc).__name__})") from None
-        return renderer.push(frame), measurements(frame, path)
+        ego = frame.ego
+        pose = np.array([ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps])
+        if not np.all(np.isfinite(pose)) or max(abs(ego.x_m), abs(ego.y_m)) > 1e7:
+            raise ProtocolError("the frame's ego pose and speed must be finite and within 10,000 km of the origin")
+        meas = measurements(frame, path)
+        if not np.all(np.isfinite(meas)):
+            raise ProtocolError("the frame gives non-finite measurements")
+        return renderer.push(frame), meas
+
+    def _town(self, name: str) -> Town:
+        """The towns loaded at start (--towns, by the names given there) and the built-in towns
+        already built on this machine: nothing a client names opens a file of its choice or
+        starts a build, and the cache holds at most these."""
+        town = self._towns.get(name)
+        if town is not None:
+            return town
+        if name not in recipe_names():
+            served = ", ".join(sorted({*self._towns, *recipe_names()}))
+            raise ProtocolError(f"town {wire.shown(name)} is not served here; served: {served} "
+                                "(start priboot serve with --towns to serve others)")  # fmt: skip
+        if not cached_town_path(name).is_file():
+            raise ProtocolError(f"town {name!r} is not built on the server; start priboot serve with --towns {name}")
+        town = self._towns[name] = Town.load(name)
+        return town
 
     def _run_batch(self) -> None:
         batch, self._pending = self._pending[: self.max_batch], self._pending[self.max_batch :]
@@ -200,6 +226,12 @@ class ExpertServer:
         self.stats.recent_sizes.append(len(batch))
         for p, a in zip(batch, actions, strict=True):
             waypoints = np.ascontiguousarray(a.waypoints_m, "<f4")
+            outputs = [a.command.target_speed_mps, a.command.steer, a.target_speed_mps]
+            if not (np.all(np.isfinite(waypoints)) and np.all(np.isfinite(outputs))):  # inputs far out of range
+                self.stats.errors += 1
+                message = "the expert's output is not finite for this input (measurements or BEV far out of range)"
+                self._send(p.identity, wire.error_reply(p.request_id, message))
+                continue
             self._reply(p.identity, {
                 "v": SCHEMA_VERSION, "id": p.request_id, "ok": True,
                 "command": {"target_speed_mps": a.command.target_speed_mps, "steer": a.command.steer},
