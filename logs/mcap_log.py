@@ -10,12 +10,17 @@ from __future__ import annotations
 
 import json
 import os
+import struct
+import sys
+import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
+from mcap.records import Channel, DataEnd, Message, Metadata
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from logs.codec import JSON_SCHEMA, SCHEMA_NAME, SCHEMA_VERSION, decode_frame, encode_frame
@@ -24,8 +29,11 @@ from logs.frame import Frame
 
 FRAME_TOPIC = "/priboot/frame"
 METADATA_NAME = "priboot.log"
+END_METADATA_NAME = "priboot.log.end"
 LOG_SUFFIX = ".mcap"
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER_OPCODE = 0x02
+_FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, record length, summary start, summary offsets start, summary CRC
 _CHUNK_BYTES = 256 * 1024  # small enough that seeking decompresses little, big enough to compress well
 
 
@@ -69,6 +77,16 @@ class LogMetadata:
             raise PribootError(f"{path}: log metadata is incomplete or malformed ({exc})") from None
 
 
+def _written_frames(metadata: dict[str, dict[str, str]], path: Path) -> int | None:
+    """The frame count the writer stored (None in logs written before it did)."""
+    if END_METADATA_NAME not in metadata:
+        return None
+    try:
+        return int(metadata[END_METADATA_NAME]["frames"])
+    except (KeyError, ValueError):
+        raise PribootError(f"log {path} is corrupt: its '{END_METADATA_NAME}' record is damaged") from None
+
+
 def _ns(time_s: float) -> int:
     return int(round(time_s * 1e9))
 
@@ -96,6 +114,8 @@ class LogWriter:
         self.frames += 1
 
     def close(self) -> Path:
+        # The frame count, at the end of the data section: the reader checks the summary against it.
+        self._writer.add_metadata(END_METADATA_NAME, {"frames": str(self.frames)})
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -125,7 +145,13 @@ def write_log(path: Path | str, metadata: LogMetadata, frames: list[Frame]) -> P
 
 
 class LogReader:
-    """Read one log: metadata, frame count, frames in order, frames from a time on."""
+    """Read one log: metadata, frame count, frames in order, frames from a time on.
+
+    The MCAP summary (indexes, statistics) is what makes seeking fast, but nothing in a chunk's
+    CRC covers it: a flipped byte there read as 0 frames or 736 of 845, without error. So the
+    summary's own CRC is checked and its statistics are cross-checked against the frame count
+    the writer stores at the end of the data section; a summary that fails either is not used:
+    the frames are read from the data section (whose CRC is checked), with a warning."""
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
@@ -133,42 +159,107 @@ class LogReader:
             self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
             raise PribootError(f"log {self.path} cannot be opened: {exc.strerror}") from None
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self) -> None:
         self._file.seek(0, os.SEEK_END)
         size = self._file.tell()
         self._file.seek(max(0, size - len(_MCAP_MAGIC)))
         if self._file.read() != _MCAP_MAGIC:
-            self.close()
             raise PribootError(
                 f"log {self.path} is truncated or not an MCAP file (no MCAP end marker): not closed properly?"
             )
-        self._file.seek(0)
-        try:
-            self._reader = make_reader(self._file, validate_crcs=True)  # damaged chunks are errors, not frames
-            summary = self._reader.get_summary()
-            records = [m for m in self._reader.iter_metadata() if m.name == METADATA_NAME]
-        except Exception as exc:  # noqa: BLE001 - mcap raises many types for damaged bytes
-            self.close()
-            raise PribootError(
-                f"log {self.path} is corrupt or not an MCAP file ({type(exc).__name__}: {exc})"
-            ) from None
-        if summary is None or summary.statistics is None:
-            self.close()
-            raise PribootError(f"log {self.path} is truncated (no MCAP summary): it was not closed properly")
-        if not records:
-            self.close()
+        self.summary_damage = self._summary_damage(size)
+        if self.summary_damage is None:
+            self._file.seek(0)
+            try:
+                self._reader = make_reader(self._file, validate_crcs=True)  # damaged chunks are errors, not frames
+                summary = self._reader.get_summary()
+                metadata = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+            except Exception as exc:  # noqa: BLE001 - mcap raises many types for damaged bytes
+                raise PribootError(
+                    f"log {self.path} is corrupt or not an MCAP file ({type(exc).__name__}: {exc})"
+                ) from None
+            if summary is None or summary.statistics is None:
+                raise PribootError(f"log {self.path} is truncated (no MCAP summary): it was not closed properly")
+            channel_ids = [c.id for c in summary.channels.values() if c.topic == FRAME_TOPIC]
+            counts = summary.statistics.channel_message_counts
+            self.frame_count = sum(counts.get(i, 0) for i in channel_ids)
+            self.start_time_s = summary.statistics.message_start_time / 1e9 if self.frame_count else 0.0
+            self.end_time_s = summary.statistics.message_end_time / 1e9 if self.frame_count else 0.0
+            written = _written_frames(metadata, self.path)
+            if written is not None and written != self.frame_count:
+                self.summary_damage = f"its summary counts {self.frame_count} frames, its writer wrote {written}"
+        if self.summary_damage is not None:
+            metadata = self._scan_data_section()
+            written = _written_frames(metadata, self.path)
+            if written is not None and written != self.frame_count:
+                raise PribootError(f"log {self.path} is corrupt: its data section holds {self.frame_count} frames, "
+                                   f"its writer wrote {written}")  # fmt: skip
+            print(f"priboot: warning: log {self.path}: {self.summary_damage}; its {self.frame_count} frames are read "
+                  "from the data section instead", file=sys.stderr)  # fmt: skip
+        if METADATA_NAME not in metadata:
             raise PribootError(f"log {self.path} is not a priboot log (no '{METADATA_NAME}' metadata)")
-        self.metadata = LogMetadata.from_record(dict(records[0].metadata), self.path)
+        self.metadata = LogMetadata.from_record(metadata[METADATA_NAME], self.path)
         if self.metadata.schema_version > SCHEMA_VERSION:
-            self.close()
             raise PribootError(
                 f"log {self.path} has schema version {self.metadata.schema_version}; this priboot reads up to "
                 f"{SCHEMA_VERSION}: upgrade priboot"
             )
-        channel_ids = [c.id for c in summary.channels.values() if c.topic == FRAME_TOPIC]
-        counts = summary.statistics.channel_message_counts
-        self.frame_count = sum(counts.get(i, 0) for i in channel_ids)
-        self.start_time_s = summary.statistics.message_start_time / 1e9 if self.frame_count else 0.0
-        self.end_time_s = summary.statistics.message_end_time / 1e9 if self.frame_count else 0.0
+
+    def _summary_damage(self, size: int) -> str | None:
+        """Why the summary section cannot be trusted (its CRC, as the footer states it), or None."""
+        footer_at = size - len(_MCAP_MAGIC) - _FOOTER_BYTES
+        if footer_at < len(_MCAP_MAGIC):
+            return "its footer is missing"
+        self._file.seek(footer_at)
+        opcode, length, summary_start, _, crc = struct.unpack("<BQQQI", self._file.read(_FOOTER_BYTES))
+        if opcode != _FOOTER_OPCODE or length != _FOOTER_BYTES - 9:
+            return "its footer is damaged"
+        if summary_start == 0 or crc == 0:  # no summary, or written without CRCs: nothing to check
+            return None
+        if not len(_MCAP_MAGIC) <= summary_start <= footer_at:
+            return "its footer points outside the file"
+        self._file.seek(summary_start)
+        if zlib.crc32(self._file.read(size - len(_MCAP_MAGIC) - 4 - summary_start)) != crc:
+            return "its summary section is damaged (CRC mismatch)"
+        return None
+
+    def _scan_data_section(self) -> dict[str, dict[str, str]]:
+        """Count the frames and read the metadata from the data section alone."""
+        metadata: dict[str, dict[str, str]] = {}
+        self.frame_count, first, last = 0, None, None
+        for message in self._data_section(metadata):
+            self.frame_count += 1
+            first = message.log_time if first is None else min(first, message.log_time)
+            last = message.log_time if last is None else max(last, message.log_time)
+        self.start_time_s = first / 1e9 if first is not None else 0.0
+        self.end_time_s = last / 1e9 if last is not None else 0.0
+        return metadata
+
+    def _data_section(self, metadata: dict[str, dict[str, str]] | None = None) -> Iterator[Message]:
+        """The frame messages in file order, read record by record up to the data section's end
+        (its CRC checked there), and the metadata records met on the way into `metadata`."""
+        self._file.seek(0)
+        topics: dict[int, str] = {}
+        try:
+            for record in StreamReader(self._file, validate_crcs=True, record_size_limit=1 << 30).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    if topics.get(record.channel_id) == FRAME_TOPIC:
+                        yield record
+                elif isinstance(record, Metadata) and metadata is not None:
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, DataEnd):
+                    return
+        except Exception as exc:  # noqa: BLE001 - mcap raises many types for damaged bytes
+            raise PribootError(f"log {self.path} is corrupt ({type(exc).__name__}: {exc})") from None
+        raise PribootError(f"log {self.path} is corrupt: its data section has no end")
 
     @property
     def duration_s(self) -> float:
@@ -180,15 +271,24 @@ class LogReader:
         Seeking uses the MCAP chunk index: only chunks that overlap the window are read."""
         start = None if start_time_s is None else _ns(start_time_s)
         end = None if end_time_s is None else _ns(end_time_s)
+        if self.summary_damage is not None:
+            for message in self._data_section():
+                if (start is None or message.log_time >= start) and (end is None or message.log_time < end):
+                    yield decode_frame(message.data)
+            return
+        read = 0
         try:
             for _, _, message in self._reader.iter_messages(
                 topics=[FRAME_TOPIC], starting_at=start, ending_before=end, log_time_order=False
             ):
+                read += 1
                 yield decode_frame(message.data)
         except PribootError:
             raise
         except Exception as exc:  # noqa: BLE001
             raise PribootError(f"log {self.path} is corrupt ({type(exc).__name__}: {exc})") from None
+        if start is None and end is None and read != self.frame_count:  # a damaged index read past chunks
+            raise PribootError(f"log {self.path} is corrupt: read {read} of its {self.frame_count} frames")
 
     def __iter__(self) -> Iterator[Frame]:
         return self.frames()

@@ -101,6 +101,73 @@ def test_truncated_and_corrupt_logs_get_a_clear_error(recorded, tmp_path):
         read_log(damaged)
 
 
+def _summary_start(data: bytes) -> int:
+    import struct
+
+    return struct.unpack("<BQQQI", data[-8 - 29 : -8])[2]  # the MCAP footer: opcode, length, summary start, ...
+
+
+def test_no_flipped_byte_in_the_summary_or_footer_changes_what_is_read(recorded, tmp_path, capsys):
+    """Every byte of the MCAP summary and footer flipped in turn: each read either gives exactly
+    the recorded frames (from the data section, with a warning) or fails naming the file."""
+    from logs.mcap_log import write_log
+
+    log, _ = recorded
+    metadata, frames = read_log(log.path)
+    small = write_log(tmp_path / "small.mcap", metadata, frames[:30])  # 30 frames: a quick read per flip
+    data = small.read_bytes()
+    summary_start = _summary_start(data)
+    _, expected = read_log(small)
+    damaged = tmp_path / "flipped.mcap"
+    outcomes = {"same": 0, "error": 0}
+    for at in range(summary_start, len(data) - 8):  # the end magic's own check is tested above
+        flipped = bytearray(data)
+        flipped[at] ^= 0x5A
+        damaged.write_bytes(bytes(flipped))
+        try:
+            with LogReader(damaged) as reader:
+                frames = list(reader)
+                assert reader.frame_count == len(frames)
+        except PribootError as exc:
+            assert "flipped.mcap" in str(exc)
+            outcomes["error"] += 1
+            continue
+        assert frames == expected, f"a flipped byte at {at} changed the frames read"
+        outcomes["same"] += 1
+    assert outcomes["same"] > 0 and sum(outcomes.values()) == len(data) - 8 - summary_start
+    assert "read from the data section instead" in capsys.readouterr().err
+
+
+def test_a_damaged_chunk_index_is_noticed(recorded, tmp_path, capsys):
+    """A chunk index that skips a chunk, CRC recomputed (so only the cross-checks can tell)."""
+    import struct
+    import zlib
+
+    from mcap.reader import make_reader
+
+    log, _ = recorded
+    data = bytearray(log.path.read_bytes())
+    with open(log.path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    summary_start = _summary_start(bytes(data))
+    assert len(summary.chunk_indexes) >= 2
+    for index in summary.chunk_indexes[1:2]:  # point the 2nd chunk's index at the 1st chunk
+        first = summary.chunk_indexes[0].chunk_start_offset
+        at = data.index(struct.pack("<Q", index.chunk_start_offset), summary_start)
+        data[at : at + 8] = struct.pack("<Q", first)
+    crc = zlib.crc32(bytes(data[summary_start : len(data) - 12]))
+    data[len(data) - 12 : len(data) - 8] = struct.pack("<I", crc)
+    damaged = tmp_path / "index.mcap"
+    damaged.write_bytes(bytes(data))
+    _, expected = read_log(log.path)
+    try:
+        _, frames = read_log(damaged)
+    except PribootError as exc:
+        assert "index.mcap is corrupt" in str(exc)
+    else:
+        assert frames == expected
+
+
 def test_a_failed_recording_leaves_no_file_that_looks_whole(tmp_path, grid_town, short_route):
     from logs.mcap_log import LogWriter
 
