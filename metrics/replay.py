@@ -30,4 +30,4 @@ def score_log(path: Path | str, rules: RuleSet, irs_lambda: float, towns: dict[s
             if monitor.ended:
                 break
     outcome = monitor.finish()
-    return score_outcome(outcome, rules, irs_lambda, time.perf_counter() - started, path.name)
+    return score_outcome(outcome, rules, irs_lambda, time.perf_counter() - started, path.name, meta.agent)

@@ -61,6 +61,7 @@ class ScoredRoute:
     score: RouteScore
     duration_system_s: float = 0.0
     save_name: str = ""  # the log the route was scored from, if any
+    agent: str = ""  # who drove, when known
 
 
 def route_scenario_ids(route_ids: Sequence[str]) -> list[str]:
@@ -166,9 +167,15 @@ def global_record(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def results_document(
-    scored: Sequence[ScoredRoute], rules: RuleSet, irs_lambda: float, run: dict[str, Any] | None = None
+    scored: Sequence[ScoredRoute],
+    rules: RuleSet,
+    irs_lambda: float,
+    run: dict[str, Any] | None = None,
+    sensors: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """`run` describes the run (agent, checkpoint, safety overrides) in the `priboot` block."""
+    """`run` describes the run (agent, checkpoint, safety overrides) in the `priboot` block;
+    `sensors`, what the agent observed (the leaderboard's merge tools mark a file without any
+    invalid)."""
     from priboot import __version__
 
     ids = route_scenario_ids([s.outcome.route_id for s in scored])
@@ -183,7 +190,7 @@ def results_document(
         "_checkpoint": {"global_record": overall, "progress": [len(records), len(records)], "records": records},
         "entry_status": "Finished",
         "eligible": True,
-        "sensors": [],
+        "sensors": list(sensors),
         "values": values,
         "labels": [label for label, _ in LABELS],
         "priboot": {"version": __version__, "rules": rules.name, "irs_lambda": irs_lambda, **(run or {})},
@@ -191,9 +198,14 @@ def results_document(
 
 
 def write_results(
-    path: Path, scored: Sequence[ScoredRoute], rules: RuleSet, irs_lambda: float, run: dict[str, Any] | None = None
+    path: Path,
+    scored: Sequence[ScoredRoute],
+    rules: RuleSet,
+    irs_lambda: float,
+    run: dict[str, Any] | None = None,
+    sensors: Sequence[str] = (),
 ) -> dict[str, Any]:
-    document = results_document(scored, rules, irs_lambda, run)
+    document = results_document(scored, rules, irs_lambda, run, sensors)
     write_atomically(Path(path), (json.dumps(document, indent=2) + "\n").encode())
     return document
 
@@ -212,7 +224,12 @@ def read_results(path: Path | str) -> dict[str, Any]:
 
 
 def score_outcome(
-    outcome: RouteOutcome, rules: RuleSet, irs_lambda: float, duration_system_s: float = 0.0, save_name: str = ""
+    outcome: RouteOutcome,
+    rules: RuleSet,
+    irs_lambda: float,
+    duration_system_s: float = 0.0,
+    save_name: str = "",
+    agent: str = "",
 ) -> ScoredRoute:
     score = score_route(outcome.completion_pct, outcome.route_length_m, outcome.events, rules, irs_lambda)
-    return ScoredRoute(outcome, score, duration_system_s, save_name)
+    return ScoredRoute(outcome, score, duration_system_s, save_name, agent)

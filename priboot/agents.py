@@ -22,6 +22,7 @@ class Agent(Protocol):
 
     name: ClassVar[str]
     driver: ClassVar[EgoDriver]
+    sensors: tuple[str, ...]  # what it observes, for results files (the leaderboard requires them)
 
     def reset(self, town: Town, path: RoutePath) -> None: ...
 
@@ -33,6 +34,7 @@ class Autopilot:
 
     name: ClassVar[str] = "autopilot"
     driver: ClassVar[EgoDriver] = EgoDriver.SUMO
+    sensors: ClassVar[tuple[str, ...]] = ("priboot.privileged.sumo_state",)
 
     def reset(self, town: Town, path: RoutePath) -> None:
         pass
@@ -46,6 +48,7 @@ class Idle:
 
     name: ClassVar[str] = "idle"
     driver: ClassVar[EgoDriver] = EgoDriver.EXTERNAL
+    sensors: ClassVar[tuple[str, ...]] = ("priboot.none",)
 
     def reset(self, town: Town, path: RoutePath) -> None:
         pass
@@ -65,6 +68,7 @@ class Blind:
 
     name: ClassVar[str] = "blind"
     driver: ClassVar[EgoDriver] = EgoDriver.EXTERNAL
+    sensors: ClassVar[tuple[str, ...]] = ("priboot.privileged.route", "priboot.speedometer")
     LOOKAHEAD_S = 0.8
     MIN_LOOKAHEAD_M = 4.0
     MAX_LOOKAHEAD_M = 12.0
@@ -93,6 +97,16 @@ AGENTS: dict[str, type] = {a.name: a for a in (Autopilot, Idle, Blind)}
 
 
 AGENT_NAMES = (*AGENTS, "expert")  # the expert (torch) is imported only when asked for
+
+
+EXPERT_SENSORS = ("priboot.bev", "priboot.measurements")
+
+
+def agent_sensors(name: str) -> tuple[str, ...]:
+    """The sensors of an agent known by name only (a log's metadata)."""
+    if name == "expert":
+        return EXPERT_SENSORS
+    return AGENTS[name].sensors if name in AGENTS else (f"priboot.log.{name}",)
 
 
 def make_agent(name: str, checkpoint: str | None = None) -> Agent:

@@ -13,9 +13,6 @@ from logs.errors import PribootError
 if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
     from metrics.results import ScoredRoute
     from metrics.rules import RuleSet
-    from priboot.agents import Agent
-    from priboot.routes import Route
-    from priboot.runner import DriveResult
     from priboot.town import Town
 
 DESCRIPTION = """\
@@ -328,9 +325,12 @@ def cmd_routes(args: argparse.Namespace) -> None:
 def cmd_drive(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
+    from logs.mcap_log import LOG_SUFFIX
     from metrics.results import score_outcome
     from priboot.agents import make_agent
-    from priboot.routes import load_routes, sample_routes
+    from priboot.recorder import record_drive
+    from priboot.routes import load_routes, route_file_name, sample_routes
+    from priboot.runner import drive_route
     from priboot.town import Town
     from priboot.towns import DEFAULT_TOWN
 
@@ -346,26 +346,17 @@ def cmd_drive(args: argparse.Namespace) -> None:
     scored, teleports = [], 0
     for route in tqdm(routes, desc=f"driving ({agent.name})", unit="route", disable=len(routes) < 2):
         town = towns.get(route.town) or towns.setdefault(route.town, Town.load(route.town))
-        result = _drive_logged(town, route, agent, args.log_dir)
+        log = None if args.log_dir is None else args.log_dir / route_file_name(route.id, LOG_SUFFIX)
+        result = record_drive(town, route, agent, log) if log is not None else drive_route(town, route, agent)
         teleports += result.teleports
-        scored.append(score_outcome(result.outcome, rules, args.irs_lambda, result.duration_system_s))
+        save_name = log.name if log is not None else ""
+        scored.append(score_outcome(result.outcome, rules, args.irs_lambda, result.duration_system_s, save_name))
     run = {"agent": agent.name, "safety_overrides": False}  # priboot's agents have no hand-written overrides
     if agent.name == "expert":
         run["checkpoint"] = str(args.checkpoint or "shipped")
-    _report_scores(args, scored, rules, towns, run)
+    _report_scores(args, scored, rules, towns, run, agent.sensors)
     if teleports:
         print(f"warning: SUMO teleported the ego {teleports} times", file=sys.stderr)
-
-
-def _drive_logged(town: Town, route: Route, agent: Agent, log_dir: Path | None) -> DriveResult:
-    from logs.mcap_log import LOG_SUFFIX
-    from priboot.recorder import record_drive
-    from priboot.routes import route_file_name
-    from priboot.runner import drive_route
-
-    if log_dir is None:
-        return drive_route(town, route, agent)
-    return record_drive(town, route, agent, log_dir / route_file_name(route.id, LOG_SUFFIX))
 
 
 def _scoring_rules(args: argparse.Namespace) -> RuleSet:
@@ -377,12 +368,13 @@ def _scoring_rules(args: argparse.Namespace) -> RuleSet:
 
 
 def _report_scores(
-    args: argparse.Namespace, scored: list[ScoredRoute], rules: RuleSet, towns: dict[str, Town], run: dict | None = None
-) -> None:
+    args: argparse.Namespace, scored: list[ScoredRoute], rules: RuleSet, towns: dict[str, Town],
+    run: dict | None = None, sensors: Sequence[str] = (),
+) -> None:  # fmt: skip
     from metrics.results import write_results
     from priboot.score_report import results_table, write_route_plots
 
-    document = write_results(args.out, scored, rules, args.irs_lambda, run)
+    document = write_results(args.out, scored, rules, args.irs_lambda, run, sensors)
     print(results_table(document))
     print(f"wrote {args.out}")
     if args.plot is not None:
@@ -395,6 +387,7 @@ def cmd_score(args: argparse.Namespace) -> None:
 
     from logs.mcap_log import named_log_files
     from metrics.replay import score_log
+    from priboot.agents import agent_sensors
 
     rules = _scoring_rules(args)
     files = named_log_files(args.logs)
@@ -409,7 +402,8 @@ def cmd_score(args: argparse.Namespace) -> None:
             print(f"priboot: warning: skipped {exc}", file=sys.stderr)
     if not scored:
         raise PribootError("no log could be scored")
-    _report_scores(args, scored, rules, towns)
+    sensors = sorted({sensor for s in scored for sensor in agent_sensors(s.agent)})
+    _report_scores(args, scored, rules, towns, sensors=sensors)
 
 
 def cmd_logs(args: argparse.Namespace) -> None:
@@ -432,6 +426,7 @@ def _logs_record(args: argparse.Namespace) -> None:
     from metrics.results import score_outcome, write_results
     from metrics.rules import DEFAULT_RULES, rule_set
     from metrics.scores import DEFAULT_IRS_LAMBDA
+    from priboot.agents import Autopilot
     from priboot.recorder import record_logs
     from priboot.routes import load_routes, sample_routes
     from priboot.table import format_table
@@ -466,7 +461,7 @@ def _logs_record(args: argparse.Namespace) -> None:
     ]  # fmt: skip
     headers = ["log", "frames", "time_s", "done", "DS", "end", "sigma", "speed_factor", "reaction_s"]
     print(format_table(headers, rows))
-    write_results(args.out / "results.json", scored, rules, DEFAULT_IRS_LAMBDA)
+    write_results(args.out / "results.json", scored, rules, DEFAULT_IRS_LAMBDA, sensors=Autopilot.sensors)
     print(f"wrote {len(logs)} logs and their scores (results.json) to {args.out}")
 
 

@@ -173,6 +173,11 @@ def test_drive_log_dir_writes_logs_that_score_as_driven(tmp_path, capsys):
     scored = json.loads((tmp_path / "score.json").read_text())["_checkpoint"]["records"]
     assert driven["priboot"]["agent"] == "blind" and driven["priboot"]["safety_overrides"] is False
     assert [r["scores"] for r in driven["_checkpoint"]["records"]] == [r["scores"] for r in scored]
+    # the leaderboard's merge tools mark a results file without sensors invalid; save_name names the log
+    (log,) = logs.iterdir()
+    assert [r["save_name"] for r in driven["_checkpoint"]["records"]] == [log.name]
+    rescored = json.loads((tmp_path / "score.json").read_text())
+    assert driven["sensors"] == rescored["sensors"] == ["priboot.privileged.route", "priboot.speedometer"]
     capsys.readouterr()
     assert main(["drive", "--agent", "idle", "--checkpoint", "x.pt"]) == 2
     assert "--checkpoint is for the expert agent" in capsys.readouterr().err

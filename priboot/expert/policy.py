@@ -120,6 +120,7 @@ class ExpertAgent:
 
     def __init__(self, checkpoint: Path | str | None = None, policy: ExpertPolicy | None = None) -> None:
         self.policy = policy or ExpertPolicy.load(checkpoint)
+        self.sensors = (f"priboot.bev.{self.policy.bev_config.name}", "priboot.measurements")
         self._renderers: dict[str, BevRenderer] = {}
         self.renderer: BevRenderer | None = None
         self.path: RoutePath | None = None
