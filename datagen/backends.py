@@ -3,10 +3,7 @@
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
-import sys
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
@@ -16,6 +13,7 @@ from datagen.job import JobSpec
 from datagen.tasks import RouteTask
 from datagen.worker import failure_reason, generate_route
 from logs.errors import PribootError
+from priboot.processes import die_with_parent
 
 Finished = tuple[RouteTask, int, dict[str, Any] | None, str | None]  # task, attempt, record, error
 
@@ -59,21 +57,6 @@ class InlineBackend:
         self._queue.clear()
 
     abort = close
-
-
-_PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent(parent_pid: int) -> None:
-    """A pool worker's initializer: the kernel kills this process when the job's process dies,
-    even by kill -9 (a parent-death signal; Linux). Without it, orphaned workers drove on and
-    renamed shards into a dataset that a rerun was writing."""
-    if sys.platform.startswith("linux"):
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
-            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
-    if os.getppid() != parent_pid:  # the job died before the signal was armed
-        os._exit(1)
 
 
 class LocalBackend:

@@ -9,7 +9,8 @@ action for every state in `info` (the online demonstrator of RLfOLD-style traine
 Observation: Dict(bev=(C, H, W) uint8 in the `preset`'s layout, measurements=(11,) float32 as
 priboot.expert.features documents). Actions (`action_type`):
   "speed_steer" (default): [target speed m/s in 0..max_speed_mps, steer in -1..1], the
-      expert's own command; the car's speed loop tracks the target.
+      expert's own command; the car's speed loop tracks the target. max_speed_mps defaults
+      to the car's top speed (25 m/s); the expert's command in `info` is always within it.
   "continuous": [steer in -1..1, throttle/brake in -1..1] (> 0 throttle, < 0 brake).
 
 Episodes: reset samples a route (>= route_length_m, with turns) and traffic from the env's
@@ -53,8 +54,9 @@ from priboot.bev.render import BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.routes import sample_routes
 from priboot.town import Town
-from priboot.vehicle import Command, Control, SpeedSteer
+from priboot.vehicle import Command, Control, SpeedSteer, VehicleParams
 from priboot.world import EgoDriver, World
+from priboot.world_process import WorldProcess, open_world
 
 ACTION_TYPES = ("speed_steer", "continuous")
 K = InfractionKind
@@ -102,7 +104,7 @@ class UrbanDriveEnv(gym.Env):
         reward: RewardConfig | None = None,
         terminate_on: tuple[InfractionKind | str, ...] = DEFAULT_TERMINATE_ON,
         speed_reference: str = "limit",
-        max_speed_mps: float = 15.0,
+        max_speed_mps: float = VehicleParams().max_speed_mps,
         render_mode: str | None = None,
     ) -> None:
         if action_type not in ACTION_TYPES:
@@ -130,13 +132,15 @@ class UrbanDriveEnv(gym.Env):
             "bev": spaces.Box(0, 255, (c, h, w), np.uint8),
             "measurements": spaces.Box(-MEASUREMENT_BOUND, MEASUREMENT_BOUND, (MEASUREMENT_SIZE,), np.float32),
         })  # fmt: skip
+        # the expert's command is a speed-steer action within these bounds, whatever action_type
+        self.speed_steer_space = spaces.Box(
+            np.array([0.0, -1.0], np.float32), np.array([max_speed_mps, 1.0], np.float32)
+        )
         if action_type == "speed_steer":
-            self.action_space = spaces.Box(
-                np.array([0.0, -1.0], np.float32), np.array([max_speed_mps, 1.0], np.float32)
-            )
+            self.action_space = self.speed_steer_space
         else:
             self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.world: World | None = None
+        self.world: World | WorldProcess | None = None
         self.monitor: RouteMonitor | None = None
         self._frame: Frame | None = None
         self._obs: dict[str, np.ndarray] | None = None
@@ -150,7 +154,7 @@ class UrbanDriveEnv(gym.Env):
         self._close_world()
         route_seed = int(self.np_random.integers(0, 2**31 - 1))
         (route,) = sample_routes(self.town, 1, self.route_length_m, route_seed, self.density)
-        self.world = World(self.town, route, EgoDriver.EXTERNAL)
+        self.world = open_world(self.town, route, EgoDriver.EXTERNAL)  # in a child if this process runs one
         path = self.world.path
         self.monitor = RouteMonitor(self.town, path, route.id, route.edges)
         for renderer in (self.renderer, self._expert_renderer):
@@ -207,6 +211,8 @@ class UrbanDriveEnv(gym.Env):
         if self.expert is not None:
             raster = self._obs["bev"] if self._expert_renderer is None else self._expert_renderer.push(frame)
             command, waypoints, target = self.expert.act(raster, meas)
+            # within the speed-steer bounds whatever max_speed_mps says (the network's own target stays as it is)
+            command = np.clip(command, self.speed_steer_space.low, self.speed_steer_space.high).astype(np.float32)
             self._expert_info = {"command": command, "waypoints_m": waypoints, "target_speed_mps": target}
 
     def _reward(self, new: list, steer: float, before_m: float) -> float:

@@ -91,6 +91,11 @@ class WorldConfig:
 _active_world: World | None = None
 
 
+def world_is_open() -> bool:
+    """Whether this process already runs a World (libsumo allows one)."""
+    return _active_world is not None
+
+
 class World:
     """One SUMO simulation with one ego on one route. Use as a context manager."""
 

@@ -13,12 +13,39 @@ from logs.errors import PribootError
 SHORT = {"route_length_m": 120.0, "density": "regular"}
 
 
-def test_the_environment_passes_gymnasiums_checker():
-    env = gym.make("priboot/UrbanDrive-v0", **SHORT, action_type="continuous")
+@pytest.mark.parametrize("action_type", ["speed_steer", "continuous"])
+def test_the_environment_passes_gymnasiums_checker_with_no_checks_skipped(action_type):
+    env = gym.make("priboot/UrbanDrive-v0", **SHORT, action_type=action_type, render_mode="rgb_array")
     try:
-        check_env(env.unwrapped, skip_render_check=True)
+        check_env(env.unwrapped)  # its render check opens a second env while this one is open
     finally:
         env.close()
+
+
+def test_a_second_environment_in_one_process_runs_beside_the_first():
+    """A training env and an evaluation env in one process (SB3's EvalCallback): the second's
+    world runs in a child process, and both give what each would give alone."""
+    from priboot.world import world_is_open
+
+    alone = gym.make("priboot/UrbanDrive-v0", **SHORT)
+    alone_obs = [alone.reset(seed=3)[0]["measurements"]]
+    for _ in range(20):
+        alone_obs.append(alone.step(np.array([6.0, 0.0], np.float32))[0]["measurements"])
+    alone.close()
+    assert not world_is_open()
+    train = gym.make("priboot/UrbanDrive-v0", **SHORT)
+    evaluation = gym.make("priboot/UrbanDrive-v0", **SHORT)
+    try:
+        train.reset(seed=4)
+        beside = [evaluation.reset(seed=3)[0]["measurements"]]
+        for _ in range(20):
+            train.step(np.array([5.0, 0.0], np.float32))
+            beside.append(evaluation.step(np.array([6.0, 0.0], np.float32))[0]["measurements"])
+        assert type(evaluation.unwrapped.world).__name__ == "WorldProcess"
+        np.testing.assert_array_equal(np.stack(beside), np.stack(alone_obs))  # the same drive, in a child
+    finally:
+        evaluation.close()
+        train.close()
 
 
 def test_an_episode_driven_by_the_experts_action_in_info_ends_with_its_scores():
@@ -30,6 +57,7 @@ def test_an_episode_driven_by_the_experts_action_in_info_ends_with_its_scores():
     while True:
         expert = info["expert"]
         assert expert["command"].shape == (2,) and expert["waypoints_m"].shape[1] == 2
+        assert env.action_space.contains(expert["command"])  # the expert's action is always a valid one
         obs, reward, terminated, truncated, info = env.step(expert["command"])
         total, steps = total + reward, steps + 1
         if terminated or truncated:

@@ -104,7 +104,7 @@ class ExpertPolicy:
         actions = []
         for wp, target, m in zip(waypoints, speeds, measurement, strict=True):
             speed_now = float(m[0]) * 10.0
-            target_speed = max(0.0, float(target))
+            target_speed = min(max(0.0, float(target)), self.vehicle.max_speed_mps)  # the car cannot go faster
             if target_speed < self.stop_below_mps:
                 target_speed = 0.0
             command = SpeedSteer(target_speed, steer_to_waypoints(wp, speed_now, self.vehicle, self.lookahead_s))
