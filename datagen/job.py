@@ -104,7 +104,7 @@ def validate_job(job: JobSpec, where: str) -> None:
     from priboot.agents import AGENT_NAMES
     from priboot.bev.config import PRESETS
     from priboot.routes import MAX_SEED
-    from priboot.towns import is_network_path, recipe_names
+    from priboot.towns import check_town
     from priboot.traffic import DENSITIES
 
     if job.agent not in AGENT_NAMES:
@@ -122,11 +122,11 @@ def validate_job(job: JobSpec, where: str) -> None:
     if not job.out:
         raise _fail(where, "out", "must name a directory")
     r = job.routes
-    names = recipe_names()
     for town in r.towns:
-        if town not in names and not (is_network_path(town) and Path(town).is_file()):
-            raise _fail(where, "routes.towns", f"has unknown town {town!r}; built-in: {', '.join(names)}, "
-                        "or the path of a .net.xml(.gz) file")  # fmt: skip
+        try:
+            check_town(town)
+        except PribootError as exc:
+            raise _fail(where, "routes.towns", f"has a bad town {town!r}: {exc}") from None
     for density in r.densities:
         if density not in DENSITIES:
             raise _fail(where, "routes.densities", f"has unknown density {density!r}; known: {', '.join(DENSITIES)}")

@@ -280,12 +280,16 @@ def _version() -> str:
 def cmd_towns(args: argparse.Namespace) -> None:
     from priboot.table import format_table
     from priboot.towns import build_town, cached_town_path, load_recipe, recipe_names
+    from priboot.towns.sumo_networks import HELD_OUT, NETWORKS
 
     if args.towns_command == "list":
         rows = []
         for name in recipe_names():
             path = cached_town_path(name)
             rows.append([name, "yes" if path.is_file() else "no", load_recipe(name).description])
+        for network in NETWORKS.values():
+            held_out = " (held out of training)" if network.name in HELD_OUT else ""
+            rows.append([f"sumo:{network.name}", "ships with SUMO", network.what + held_out])
         print(format_table(["town", "built", "description"], rows))
     elif args.towns_command == "build":
         if args.all == bool(args.name):

@@ -187,6 +187,8 @@ def sample_routes(
         raise PribootError(f"unknown density {density!r}; known: {', '.join(DENSITIES)}")
     rng = np.random.default_rng(seed)
     edges = sorted(town.vehicle_edges_set)
+    if not edges:
+        raise PribootError(f"town {town.name!r} ({town.path}) has no road a passenger car may use: no route to drive")
     routes: list[Route] = []
     for _ in range(max_tries):
         if len(routes) == count:
@@ -208,7 +210,7 @@ def sample_routes(
                 id=f"{town.name}-{seed}-{len(routes):03d}",
                 town=town.source,
                 edges=tuple(walk),
-                start_offset_m=5.0,
+                start_offset_m=round(min(5.0, 0.5 * town.lanes[town.edge_lanes[walk[0]][0]].length_m), 2),
                 density=density,
                 seed=int(rng.integers(0, 2**31 - 1)),
             )

@@ -16,7 +16,7 @@ from metrics.results import ScoredRoute
 from priboot.png import write_png
 from priboot.table import format_table
 from priboot.town import Town
-from priboot.townmap import draw_legend, draw_town
+from priboot.townmap import Legend, draw_town, with_legend_panel
 
 SHORT_NAMES = {
     K.COLLISION_PEDESTRIAN: "ped",
@@ -107,11 +107,11 @@ def draw_scored_routes(town: Town, scored: Sequence[tuple[str, ScoredRoute]]) ->
             cv2.polylines(image, [diamond], True, (255, 255, 255), 1, cv2.LINE_AA)
     entries = [(f"{label}: {item.outcome.route_id}", ROUTE_COLOURS[i % len(ROUTE_COLOURS)]) for i, (label, item) in
                enumerate(scored)]  # fmt: skip
-    _, bottom = draw_legend(image, f"{town.name}: {len(scored)} routes (thin planned, thick driven)", entries)
+    legends: list[Legend] = [(f"{town.name}: {len(scored)} routes (thin planned, thick driven)", entries)]
     marks = [(kind.value, KIND_COLOURS[kind]) for kind in K if kind in kinds_seen]
     if marks:
-        draw_legend(image, "infractions", marks, origin_px=(8, bottom + 8))
-    return image
+        legends.append(("infractions", marks))
+    return with_legend_panel(image, legends)
 
 
 def write_route_plots(path: Path, scored: Sequence[ScoredRoute], towns: dict[str, Town]) -> list[Path]:

@@ -233,6 +233,17 @@ class Town:
         )
 
     # ---- derived maps (built on first use) --------------------------------------------
+    @cached_property
+    def road_bounds_m(self) -> tuple[float, float, float, float]:
+        """Bounds of the car lanes (with their widths): what a map of the town frames."""
+        lanes = [ln for ln in self.lanes.values() if ln.is_vehicle_lane]
+        if not lanes:
+            return self.bounds_m
+        points = np.concatenate([ln.shape_m for ln in lanes])
+        half = max(ln.width_m for ln in lanes) / 2
+        (xmin, ymin), (xmax, ymax) = points.min(axis=0) - half, points.max(axis=0) + half
+        return (float(xmin), float(ymin), float(xmax), float(ymax))
+
     def vehicle_edges(self) -> list[str]:
         """Normal edges with a lane that a passenger car may use."""
         return [

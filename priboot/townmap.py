@@ -56,7 +56,7 @@ class MapCanvas:
 
 
 def draw_town(town: Town, canvas: MapCanvas | None = None) -> tuple[np.ndarray, MapCanvas]:
-    canvas = canvas or MapCanvas.fit(town.bounds_m)
+    canvas = canvas or MapCanvas.fit(town.road_bounds_m)  # framed on the roads, not on stray paths or rails
     width, height = canvas.size_px
     image = np.full((height, width, 3), BACKGROUND, np.uint8)
 
@@ -104,9 +104,7 @@ def draw_legend(
     """A boxed legend with its top-left corner at origin_px; returns the box's bottom-right corner."""
     font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.5
     x0, y0 = origin_px
-    box_h = 24 + 20 * len(entries)
-    longest = max([len(title)] + [len(label) + 4 for label, _ in entries])
-    box_w = max(220, 12 + 9 * longest)
+    box_w, box_h = _legend_size(title, entries)
     cv2.rectangle(image, (x0, y0), (x0 + box_w, y0 + box_h), (25, 25, 25), -1)
     cv2.putText(image, title, (x0 + 8, y0 + 18), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
     for i, (label, colour) in enumerate(entries):
@@ -114,6 +112,28 @@ def draw_legend(
         cv2.rectangle(image, (x0 + 8, y - 10), (x0 + 22, y + 2), colour, -1)
         cv2.putText(image, label, (x0 + 30, y), font, scale, (230, 230, 230), 1, cv2.LINE_AA)
     return x0 + box_w, y0 + box_h
+
+
+Legend = tuple[str, Sequence[tuple[str, tuple[int, int, int]]]]
+
+
+def _legend_size(title: str, entries: Sequence[tuple[str, tuple[int, int, int]]]) -> tuple[int, int]:
+    longest = max([len(title)] + [len(label) + 4 for label, _ in entries])
+    return max(220, 12 + 9 * longest), 24 + 20 * len(entries)
+
+
+def with_legend_panel(image: np.ndarray, legends: Sequence[Legend]) -> np.ndarray:
+    """The picture with a panel on its right holding the legends, so that none covers the map."""
+    sizes = [_legend_size(title, entries) for title, entries in legends]
+    width = max(w for w, _ in sizes) + 16
+    height = max(image.shape[0], sum(h + 8 for _, h in sizes) + 8)
+    out = np.full((height, image.shape[1] + width, 3), BACKGROUND, np.uint8)
+    out[: image.shape[0], : image.shape[1]] = image
+    y = 8
+    for title, entries in legends:
+        _, bottom = draw_legend(out, title, entries, origin_px=(image.shape[1] + 8, y))
+        y = bottom + 8
+    return out
 
 
 def town_picture(town: Town) -> np.ndarray:
@@ -130,5 +150,4 @@ def town_picture(town: Town) -> np.ndarray:
         ("sidewalk", SIDEWALK),
         ("crossing", CROSSING),
     ]
-    draw_legend(image, f"{town.name}: {town.total_road_length_m / 1000:.1f} km of road", entries)
-    return image
+    return with_legend_panel(image, [(f"{town.name}: {town.total_road_length_m / 1000:.1f} km of road", entries)])

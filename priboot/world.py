@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from enum import Enum
@@ -89,6 +90,7 @@ class WorldConfig:
 
 
 _active_world: World | None = None
+_WARNED_NO_SIDEWALKS: set[str] = set()  # towns whose lack of sidewalks was said (once a process)
 
 
 def world_is_open() -> bool:
@@ -191,10 +193,16 @@ class World:
         town = self.town
         by_class: dict[str, list[str]] = {}
         for edge in sorted(e for e, f in town.edge_function.items() if f == "normal"):
-            allowed = set().union(*(town.lanes[ln].allowed for ln in town.edge_lanes[edge]))
-            for vclass in {t.vclass for t in VEHICLE_TYPES} | {"pedestrian"}:
+            lanes = [town.lanes[ln] for ln in town.edge_lanes[edge]]
+            allowed = set().union(*(lane.allowed for lane in lanes))
+            for vclass in {t.vclass for t in VEHICLE_TYPES}:
                 if vclass in allowed:
                     by_class.setdefault(vclass, []).append(edge)
+            if any(lane.is_sidewalk for lane in lanes):  # people walk on sidewalks, not on roads that allow them
+                by_class.setdefault("pedestrian", []).append(edge)
+        if "pedestrian" not in by_class and self._target_pedestrians and town.network_hash not in _WARNED_NO_SIDEWALKS:
+            _WARNED_NO_SIDEWALKS.add(town.network_hash)
+            print(f"priboot: note: {town.name} has no sidewalks: its worlds run without pedestrians", file=sys.stderr)
         return {
             vclass: (edges, np.array([town.lanes[town.edge_lanes[e][0]].shape_m[0] for e in edges]))
             for vclass, edges in by_class.items()
@@ -224,11 +232,14 @@ class World:
             return
         vid = f"v{self._next_actor}"
         self._next_actor += 1
-        libsumo.route.add(f"r_{vid}", found.edges)
-        libsumo.vehicle.add(
-            vid, f"r_{vid}", typeID=vtype.id, depart="now",
-            departPos="random" if initial else "base", departLane="best", departSpeed="max" if initial else "0",
-        )  # fmt: skip
+        try:
+            libsumo.route.add(f"r_{vid}", found.edges)
+            libsumo.vehicle.add(
+                vid, f"r_{vid}", typeID=vtype.id, depart="now",
+                departPos="random" if initial else "base", departLane="best", departSpeed="max" if initial else "0",
+            )  # fmt: skip
+        except libsumo.TraCIException:  # SUMO refuses this trip (a lane too short to depart on): skip it
+            return
 
     def _add_pedestrian(self, initial: bool) -> None:
         edges = self._spawn_edges_for("pedestrian", initial)
@@ -240,10 +251,16 @@ class World:
             return
         pid = f"p{self._next_actor}"
         self._next_actor += 1
-        length = self.town.lanes[self.town.edge_lanes[a][0]].length_m
-        libsumo.person.add(pid, a, pos=float(self.rng.uniform(0.0, length)), depart=-3, typeID=PEDESTRIAN_TYPE)
-        for stage in stages:
-            libsumo.person.appendStage(pid, stage)
+        # SUMO places a person along the edge; lanes of one edge differ in length in real networks
+        length = min(self.town.lanes[ln].length_m for ln in self.town.edge_lanes[a])
+        position = float(self.rng.uniform(0.0, max(0.0, length - 0.1)))
+        try:
+            libsumo.person.add(pid, a, pos=position, depart=-3, typeID=PEDESTRIAN_TYPE)
+            for stage in stages:
+                libsumo.person.appendStage(pid, stage)
+        except libsumo.TraCIException:  # SUMO refuses this walk (an odd edge): try another at the next top-up
+            with contextlib.suppress(libsumo.TraCIException):
+                libsumo.person.remove(pid)
 
     def _remove_stuck(self) -> None:
         for vid in libsumo.vehicle.getIDList():

@@ -8,6 +8,7 @@ from pathlib import Path
 from logs.errors import PribootError
 from priboot.towns.build import build_town, cached_town_path
 from priboot.towns.recipe import load_recipe, recipe_names
+from priboot.towns.sumo_networks import is_sumo_network, sumo_network
 
 NETWORK_SUFFIXES = (".net.xml", ".net.xml.gz")
 DEFAULT_TOWN = "grid"
@@ -16,6 +17,7 @@ __all__ = [
     "DEFAULT_TOWN",
     "build_town",
     "cached_town_path",
+    "check_town",
     "load_recipe",
     "network_path",
     "recipe_names",
@@ -24,7 +26,19 @@ __all__ = [
 
 
 def is_network_path(town: str) -> bool:
+    if is_sumo_network(town):
+        return False
     return town.endswith(NETWORK_SUFFIXES) or "/" in town or Path(town).is_file()
+
+
+def check_town(town: str) -> None:
+    """A one-line error unless `town` names a town: built-in, `sumo:<name>`, or a network file."""
+    if is_sumo_network(town):
+        sumo_network(town)
+    elif is_network_path(town):
+        _check_sumo_network(Path(town).expanduser())
+    elif town not in recipe_names():
+        load_recipe(town)  # raises: unknown town, with the known ones
 
 
 def _check_sumo_network(path: Path) -> None:
@@ -41,7 +55,9 @@ def _check_sumo_network(path: Path) -> None:
 
 
 def network_path(town: str) -> Path:
-    """A built-in town name (built on first use) or a path to a .net.xml(.gz) file."""
+    """A built-in town name (built on first use), `sumo:<name>`, or a path to a .net.xml(.gz) file."""
+    if is_sumo_network(town):
+        return sumo_network(town).path
     if is_network_path(town):
         path = Path(town).expanduser()
         _check_sumo_network(path)
@@ -50,7 +66,9 @@ def network_path(town: str) -> Path:
 
 
 def town_name(town: str) -> str:
-    """Short name: the built-in name, or the network file's name without its suffix."""
+    """Short name: the built-in name, the SUMO network's, or the network file's name without its suffix."""
+    if is_sumo_network(town):
+        return town.removeprefix("sumo:")
     if not is_network_path(town):
         return town
     name = Path(town).name
