@@ -29,8 +29,17 @@ def _add_towns(sub: argparse._SubParsersAction) -> None:
     build.add_argument("--all", action="store_true", help="build every built-in town")
     build.add_argument("--force", action="store_true", help="rebuild even if the cache is fresh")
     show = tsub.add_parser("show", help="draw a town's map with junction control and signals marked")
-    show.add_argument("name", help="a built-in town name or a .net.xml(.gz) path")
+    show.add_argument("name", help="a built-in town name, sumo:<name> or a .net.xml(.gz) path")
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    osm = tsub.add_parser(
+        "import-osm", help="an OpenStreetMap extract as a network priboot drives on (netconvert, deterministic)",
+        description="Runs netconvert with what a driving user needs: sidewalks and crossings guessed where OSM "
+        "lacks them, signals guessed and joined, junction clusters joined, roundabouts and ramps guessed, only "
+        "edges road users may use, no polygons, the built-in towns' junction corner rules. The same extract "
+        "always gives the same bytes. Use the output wherever a town name goes.",
+    )  # fmt: skip
+    osm.add_argument("osm", type=Path, help="the .osm (.osm.xml, .osm.gz) file, e.g. an openstreetmap.org export")
+    osm.add_argument("--out", type=Path, required=True, help="network to write: .net.xml or .net.xml.gz")
 
 
 def _add_routes(sub: argparse._SubParsersAction) -> None:
@@ -305,6 +314,16 @@ def cmd_towns(args: argparse.Namespace) -> None:
         town = Town.load(args.name)
         write_png(args.out, town_picture(town))
         print(f"wrote {args.out}")
+    elif args.towns_command == "import-osm":
+        from priboot.town import Town
+        from priboot.towns.osm_import import import_osm
+
+        path = import_osm(args.osm, args.out)
+        town = Town.load(str(path))
+        if not town.vehicle_edges():
+            path.unlink()
+            raise PribootError(f"{args.osm} has no road a passenger car may use; nothing written")
+        print(f"wrote {path}: {town.total_road_length_m / 1000:.1f} km of road, {len(town.junctions)} junctions")
 
 
 def cmd_routes(args: argparse.Namespace) -> None:

@@ -217,7 +217,7 @@ def sample_routes(
         )
     if len(routes) < count:
         raise PribootError(
-            f"could only sample {len(routes)} of {count} routes of >= {min_length_m:.0f} m in town {town.name!r}; "
-            "try a shorter --min-length-m"
+            f"could only sample {len(routes)} of {count} routes of >= {min_length_m:.0f} m with >= {min_turns} turns "
+            f"in town {town.name!r}; try a shorter --min-length-m"
         )
     return routes

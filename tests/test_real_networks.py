@@ -103,3 +103,36 @@ def sumo_network_file(relative: str) -> str:
     import sumo
 
     return str(Path(sumo.SUMO_HOME) / "tools" / relative)
+
+
+def test_import_osm_is_deterministic_and_gives_a_network_to_drive(tmp_path, capsys):
+    import sumo
+
+    from priboot.agents import make_agent
+    from priboot.routes import sample_routes
+    from priboot.runner import drive_route
+    from priboot.town import Town
+
+    osm = Path(sumo.SUMO_HOME) / "tools" / "game" / "racing" / "spreewaldring.osm"  # the .osm SUMO ships
+    first, second = tmp_path / "a.net.xml.gz", tmp_path / "b.net.xml"
+    assert main(["towns", "import-osm", str(osm), "--out", str(first)]) == 0
+    assert "km of road" in capsys.readouterr().out
+    assert main(["towns", "import-osm", str(osm), "--out", str(second)]) == 0
+    import gzip
+
+    assert gzip.decompress(first.read_bytes()) == second.read_bytes()  # the same extract, the same bytes
+    assert main(["towns", "import-osm", str(osm), "--out", str(tmp_path / "c.net.xml.gz")]) == 0
+    assert (tmp_path / "c.net.xml.gz").read_bytes() == first.read_bytes()  # gzip without a time in it
+    text = second.read_text()
+    assert "generated on" not in text[:500] and 'function="crossing"' in text and 'function="walkingarea"' in text
+    town = Town.load(str(first))
+    assert town.vehicle_edges() and any(lane.is_sidewalk for lane in town.lanes.values())  # sidewalks guessed
+    (route,) = sample_routes(town, 1, 150.0, 0, "regular", min_turns=0)  # a track: no turns to take
+    result = drive_route(town, route, make_agent("autopilot"))
+    assert result.completion_pct > 90
+    capsys.readouterr()
+    assert main(["towns", "import-osm", str(tmp_path / "none.osm"), "--out", str(tmp_path / "x.net.xml")]) == 2
+    assert "none.osm does not exist" in capsys.readouterr().err
+    (tmp_path / "bad.osm").write_text("<osm><node id='1' lat='x'/></osm>")
+    assert main(["towns", "import-osm", str(tmp_path / "bad.osm"), "--out", str(tmp_path / "x.net.xml")]) == 2
+    assert not (tmp_path / "x.net.xml").exists() and "bad.osm" in capsys.readouterr().err

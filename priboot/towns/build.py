@@ -29,17 +29,22 @@ from priboot.towns.recipe import CONTROLLED_TYPES, TownRecipe, load_recipe
 PIPELINE_VERSION = "2"  # 2: 8 m junction corner radius (cars no longer sweep sidewalk corners)
 REQUIRED_JUNCTION_TYPES = ("traffic_light", "priority", "allway_stop")
 
+# Junction corners every priboot network gets (built-in towns and OSM imports): an 8 m radius, so
+# turning cars no longer sweep sidewalk corners, and no U-turns except at dead ends.
+NETCONVERT_CORNER_RULES = [
+    "--no-turnarounds.except-deadend", "true",
+    "--junctions.corner-detail", "5",
+    "--default.junctions.radius", "8",
+    "--default.sidewalk-width", "2.0",
+]  # fmt: skip
 _NETCONVERT_OPTIONS = [
     "--sidewalks.guess", "true",
     "--sidewalks.guess.min-speed", "0",
     "--sidewalks.guess.max-speed", "25",
-    "--default.sidewalk-width", "2.0",
     "--crossings.guess", "true",
     "--walkingareas", "true",
-    "--no-turnarounds.except-deadend", "true",
     "--tls.default-type", "static",
-    "--junctions.corner-detail", "5",
-    "--default.junctions.radius", "8",
+    *NETCONVERT_CORNER_RULES,
     "--offset.disable-normalization", "true",
 ]  # fmt: skip
 
