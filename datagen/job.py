@@ -105,6 +105,7 @@ def validate_job(job: JobSpec, where: str) -> None:
     from priboot.bev.config import PRESETS
     from priboot.routes import MAX_SEED
     from priboot.towns import check_town
+    from priboot.towns.generated import expand_town_names
     from priboot.traffic import DENSITIES
 
     if job.agent not in AGENT_NAMES:
@@ -122,7 +123,11 @@ def validate_job(job: JobSpec, where: str) -> None:
     if not job.out:
         raise _fail(where, "out", "must name a directory")
     r = job.routes
-    for town in r.towns:
+    try:
+        towns = expand_town_names(r.towns)
+    except PribootError as exc:
+        raise _fail(where, "routes.towns", str(exc)) from None
+    for town in towns:
         try:
             check_town(town)
         except PribootError as exc:
@@ -228,7 +233,8 @@ _COMMENTS = {
     "retries": "extra tries for a route whose world fails, before it is marked failed",
     "min_ds": "keep only routes whose Driving Score is at least this (0 keeps every route)",
     "rules": "scoring rule set: lb2, lb1, lb21 or bench2drive",
-    "routes.towns": "built-in town names (priboot towns list) or .net.xml paths",
+    "routes.towns": "towns: built-in names (priboot towns list), sumo:<name>, gen:<family>:<seed> or a range "
+    "gen:<family>:<a>-<b>, or .net.xml paths",
     "routes.densities": "background traffic: empty, regular, dense",
     "routes.seeds": "each seed samples its own routes and traffic",
     "routes.count": "routes sampled per town, density and seed",

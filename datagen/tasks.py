@@ -13,6 +13,7 @@ from priboot.route_path import build_route_path
 from priboot.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
 from priboot.town import Town
 from priboot.towns import is_network_path, recipe_names
+from priboot.towns.generated import expand_town_names
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_-]+")
 
@@ -62,7 +63,7 @@ def plan_tasks(job: JobSpec, towns: dict[str, Town] | None = None) -> list[Route
     planned: list[tuple[str, Route, str]] = []
     r = job.routes
     if r.count:
-        for source in r.towns:
+        for source in expand_town_names(r.towns):
             t = town(source)
             for density in r.densities:
                 for seed in r.seeds:

@@ -25,7 +25,7 @@ def _add_towns(sub: argparse._SubParsersAction) -> None:
     tsub = towns.add_subparsers(dest="towns_command", required=True, metavar="ACTION")
     tsub.add_parser("list", help="the built-in towns and whether they are built")
     build = tsub.add_parser("build", help="build towns into the cache (done on first use anyway)")
-    build.add_argument("name", nargs="?", help="a built-in town name")
+    build.add_argument("name", nargs="?", help="a built-in town name, gen:<family>:<seed> or gen:<family>:<a>-<b>")
     build.add_argument("--all", action="store_true", help="build every built-in town")
     build.add_argument("--force", action="store_true", help="rebuild even if the cache is fresh")
     show = tsub.add_parser("show", help="draw a town's map with junction control and signals marked")
@@ -288,7 +288,8 @@ def _version() -> str:
 # ---- commands ---------------------------------------------------------------------------
 def cmd_towns(args: argparse.Namespace) -> None:
     from priboot.table import format_table
-    from priboot.towns import build_town, cached_town_path, load_recipe, recipe_names
+    from priboot.towns import build_generated_town, build_town, cached_town_path, load_recipe, recipe_names
+    from priboot.towns.generated import expand_town_names, is_generated
     from priboot.towns.sumo_networks import HELD_OUT, NETWORKS
 
     if args.towns_command == "list":
@@ -303,9 +304,10 @@ def cmd_towns(args: argparse.Namespace) -> None:
     elif args.towns_command == "build":
         if args.all == bool(args.name):
             raise PribootError("give a town name or --all")
-        names = recipe_names() if args.all else [args.name]
+        names = recipe_names() if args.all else list(expand_town_names((args.name,)))
         for name in names:
-            print(f"{name}: {build_town(name, force=args.force)}")
+            built = build_generated_town(name, args.force) if is_generated(name) else build_town(name, args.force)
+            print(f"{name}: {built}")
     elif args.towns_command == "show":
         from priboot.png import write_png
         from priboot.town import Town

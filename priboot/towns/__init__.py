@@ -6,7 +6,8 @@ import gzip
 from pathlib import Path
 
 from logs.errors import PribootError
-from priboot.towns.build import build_town, cached_town_path
+from priboot.towns.build import build_generated_town, build_town, cached_town_path
+from priboot.towns.generated import is_generated, parse_generated
 from priboot.towns.recipe import load_recipe, recipe_names
 from priboot.towns.sumo_networks import is_sumo_network, sumo_network
 
@@ -26,7 +27,7 @@ __all__ = [
 
 
 def is_network_path(town: str) -> bool:
-    if is_sumo_network(town):
+    if is_sumo_network(town) or is_generated(town):
         return False
     return town.endswith(NETWORK_SUFFIXES) or "/" in town or Path(town).is_file()
 
@@ -35,6 +36,8 @@ def check_town(town: str) -> None:
     """A one-line error unless `town` names a town: built-in, `sumo:<name>`, or a network file."""
     if is_sumo_network(town):
         sumo_network(town)
+    elif is_generated(town):
+        parse_generated(town)
     elif is_network_path(town):
         _check_sumo_network(Path(town).expanduser())
     elif town not in recipe_names():
@@ -58,6 +61,8 @@ def network_path(town: str) -> Path:
     """A built-in town name (built on first use), `sumo:<name>`, or a path to a .net.xml(.gz) file."""
     if is_sumo_network(town):
         return sumo_network(town).path
+    if is_generated(town):
+        return build_generated_town(town)
     if is_network_path(town):
         path = Path(town).expanduser()
         _check_sumo_network(path)
@@ -69,6 +74,9 @@ def town_name(town: str) -> str:
     """Short name: the built-in name, the SUMO network's, or the network file's name without its suffix."""
     if is_sumo_network(town):
         return town.removeprefix("sumo:")
+    if is_generated(town):
+        family, seed = parse_generated(town)
+        return f"gen-{family}-{seed}"
     if not is_network_path(town):
         return town
     name = Path(town).name

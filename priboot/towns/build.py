@@ -23,6 +23,7 @@ import sumo
 from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.paths import cache_dir
+from priboot.towns.generated import StreetGeometry, generated_recipe
 from priboot.towns.recipe import CONTROLLED_TYPES, TownRecipe, load_recipe
 
 # Bump when the pipeline below changes what a recipe produces.
@@ -163,7 +164,135 @@ def check_town_network(name: str, net_xml: str) -> None:
         raise PribootError(f"town recipe '{name}' builds a network without crossings or walking areas")
 
 
-def build_network_text(recipe: TownRecipe) -> str:
+def _street_graph(edges: ET.Element) -> dict[tuple[str, str], list[ET.Element]]:
+    """Streets: the edges between two nodes (one or both directions), by sorted node pair."""
+    streets: dict[tuple[str, str], list[ET.Element]] = {}
+    for edge in edges.iter("edge"):
+        a, b = edge.get("from", ""), edge.get("to", "")
+        streets.setdefault((min(a, b), max(a, b)), []).append(edge)
+    return dict(sorted(streets.items()))
+
+
+def _connected(nodes: set[str], arcs: set[tuple[str, str]], directed: bool) -> bool:
+    """Every node reaches every other (strongly, when directed)."""
+    if not nodes:
+        return True
+
+    def reach(forward: bool) -> set[str]:
+        nxt: dict[str, set[str]] = {}
+        for a, b in arcs:
+            nxt.setdefault(a if forward else b, set()).add(b if forward else a)
+            if not directed:
+                nxt.setdefault(b, set()).add(a)
+        start = min(nodes)
+        seen, todo = {start}, [start]
+        while todo:
+            for n in nxt.get(todo.pop(), ()):
+                if n not in seen:
+                    seen.add(n)
+                    todo.append(n)
+        return seen
+
+    return reach(True) >= nodes and (not directed or reach(False) >= nodes)
+
+
+def apply_street_geometry(geometry: StreetGeometry, seed: int, nodes: ET.Element, edges: ET.Element) -> None:
+    """A generated town's streets (see priboot.towns.generated): seeded, in sorted id order."""
+    rng = random.Random(seed)
+    by_id = {n.get("id", ""): n for n in nodes.iter("node")}
+    streets = _street_graph(edges)
+    degree: dict[str, int] = {}
+    for a, b in streets:
+        degree[a], degree[b] = degree.get(a, 0) + 1, degree.get(b, 0) + 1
+    if geometry.jitter_m > 0:
+        for node_id in sorted(by_id):
+            if degree.get(node_id, 0) >= 2:  # dead ends keep their place: the attach length stays
+                node = by_id[node_id]
+                for axis in ("x", "y"):
+                    node.set(
+                        axis, f"{float(node.get(axis, 0)) + rng.uniform(-geometry.jitter_m, geometry.jitter_m):.2f}"
+                    )
+        for edge in edges.iter("edge"):
+            edge.attrib.pop("shape", None)  # straight between the moved nodes
+    if geometry.remove_share > 0:
+        candidates = [s for s in streets if degree[s[0]] >= 3 and degree[s[1]] >= 3]
+        rng.shuffle(candidates)
+        wanted = round(geometry.remove_share * len(candidates))
+        for street in candidates:
+            if wanted == 0:
+                break
+            a, b = street
+            rest = {s for s in streets if s != street}
+            if degree[a] >= 3 and degree[b] >= 3 and _connected(set(degree), rest, directed=False):
+                for edge in streets.pop(street):
+                    edges.remove(edge)
+                degree[a], degree[b], wanted = degree[a] - 1, degree[b] - 1, wanted - 1
+    if geometry.oneway_share > 0:
+        arcs = {(e.get("from", ""), e.get("to", "")) for pair in streets.values() for e in pair}
+        candidates = [s for s, pair in streets.items() if len(pair) == 2]
+        rng.shuffle(candidates)
+        for street in candidates[: round(geometry.oneway_share * len(candidates))]:
+            edge = streets[street][rng.randrange(2)]
+            arc = (edge.get("from", ""), edge.get("to", ""))
+            if _connected(set(degree), arcs - {arc}, directed=True):  # every place stays reachable
+                arcs.discard(arc)
+                edges.remove(edge)
+                streets[street].remove(edge)
+    for street, pair in streets.items():
+        lanes = rng.randint(1, geometry.max_lanes)
+        speed = rng.choice(geometry.speeds_mps)
+        if len(pair) == 1:  # a one-way street carries the traffic of two
+            lanes = min(4, lanes + 1)
+        offset = rng.uniform(-geometry.bow_m, geometry.bow_m) if geometry.bow_m > 0 else 0.0
+        for edge in pair:
+            edge.set("numLanes", str(lanes))
+            edge.set("speed", f"{speed:.2f}")
+            edge.set("priority", str(1 + geometry.speeds_mps.index(speed)))
+            if offset:
+                edge.set("shape", _bowed(by_id[edge.get("from", "")], by_id[edge.get("to", "")], offset, street))
+    if geometry.arterials:
+        _make_arterials(geometry.arterials, rng, streets)
+
+
+def _bowed(start: ET.Element, end: ET.Element, offset_m: float, street: tuple[str, str]) -> str:
+    """A street's centre line bowed sideways by offset_m at its middle (a quadratic curve); both
+    directions of a street bow the same way."""
+    a = (float(start.get("x", 0)), float(start.get("y", 0)))
+    b = (float(end.get("x", 0)), float(end.get("y", 0)))
+    if start.get("id") != street[0]:  # bow relative to the street's own (sorted) direction
+        offset_m = -offset_m
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    length = max(1e-6, (dx * dx + dy * dy) ** 0.5)
+    control = (a[0] + dx / 2 - dy / length * 2 * offset_m, a[1] + dy / 2 + dx / length * 2 * offset_m)
+    points = []
+    for i in range(9):
+        t = i / 8
+        x = (1 - t) ** 2 * a[0] + 2 * (1 - t) * t * control[0] + t * t * b[0]
+        y = (1 - t) ** 2 * a[1] + 2 * (1 - t) * t * control[1] + t * t * b[1]
+        points.append(f"{x:.2f},{y:.2f}")
+    return " ".join(points)
+
+
+def _make_arterials(count: int, rng: random.Random, streets: dict[tuple[str, str], list[ET.Element]]) -> None:
+    """Grid lines (netgenerate names nodes <column letter><row number>) made 3-4 lane, 60-70 km/h."""
+    lines: dict[str, list[tuple[str, str]]] = {}
+    for a, b in streets:
+        if a[:1] == b[:1] and a[:1].isalpha():
+            lines.setdefault(f"col {a[:1]}", []).append((a, b))
+        if a[1:] == b[1:] and a[1:].isdigit():
+            lines.setdefault(f"row {a[1:]}", []).append((a, b))
+    names = sorted(lines)
+    rng.shuffle(names)
+    for name in names[:count]:
+        lanes, speed = rng.randint(3, 4), rng.choice((16.67, 19.44))
+        for street in lines[name]:
+            for edge in streets[street]:
+                edge.set("numLanes", str(lanes if len(streets[street]) == 2 else min(4, lanes + 1)))
+                edge.set("speed", f"{speed:.2f}")
+                edge.set("priority", "9")
+
+
+def build_network_text(recipe: TownRecipe, geometry: StreetGeometry | None = None) -> str:
     """Run the whole pipeline in a temporary directory; return the network XML text."""
     with tempfile.TemporaryDirectory(prefix=f"priboot-{recipe.name}-") as tmp:
         work = Path(tmp)
@@ -175,6 +304,8 @@ def build_network_text(recipe: TownRecipe) -> str:
         )  # fmt: skip
         nodes_tree = ET.parse(work / "plain.nod.xml")
         edges_tree = ET.parse(work / "plain.edg.xml")
+        if geometry is not None:
+            apply_street_geometry(geometry, recipe.seed, nodes_tree.getroot(), edges_tree.getroot())
         apply_junction_control(recipe, nodes_tree.getroot(), edges_tree.getroot())
         apply_street_rules(recipe, edges_tree.getroot())
         nodes_tree.write(work / "town.nod.xml")
@@ -192,11 +323,26 @@ def build_network_text(recipe: TownRecipe) -> str:
 
 def build_town(name: str, force: bool = False) -> Path:
     """Return the cached network of a built-in town, building it if missing or stale."""
-    recipe = load_recipe(name)
+    return _build_cached(load_recipe(name), None, force)
+
+
+def build_generated_town(town: str, force: bool = False) -> Path:
+    """Return the cached network of a `gen:<family>:<seed>` town, building it if missing."""
+    recipe, geometry = generated_recipe(town)
+    return _build_cached(recipe, geometry, force)
+
+
+def generated_town_path(town: str) -> Path:
+    recipe, _ = generated_recipe(town)
+    return town_cache_dir() / f"{recipe.name}-{recipe_key(recipe)}.net.xml"
+
+
+def _build_cached(recipe: TownRecipe, geometry: StreetGeometry | None, force: bool) -> Path:
+    name = recipe.name
     path = town_cache_dir() / f"{name}-{recipe_key(recipe)}.net.xml"
     if path.is_file() and not force:
         return path
-    write_atomically(path, build_network_text(recipe).encode())
+    write_atomically(path, build_network_text(recipe, geometry).encode())
     for stale in path.parent.glob(f"{name}-*.net.xml"):
         if stale != path:
             stale.unlink(missing_ok=True)
