@@ -5,7 +5,9 @@ static raster memory, and SUMO's own driver (the autopilot) on 5 routes of each.
 
 Prints one table. Load time is `Town.load` (parse + arrays); rasters are the drivable-area
 bitmap the layout rule reads and the static BEV planes of the `default` preset (both built
-once per town and process). DS/RC are means over the routes at `regular` density, lb2.
+once per town and process; a city whose whole static grid would exceed 96 MB is drawn in
+512 px tiles on demand, at most 48 held: the `held MB` column). DS/RC are means over the
+routes at `regular` density, lb2.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from metrics.results import score_outcome
 from metrics.rules import rule_set
 from priboot.agents import make_agent
 from priboot.bev.config import preset
-from priboot.bev.static import static_layers
+from priboot.bev.static import MAX_TILES, TILE_PX, TILED_ABOVE_BYTES, static_layers
+from priboot.bev.static import _grid as static_grid
 from priboot.routes import sample_routes
 from priboot.runner import drive_route
 from priboot.table import format_table
@@ -41,9 +44,15 @@ def main() -> None:
         load_s = time.perf_counter() - started
         xmin, ymin, xmax, ymax = town.bounds_m
         drivable_mb = town.drivable_area.bits.nbytes / 1e6
+        config = preset("default")
         started = time.perf_counter()
-        static_mb = static_layers(town, preset("default"), use_disk=False).memory_bytes / 1e6
-        static_s = time.perf_counter() - started
+        whole = static_layers(town, config, use_disk=False, tiled=False)
+        whole_mb, whole_s = whole.memory_bytes / 1e6, time.perf_counter() - started
+        del whole
+        _, width, height = static_grid(town, config)
+        groups = -(-len(set(config.static_kinds)) // 4)
+        tiled = width * height * 4 * groups > TILED_ABOVE_BYTES
+        held_mb = MAX_TILES * TILE_PX * TILE_PX * 4 * groups / 1e6 if tiled else whole_mb
         controls = Counter(j.type for j in town.junctions.values() if j.type not in ("internal", "dead_end"))
         scores = []
         for route in sample_routes(town, args.routes, args.min_length_m, args.seed, "regular"):
@@ -53,11 +62,12 @@ def main() -> None:
         rc = np.mean([s.route_completion_pct for s in scores])
         junctions = ", ".join(f"{kind} {n}" for kind, n in controls.most_common())
         rows.append([f"sumo:{name}", f"{town.total_road_length_m / 1000:.1f}", f"{xmax - xmin:.0f} x {ymax - ymin:.0f}",
-                     junctions, f"{load_s:.2f}", f"{drivable_mb:.1f}", f"{static_mb:.1f} ({static_s:.1f} s)",
+                     junctions, f"{load_s:.2f}", f"{drivable_mb:.1f}", f"{whole_mb:.1f} ({whole_s:.1f} s)",
+                     f"tiles, <= {held_mb:.0f}" if tiled else f"whole, {held_mb:.0f}",
                      f"{ds:.1f}", f"{rc:.1f}"])  # fmt: skip
         print(f"{name}: done", flush=True)
     headers = ["network", "road km", "extent m", "junctions by control", "load s", "drivable MB",
-               "static BEV MB (build)", f"autopilot DS ({args.routes} routes)", "RC"]  # fmt: skip
+               "whole static BEV MB (build)", "held MB", f"autopilot DS ({args.routes} routes)", "RC"]  # fmt: skip
     print(format_table(headers, rows))
 
 

@@ -186,6 +186,35 @@ def test_static_layers_are_cached_in_memory_and_on_disk(grid_town, monkeypatch, 
     np.testing.assert_array_equal(from_disk.image, first.static.image)
 
 
+@pytest.mark.parametrize("preset_name", ["default", "roach"])
+def test_a_city_drawn_in_tiles_renders_exactly_as_drawn_whole_with_bounded_memory(preset_name, monkeypatch):
+    """A real city's static layers drawn in tiles on demand give the same pixels as the whole
+    grid, from poses all over the town, with at most MAX_TILES tiles held."""
+    from priboot.town import Town
+
+    town = Town.load("sumo:braunschweig")
+    config = preset(preset_name)
+    monkeypatch.setattr(static_module, "_memory", {})
+    assert BevRenderer(town, config, use_disk_cache=False).static.tiled  # a city of 1.6 x 2.1 km: tiled
+    whole = static_module.static_layers(town, config, use_disk=False, tiled=False)
+    tiles = static_module.TiledStaticLayers(town, config, max_tiles=4)
+    renderer = BevRenderer(town, config, use_disk_cache=False)
+    rng = np.random.default_rng(0)
+    lanes = [lane for lane in town.lanes.values() if lane.is_vehicle_lane]
+    for _ in range(60):
+        lane = lanes[rng.integers(len(lanes))]
+        x, y = lane.shape_m[rng.integers(len(lane.shape_m))] + rng.normal(0, 3, 2)
+        m = renderer.raster_from_world((float(x), float(y), float(rng.uniform(-np.pi, np.pi))))
+        expected, got = np.zeros(renderer._shape, np.uint8), np.zeros(renderer._shape, np.uint8)
+        renderer.static = whole
+        renderer._draw_static(expected, m)
+        renderer.static = tiles
+        renderer._draw_static(got, m)
+        np.testing.assert_array_equal(got, expected)
+        assert len(tiles._tiles) <= 4
+    assert tiles.memory_bytes < whole.memory_bytes / 10
+
+
 def test_bad_input_is_refused(roach):
     with pytest.raises(PribootError, match="unknown BEV preset 'carla'"):
         preset("carla")

@@ -67,4 +67,5 @@ def test_names_and_ranges_and_their_errors(tmp_path, capsys):
                  "--out", str(tmp_path / "r.json")]) == 0  # fmt: skip
     routes = json.loads((tmp_path / "r.json").read_text())["routes"]
     assert {r["town"] for r in routes} == {"gen:curved:4"}
-    assert main(["drive", "--routes", str(tmp_path / "r.json"), "--agent", "blind", "--out", str(tmp_path / "d.json")]) == 0
+    drive = ["drive", "--routes", str(tmp_path / "r.json"), "--agent", "blind", "--out", str(tmp_path / "d.json")]
+    assert main(drive) == 0

@@ -17,7 +17,7 @@ import numpy as np
 from logs.errors import PribootError
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.bev.config import STATIC_KINDS, BevConfig
-from priboot.bev.static import StaticLayers, static_layers
+from priboot.bev.static import StaticLayers, TiledStaticLayers, static_layers
 from priboot.geometry import footprint_corners
 from priboot.raster import fill_convex, fill_polygons
 from priboot.route_path import RoutePath, route_movements
@@ -125,7 +125,7 @@ class BevRenderer:
 
     def __init__(self, town: Town, config: BevConfig, use_disk_cache: bool = True) -> None:
         self.town, self.config = town, config
-        self.static: StaticLayers = static_layers(town, config, use_disk_cache)
+        self.static: StaticLayers | TiledStaticLayers = static_layers(town, config, use_disk_cache)
         self._static_index = {k: i for i, k in enumerate(self.static.kinds)}
         lines = town.signal_stop_lines
         self._tl_rows: dict[tuple[str, int], list[int]] = {}
@@ -274,7 +274,16 @@ class BevRenderer:
         b = m[:, :2] @ s.origin_m + m[:, 2]
         warp = np.column_stack([a, b])
         h, w = self.config.size_px
-        planes = [cv2.warpAffine(g, warp, (w, h), flags=cv2.INTER_NEAREST, borderValue=0) for g in s.groups]
+        if s.tiled:  # warp from the window of the grid the view covers (2 px margin), as from the whole
+            static_from_raster = cv2.invertAffineTransform(warp)
+            corners = np.array([[0, 0, 1], [w, 0, 1], [0, h, 1], [w, h, 1]], float) @ static_from_raster.T
+            x0, y0 = (int(v) - 2 for v in np.floor(corners.min(axis=0)))
+            x1, y1 = (int(v) + 3 for v in np.ceil(corners.max(axis=0)))
+            groups = s.window(x0, y0, x1, y1)
+            warp = np.column_stack([a, b + a @ np.array([x0, y0], float)])
+        else:
+            groups = s.groups
+        planes = [cv2.warpAffine(g, warp, (w, h), flags=cv2.INTER_NEAREST, borderValue=0) for g in groups]
         stacked = np.concatenate(planes, axis=2) if len(planes) > 1 else planes[0]
         for ci, si in self._static_out:
             out[ci] = stacked[:, :, si]
