@@ -136,3 +136,26 @@ def test_import_osm_is_deterministic_and_gives_a_network_to_drive(tmp_path, caps
     (tmp_path / "bad.osm").write_text("<osm><node id='1' lat='x'/></osm>")
     assert main(["towns", "import-osm", str(tmp_path / "bad.osm"), "--out", str(tmp_path / "x.net.xml")]) == 2
     assert not (tmp_path / "x.net.xml").exists() and "bad.osm" in capsys.readouterr().err
+
+
+def _shipped_network_files() -> list[str]:
+    import sumo
+
+    tools = Path(sumo.SUMO_HOME) / "tools"
+    return sorted(str(p.relative_to(tools)) for p in tools.rglob("*.net.xml*") if p.name.endswith((".xml", ".gz")))
+
+
+@pytest.mark.parametrize("relative", _shipped_network_files())
+def test_every_network_sumo_ships_drives_or_says_in_one_line_why_not(relative, tmp_path, capsys):
+    """Whatever a user brings: each network file in SUMO's tools/ either gives a route the
+    autopilot drives, or a one-line error naming the network (no car roads, no route)."""
+    network = sumo_network_file(relative)
+    args = ["drive", "--town", network, "--agent", "autopilot", "--count", "1", "--min-length-m", "120"]
+    code = main([*args, "--seed", "0", "--out", str(tmp_path / "r.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    if code == 0:
+        (record,) = json.loads((tmp_path / "r.json").read_text())["_checkpoint"]["records"]
+        assert record["scores"]["score_route"] > 0
+    else:
+        assert code == 2 and len([e for e in err if e.startswith("priboot: error")]) == 1
+        assert Path(network).stem.split(".")[0] in err[-1] and "Traceback" not in "\n".join(err)
