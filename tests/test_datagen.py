@@ -277,8 +277,10 @@ def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):
     )
     try:
         deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and not list((out / "shards").glob("*.part")) and proc.poll() is None:
+        # a shard being written (not an index being renamed into place as a route ends), no route done yet
+        while time.monotonic() < deadline and not list((out / "shards").glob("*.tar.part")) and proc.poll() is None:
             time.sleep(0.02)
+        assert proc.poll() is None and not list(out.glob("routes/*.json")), "the job ended before it could be stopped"
         os.killpg(proc.pid, signal.SIGINT)
         output, _ = proc.communicate(timeout=60)
     finally:
