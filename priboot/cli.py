@@ -193,6 +193,24 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     bag.add_argument("--overwrite", action="store_true", help="replace bags that already exist")
 
 
+def _add_benchmark(sub: argparse._SubParsersAction) -> None:
+    bench = sub.add_parser(
+        "benchmark", help="closed-loop driving quality on a fixed, versioned suite of routes, beside the autopilot",
+        description="Drives every route of a shipped suite (priboot/benchmark/suites: 'small' for quick checks, "
+        "'standard' for the full one) with one agent in worker processes, scores each as driven (lb2), writes a "
+        "leaderboard results file per condition and summary.json into --out, and prints one row per condition "
+        "and driver: DS, RC, IRS, infractions per km by kind, with SUMO's driver (the autopilot) on the same "
+        "routes and traffic (its figures are stored in the suite; --fresh-autopilot drives it again).",
+    )  # fmt: skip
+    bench.add_argument("--agent", default="expert", help="expert (default), autopilot, blind or idle")
+    bench.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
+    bench.add_argument("--suite", default="small", help="a shipped suite name (small, standard) or a suite .json")
+    bench.add_argument("--out", type=Path, required=True, help="directory for the results files and summary.json")
+    bench.add_argument("--workers", type=int, default=2, help="worker processes, one SUMO world each (default 2)")
+    bench.add_argument("--fresh-autopilot", action="store_true", help="drive the autopilot too, not its stored figures")
+    bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
 def _add_generate(sub: argparse._SubParsersAction) -> None:
     generate = sub.add_parser(
         "generate",
@@ -274,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bev(sub)
     _add_export(sub)
     _add_generate(sub)
+    _add_benchmark(sub)
     _add_dataset(sub)
     _add_serve(sub)
     return parser
@@ -665,6 +684,21 @@ def _verify_dataset(directory: Path, progress: bool) -> None:
         raise PribootError(f"{directory}: {len(report.problems)} problems; rerun its job to redo the damaged routes")
 
 
+def cmd_benchmark(args: argparse.Namespace) -> None:
+    from priboot.agents import make_agent
+    from priboot.benchmark.run import report_table, run_suite
+    from priboot.benchmark.suite import load_suite
+
+    if args.workers < 1:
+        raise PribootError(f"--workers must be >= 1, got {args.workers}")
+    suite = load_suite(args.suite)
+    agent = make_agent(args.agent, args.checkpoint)  # checks the name and the checkpoint before any driving
+    report = run_suite(suite, args.agent, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
+                       tuple(agent.sensors), not args.no_progress)  # fmt: skip
+    print(report_table(report))
+    print(f"wrote {args.out}/<condition>.json and {args.out}/summary.json")
+
+
 def cmd_serve(args: argparse.Namespace) -> None:
     import signal
 
@@ -695,6 +729,7 @@ COMMANDS = {
     "bev": cmd_bev,
     "export": cmd_export,
     "generate": cmd_generate,
+    "benchmark": cmd_benchmark,
     "dataset": cmd_dataset,
     "serve": cmd_serve,
 }

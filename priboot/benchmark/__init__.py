@@ -1,0 +1,1 @@
+"""`priboot benchmark`: closed-loop driving quality on fixed, versioned, shipped route suites."""

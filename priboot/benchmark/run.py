@@ -1,0 +1,140 @@
+"""Driving a suite: every route of every condition by one agent, in spawned worker processes
+(one SUMO world each, torch on one thread), scored as driven with lb2; a results file per
+condition and one table per condition beside the autopilot's figures."""
+
+from __future__ import annotations
+
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import orjson
+from tqdm import tqdm
+
+from logs.atomic import write_atomically
+from metrics.events import InfractionKind
+from metrics.results import ScoredRoute, score_outcome, write_results
+from metrics.rules import rule_set
+from metrics.scores import DEFAULT_IRS_LAMBDA
+from priboot.benchmark.suite import Condition, Suite
+from priboot.processes import die_with_parent
+from priboot.routes import Route, route_to_dict
+from priboot.table import format_table
+
+RULES = "lb2"
+_towns: dict[str, Any] = {}
+_agents: dict[tuple[str, str], Any] = {}
+
+
+@dataclass(frozen=True)
+class BenchmarkReport:
+    suite: Suite
+    agent: str
+    figures: dict[str, dict[str, Any]]  # condition -> the agent's figures
+    autopilot: dict[str, dict[str, Any] | None]  # condition -> the autopilot's (stored or fresh)
+
+
+def _drive(job: tuple[str, str, str, dict]) -> tuple[str, str, ScoredRoute]:
+    import torch
+
+    from priboot.agents import make_agent
+    from priboot.runner import drive_route
+    from priboot.town import Town
+
+    torch.set_num_threads(1)  # the same arithmetic in every worker
+    condition, agent_name, checkpoint, route_dict = job
+    route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
+    town = _towns.get(route.town) or _towns.setdefault(route.town, Town.load(route.town))
+    key = (agent_name, checkpoint)
+    agent = _agents.get(key) or _agents.setdefault(key, make_agent(agent_name, checkpoint or None))
+    result = drive_route(town, route, agent)
+    scored = score_outcome(result.outcome, rule_set(RULES), DEFAULT_IRS_LAMBDA, result.duration_system_s,
+                           agent=agent_name)  # fmt: skip
+    return condition, agent_name, scored
+
+
+def figures(scored: list[ScoredRoute]) -> dict[str, Any]:
+    """Mean DS, RC, IRS over routes; infractions per km driven, by kind (lb2's kinds)."""
+    km = sum(s.score.km_driven for s in scored)
+    counts = Counter(e.kind.value for s in scored for e in s.outcome.events)
+    n = max(1, len(scored))
+    return {
+        "routes": len(scored),
+        "ds": round(sum(s.score.driving_score for s in scored) / n, 2),
+        "rc": round(sum(s.score.route_completion_pct for s in scored) / n, 2),
+        "irs": round(sum(s.score.infraction_rate_score for s in scored) / n, 2),
+        "km": round(km, 3),
+        "per_km": {k.value: round(counts[k.value] / max(km, 1e-3), 3) for k in InfractionKind if counts[k.value]},
+    }
+
+
+def drive_conditions(
+    conditions: tuple[Condition, ...], agents: tuple[str, ...], checkpoint: str, workers: int, progress: bool
+) -> dict[tuple[str, str], list[ScoredRoute]]:
+    """(condition, agent) -> scored routes, in the suite's route order."""
+    import os
+
+    jobs = [(c.name, a, checkpoint, route_to_dict(r)) for c in conditions for r in c.routes for a in agents]
+    done: dict[tuple[str, str], list[ScoredRoute]] = {(c.name, a): [] for c in conditions for a in agents}
+    context = get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as pool:  # fmt: skip
+        bar = tqdm(pool.map(_drive, jobs), total=len(jobs), desc="benchmark", unit="route", disable=not progress)
+        for condition, agent, scored in bar:
+            done[(condition, agent)].append(scored)
+    return done
+
+
+def run_suite(
+    suite: Suite, agent: str, checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
+    sensors: tuple[str, ...] = (), progress: bool = True,
+) -> BenchmarkReport:  # fmt: skip
+    """Drive the suite with `agent`; write `out/<condition>.json` (leaderboard results) and
+    `out/summary.json`; the autopilot's figures are the suite's stored ones unless
+    `fresh_autopilot` (or the suite has none): then it drives the same routes too."""
+    need_autopilot = agent != "autopilot" and (fresh_autopilot or any(c.autopilot is None for c in suite.conditions))
+    agents = (agent, "autopilot") if need_autopilot else (agent,)
+    driven = drive_conditions(suite.conditions, agents, checkpoint, workers, progress)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, dict[str, Any]] = {}
+    reference: dict[str, dict[str, Any] | None] = {}
+    for condition in suite.conditions:
+        scored = driven[(condition.name, agent)]
+        run = {"agent": agent, "safety_overrides": False, "suite": suite.name, "suite_version": suite.suite_version,
+               "condition": condition.name}  # fmt: skip
+        if agent == "expert":
+            run["checkpoint"] = checkpoint or "shipped"
+        write_results(out / f"{condition.name}.json", scored, rule_set(RULES), DEFAULT_IRS_LAMBDA, run, sensors)
+        results[condition.name] = figures(scored)
+        if agent == "autopilot":
+            reference[condition.name] = results[condition.name]
+        elif need_autopilot:
+            reference[condition.name] = figures(driven[(condition.name, "autopilot")])
+        else:
+            reference[condition.name] = condition.autopilot
+    summary = {"suite": suite.name, "suite_version": suite.suite_version, "agent": agent,
+               "checkpoint": checkpoint or ("shipped" if agent == "expert" else ""), "rules": RULES,
+               "autopilot": "fresh" if need_autopilot else "stored", "conditions": results,
+               "autopilot_conditions": reference}  # fmt: skip
+    write_atomically(out / "summary.json", orjson.dumps(summary, option=orjson.OPT_INDENT_2))
+    return BenchmarkReport(suite, agent, results, reference)
+
+
+def report_table(report: BenchmarkReport) -> str:
+    """One row per condition and driver: the agent's figures beside the autopilot's."""
+    kinds = sorted({k for f in (*report.figures.values(), *(r for r in report.autopilot.values() if r))
+                    for k in f.get("per_km", {})})  # fmt: skip
+    short = {k: k.replace("_infractions", "").replace("collisions_", "coll_") for k in kinds}
+    rows = []
+    for name, mine in report.figures.items():
+        for who, f in ((report.agent, mine), ("autopilot", report.autopilot.get(name))):
+            if f is None or (who == "autopilot" and report.agent == "autopilot"):
+                continue
+            per_km = ", ".join(f"{short[k]} {v:.2f}" for k, v in sorted(f.get("per_km", {}).items())) or "-"
+            rows.append([name, who, f["routes"], f"{f['ds']:.1f}", f"{f['rc']:.1f}", f"{f['irs']:.1f}",
+                         f"{f['km']:.1f}", per_km])  # fmt: skip
+    title = f"suite {report.suite.name} v{report.suite.suite_version}, rules {RULES}"
+    return title + "\n" + format_table(["condition", "driver", "routes", "DS", "RC", "IRS", "km", "per km"], rows)

@@ -1,0 +1,79 @@
+"""`priboot benchmark`: a suite's conditions driven by an agent, results files per condition,
+the autopilot beside it (stored or fresh); the shipped suites load; bad suites are one line."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from priboot.benchmark.suite import Condition, Suite, load_suite, save_suite, suite_names
+from priboot.cli import main
+
+
+def test_the_shipped_suites_load_and_hold_every_condition():
+    assert {"small", "standard"} <= set(suite_names())
+    assert sum(len(c.routes) for c in load_suite("standard").conditions) == 154
+    small = load_suite("small")
+    names = [c.name for c in small.conditions]
+    assert names == ["train-towns-regular", "train-towns-dense", "unseen-town-random", "generated-towns",
+                     "held-out-real-networks"]  # fmt: skip
+    assert all(c.autopilot is not None and c.autopilot["routes"] == len(c.routes) for c in small.conditions)
+    towns = {r.town for c in small.conditions for r in c.routes}
+    assert "random" in towns and {"sumo:berlin-southeast", "sumo:braunschweig"} <= towns
+    assert len({t for t in towns if t.startswith("gen:")}) >= 6
+
+
+def test_a_suite_is_driven_and_written_per_condition_beside_the_autopilot(tmp_path, grid_routes, capsys):
+    from dataclasses import replace
+
+    short = [replace(r, id=f"r{i}") for i, r in enumerate(grid_routes[:2])]
+    suite = Suite(
+        "tiny",
+        3,
+        "a test suite",
+        (
+            Condition("one", "two grid routes", tuple(short)),
+            Condition("two", "one at dense", (replace(short[0], density="dense"),)),
+        ),
+    )
+    path = tmp_path / "tiny.json"
+    save_suite(suite, path)
+    out = tmp_path / "out"
+    assert main(["benchmark", "--agent", "blind", "--suite", str(path), "--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "suite tiny v3" in printed and printed.count("blind") == 2 and printed.count("autopilot") == 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["autopilot"] == "fresh" and summary["conditions"]["one"]["routes"] == 2
+    for name, n in (("one", 2), ("two", 1)):
+        results = json.loads((out / f"{name}.json").read_text())
+        assert len(results["_checkpoint"]["records"]) == n and results["priboot"]["condition"] == name
+        assert results["sensors"] and results["priboot"]["suite_version"] == 3
+    # the blind agent runs red lights and stop signs: the table shows it, the autopilot's row does not
+    assert summary["conditions"]["one"]["ds"] < summary["autopilot_conditions"]["one"]["ds"]
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("{", "cannot be read as JSON"),
+        ('{"format": "other"}', "is not a priboot-suite file"),
+        (
+            '{"format": "priboot-suite", "version": 1, "name": "x", "suite_version": 1, "conditions": []}',
+            "conditions must be named uniquely",
+        ),
+        (
+            '{"format": "priboot-suite", "version": 1, "name": "x", "suite_version": 1, "conditions": '
+            '[{"name": "c", "routes": [{"id": "../a", "town": "grid", "edges": ["e"]}]}]}',
+            "cannot name a file",
+        ),
+    ],
+)
+def test_bad_suites_get_one_line(tmp_path, capsys, content, message):
+    path = tmp_path / "suite.json"
+    path.write_text(content)
+    assert main(["benchmark", "--suite", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and str(path) in err and "\n" not in err
+    assert main(["benchmark", "--suite", "longest6", "--out", str(tmp_path / "o")]) == 2
+    assert "unknown benchmark suite 'longest6'" in capsys.readouterr().err
