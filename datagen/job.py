@@ -227,7 +227,8 @@ def load_job(path: Path) -> JobSpec:
 
 _COMMENTS = {
     "out": "output directory; rerunning the job into it resumes (completed routes are skipped)",
-    "agent": "who drives: expert (the BEV expert), autopilot (SUMO's driver), blind or idle",
+    "agent": "who drives: expert (the BEV expert), autopilot (SUMO's driver), labeller (the privileged teacher), "
+    "blind or idle",
     "checkpoint": 'the expert\'s checkpoint (.pt); "" is the shipped one',
     "workers": "worker processes, one SUMO world each (with --backend ray: routes in flight)",
     "retries": "extra tries for a route whose world fails, before it is marked failed",

@@ -34,7 +34,7 @@ from priboot.route_path import RoutePath
 from priboot.runner import drive_route
 from priboot.town import Town
 from priboot.vehicle import Command, SpeedSteer
-from priboot.world import EgoDriver
+from priboot.world import EgoDriver, World
 
 SHARDS_DIR = "shards"
 RECORDS_DIR = "routes"
@@ -108,6 +108,12 @@ class StoringAgent:
                     renderer = self.renderers[name] = _renderer(town, name)
                     renderer.history.clear()
                     renderer.set_route(path)
+
+    def attach_world(self, world: World) -> None:
+        for agent in (self.agent, self.labeller):  # a privileged driver (the labeller) reads the world
+            attach = getattr(agent, "attach_world", None)
+            if attach is not None:
+                attach(world)
 
     def act(self, frame: Frame) -> Command | None:
         command = self.agent.act(frame)

@@ -96,7 +96,7 @@ class Blind:
 AGENTS: dict[str, type] = {a.name: a for a in (Autopilot, Idle, Blind)}
 
 
-AGENT_NAMES = (*AGENTS, "expert")  # the expert (torch) is imported only when asked for
+AGENT_NAMES = (*AGENTS, "expert", "labeller")  # these two (torch) are imported only when asked for
 
 
 EXPERT_SENSORS = ("priboot.bev", "priboot.measurements")
@@ -106,6 +106,8 @@ def agent_sensors(name: str) -> tuple[str, ...]:
     """The sensors of an agent known by name only (a log's metadata)."""
     if name == "expert":
         return EXPERT_SENSORS
+    if name == "labeller":
+        return ("priboot.privileged.sumo_state",)
     return AGENTS[name].sensors if name in AGENTS else (f"priboot.log.{name}",)
 
 
@@ -115,6 +117,10 @@ def make_agent(name: str, checkpoint: str | None = None) -> Agent:
         from priboot.expert.policy import ExpertAgent
 
         return ExpertAgent(checkpoint)
+    if name == "labeller" and checkpoint is None:
+        from priboot.expert.labeller_agent import LabellerAgent
+
+        return LabellerAgent()
     if checkpoint is not None:
         raise PribootError(f"--checkpoint is for the expert agent, not {name!r}")
     try:

@@ -71,6 +71,9 @@ def drive_route(
     started = time.perf_counter()
     with World(town, route, agent.driver, config, profile) as world:
         agent.reset(town, world.path)
+        attach = getattr(agent, "attach_world", None)  # privileged agents (the labeller) read the world itself
+        if attach is not None:
+            attach(world)
         monitor = RouteMonitor(town, world.path, route.id, route.edges)
         while True:
             frame = world.frame()

@@ -77,3 +77,26 @@ def test_bad_suites_get_one_line(tmp_path, capsys, content, message):
     assert message in err and str(path) in err and "\n" not in err
     assert main(["benchmark", "--suite", "longest6", "--out", str(tmp_path / "o")]) == 2
     assert "unknown benchmark suite 'longest6'" in capsys.readouterr().err
+
+
+def test_the_labeller_drives_itself_in_drive_and_in_a_generation_job(tmp_path, capsys):
+    from datagen.generate import run_job
+    from datagen.job import JobSpec, RouteSpec, StoreSpec
+
+    results = tmp_path / "labeller.json"
+    assert main(["drive", "--agent", "labeller", "--count", "1", "--min-length-m", "200", "--seed", "2",
+                 "--out", str(results)]) == 0  # fmt: skip
+    (record,) = json.loads(results.read_text())["_checkpoint"]["records"]
+    assert record["scores"]["score_route"] > 90 and json.loads(results.read_text())["priboot"]["agent"] == "labeller"
+    job = JobSpec(
+        out=str(tmp_path / "data"),
+        agent="labeller",
+        workers=1,
+        routes=RouteSpec(count=1, min_length_m=150.0, seeds=(3,)),
+        store=StoreSpec(fields=("measurements",)),
+    )
+    report = run_job(job, progress=False)  # fmt: skip
+    assert not report.failed and report.manifest["routes"][0]["status"] == "completed"
+    capsys.readouterr()
+    assert main(["drive", "--agent", "labeller", "--checkpoint", "x.pt"]) == 2
+    assert "--checkpoint is for the expert agent" in capsys.readouterr().err
