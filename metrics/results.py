@@ -29,6 +29,7 @@ from typing import Any
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
+from logs.json_file import read_json
 from metrics.events import InfractionKind
 from metrics.monitor import RouteOutcome
 from metrics.rules import RuleSet
@@ -212,12 +213,7 @@ def write_results(
 
 def read_results(path: Path | str) -> dict[str, Any]:
     path = Path(path)
-    try:
-        document = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise PribootError(f"results file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PribootError(f"results file {path} cannot be read as JSON: {exc}") from None
+    document = read_json(path, "results file")
     if not isinstance(document, dict) or not isinstance(document.get("_checkpoint", {}).get("records"), list):
         raise PribootError(f"results file {path} is not a leaderboard results file (no _checkpoint.records)")
     return document

@@ -20,6 +20,7 @@ from typing import Any
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
+from logs.json_file import read_json
 from priboot.routes import Route, route_to_dict
 
 SUITE_DIR = Path(__file__).parent / "suites"
@@ -61,12 +62,7 @@ def load_suite(name_or_path: str) -> Suite:
         path = SUITE_DIR / f"{name_or_path}.json"
         if not path.is_file():
             raise PribootError(f"unknown benchmark suite {name_or_path!r}; shipped: {', '.join(suite_names())}")
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise PribootError(f"suite file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PribootError(f"suite file {path} cannot be read as JSON: {exc}") from None
+    data = read_json(path, "suite file")
     if not isinstance(data, dict) or data.get("format") != FORMAT or data.get("version") != VERSION:
         raise PribootError(f"suite file {path} is not a {FORMAT} file of version {VERSION}")
     try:
