@@ -100,3 +100,26 @@ def test_the_labeller_drives_itself_in_drive_and_in_a_generation_job(tmp_path, c
     capsys.readouterr()
     assert main(["drive", "--agent", "labeller", "--checkpoint", "x.pt"]) == 2
     assert "--checkpoint is for the expert agent" in capsys.readouterr().err
+
+
+def crash_on_second_route(job):
+    """A worker that dies as SUMO's segfault does, on one route; drives the others."""
+    import os
+
+    from priboot.benchmark.run import _drive
+
+    if job[3]["id"] == "r1":
+        os._exit(139)
+    return _drive(job)
+
+
+def test_a_route_that_crashes_its_worker_is_left_out_and_the_run_goes_on(grid_routes):
+    from dataclasses import replace
+
+    from priboot.benchmark.run import drive_conditions
+
+    routes = tuple(replace(r, id=f"r{i}") for i, r in enumerate(grid_routes[:3]))
+    crashed: list = []
+    driven = drive_conditions((Condition("c", "", routes),), ("blind",), "", 2, False, crashed, crash_on_second_route)
+    assert [s.outcome.route_id for s in driven[("c", "blind")]] == ["r0", "r2"]
+    assert crashed == [{"condition": "c", "agent": "blind", "route": "r1", "town": routes[1].town}]

@@ -4,8 +4,11 @@ condition and one table per condition beside the autopilot's figures."""
 
 from __future__ import annotations
 
+import os
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -72,20 +75,61 @@ def figures(scored: list[ScoredRoute]) -> dict[str, Any]:
 
 
 def drive_conditions(
-    conditions: tuple[Condition, ...], agents: tuple[str, ...], checkpoint: str, workers: int, progress: bool
+    conditions: tuple[Condition, ...],
+    agents: tuple[str, ...],
+    checkpoint: str,
+    workers: int,
+    progress: bool,
+    crashed: list[dict[str, str]] | None = None,
+    drive: Callable[[tuple], tuple] | None = None,
 ) -> dict[tuple[str, str], list[ScoredRoute]]:
-    """(condition, agent) -> scored routes, in the suite's route order."""
-    import os
-
+    """(condition, agent) -> scored routes, in the suite's route order. A route whose worker
+    process dies (SUMO itself crashed) is driven again alone; if it crashes alone it is left out
+    and listed in `crashed`, and the run goes on."""
     jobs = [(c.name, a, checkpoint, route_to_dict(r)) for c in conditions for r in c.routes for a in agents]
-    done: dict[tuple[str, str], list[ScoredRoute]] = {(c.name, a): [] for c in conditions for a in agents}
-    context = get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=die_with_parent,
-                             initargs=(os.getpid(),)) as pool:  # fmt: skip
-        bar = tqdm(pool.map(_drive, jobs), total=len(jobs), desc="benchmark", unit="route", disable=not progress)
-        for condition, agent, scored in bar:
-            done[(condition, agent)].append(scored)
-    return done
+    scored: dict[int, ScoredRoute] = {}
+    queue, suspects = list(range(len(jobs))), []
+    bar = tqdm(total=len(jobs), desc="benchmark", unit="route", disable=not progress)
+    while queue or suspects:
+        alone = bool(suspects)  # after a crash, the routes that were in flight run one at a time
+        batch = [suspects.pop(0)] if alone else queue
+        in_flight: dict[Future, int] = {}
+        with ProcessPoolExecutor(max_workers=1 if alone else workers, mp_context=get_context("spawn"),
+                                 initializer=die_with_parent, initargs=(os.getpid(),)) as pool:  # fmt: skip
+            todo = list(batch)
+            while todo or in_flight:
+                while todo and len(in_flight) < (1 if alone else workers):
+                    i = todo.pop(0)
+                    in_flight[pool.submit(drive or _drive, jobs[i])] = i
+                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                try:
+                    for future in done:
+                        scored[in_flight[future]] = future.result()[2]
+                        del in_flight[future]
+                        bar.update()
+                except BrokenProcessPool:
+                    if alone:
+                        (i,) = in_flight.values()
+                        condition, agent, _, route = jobs[i]
+                        if crashed is not None:
+                            crashed.append({"condition": condition, "agent": agent, "route": route["id"],
+                                            "town": route["town"]})  # fmt: skip
+                        tqdm.write(f"priboot: route {route['id']} ({route['town']}, {agent}) crashed its worker "
+                                   "process (SUMO itself); left out of the figures")  # fmt: skip
+                        bar.update()
+                    else:
+                        suspects += list(in_flight.values())
+                    queue = todo if not alone else queue
+                    break
+            else:
+                if not alone:
+                    queue = []
+    bar.close()
+    driven: dict[tuple[str, str], list[ScoredRoute]] = {(c.name, a): [] for c in conditions for a in agents}
+    for i, (condition, agent, _, _) in enumerate(jobs):
+        if i in scored:
+            driven[(condition, agent)].append(scored[i])
+    return driven
 
 
 def run_suite(
@@ -97,7 +141,8 @@ def run_suite(
     `fresh_autopilot` (or the suite has none): then it drives the same routes too."""
     need_autopilot = agent != "autopilot" and (fresh_autopilot or any(c.autopilot is None for c in suite.conditions))
     agents = (agent, "autopilot") if need_autopilot else (agent,)
-    driven = drive_conditions(suite.conditions, agents, checkpoint, workers, progress)
+    crashed: list[dict[str, str]] = []
+    driven = drive_conditions(suite.conditions, agents, checkpoint, workers, progress, crashed)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[str, Any]] = {}
     reference: dict[str, dict[str, Any] | None] = {}
@@ -109,6 +154,8 @@ def run_suite(
             run["checkpoint"] = checkpoint or "shipped"
         write_results(out / f"{condition.name}.json", scored, rule_set(RULES), DEFAULT_IRS_LAMBDA, run, sensors)
         results[condition.name] = figures(scored)
+        results[condition.name]["crashed"] = sum(c["condition"] == condition.name and c["agent"] == agent
+                                                 for c in crashed)  # fmt: skip
         if agent == "autopilot":
             reference[condition.name] = results[condition.name]
         elif need_autopilot:
@@ -118,7 +165,7 @@ def run_suite(
     summary = {"suite": suite.name, "suite_version": suite.suite_version, "agent": agent,
                "checkpoint": checkpoint or ("shipped" if agent == "expert" else ""), "rules": RULES,
                "autopilot": "fresh" if need_autopilot else "stored", "conditions": results,
-               "autopilot_conditions": reference}  # fmt: skip
+               "autopilot_conditions": reference, "crashed": crashed}  # fmt: skip
     write_atomically(out / "summary.json", orjson.dumps(summary, option=orjson.OPT_INDENT_2))
     return BenchmarkReport(suite, agent, results, reference)
 
@@ -134,7 +181,8 @@ def report_table(report: BenchmarkReport) -> str:
             if f is None or (who == "autopilot" and report.agent == "autopilot"):
                 continue
             per_km = ", ".join(f"{short[k]} {v:.2f}" for k, v in sorted(f.get("per_km", {}).items())) or "-"
-            rows.append([name, who, f["routes"], f"{f['ds']:.1f}", f"{f['rc']:.1f}", f"{f['irs']:.1f}",
+            routes = f"{f['routes']}" + (f" (+{f['crashed']} crashed)" if f.get("crashed") else "")
+            rows.append([name, who, routes, f"{f['ds']:.1f}", f"{f['rc']:.1f}", f"{f['irs']:.1f}",
                          f"{f['km']:.1f}", per_km])  # fmt: skip
     title = f"suite {report.suite.name} v{report.suite.suite_version}, rules {RULES}"
     return title + "\n" + format_table(["condition", "driver", "routes", "DS", "RC", "IRS", "km", "per km"], rows)
