@@ -24,6 +24,7 @@ def test_the_shipped_suites_load_and_hold_every_condition():
     assert len({t for t in towns if t.startswith("gen:")}) >= 6
 
 
+@pytest.mark.slow
 def test_a_suite_is_driven_and_written_per_condition_beside_the_autopilot(tmp_path, grid_routes, capsys):
     from dataclasses import replace
 
@@ -79,6 +80,7 @@ def test_bad_suites_get_one_line(tmp_path, capsys, content, message):
     assert "unknown benchmark suite 'longest6'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_labeller_drives_itself_in_drive_and_in_a_generation_job(tmp_path, capsys):
     from datagen.generate import run_job
     from datagen.job import JobSpec, RouteSpec, StoreSpec
@@ -113,6 +115,7 @@ def crash_on_second_route(job):
     return _drive(job)
 
 
+@pytest.mark.slow
 def test_a_route_that_crashes_its_worker_is_left_out_and_the_run_goes_on(grid_routes):
     from dataclasses import replace
 

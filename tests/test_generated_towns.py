@@ -14,6 +14,7 @@ from priboot.cli import main
 from priboot.towns.generated import FAMILIES, expand_town_names, generated_recipe
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("family", FAMILIES)
 def test_every_family_builds_the_same_bytes_and_sumos_driver_drives_it(family, tmp_path, capsys):
     from priboot.agents import make_agent
