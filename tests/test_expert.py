@@ -194,13 +194,13 @@ def test_a_tiny_training_run_lowers_the_loss_and_the_checkpoint_round_trips(tmp_
     with torch.no_grad():
         assert torch.equal(model(x, m)[0], again(x, m)[0])
     # The same seed trains the same weights, up to float rounding: with 2 threads, oneDNN's CPU
-    # kernels do not promise bitwise-equal reductions (seen: last-digit differences once other
-    # tests had run before this one, in fresh processes too).
+    # kernels do not promise bitwise-equal reductions (seen: differences up to 1.5e-4 in weights
+    # of about 1e-2 once other tests had run before this one); another seed differs by ~1e-1.
     out2 = tmp_path / "tiny2.pt"
     train(TrainArgs(**{**args.__dict__, "out": out2}))
     second, _, _ = load_checkpoint(out2)
     for a, b in zip(model.state_dict().values(), second.state_dict().values(), strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(a, b, rtol=1e-2, atol=1e-3)
 
 
 def test_bad_checkpoints_get_clear_errors(tmp_path):
