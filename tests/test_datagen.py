@@ -272,9 +272,12 @@ def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):
     out = tmp_path / "data"
     job_file = write_job(tmp_path / "job.toml", small_job(out))
     command = [sys.executable, "-m", "priboot", "generate", str(job_file), "--no-progress"]
+    # As in a terminal: SIGINT at its default. A shell ignores it for background jobs (`cmd &`),
+    # and the job, honouring that as it should, then ran to its end when this test ran in one.
     proc = subprocess.Popen(
-        command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
+        command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
     try:
         deadline = time.monotonic() + 240
         # a shard being written (not an index being renamed into place as a route ends), no route done yet
@@ -286,7 +289,7 @@ def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130 and "interrupted" in output
+    assert proc.returncode == 130 and "interrupted" in output, output
     # the routes in flight were stopped, not driven to their end
     assert list((out / "shards").glob("*.part")) and not list(out.glob("routes/*.json"))
 
