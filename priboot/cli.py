@@ -21,7 +21,7 @@ logs, on the Eclipse SUMO traffic simulator."""
 
 
 def _add_towns(sub: argparse._SubParsersAction) -> None:
-    towns = sub.add_parser("towns", help="list, build and look at the built-in towns")
+    towns = sub.add_parser("towns", help="list, build, import (OpenStreetMap) and look at towns and networks")
     tsub = towns.add_subparsers(dest="towns_command", required=True, metavar="ACTION")
     tsub.add_parser("list", help="the built-in towns and whether they are built")
     build = tsub.add_parser("build", help="build towns into the cache (done on first use anyway)")
@@ -240,7 +240,7 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_dataset(sub: argparse._SubParsersAction) -> None:
-    dataset = sub.add_parser("dataset", help="inspect generated datasets")
+    dataset = sub.add_parser("dataset", help="inspect and verify generated datasets")
     dsub = dataset.add_subparsers(dest="dataset_command", required=True, metavar="ACTION")
     info = dsub.add_parser("info", help="frames, routes, scores and disk size of a dataset")
     info.add_argument("dir", type=Path, help="a directory written by priboot generate")
