@@ -67,6 +67,7 @@ class LocalBackend:
         self.job, self.out_dir, self.slots = job, out_dir, job.workers
         self._pool: ProcessPoolExecutor | None = None
         self._running: dict[Future, tuple[RouteTask, int]] = {}
+        self._pool_of: dict[Future, ProcessPoolExecutor] = {}
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
@@ -79,8 +80,13 @@ class LocalBackend:
         return self._pool
 
     def submit(self, task: RouteTask, attempt: int) -> None:
-        future = self._executor().submit(generate_route, task, self.job, self.out_dir, attempt)
+        try:
+            future = self._executor().submit(generate_route, task, self.job, self.out_dir, attempt)
+        except BrokenProcessPool:  # a worker died since the last route finished: a fresh pool takes this one
+            self._replace_pool()
+            future = self._executor().submit(generate_route, task, self.job, self.out_dir, attempt)
         self._running[future] = (task, attempt)
+        self._pool_of[future] = self._executor()
 
     def finished(self) -> list[Finished]:
         done, _ = wait(self._running, return_when=FIRST_COMPLETED)
@@ -88,10 +94,11 @@ class LocalBackend:
         broken = False
         for future in done:
             task, attempt = self._running.pop(future)
+            pool = self._pool_of.pop(future)
             try:
                 out.append((task, attempt, future.result(), None))
             except BrokenProcessPool:
-                broken = True
+                broken = broken or pool is self._pool  # (a pool already replaced at submit stays replaced)
                 out.append((task, attempt, None, "its worker process died (killed or out of memory)"))
             except Exception as exc:  # RouteFailed, or writing the record failed (disk full, ...)
                 out.append((task, attempt, None, failure_reason(exc)))

@@ -535,3 +535,32 @@ def test_the_fingerprint_covers_the_route_files_content(tmp_path, grid_routes):
     before = job.fingerprint()
     save_routes([replace(grid_routes[0], edges=grid_routes[0].edges[:-1])], routes)  # edited in place
     assert job.fingerprint() != before
+
+
+def test_a_route_submitted_after_a_worker_died_goes_to_a_fresh_pool(tmp_path):
+    """The OOM killer may strike between two submissions: the next route must not see the
+    broken pool (it raised BrokenProcessPool out of the job)."""
+    from datagen.backends import LocalBackend
+    from datagen.tasks import plan_tasks
+
+    job = small_job(tmp_path / "data", workers=1, agent="autopilot", store=StoreSpec(fields=("measurements",)))
+    first, second = plan_tasks(job.with_absolute_paths())[:2]
+    backend = LocalBackend(job, str(tmp_path / "data"))
+    try:
+        backend.submit(first, 1)
+        pool = backend._pool
+        deadline = time.monotonic() + 60
+        while not getattr(pool, "_processes", None) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for process in list(pool._processes.values()):
+            os.kill(process.pid, signal.SIGKILL)
+        while not pool._broken and time.monotonic() < deadline:
+            time.sleep(0.05)
+        backend.submit(second, 1)  # must not raise
+        results = {}
+        while len(results) < 2:
+            for task, _, record, error in backend.finished():
+                results[task.id] = (record, error)
+        assert "died" in results[first.id][1] and results[second.id][0]["status"] == "completed"
+    finally:
+        backend.close()
