@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from logs.atomic import file_sha256
 from logs.errors import PribootError
 
 FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
@@ -78,12 +79,8 @@ class JobSpec:
         data["checkpoint_sha256"] = _checkpoint_digest(self)
         # the files' content, not just their names: a route file or network edited in place is another job
         files = (*self.routes.files, *(t for t in self.routes.towns if t.endswith((".net.xml", ".net.xml.gz"))))
-        data["file_sha256"] = {path: _file_digest(path) for path in files if Path(path).is_file()}
+        data["file_sha256"] = {path: file_sha256(Path(path)) for path in files if Path(path).is_file()}
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _file_digest(path: str) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _checkpoint_digest(job: JobSpec) -> str:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import orjson
 
-from logs.atomic import write_atomically
+from logs.atomic import file_sha256, write_atomically
 from logs.errors import PribootError
 
 SHARD_SUFFIX = ".tar"
@@ -71,14 +71,6 @@ class ShardDigest:
 
     def to_dict(self) -> dict[str, str | int]:
         return {"name": self.name, "bytes": self.bytes, "sha256": self.sha256}
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def shard_problem(path: Path, expected: dict) -> str | None:

@@ -29,12 +29,15 @@ class Agent(Protocol):
     def act(self, frame: Frame) -> Command | None: ...
 
 
+PRIVILEGED_SENSORS = ("priboot.privileged.sumo_state",)  # drivers that read SUMO's state itself
+
+
 class Autopilot:
     """SUMO's own driver follows the route: the driver whose logs teach the expert."""
 
     name: ClassVar[str] = "autopilot"
     driver: ClassVar[EgoDriver] = EgoDriver.SUMO
-    sensors: ClassVar[tuple[str, ...]] = ("priboot.privileged.sumo_state",)
+    sensors: ClassVar[tuple[str, ...]] = PRIVILEGED_SENSORS
 
     def reset(self, town: Town, path: RoutePath) -> None:
         pass
@@ -107,7 +110,7 @@ def agent_sensors(name: str) -> tuple[str, ...]:
     if name == "expert":
         return EXPERT_SENSORS
     if name == "labeller":
-        return ("priboot.privileged.sumo_state",)
+        return PRIVILEGED_SENSORS
     return AGENTS[name].sensors if name in AGENTS else (f"priboot.log.{name}",)
 
 

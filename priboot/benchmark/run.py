@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from collections import Counter
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -74,6 +74,34 @@ def figures(scored: list[ScoredRoute]) -> dict[str, Any]:
     }
 
 
+def _drive_batch(
+    batch: list[int],
+    width: int,
+    jobs: list[tuple],
+    drive: Callable[[tuple], tuple],
+    scored: dict[int, ScoredRoute],
+    bar: tqdm,
+) -> tuple[list[int], list[int]]:
+    """Drive jobs `batch` with `width` at a time into `scored`; if a worker dies, stop and return
+    (the jobs in flight then, the jobs not started), else ([], [])."""
+    todo, in_flight = list(batch), {}
+    with ProcessPoolExecutor(max_workers=width, mp_context=get_context("spawn"), initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as pool:  # fmt: skip
+        while todo or in_flight:
+            while todo and len(in_flight) < width:
+                i = todo.pop(0)
+                in_flight[pool.submit(drive, jobs[i])] = i
+            done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+            try:
+                for future in done:
+                    scored[in_flight[future]] = future.result()[2]
+                    del in_flight[future]
+                    bar.update()
+            except BrokenProcessPool:
+                return list(in_flight.values()), todo
+    return [], []
+
+
 def drive_conditions(
     conditions: tuple[Condition, ...],
     agents: tuple[str, ...],
@@ -88,42 +116,20 @@ def drive_conditions(
     and listed in `crashed`, and the run goes on."""
     jobs = [(c.name, a, checkpoint, route_to_dict(r)) for c in conditions for r in c.routes for a in agents]
     scored: dict[int, ScoredRoute] = {}
-    queue, suspects = list(range(len(jobs))), []
     bar = tqdm(total=len(jobs), desc="benchmark", unit="route", disable=not progress)
+    queue, suspects = list(range(len(jobs))), []
     while queue or suspects:
-        alone = bool(suspects)  # after a crash, the routes that were in flight run one at a time
-        batch = [suspects.pop(0)] if alone else queue
-        in_flight: dict[Future, int] = {}
-        with ProcessPoolExecutor(max_workers=1 if alone else workers, mp_context=get_context("spawn"),
-                                 initializer=die_with_parent, initargs=(os.getpid(),)) as pool:  # fmt: skip
-            todo = list(batch)
-            while todo or in_flight:
-                while todo and len(in_flight) < (1 if alone else workers):
-                    i = todo.pop(0)
-                    in_flight[pool.submit(drive or _drive, jobs[i])] = i
-                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-                try:
-                    for future in done:
-                        scored[in_flight[future]] = future.result()[2]
-                        del in_flight[future]
-                        bar.update()
-                except BrokenProcessPool:
-                    if alone:
-                        (i,) = in_flight.values()
-                        condition, agent, _, route = jobs[i]
-                        if crashed is not None:
-                            crashed.append({"condition": condition, "agent": agent, "route": route["id"],
-                                            "town": route["town"]})  # fmt: skip
-                        tqdm.write(f"priboot: route {route['id']} ({route['town']}, {agent}) crashed its worker "
-                                   "process (SUMO itself); left out of the figures")  # fmt: skip
-                        bar.update()
-                    else:
-                        suspects += list(in_flight.values())
-                    queue = todo if not alone else queue
-                    break
-            else:
-                if not alone:
-                    queue = []
+        if not suspects:
+            suspects, queue = _drive_batch(queue, workers, jobs, drive or _drive, scored, bar)
+            continue
+        i = suspects.pop(0)  # after a crash, the routes that were in flight run one at a time
+        if _drive_batch([i], 1, jobs, drive or _drive, scored, bar)[0]:
+            condition, agent, _, route = jobs[i]
+            if crashed is not None:
+                crashed.append({"condition": condition, "agent": agent, "route": route["id"], "town": route["town"]})
+            tqdm.write(f"priboot: route {route['id']} ({route['town']}, {agent}) crashed its worker process "
+                       "(SUMO itself); left out of the figures")  # fmt: skip
+            bar.update()
     bar.close()
     driven: dict[tuple[str, str], list[ScoredRoute]] = {(c.name, a): [] for c in conditions for a in agents}
     for i, (condition, agent, _, _) in enumerate(jobs):

@@ -13,6 +13,7 @@ from typing import ClassVar
 
 from logs.errors import PribootError
 from logs.frame import Frame
+from priboot.agents import PRIVILEGED_SENSORS
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.policy import STOP_BELOW_MPS, steer_to_waypoints
 from priboot.route_path import RoutePath
@@ -29,7 +30,7 @@ LOOKAHEAD_S = 0.45
 class LabellerAgent:
     name: ClassVar[str] = "labeller"
     driver: ClassVar[EgoDriver] = EgoDriver.EXTERNAL
-    sensors: ClassVar[tuple[str, ...]] = ("priboot.privileged.sumo_state",)
+    sensors: ClassVar[tuple[str, ...]] = PRIVILEGED_SENSORS
 
     def __init__(self, vehicle: VehicleParams | None = None, lookahead_s: float = LOOKAHEAD_S) -> None:
         self.vehicle, self.lookahead_s = vehicle or VehicleParams(), lookahead_s

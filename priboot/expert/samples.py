@@ -15,7 +15,6 @@ dropped; copies weigh perturbed_weight in the loss.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import zlib
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from logs.atomic import file_sha256
 from logs.errors import PribootError
 from logs.frame import Frame
 from logs.mcap_log import LogReader
@@ -194,11 +194,7 @@ def samples_from_frames(
 
 
 def log_hash(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    return file_sha256(path)
 
 
 def samples_from_log(path: Path, bev: BevConfig, config: SampleConfig, towns: dict[str, Town] | None = None) -> Samples:
