@@ -70,3 +70,7 @@ def test_names_and_ranges_and_their_errors(tmp_path, capsys):
     assert {r["town"] for r in routes} == {"gen:curved:4"}
     drive = ["drive", "--routes", str(tmp_path / "r.json"), "--agent", "blind", "--out", str(tmp_path / "d.json")]
     assert main(drive) == 0
+    capsys.readouterr()
+    assert main(["towns", "build", "gen:grid:2-3"]) == 0  # a range builds ahead
+    built = capsys.readouterr().out
+    assert "gen:grid:2: " in built and "gen:grid:3: " in built
