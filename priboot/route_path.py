@@ -26,6 +26,8 @@ class RoutePath:
     # (arc length where the route enters a junction, SUMO direction of the movement: s, l, r, t,
     # L, R) for every junction it crosses, in order
     turns: tuple[tuple[float, str], ...] = ()
+    # (arc length of the entry, of the exit) of every junction it crosses, in order
+    junctions: tuple[tuple[float, float], ...] = ()
 
     @property
     def length_m(self) -> float:
@@ -128,6 +130,7 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
     speeds: list[np.ndarray] = []
     lane_ids: list[str] = []
     turn_points: list[tuple[int, str]] = []  # (index of the junction-entry point, direction)
+    exit_points: list[int] = []  # index of each junction's last point
 
     def add(lane_id: str, shape: np.ndarray) -> None:
         points.append(shape)
@@ -156,12 +159,15 @@ def build_route_path(town: Town, edges: list[str] | tuple[str, ...], start_offse
             for via in conn.via_lanes:
                 if via in town.lanes:
                     add(via, town.lanes[via].shape_m)
+            exit_points.append(sum(len(p) for p in points) - 1)
             lane = conn.to_lane
     polyline = np.concatenate(points)
     raw_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))])
     turns = tuple((float(raw_arc[i]), direction) for i, direction in turn_points)
+    spans = zip(turn_points, exit_points, strict=True)
+    junctions = tuple((float(raw_arc[i]), float(raw_arc[j])) for (i, _), j in spans)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(polyline, axis=0), axis=1) > 1e-6])
     polyline = polyline[keep]
     speed = np.concatenate(speeds)[keep]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))])
-    return RoutePath(polyline, arc, tuple(lane_ids), start_m, speed, turns)
+    return RoutePath(polyline, arc, tuple(lane_ids), start_m, speed, turns, junctions)

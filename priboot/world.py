@@ -60,6 +60,35 @@ _TYPE_CLASS = {t.id: t.actor_class for t in VEHICLE_TYPES} | {PEDESTRIAN_TYPE: A
 _TYPE_BLUELIGHT = {t.id for t in VEHICLE_TYPES if t.bluelight}
 
 
+@dataclass(frozen=True)
+class JunctionFoe:
+    """A vehicle whose path crosses the ego's at a junction ahead (SUMO's getJunctionFoes):
+    distances along each one's route from its front bumper to the conflict area's entry and
+    exit; who must yield to whom by SUMO's right of way."""
+
+    foe_id: str
+    ego_distance_m: float
+    ego_exit_m: float
+    foe_distance_m: float
+    foe_exit_m: float
+    ego_must_yield: bool
+    foe_must_yield: bool
+    foe_speed_mps: float
+    foe_length_m: float
+
+
+@dataclass(frozen=True)
+class NextLink:
+    """The ego's next link (junction movement) by SUMO's junction model (getNextLinks): its
+    state letter (G g r y u o O M m = s w), and whether SUMO would let a car through now given
+    the foes approaching it (`is_open`)."""
+
+    internal_lane_id: str
+    state: str
+    is_open: bool
+    has_foe: bool
+
+
 class EgoDriver(Enum):
     SUMO = "sumo"
     EXTERNAL = "external"
@@ -382,6 +411,31 @@ class World:
     def stop_speed_mps(self, speed_mps: float, gap_m: float) -> float:
         """The speed the ego's car-following model would choose next step to stop `gap_m` ahead."""
         return float(libsumo.vehicle.getStopSpeed(EGO_ID, speed_mps, gap_m))
+
+    def junction_foes(self, distance_m: float) -> list[JunctionFoe]:
+        """Vehicles whose path crosses the ego's within `distance_m` ahead on its route, with
+        SUMO's right of way between the two (its junction model's link foes and approaching
+        vehicles). Privileged: for the labeller, never for the scorer."""
+        foes = []
+        for foe_id, ego_d, foe_d, ego_exit, foe_exit, _, _, ego_yields, foe_yields in libsumo.vehicle.getJunctionFoes(
+            EGO_ID, distance_m
+        ):
+            if foe_id == EGO_ID:
+                continue
+            try:
+                speed, length = libsumo.vehicle.getSpeed(foe_id), libsumo.vehicle.getLength(foe_id)
+            except libsumo.TraCIException:  # left the simulation this step
+                continue
+            foes.append(JunctionFoe(foe_id, ego_d, ego_exit, foe_d, foe_exit, ego_yields, foe_yields, speed, length))
+        return foes
+
+    def next_link(self) -> NextLink | None:
+        """The first link ahead of the ego on its route by SUMO's right of way, if any."""
+        links = libsumo.vehicle.getNextLinks(EGO_ID)
+        if not links:
+            return None
+        _, _, is_open, has_foe, internal, state, _, _ = links[0]
+        return NextLink(internal, state, bool(is_open), bool(has_foe))
 
     # ---- observing ---------------------------------------------------------------------
     def _ego_state(self) -> EgoState:

@@ -134,9 +134,11 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
         free = labeller.label(_frame_on_route(base, path, 20.0, 8.0))[1]
         assert free > 8.0  # the open road: speed up towards the limit
 
-        def with_leader(gap_m):  # a standing car gap_m ahead, bumper to bumper
+        def with_leader(gap_m):  # a standing car gap_m ahead, bumper to bumper, in the lane's direction
             centre = path.point_at(path.start_m + 20.0 + gap_m + 4.6)
-            car = Actors(np.array(["v"]), np.array([ActorClass.CAR], np.uint8), np.array([[*centre, 0.0]]),
+            ahead = path.point_at(path.start_m + 20.0 + gap_m + 5.6)
+            yaw = math.atan2(ahead[1] - centre[1], ahead[0] - centre[0])
+            car = Actors(np.array(["v"]), np.array([ActorClass.CAR], np.uint8), np.array([[*centre, yaw]]),
                          np.zeros((1, 2)), np.array([[4.6, 1.8]]), np.array([False]))  # fmt: skip
             return _frame_on_route(base, path, 20.0, 8.0, actors=car)
 
@@ -168,7 +170,10 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
         assert target < 8.0
         assert waypoints[-1, 0] < 12.0 + 2.3  # it stops before the line
         green = SignalLinks(signals.tls_ids, signals.link_index, np.array([SignalState.GREEN_PRIORITY], np.uint8))
-        assert labeller.label(_frame_on_route(base, path, s, 8.0, signals=green))[1] > 7.0
+        on_green = labeller.label(_frame_on_route(base, path, s, 8.0, signals=green))[1]
+        unsignalled = labeller.label(_frame_on_route(base, path, s, 8.0))[1]
+        assert on_green == pytest.approx(unsignalled)  # green: only the road ahead (its bends) sets the speed
+        assert on_green > target + 2.0
 
 
 def test_a_tiny_training_run_lowers_the_loss_and_the_checkpoint_round_trips(tmp_path, small_logs):

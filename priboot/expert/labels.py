@@ -3,14 +3,25 @@ driver of the logs) would do in a state the expert reached.
 
 Computed from privileged state, never from the scorer:
 - the desired speed: the route's speed limit there;
-- obstacles: the nearest vehicle, bicycle or pedestrian whose footprint reaches into the
-  route's corridor ahead (vehicles within CORRIDOR_M + half their width of the route centre
-  line, pedestrians within PEDESTRIAN_CORRIDOR_M), followed with SUMO's follow speed for the gap
-  (bumper to bumper minus MIN_GAP_M) and its speed along the route;
+- the free plan: that speed profile rolled forward PLAN_HORIZON_S (accelerating, slowing for
+  lower limits and turns, stopping at stop lines), which says when the ego would reach a point;
+- vehicles: the nearest vehicle whose footprint reaches into the route's corridor ahead (within
+  CORRIDOR_M + half its width of the route centre line, or of the line the ego drives now),
+  followed with SUMO's follow speed for the gap (bumper to bumper minus MIN_GAP_M) and its speed
+  along the route;
+- junctions: SUMO's own right of way (the junction model's link foes with their approaching
+  vehicles). The ego yields to a foe it must give way to unless it would have cleared the
+  conflict area YIELD_MARGIN_S before the foe gets there; it stops at the junction's entry (or
+  short of the conflict if already inside). A foe that must give way but can no longer stop
+  before the conflict is yielded to as well;
+- pedestrians: forecast at their velocity PEDESTRIAN_FORECAST_S ahead; one in the ego's lane
+  (within PEDESTRIAN_CORRIDOR_M of the centre line) is an obstacle; one about to step into it is
+  an obstacle at that point unless the free plan passes it PEDESTRIAN_PASS_MARGIN_S earlier.
+  A pedestrian walking along the sidewalk never enters the corridor and is passed at speed;
 - signals: the stop line of the route's movement ahead, when its light is red or red-yellow,
   or yellow with room to stop; SUMO's stop speed for the distance to it;
 - stop signs: the stop line of a stop-controlled approach ahead, until the ego has stood at it
-  for STOP_SIGN_WAIT_S.
+  for STOP_SIGN_WAIT_S (then the junction's right of way decides when it goes).
 The speed is rolled forward LABEL_HORIZON_S at the world's step with those functions (the
 obstacle moving at its speed), which gives the target speed (the speed 1 s ahead) and the
 distance driven at each waypoint time. Waypoints lie on the route centre line at those
@@ -32,8 +43,39 @@ from priboot.route_path import RoutePath, route_movements
 from priboot.town import StopLines, Town
 from priboot.world import World
 
-CORRIDOR_M = 1.4
-PEDESTRIAN_CORRIDOR_M = 2.2
+CORRIDOR_M = 1.3  # half the ego's width (0.95 m) and a margin: a vehicle's box this near is in the way
+BOX_STATIONS = 5
+# within the ego's lane only (of the route's line or the line the ego drives now): a pedestrian
+# on the sidewalk beside a 3.2 m lane walks 1.7+ m off its centre line (on the grid towns,
+# 2.2 m stopped the ego for people walking by)
+PEDESTRIAN_CORRIDOR_M = 1.6
+PEDESTRIAN_FORECAST_S = 3.0
+PEDESTRIAN_PASS_MARGIN_S = 1.5
+FORECAST_STEP_S = 0.25
+YIELD_LOOK_AHEAD_M = 50.0
+YIELD_MARGIN_S = 1.5
+YIELD_STOP_BACK_M = 1.0  # where the ego waits, short of a conflict inside a junction
+FOE_DECEL_MPS2 = 4.5  # a foe that cannot stop before the conflict at this deceleration will not
+PLAN_HORIZON_S = 5.0
+# Through bends at most LATERAL_ACCEL_MPS2: the curvature at a vertex is the route's heading
+# change over CURVE_WINDOW_M around it, so a kink (a lane shape's corner, a junction lane
+# joining its edge at an angle) is rounded over that length rather than taken at the limit
+# (on the arterial town a 56-degree kink at 12.7 m/s threw the car over the kerb).
+LATERAL_ACCEL_MPS2 = 4.0
+CURVE_WINDOW_M = 4.0
+# SUMO's gate: at the next junction, a link its junction model does not open for the ego (foes
+# approaching with the right of way) holds the ego at the entry, within GATE_LOOK_AHEAD_M and
+# when it can still stop there; after GATE_PATIENCE_S standing at a closed gate the ego goes
+# when the junction foes and the corridor let it (SUMO's drivers grow impatient too).
+GATE_LOOK_AHEAD_M = 40.0
+# links where the ego gives way (permissive green, minor, equal, stop, all-way stop); lights are
+# the signal stop lines' business
+YIELDING_LINK_STATES = frozenset("gm=sw")
+GATE_PATIENCE_S = 15.0
+# Do not block the box: a stop the ego would make inside a junction it has not entered yet, or
+# within EXIT_CLEARANCE_M beyond its exit (the crossing there), is made at the entry instead.
+EXIT_CLEARANCE_M = 6.0
+SLOW_LEADER_MPS = 1.0
 LOOK_AHEAD_M = 60.0
 MIN_GAP_M = 2.5  # SUMO's default minGap, the ego's vType's
 LEADER_DECEL_MPS2 = 4.5
@@ -61,6 +103,9 @@ class DriverModelLabeller:
         on_route = [i for i, ln in enumerate(stop_lines.lane_ids.tolist()) if town.lanes[ln].edge_id in edges]
         self._stop_arc = self._arcs(stop_lines.segment_m[on_route]) if on_route else np.zeros(0)
         self._stopped_at: dict[int, float] = {}  # stop-sign index -> time the ego stood there since
+        self._gate_closed_since: float | None = None
+        self._curve_limit_mps = curve_speed_limits(path)
+        self._route_internal_lanes = _internal_lanes(town, movements)
 
     def _route_lines(self, lines: StopLines, movements: set[tuple[str, str]]) -> tuple[np.ndarray, np.ndarray]:
         rows = [
@@ -75,32 +120,148 @@ class DriverModelLabeller:
         arc, _, _ = project_onto_polyline(mids, self.path.polyline_m)
         return arc - self.path.start_m
 
-    def _leader(self, frame: Frame, s_m: float) -> tuple[float, float] | None:
-        """(gap m, speed along the route m/s) of the nearest obstacle in the corridor ahead."""
-        actors = frame.actors
-        if not len(actors):
-            return None
+    def _window(self, s_m: float) -> tuple[int, np.ndarray]:
+        """(first vertex index, polyline) of the route from 5 m behind to LOOK_AHEAD_M ahead."""
         lo = int(np.searchsorted(self.path.arc_m, self.path.start_m + s_m - 5.0))
         hi = int(np.searchsorted(self.path.arc_m, self.path.start_m + s_m + LOOK_AHEAD_M)) + 1
         lo, hi = max(0, lo - 1), min(len(self.path.arc_m), max(hi, lo + 2))
-        window = self.path.polyline_m[lo:hi]
-        arc, lateral, seg = project_onto_polyline(actors.pose[:, :2], window)
-        arc = arc + self.path.arc_m[lo] - self.path.start_m
-        ahead = arc - s_m
-        pedestrian = actors.actor_class == ActorClass.PEDESTRIAN
-        corridor = np.where(pedestrian, PEDESTRIAN_CORRIDOR_M, CORRIDOR_M + 0.5 * actors.extent_m[:, 1])
-        # the route's lane and the lane the ego is in now (it may have changed lane, or be recovering)
-        offset = frame.route.lateral_offset_m
-        in_corridor = (np.abs(lateral) <= corridor) | (np.abs(lateral - offset) <= corridor)
-        half_lengths = 0.5 * (frame.ego.length_m + actors.extent_m[:, 0])
-        candidates = np.flatnonzero(in_corridor & (ahead > 0.0) & (ahead < LOOK_AHEAD_M))
-        if not len(candidates):
+        return lo, self.path.polyline_m[lo:hi]
+
+    def _along(self, points: np.ndarray, s_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(distance ahead of the ego's centre, lateral offset, unit direction of the route there)
+        of points projected onto the route window; and the window's segment indices."""
+        lo, window = self._window(s_m)
+        arc, lateral, seg = project_onto_polyline(points, window)
+        ahead = arc + self.path.arc_m[lo] - self.path.start_m - s_m
+        direction = window[np.minimum(seg + 1, len(window) - 1)] - window[seg]
+        direction /= np.maximum(np.hypot(direction[:, 0], direction[:, 1]), 1e-9)[:, None]
+        return ahead, lateral, direction, seg
+
+    def _leader(self, frame: Frame, s_m: float) -> tuple[float, float] | None:
+        """(gap m, speed along the route m/s) of the nearest vehicle whose footprint reaches into
+        the corridor ahead: any of BOX_STATIONS points along each side of its box within
+        CORRIDOR_M of the route's line (or of the line the ego drives now), or its box straddling
+        the line, so that the rear of a long vehicle standing across the route counts."""
+        actors = frame.actors
+        vehicles = np.flatnonzero(actors.actor_class != ActorClass.PEDESTRIAN) if len(actors) else np.zeros(0, int)
+        if not len(vehicles):
             return None
-        i = int(candidates[np.argmin(ahead[candidates])])
-        direction = window[min(seg[i] + 1, len(window) - 1)] - window[seg[i]]
-        norm = float(np.hypot(*direction)) or 1.0
-        speed_along = max(0.0, float(actors.velocity_mps[i] @ direction) / norm)
-        return float(ahead[i] - half_lengths[i] - MIN_GAP_M), speed_along
+        x, y, yaw = actors.pose[vehicles, 0], actors.pose[vehicles, 1], actors.pose[vehicles, 2]
+        length, width = actors.extent_m[vehicles, 0], actors.extent_m[vehicles, 1]
+        along = np.linspace(-0.5, 0.5, BOX_STATIONS)[None, :] * length[:, None]  # (n, S)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        sides = []
+        for side in (-0.5, 0.5):
+            across = side * width[:, None]
+            sides.append(np.stack([x[:, None] + c * along - s * across, y[:, None] + s * along + c * across], axis=-1))
+        points = np.concatenate(sides, axis=1).reshape(-1, 2)  # (n * 2S, 2): right side stations, then left
+        ahead, lateral, direction, _ = self._along(points, s_m)
+        n, stations = len(vehicles), BOX_STATIONS
+        ahead, lateral = ahead.reshape(n, 2, stations), lateral.reshape(n, 2, stations)
+        offset = frame.route.lateral_offset_m
+        near_line = (np.abs(lateral) <= CORRIDOR_M) | (np.abs(lateral - offset) <= CORRIDOR_M)
+        straddles = (lateral[:, 0] * lateral[:, 1] <= 0.0)[:, None, :] & (np.abs(lateral) <= 0.5 * width.max() + 1.0)
+        touching = (near_line | straddles) & (ahead > 0.0) & (ahead < LOOK_AHEAD_M)
+        if not touching.any():
+            return None
+        nearest = np.where(touching, ahead, np.inf).reshape(n, -1).min(axis=1)
+        i = int(np.argmin(nearest))
+        direction_i = direction.reshape(n, 2 * stations, 2)[i, int(np.argmin(np.where(touching[i], ahead[i], np.inf)))]
+        speed_along = max(0.0, float(actors.velocity_mps[vehicles[i]] @ direction_i))
+        return float(nearest[i] - 0.5 * frame.ego.length_m - MIN_GAP_M), speed_along
+
+    def _pedestrians(self, frame: Frame, s_m: float, plan: tuple[np.ndarray, np.ndarray]) -> list[tuple[float, float]]:
+        """(gap m, speed along m/s) of pedestrians in the ego's lane ahead or about to step into it
+        before the ego has passed."""
+        actors = frame.actors
+        people = np.flatnonzero(actors.actor_class == ActorClass.PEDESTRIAN) if len(actors) else np.zeros(0, int)
+        if not len(people):
+            return []
+        times = np.arange(0.0, PEDESTRIAN_FORECAST_S + 1e-9, FORECAST_STEP_S)
+        forecast = actors.pose[people, None, :2] + actors.velocity_mps[people, None, :] * times[None, :, None]
+        ahead, lateral, direction, _ = self._along(forecast.reshape(-1, 2), s_m)
+        ahead, lateral = ahead.reshape(len(people), -1), lateral.reshape(len(people), -1)
+        front = 0.5 * frame.ego.length_m
+        offset = frame.route.lateral_offset_m
+        in_lane = (np.abs(lateral) <= PEDESTRIAN_CORRIDOR_M) | (np.abs(lateral - offset) <= PEDESTRIAN_CORRIDOR_M)
+        inside = in_lane & (ahead > front - 1.0) & (ahead < LOOK_AHEAD_M)
+        obstacles = []
+        for row in np.flatnonzero(inside.any(axis=1)).tolist():
+            k = int(np.argmax(inside[row]))
+            gap = float(ahead[row, k]) - front - MIN_GAP_M
+            if k == 0:
+                speed_along = max(0.0, float(actors.velocity_mps[people[row]] @ direction[row * len(times)]))
+                obstacles.append((gap, speed_along))
+            elif _time_to_reach(plan, float(ahead[row, k]) - front) >= times[k] - PEDESTRIAN_PASS_MARGIN_S:
+                obstacles.append((gap, 0.0))
+        return obstacles
+
+    def _junctions_ahead(self, s_front_m: float) -> list[tuple[float, float]]:
+        """(entry, exit) distances from the front bumper of the junctions not yet entered."""
+        spans = [(a - self.path.start_m - s_front_m, b - self.path.start_m - s_front_m) for a, b in self.path.junctions]
+        return [(a, b) for a, b in spans if a >= 0.0]
+
+    def _hold_at_entry(self, s_front_m: float, stop_m: float) -> float:
+        """Where to stop for a stop point `stop_m` ahead: at a junction's entry rather than in it."""
+        for entry, exit_ in self._junctions_ahead(s_front_m):
+            if entry < stop_m <= exit_ + EXIT_CLEARANCE_M:
+                return entry
+        return stop_m
+
+    def _gate_distance(self, frame: Frame, s_front_m: float) -> float | None:
+        """Distance to the next junction's entry when SUMO's junction model holds the ego there."""
+        ahead = self._junctions_ahead(s_front_m)
+        if not ahead or ahead[0][0] > GATE_LOOK_AHEAD_M:
+            self._gate_closed_since = None
+            return None
+        entry = ahead[0][0]
+        link = self.world.next_link()
+        if (link is None or link.is_open or link.state not in YIELDING_LINK_STATES
+                or link.internal_lane_id not in self._route_internal_lanes):  # fmt: skip
+            self._gate_closed_since = None
+            return None
+        speed = max(0.0, frame.ego.speed_mps)
+        if speed * speed / (2.0 * self.decel) > entry + 1.0:
+            return None  # too late to stop before it: go through
+        if speed < 0.1 and entry < 3.0:
+            self._gate_closed_since = self._gate_closed_since if self._gate_closed_since is not None else frame.time_s
+        if self._gate_closed_since is not None and frame.time_s - self._gate_closed_since > GATE_PATIENCE_S:
+            return None
+        return max(0.0, entry - STOP_LINE_MARGIN_M)
+
+    def _yield_distance(self, s_front_m: float, plan: tuple[np.ndarray, np.ndarray]) -> float | None:
+        """Distance from the front bumper to where the ego waits for a junction foe, if any."""
+        best: float | None = None
+        length = self.world.config.vehicle.length_m
+        for foe in self.world.junction_foes(YIELD_LOOK_AHEAD_M):
+            if foe.ego_distance_m < 0.0:  # the ego is already in the conflict area: clear it
+                continue
+            occupying = foe.foe_distance_m <= 0.0 < foe.foe_exit_m + foe.foe_length_m
+            if occupying:
+                foe_arrives, foe_leaves = 0.0, (foe.foe_exit_m + foe.foe_length_m) / max(foe.foe_speed_mps, 0.5)
+            elif foe.foe_speed_mps < 0.3:
+                continue  # standing away from the conflict: it is waiting, not coming
+            else:
+                foe_arrives = foe.foe_distance_m / foe.foe_speed_mps
+                foe_leaves = (foe.foe_exit_m + foe.foe_length_m) / foe.foe_speed_mps
+            cannot_stop = foe.foe_speed_mps**2 / (2.0 * FOE_DECEL_MPS2) > foe.foe_distance_m - 1.0
+            if not (foe.ego_must_yield or occupying or cannot_stop):
+                continue
+            ego_arrives = _time_to_reach(plan, foe.ego_distance_m)
+            ego_clears = _time_to_reach(plan, foe.ego_exit_m + length)
+            if foe_arrives >= ego_clears + YIELD_MARGIN_S or foe_leaves <= ego_arrives:
+                continue  # the ego is through first, or the foe is gone before the ego gets there
+            entry = self._junction_entry(s_front_m, foe.ego_distance_m)
+            wait = entry if entry is not None else foe.ego_distance_m - YIELD_STOP_BACK_M
+            best = max(0.0, wait) if best is None else min(best, max(0.0, wait))
+        return best
+
+    def _junction_entry(self, s_front_m: float, conflict_m: float) -> float | None:
+        """Distance from the front bumper to the entry of the junction that holds a conflict
+        `conflict_m` ahead, if the ego has not entered it yet."""
+        entries = [entry - self.path.start_m - s_front_m for entry, _ in self.path.turns]
+        ahead = [d for d in entries if 0.0 <= d <= conflict_m]
+        return max(ahead) if ahead else None
 
     def _stop_distance(self, frame: Frame, s_front_m: float) -> float | None:
         """Distance from the front bumper to the stop line the driver would stop at, if any."""
@@ -133,9 +294,10 @@ class DriverModelLabeller:
         """(distance ahead m, speed limit m/s) of the route's vertices up to LOOK_AHEAD_M ahead."""
         arc = self.path.arc_m - self.path.start_m - s_m
         keep = (arc >= 0.0) & (arc <= LOOK_AHEAD_M)
-        here = self.path.speed_limit_at(s_m)
+        here = min(self.path.speed_limit_at(s_m), float(np.interp(s_m + self.path.start_m, self.path.arc_m,
+                                                                      self._curve_limit_mps)))  # fmt: skip
         distance = np.concatenate([[0.0], arc[keep]])
-        limit = np.concatenate([[here], self.path.speed_limit_mps[keep]])
+        limit = np.concatenate([[here], np.minimum(self.path.speed_limit_mps, self._curve_limit_mps)[keep]])
         turns = [(entry - self.path.start_m - s_m, d) for entry, d in self.path.turns]
         yields = [
             (d, YIELD_APPROACH_MPS)
@@ -160,35 +322,50 @@ class DriverModelLabeller:
         current = float(np.interp(travelled_m, distance, limit)) if len(distance) > 1 else float(limit[0])
         return float(min(allowed.min(initial=np.inf), current))
 
+    def _roll(self, v: float, limits: tuple[np.ndarray, np.ndarray], stop_d: float | None,
+              obstacles: list[tuple[float, float]], horizon_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, speeds, distances) of the driver model rolled forward from speed v."""
+        gaps = [gap for gap, _ in obstacles]
+        times, speeds, distances = [], [], []
+        travelled = 0.0
+        for k in range(1, int(round(horizon_s / self.dt)) + 1):
+            v_next = min(self._allowed_speed(limits, travelled), v + self.accel * self.dt)
+            for (_, speed), gap in zip(obstacles, gaps, strict=True):
+                v_next = min(v_next, self.world.follow_speed_mps(v, gap, speed, LEADER_DECEL_MPS2))
+            if stop_d is not None:
+                v_next = min(v_next, self.world.stop_speed_mps(v, max(0.0, stop_d - travelled)))
+            v_next = max(0.0, v_next)
+            travelled += v_next * self.dt
+            gaps = [gap + (speed - v_next) * self.dt for (_, speed), gap in zip(obstacles, gaps, strict=True)]
+            v = v_next
+            times.append(k * self.dt)
+            speeds.append(v)
+            distances.append(travelled)
+        return np.array(times), np.array(speeds), np.array(distances)
+
     def label(self, frame: Frame) -> tuple[np.ndarray, float]:
         """(waypoints (K, 2) in the ego frame, target speed m/s) for the state in `frame`."""
         ego = frame.ego
         s = frame.route.distance_along_m
         front = s + 0.5 * ego.length_m
-        leader = self._leader(frame, s)
-        stop_d = self._stop_distance(frame, front)
-        v, travelled = max(0.0, ego.speed_mps), 0.0
-        gap = leader[0] if leader else None
-        steps = int(round(LABEL_HORIZON_S / self.dt))
-        times, speeds, distances = [], [], []
+        v0 = max(0.0, ego.speed_mps)
         limits = self._limits_ahead(s)
-        for k in range(1, steps + 1):
-            limit = self._allowed_speed(limits, travelled)
-            v_next = min(limit, v + self.accel * self.dt)
-            if gap is not None:
-                v_next = min(v_next, self.world.follow_speed_mps(v, gap, leader[1], LEADER_DECEL_MPS2))  # type: ignore[index]
-            if stop_d is not None:
-                v_next = min(v_next, self.world.stop_speed_mps(v, max(0.0, stop_d - travelled)))
-            v_next = max(0.0, v_next)
-            travelled += v_next * self.dt
-            if gap is not None:
-                gap += (leader[1] - v_next) * self.dt  # type: ignore[index]
-            v = v_next
-            times.append(k * self.dt)
-            speeds.append(v)
-            distances.append(travelled)
-        times_a, dist_a = np.array(times), np.array(distances)
-        target_speed = float(np.interp(TARGET_SPEED_AHEAD_S, times_a, np.array(speeds)))
+        stop_d = self._stop_distance(frame, front)
+        free_t, _, free_d = self._roll(v0, limits, stop_d, [], PLAN_HORIZON_S)
+        plan = (free_t, free_d)
+        stops = [stop_d, self._yield_distance(front, plan), self._gate_distance(frame, front)]
+        stops = [d for d in stops if d is not None]
+        leader = self._leader(frame, s)
+        obstacles = []
+        for gap, speed in ([leader] if leader else []) + self._pedestrians(frame, s, plan):
+            held = self._hold_at_entry(front, gap) if speed < SLOW_LEADER_MPS else gap
+            if held < gap:
+                stops.append(held)
+            else:
+                obstacles.append((gap, speed))
+        stop_d = min(stops) if stops else None
+        times_a, speeds_a, dist_a = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
+        target_speed = float(np.interp(TARGET_SPEED_AHEAD_S, times_a, speeds_a))
         at = np.interp(np.array(WAYPOINT_TIMES_S), times_a, dist_a)
         arcs = self.path.start_m + s + at
         centre = self.path.point_at(arcs)
@@ -198,3 +375,41 @@ class DriverModelLabeller:
         fade = 1.0 - smoothstep(np.array(WAYPOINT_TIMES_S) / RECOVERY_S)
         points = centre + normals * (frame.route.lateral_offset_m * fade)[:, None]
         return to_ego_frame(points, ego.x_m, ego.y_m, ego.yaw_rad).astype(np.float32), target_speed
+
+
+def _time_to_reach(plan: tuple[np.ndarray, np.ndarray], distance_m: float) -> float:
+    """When a (times, distances) plan has driven `distance_m` (inf if not within it)."""
+    times, distances = plan
+    if distance_m <= 0.0:
+        return 0.0
+    if not len(distances) or distances[-1] < distance_m:
+        return math.inf
+    return float(np.interp(distance_m, distances, times))
+
+
+def _internal_lanes(town: Town, movements: set[tuple[str, str]]) -> frozenset[str]:
+    """The junction lanes of a route's movements (SUMO's `via` lanes)."""
+    lanes = set()
+    for a, b in movements:
+        for conn in town.connections_from(a):
+            if town.lanes[conn.to_lane].edge_id == b:
+                lanes.update(conn.via_lanes)
+    return frozenset(lanes)
+
+
+def curve_speed_limits(path: RoutePath) -> np.ndarray:
+    """(K,) the speed at each route vertex that keeps the lateral acceleration within
+    LATERAL_ACCEL_MPS2 over the curvature there."""
+    points, arc = path.polyline_m, path.arc_m
+    if len(points) < 3:
+        return np.full(len(points), np.inf)
+    d = np.diff(points, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    # heading as a function of arc length: each segment's heading holds over it, turning at vertices
+    at = np.concatenate([arc[:1], np.repeat(arc[1:-1], 2), arc[-1:]])
+    value = np.repeat(heading, 2)
+    half = 0.5 * CURVE_WINDOW_M
+    change = np.abs(np.interp(arc + half, at, value) - np.interp(arc - half, at, value))
+    curvature = change / CURVE_WINDOW_M
+    with np.errstate(divide="ignore"):
+        return np.sqrt(LATERAL_ACCEL_MPS2 / curvature)
