@@ -110,6 +110,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--lr", type=float, default=1e-3, help="learning rate (default 1e-3)")
     train.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
     train.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    train.add_argument(
+        "--resume", action="store_true",
+        help="go on from OUT.state/ where an interrupted run with the same arguments and logs stopped (its "
+        "progress is saved after every epoch and round); --rounds may be raised to add rounds to a finished run",
+    )  # fmt: skip
 
 
 def _add_score(sub: argparse._SubParsersAction) -> None:
@@ -588,7 +593,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     metrics = train(TrainArgs(
         logs=args.logs, out=args.out, preset=args.preset, epochs=args.epochs, rounds=args.rounds, seed=args.seed,
         batch_size=args.batch_size, lr=args.lr, round_routes=args.round_routes, round_epochs=args.round_epochs,
-        threads=args.threads,
+        threads=args.threads, resume=args.resume,
     ))  # fmt: skip
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}: validation waypoint L1 "
           f"{metrics['val_waypoint_l1_m']:.2f} m, speed L1 {metrics['val_speed_l1_mps']:.2f} m/s, "

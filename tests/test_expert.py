@@ -208,6 +208,45 @@ def test_a_tiny_training_run_lowers_the_loss_and_the_checkpoint_round_trips(tmp_
         torch.testing.assert_close(a, b, rtol=1e-2, atol=1e-3)
 
 
+def test_an_interrupted_training_run_resumes_where_it_stopped(tmp_path, small_logs, monkeypatch):
+    from priboot.expert import resume
+    from priboot.expert.checkpoint import load_checkpoint
+    from priboot.expert.train import TrainArgs, train
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for p in small_logs:
+        (logs / p.name).write_bytes(p.read_bytes())
+    args = TrainArgs(logs=logs, out=tmp_path / "whole.pt", epochs=3, patience=3, val_fraction=0.5, render_workers=1,
+                     threads=1, sample=SampleConfig(every=4, perturb_fraction=0.3))  # fmt: skip
+    train(args)
+    whole, _, whole_record = load_checkpoint(args.out)
+
+    cut = TrainArgs(**{**args.__dict__, "out": tmp_path / "cut.pt"})
+    with pytest.raises(PribootError, match="no training state"):
+        train(TrainArgs(**{**cut.__dict__, "resume": True}))
+    save = resume.TrainingState.save
+
+    def killed_after_first_epoch(self, progress):
+        save(self, progress)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(resume.TrainingState, "save", killed_after_first_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train(cut)
+    monkeypatch.setattr(resume.TrainingState, "save", save)
+    assert not cut.out.exists() and (tmp_path / "cut.pt.state" / "progress.pt").is_file()
+    with pytest.raises(PribootError, match="another run"):
+        train(TrainArgs(**{**cut.__dict__, "resume": True, "lr": 5e-4}))
+    train(TrainArgs(**{**cut.__dict__, "resume": True}))
+    resumed, _, record = load_checkpoint(cut.out)
+    assert len(record["curves"]["train"]) == len(whole_record["curves"]["train"]) == 3
+    # one thread: the resumed run's epochs 2 and 3 are the uninterrupted run's, weight for weight
+    for a, b in zip(whole.state_dict().values(), resumed.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert record["curves"]["train"] == pytest.approx(whole_record["curves"]["train"], rel=1e-5)
+
+
 def test_bad_checkpoints_get_clear_errors(tmp_path):
     from priboot.expert.checkpoint import load_checkpoint, save_checkpoint
 

@@ -322,8 +322,14 @@ class DriverModelLabeller:
         current = float(np.interp(travelled_m, distance, limit)) if len(distance) > 1 else float(limit[0])
         return float(min(allowed.min(initial=np.inf), current))
 
-    def _roll(self, v: float, limits: tuple[np.ndarray, np.ndarray], stop_d: float | None,
-              obstacles: list[tuple[float, float]], horizon_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _roll(
+        self,
+        v: float,
+        limits: tuple[np.ndarray, np.ndarray],
+        stop_d: float | None,
+        obstacles: list[tuple[float, float]],
+        horizon_s: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(times, speeds, distances) of the driver model rolled forward from speed v."""
         gaps = [gap for gap, _ in obstacles]
         times, speeds, distances = [], [], []

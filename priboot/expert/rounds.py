@@ -21,6 +21,8 @@ from priboot.routes import sample_routes
 from priboot.town import Town
 
 if TYPE_CHECKING:
+    from priboot.expert.resume import Progress as ProgressType
+    from priboot.expert.resume import TrainingState
     from priboot.expert.train import History, TrainArgs
 
 ROUND_ROUTE_LENGTH_M = 400.0
@@ -35,14 +37,28 @@ def bootstrap_rounds(
     args: TrainArgs,
     history: History,
     generator: torch.Generator,
+    state: TrainingState,
+    progress: ProgressType | None = None,
 ) -> Samples:
     """Run args.rounds rounds on the towns the logs came from; returns the training set with every
-    round's samples added."""
-    from priboot.expert.train import fit
+    round's samples added. Each round's samples are saved as soon as it has driven, and rounds
+    that `progress` (a resumed run) has finished are not driven or fitted again."""
+    from priboot.expert.resume import Progress, history_dict, random_states
+    from priboot.expert.train import FitRun, fit
 
     towns = {source: Town.load(source) for source in town_sources}
     rules = rule_set("lb2")
     for r in range(1, args.rounds + 1):
+        finished = progress is not None and (r < progress.phase or (r == progress.phase and progress.phase_done))
+        saved = state.load_round(r) if progress is not None and r <= progress.phase else None
+        if saved is not None:
+            train_samples = Samples.concat([train_samples, saved])
+            if finished:
+                continue
+            start = progress.fit if progress is not None and r == progress.phase else None
+            fit(model, train_samples, val_loader, bev, args, args.round_epochs, args.lr * 0.5, history, generator,
+                f"round {r}", FitRun(state, r, start))  # fmt: skip
+            continue
         model.eval()
         agent = ExpertAgent(policy=ExpertPolicy(model, bev))
         parts, scores, kinds = [], [], Counter()
@@ -69,6 +85,8 @@ def bootstrap_rounds(
         )
         train_samples = Samples.concat([train_samples, new])
         history.markers.append((len(history.train), f"round {r}"))
+        state.save_round(r, new)
+        state.save(Progress(r, False, model.state_dict(), history_dict(history), random_states(generator)))
         fit(model, train_samples, val_loader, bev, args, args.round_epochs, args.lr * 0.5, history, generator,
-            f"round {r}")  # fmt: skip
+            f"round {r}", FitRun(state, r))  # fmt: skip
     return train_samples

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, RandomSampler
 from tqdm import tqdm
 
 from logs.errors import PribootError
@@ -30,6 +30,15 @@ from priboot.expert.checkpoint import save_checkpoint
 from priboot.expert.curves import curves_picture
 from priboot.expert.features import MEASUREMENT_SIZE
 from priboot.expert.model import ExpertNet, ModelConfig, multiply_adds_per_sample, parameter_count
+from priboot.expert.resume import (
+    FitProgress,
+    Progress,
+    TrainingState,
+    fingerprint,
+    history_dict,
+    random_states,
+    restore_random_states,
+)
 from priboot.expert.samples import (
     WAYPOINT_TIMES_S,
     SampleConfig,
@@ -62,6 +71,7 @@ class TrainArgs:
     threads: int = 2
     render_workers: int = 2
     sample: SampleConfig = field(default_factory=SampleConfig)
+    resume: bool = False  # go on from `<out>.state/` (priboot.expert.resume)
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "round_routes", "round_epochs", "threads", "render_workers"):
@@ -151,19 +161,42 @@ def evaluate(model: ExpertNet, loader: DataLoader, speed_weight: float) -> tuple
     return tuple(sums / max(n, 1e-9))  # type: ignore[return-value]
 
 
+@dataclass
+class FitRun:
+    """Where a fit saves its progress: the run's state, the phase it is, where it starts from."""
+
+    state: TrainingState
+    phase: int
+    start: FitProgress | None = None
+
+
 def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig, args: TrainArgs, epochs: int,
-        lr: float, history: History, generator: torch.Generator, label: str) -> dict:  # fmt: skip
-    """Epochs with early stopping; returns the best state dict (by validation loss)."""
+        lr: float, history: History, generator: torch.Generator, label: str,
+        run: FitRun | None = None) -> dict:  # fmt: skip
+    """Epochs with early stopping; returns the best state dict (by validation loss). With `run`,
+    the progress is saved after every epoch and at the end, and an unfinished fit goes on."""
     drop_last = len(train) > args.batch_size
-    loader = DataLoader(SampleDataset(train, bev), batch_size=args.batch_size, shuffle=True, num_workers=1,
-                        generator=generator, persistent_workers=True, drop_last=drop_last)  # fmt: skip
+    dataset = SampleDataset(train, bev)
+    # the shuffle draws from `generator` once per epoch and nothing else does, so a resumed fit
+    # (whose loader is new) shuffles as the uninterrupted one would; the decompressing worker
+    # needs no randomness and gets its base seed from a generator of its own
+    loader = DataLoader(dataset, batch_size=args.batch_size, sampler=RandomSampler(dataset, generator=generator),
+                        num_workers=1, generator=torch.Generator().manual_seed(args.seed), persistent_workers=True,
+                        drop_last=drop_last)  # fmt: skip
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=args.weight_decay)
     steps = epochs * len(loader)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda k: 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps))
     )
-    best_state, best_val, stale = copy.deepcopy(model.state_dict()), math.inf, 0
-    for epoch in range(epochs):
+    best_state, best_val, stale, first = copy.deepcopy(model.state_dict()), math.inf, 0, 0
+    start = run.start if run is not None else None
+    if start is not None:
+        model.load_state_dict(start.model)
+        optimizer.load_state_dict(start.optimizer)
+        scheduler.load_state_dict(start.scheduler)
+        best_state, best_val, stale, first = start.best_state, start.best_val, start.stale, start.epochs_done
+        tqdm.write(f"{label}: resuming after epoch {first}")
+    for epoch in range(first, epochs):
         model.train()
         total, count, started = 0.0, 0, time.perf_counter()
         bar = tqdm(loader, desc=f"{label} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)
@@ -190,10 +223,17 @@ def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig
             best_val, stale, best_state = val, 0, copy.deepcopy(model.state_dict())
         else:
             stale += 1
-            if stale >= args.patience:
-                tqdm.write(f"{label}: stopping early, validation loss has not improved for {stale} epochs")
-                break
+        if stale >= args.patience:
+            tqdm.write(f"{label}: stopping early, validation loss has not improved for {stale} epochs")
+            break
+        if run is not None and epoch + 1 < epochs:
+            progress = FitProgress(epoch + 1, model.state_dict(), optimizer.state_dict(), scheduler.state_dict(),
+                                   best_state, best_val, stale)  # fmt: skip
+            run.state.save(Progress(run.phase, False, model.state_dict(), history_dict(history),
+                                    random_states(generator), progress))  # fmt: skip
     model.load_state_dict(best_state)
+    if run is not None:
+        run.state.save(Progress(run.phase, True, model.state_dict(), history_dict(history), random_states(generator)))
     return best_state
 
 
@@ -221,11 +261,25 @@ def train(args: TrainArgs) -> dict:
     generator = torch.Generator().manual_seed(args.seed)
     val_loader = DataLoader(SampleDataset(val_samples, bev), batch_size=256, shuffle=False)
     history = History()
-    fit(model, train_samples, val_loader, bev, args, args.epochs, args.lr, history, generator, "behaviour cloning")
+    state = TrainingState(args.out, fingerprint(args, [log_hash(p) for p in logs]))
+    progress = state.load() if args.resume else None
+    if progress is None:
+        state.clear()
+    if progress is not None:
+        history = History(**{k: [tuple(m) if k == "markers" else m for m in v] for k, v in progress.history.items()})
+        restore_random_states(progress.random_states, generator)
+        model.load_state_dict(progress.model)
+        tqdm.write(
+            f"resuming from {state.dir}: phase {progress.phase} ({'done' if progress.phase_done else 'under way'})"
+        )
+    if progress is None or (progress.phase == 0 and not progress.phase_done):
+        fit(model, train_samples, val_loader, bev, args, args.epochs, args.lr, history, generator, "behaviour cloning",
+            FitRun(state, 0, progress.fit if progress is not None else None))  # fmt: skip
     if args.rounds:
         from priboot.expert.rounds import bootstrap_rounds
 
-        train_samples = bootstrap_rounds(model, bev, train_samples, val_loader, towns, args, history, generator)
+        train_samples = bootstrap_rounds(model, bev, train_samples, val_loader, towns, args, history, generator,
+                                         state, progress)  # fmt: skip
     elapsed = time.perf_counter() - started
     val, val_wp, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
     metrics = {
