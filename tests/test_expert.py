@@ -247,6 +247,44 @@ def test_an_interrupted_training_run_resumes_where_it_stopped(tmp_path, small_lo
     assert record["curves"]["train"] == pytest.approx(whole_record["curves"]["train"], rel=1e-5)
 
 
+@pytest.mark.slow
+def test_a_run_cut_in_a_bootstrapping_round_resumes_without_driving_it_again(tmp_path, small_logs, monkeypatch):
+    from priboot.expert import resume, rounds
+    from priboot.expert.checkpoint import load_checkpoint
+    from priboot.expert.train import TrainArgs, train
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for p in small_logs:
+        (logs / p.name).write_bytes(p.read_bytes())
+    args = TrainArgs(logs=logs, out=tmp_path / "cut.pt", epochs=1, rounds=1, round_routes=1, round_epochs=2,
+                     patience=3, val_fraction=0.5, render_workers=1, threads=1,
+                     sample=SampleConfig(every=4, perturb_fraction=0.3))  # fmt: skip
+    save, saves = resume.TrainingState.save, []
+
+    def killed_in_the_round(self, progress):
+        save(self, progress)
+        saves.append((progress.phase, progress.phase_done, progress.fit is not None))
+        if progress.phase == 1 and progress.fit is not None:  # after the round's first epoch
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(resume.TrainingState, "save", killed_in_the_round)
+    with pytest.raises(KeyboardInterrupt):
+        train(args)
+    assert saves == [(0, True, False), (1, False, False), (1, False, True)]
+    assert (tmp_path / "cut.pt.state" / "round-1.npz").is_file()
+    monkeypatch.setattr(resume.TrainingState, "save", save)
+
+    def no_driving(*a, **k):
+        raise AssertionError("a resumed run drove a round it had already driven")
+
+    monkeypatch.setattr(rounds, "rollout", no_driving)
+    train(TrainArgs(**{**args.__dict__, "resume": True}))
+    _, _, record = load_checkpoint(args.out)
+    assert [r["round"] for r in record["rounds"]] == [1]
+    assert len(record["curves"]["train"]) == 1 + 2  # behaviour cloning's epoch, the round's two
+
+
 def test_bad_checkpoints_get_clear_errors(tmp_path):
     from priboot.expert.checkpoint import load_checkpoint, save_checkpoint
 
