@@ -176,14 +176,20 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
         assert on_green > target + 2.0
 
 
+def _copied_logs(tmp_path, logs):
+    """A logs directory of its own for a training run."""
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    for p in logs:
+        (folder / p.name).write_bytes(p.read_bytes())
+    return folder
+
+
 def test_a_tiny_training_run_lowers_the_loss_and_the_checkpoint_round_trips(tmp_path, small_logs):
     from priboot.expert.checkpoint import load_checkpoint
     from priboot.expert.train import TrainArgs, train
 
-    logs = tmp_path / "logs"
-    logs.mkdir()
-    for p in small_logs:
-        (logs / p.name).write_bytes(p.read_bytes())
+    logs = _copied_logs(tmp_path, small_logs)
     out = tmp_path / "tiny.pt"
     args = TrainArgs(logs=logs, out=out, epochs=3, patience=3, val_fraction=0.5, render_workers=1,
                      sample=SampleConfig(every=4, perturb_fraction=0.3))  # fmt: skip
@@ -208,15 +214,13 @@ def test_a_tiny_training_run_lowers_the_loss_and_the_checkpoint_round_trips(tmp_
         torch.testing.assert_close(a, b, rtol=1e-2, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_an_interrupted_training_run_resumes_where_it_stopped(tmp_path, small_logs, monkeypatch):
     from priboot.expert import resume
     from priboot.expert.checkpoint import load_checkpoint
     from priboot.expert.train import TrainArgs, train
 
-    logs = tmp_path / "logs"
-    logs.mkdir()
-    for p in small_logs:
-        (logs / p.name).write_bytes(p.read_bytes())
+    logs = _copied_logs(tmp_path, small_logs)
     args = TrainArgs(logs=logs, out=tmp_path / "whole.pt", epochs=3, patience=3, val_fraction=0.5, render_workers=1,
                      threads=1, sample=SampleConfig(every=4, perturb_fraction=0.3))  # fmt: skip
     train(args)
@@ -253,10 +257,7 @@ def test_a_run_cut_in_a_bootstrapping_round_resumes_without_driving_it_again(tmp
     from priboot.expert.checkpoint import load_checkpoint
     from priboot.expert.train import TrainArgs, train
 
-    logs = tmp_path / "logs"
-    logs.mkdir()
-    for p in small_logs:
-        (logs / p.name).write_bytes(p.read_bytes())
+    logs = _copied_logs(tmp_path, small_logs)
     args = TrainArgs(logs=logs, out=tmp_path / "cut.pt", epochs=1, rounds=1, round_routes=1, round_epochs=2,
                      patience=3, val_fraction=0.5, render_workers=1, threads=1,
                      sample=SampleConfig(every=4, perturb_fraction=0.3))  # fmt: skip
