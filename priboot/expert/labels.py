@@ -223,8 +223,8 @@ class DriverModelLabeller:
         speed = max(0.0, frame.ego.speed_mps)
         if speed * speed / (2.0 * self.decel) > entry + 1.0:
             return None  # too late to stop before it: go through
-        if speed < 0.1 and entry < 3.0:
-            self._gate_closed_since = self._gate_closed_since if self._gate_closed_since is not None else frame.time_s
+        if speed < 0.1 and entry < 3.0 and self._gate_closed_since is None:
+            self._gate_closed_since = frame.time_s
         if self._gate_closed_since is not None and frame.time_s - self._gate_closed_since > GATE_PATIENCE_S:
             return None
         return max(0.0, entry - STOP_LINE_MARGIN_M)
@@ -259,8 +259,7 @@ class DriverModelLabeller:
     def _junction_entry(self, s_front_m: float, conflict_m: float) -> float | None:
         """Distance from the front bumper to the entry of the junction that holds a conflict
         `conflict_m` ahead, if the ego has not entered it yet."""
-        entries = [entry - self.path.start_m - s_front_m for entry, _ in self.path.turns]
-        ahead = [d for d in entries if 0.0 <= d <= conflict_m]
+        ahead = [entry for entry, _ in self._junctions_ahead(s_front_m) if entry <= conflict_m]
         return max(ahead) if ahead else None
 
     def _stop_distance(self, frame: Frame, s_front_m: float) -> float | None:

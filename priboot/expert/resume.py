@@ -89,9 +89,9 @@ def restore_random_states(states: dict[str, Any], generator: torch.Generator) ->
 class TrainingState:
     """The state directory of one training run."""
 
-    def __init__(self, out: Path, print_fingerprint: dict[str, Any]) -> None:
+    def __init__(self, out: Path, run_fingerprint: dict[str, Any]) -> None:
         self.dir = state_dir(Path(out))
-        self.fingerprint = print_fingerprint
+        self.fingerprint = run_fingerprint
 
     def clear(self) -> None:
         """A fresh run: forget an earlier run's progress and round samples."""

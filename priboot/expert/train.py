@@ -261,7 +261,8 @@ def train(args: TrainArgs) -> dict:
     generator = torch.Generator().manual_seed(args.seed)
     val_loader = DataLoader(SampleDataset(val_samples, bev), batch_size=256, shuffle=False)
     history = History()
-    state = TrainingState(args.out, fingerprint(args, [log_hash(p) for p in logs]))
+    hashes = {p: log_hash(p) for p in logs}  # read once: for the run's fingerprint and the checkpoint's record
+    state = TrainingState(args.out, fingerprint(args, list(hashes.values())))
     progress = state.load() if args.resume else None
     if progress is None:
         state.clear()
@@ -288,7 +289,7 @@ def train(args: TrainArgs) -> dict:
         "parameters": parameter_count(model), "multiply_adds_per_sample": multiply_adds_per_sample(model),
         "train_samples_per_s": float(np.mean(history.samples_per_s)) if history.samples_per_s else 0.0,
     }  # fmt: skip
-    data = [{"name": p.name, "sha256": log_hash(p), "split": "val" if p in val_logs else "train"} for p in logs]
+    data = [{"name": p.name, "sha256": hashes[p], "split": "val" if p in val_logs else "train"} for p in logs]
     train_args = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
     save_checkpoint(args.out, model, bev, {
         "training_data": data, "towns": towns, "metrics": metrics, "train_args": train_args,
