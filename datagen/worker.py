@@ -102,11 +102,12 @@ class StoringAgent:
         self.path = path
         self.renderers = {}
         if "bev" in self.job.store.fields:
-            expert_preset = self.expert.policy.bev_config.name if self.expert is not None else None
+            expert_bev = self.expert.policy.bev_config if self.expert is not None else None
             for name in self.job.store.bev_presets:
-                if name != expert_preset:
+                # the expert's own raster is stored only where its config is the preset's (a
+                # checkpoint trained on an older version of the preset keeps that version)
+                if expert_bev != preset(name):
                     renderer = self.renderers[name] = _renderer(town, name)
-                    renderer.history.clear()
                     renderer.set_route(path)
 
     def attach_world(self, world: World) -> None:
@@ -120,7 +121,7 @@ class StoringAgent:
         if self.labeller is not None:
             self.labeller.act(frame)
         for renderer in self.renderers.values():
-            renderer.history.push(frame)
+            renderer.observe(frame)
         if frame.step % self.job.store.every_n_steps == 0:
             self._store(frame, command)
         return command

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -45,12 +44,6 @@ class RouteContext:
     def next_edge(self, edge_id: str) -> str | None:
         """The route's edge after edge_id (None at the end or off the route)."""
         return self._next_edge.get(edge_id)
-
-
-def front_bumper_m(ego: EgoState) -> np.ndarray:
-    """Centre of the ego's front bumper (2,)."""
-    half = 0.5 * ego.length_m
-    return np.array([ego.x_m + half * math.cos(ego.yaw_rad), ego.y_m + half * math.sin(ego.yaw_rad)])
 
 
 def ego_pose(ego: EgoState) -> np.ndarray:

@@ -159,7 +159,6 @@ class UrbanDriveEnv(gym.Env):
         self.monitor = RouteMonitor(self.town, path, route.id, route.edges)
         for renderer in (self.renderer, self._expert_renderer):
             if renderer is not None:
-                renderer.history.clear()
                 renderer.set_route(path)
         self._previous_steer, self._best_progress_m = 0.0, 0.0
         self._observe()

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -136,12 +137,56 @@ def test_roach_traffic_light_values(grid_town, roach):
 
 
 def test_a_stop_sign_line_shows_in_its_channel(grid_town):
-    renderer = BevRenderer(grid_town, preset("default"))
+    base = preset("default")
+    config = dataclasses.replace(base, name="static-stops", channels=(*base.channels, Channel("stop_signs")))
+    renderer = BevRenderer(grid_town, config)
     x, y, yaw = _approach(grid_town, grid_town.stop_sign_lines, 0, back_m=10.0)
-    config = renderer.config
     rows, cols = np.nonzero(channel(renderer.render(ego_at(x, y, yaw)), config, "stop_signs"))
     near = np.abs(rows - (config.ego_px[0] - 10.0 * config.pixels_per_m)) <= 2
     assert near.any() and np.abs(cols[near] - config.ego_px[1]).min() <= 2
+
+
+def _stop_line_ahead_px(renderer, frame, back_m):
+    """Pixels of the stop mask on the row of a stop line back_m ahead of the ego's centre."""
+    config = renderer.config
+    rows, cols = np.nonzero(channel(renderer.push(frame), config, "stop_signs_pending"))
+    near = (np.abs(rows - (config.ego_px[0] - back_m * config.pixels_per_m)) <= 2) & (
+        np.abs(cols - config.ego_px[1]) <= 4
+    )
+    return int(near.sum())
+
+
+def _drive_to_stop_line(town, stop_speed_mps):
+    """Frames of an ego that approaches stop line 0 at 5 m/s and, 4 m before it (its bumper in
+    the stop zone), drives on at stop_speed_mps for a second."""
+    frames, t = [], 0.0
+    for back_m, speed in [(12.0, 5.0), (9.0, 5.0), (6.0, 5.0), (4.0, stop_speed_mps), (4.0, stop_speed_mps)]:
+        x, y, yaw = _approach(town, town.stop_sign_lines, 0, back_m=back_m)
+        frame = ego_at(x, y, yaw, time_s=t)
+        frames.append((dataclasses.replace(frame, ego=dataclasses.replace(frame.ego, speed_mps=speed)), back_m))
+        t += 0.5
+    return frames
+
+
+def test_the_stop_mask_hides_a_stop_line_once_the_ego_has_stopped_at_it(grid_town):
+    renderer = BevRenderer(grid_town, preset("default"))
+    seen = [_stop_line_ahead_px(renderer, frame, back) for frame, back in _drive_to_stop_line(grid_town, 0.0)]
+    assert all(n > 0 for n in seen[:3]), seen  # approaching: the line shows
+    assert seen[3:] == [0, 0]  # stopped in the zone: it is obeyed, the mask drops it
+    # a new drive (time goes back) forgets the stop
+    frame, back = _drive_to_stop_line(grid_town, 0.0)[0]
+    assert _stop_line_ahead_px(renderer, frame, back) > 0
+
+
+def test_the_stop_mask_keeps_a_stop_line_the_ego_only_slowed_for(grid_town):
+    renderer = BevRenderer(grid_town, preset("default"))
+    seen = [_stop_line_ahead_px(renderer, frame, back) for frame, back in _drive_to_stop_line(grid_town, 0.5)]
+    assert all(n > 0 for n in seen), seen  # 0.5 m/s is not a stop (the leaderboard's 0.1 m/s)
+
+
+def test_the_stop_mask_has_no_history_channels():
+    with pytest.raises(PribootError, match="stop_signs_pending@-0.5s"):
+        BevConfig("bad", (64, 64), 3.0, (50.0, 32.0), (Channel("stop_signs_pending", -0.5),))
 
 
 def test_render_from_the_egos_own_pose_equals_the_plain_render(roach, grid_routes):

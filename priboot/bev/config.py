@@ -25,7 +25,10 @@ DYNAMIC_KINDS = (
     "tl_red",
     "tl_yellow",
     "tl_green",
+    "stop_signs_pending",  # PRIBOOT's stop mask: stop-sign lines the ego has not yet stopped at
 )
+# Kinds that hold the drive's memory, not a frame's state: they have no history channels.
+NOW_ONLY_KINDS = ("stop_signs_pending",)
 KINDS = STATIC_KINDS + DYNAMIC_KINDS
 BROKEN_MARKING = 120  # lane markings: solid 255, broken 120 (Roach)
 
@@ -67,7 +70,7 @@ class BevConfig:
                 raise PribootError(
                     f"BEV config {self.name!r}: unknown channel kind {c.kind!r}; known: {', '.join(KINDS)}"
                 )
-            if c.time_s > 0 or (c.kind in STATIC_KINDS and c.time_s != 0):
+            if c.time_s > 0 or (c.kind in STATIC_KINDS + NOW_ONLY_KINDS and c.time_s != 0):
                 raise PribootError(f"BEV config {self.name!r}: channel {c.name} has an invalid time offset")
         names = self.channel_names
         if len(set(names)) != len(names):
@@ -122,6 +125,12 @@ def _history(kind: str, times: tuple[float, ...]) -> tuple[Channel, ...]:
 
 
 ROACH_HISTORY_S = (-1.5, -1.0, -0.5, 0.0)
+# The static map with PRIBOOT's stop mask for the stop signs: a network that sees every stop
+# line all the time cannot tell whether it has already stopped at the one ahead.
+_STOP_MASKED_STATIC = (
+    *(Channel(k) for k in STATIC_KINDS if k != "stop_signs"),
+    Channel("stop_signs_pending"),
+)
 
 PRESETS: dict[str, BevConfig] = {
     # 144 x 144 at 3 px/m: 41.3 m ahead covers stopping from 50 km/h (1 s reaction + 4.5 m/s^2 braking
@@ -132,7 +141,7 @@ PRESETS: dict[str, BevConfig] = {
         pixels_per_m=3.0,
         ego_px=(124.0, 72.0),
         channels=(
-            *(Channel(k) for k in STATIC_KINDS),
+            *_STOP_MASKED_STATIC,
             Channel("route"),
             Channel("ego"),
             *_history("vehicles", (-1.0, -0.5, 0.0)),
@@ -164,7 +173,7 @@ PRESETS: dict[str, BevConfig] = {
         pixels_per_m=2.8,
         ego_px=(196.0, 112.0),
         channels=(
-            *(Channel(k) for k in STATIC_KINDS),
+            *_STOP_MASKED_STATIC,
             *(Channel(k) for k in ("route", "ego", "vehicles", "bicycles", "pedestrians", "emergency")),
             Channel("tl_red"),
             Channel("tl_yellow"),

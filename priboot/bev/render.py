@@ -21,6 +21,7 @@ from priboot.bev.static import StaticLayers, TiledStaticLayers, static_layers
 from priboot.geometry import footprint_corners
 from priboot.raster import fill_convex, fill_polygons
 from priboot.route_path import RoutePath, route_movements
+from priboot.stop_lines import StopSignMemory
 from priboot.town import Town, lane_polygon
 
 _SHIFT = 4
@@ -53,6 +54,16 @@ def _box_corners(pose: Pose, length_m: float, width_m: float) -> np.ndarray:
     )
 
 
+def _line_quads(segment_m: np.ndarray, width_m: float) -> np.ndarray:
+    """Stop lines (N, 2, 2) as thin rectangles (N, 4, 2): cv2 fills a small polygon faster than
+    it strokes a thick line."""
+    seg = segment_m.reshape(-1, 2, 2)
+    along = seg[:, 1] - seg[:, 0]
+    normal = np.stack([-along[:, 1], along[:, 0]], axis=1)
+    normal *= (0.5 * width_m / np.maximum(np.linalg.norm(normal, axis=1), 1e-9))[:, None]
+    return np.stack([seg[:, 0] + normal, seg[:, 1] + normal, seg[:, 1] - normal, seg[:, 0] - normal], 1)
+
+
 _RIBBON_CHUNK = 8  # route polyline segments per ribbon polygon
 
 
@@ -80,6 +91,9 @@ class FrameHistory:
 
     def clear(self) -> None:
         self._frames.clear()
+
+    def newest(self) -> Frame | None:
+        return self._frames[-1] if self._frames else None
 
     def at(self, time_s: float) -> Frame | None:
         """The first frame at or after time_s (the oldest one if the drive is younger than that)."""
@@ -133,14 +147,12 @@ class BevRenderer:
             self._tl_rows.setdefault(key, []).append(row)
         self._tl_from_edge = np.array([town.lanes[ln].edge_id for ln in lines.lane_ids.tolist()], dtype=object)
         self._tl_to_edge = np.array([town.lanes[ln].edge_id for ln in lines.to_lane_ids.tolist()], dtype=object)
-        # Stop lines as thin rectangles: cv2 fills a small polygon faster than it strokes a thick line.
-        seg = lines.segment_m.reshape(-1, 2, 2)
-        along = seg[:, 1] - seg[:, 0]
-        normal = np.stack([-along[:, 1], along[:, 0]], axis=1)
-        normal *= (0.5 * config.stop_line_width_m / np.maximum(np.linalg.norm(normal, axis=1), 1e-9))[:, None]
-        self._stop_quads_m = np.stack(
-            [seg[:, 0] + normal, seg[:, 1] + normal, seg[:, 1] - normal, seg[:, 0] - normal], 1
-        )
+        self._stop_quads_m = _line_quads(lines.segment_m, config.stop_line_width_m)
+        self._stop_memory: StopSignMemory | None = None
+        if any(c.kind == "stop_signs_pending" for c in config.channels):
+            self._stop_memory = StopSignMemory(town)
+            self._stop_sign_quads_m = _line_quads(town.stop_sign_lines.segment_m, config.stop_line_width_m)
+            self._stop_sign_mid_m = self._stop_sign_quads_m.mean(axis=1)
         self._route: RoutePath | None = None
         self._ribbon_pieces: list[np.ndarray] = []
         self._ribbon_starts = np.zeros(0, int)
@@ -184,8 +196,12 @@ class BevRenderer:
 
     # ---- route ------------------------------------------------------------------------------
     def set_route(self, path: RoutePath | None) -> None:
-        """The route to draw; on the route's own approaches only the route's movement's light shows."""
+        """Begin a drive on `path` (None: no route drawn): forgets the history and the stops. On the
+        route's own approaches only the route's movement's light shows."""
         self._route = path
+        self.history.clear()
+        if self._stop_memory is not None:
+            self._stop_memory.reset()
         self._ribbon_pieces, self._ribbon_starts = (
             ([], np.zeros(0, int)) if path is None else _ribbon(path.polyline_m, self.config.route_width_m)
         )
@@ -203,7 +219,8 @@ class BevRenderer:
     # ---- rendering --------------------------------------------------------------------------
     def render(self, frame: Frame, pose: Pose | None = None, history: FrameHistory | None = None) -> np.ndarray:
         """The raster of `frame` seen from `pose` (default: the ego's). History channels read
-        `history` (default: the renderer's own, which `push` fills)."""
+        `history` (default: the renderer's own, which `push` fills); the stop mask
+        (`stop_signs_pending`) reads the stops of the drive that `push` has fed."""
         pose = (frame.ego.x_m, frame.ego.y_m, frame.ego.yaw_rad) if pose is None else tuple(map(float, pose))
         if len(pose) != 3 or not np.all(np.isfinite(pose)):
             raise PribootError(f"BEV pose must be three finite numbers (x_m, y_m, yaw_rad), got {pose}")
@@ -219,6 +236,8 @@ class BevRenderer:
             parts += [g.corners_m.reshape(-1, 2), g.signal_segments_m.reshape(-1, 2)]
         pieces = self._route_pieces(frame)
         parts += pieces
+        pending = self._pending_stop_quads(pose)
+        parts.append(pending.reshape(-1, 2))
         points = np.concatenate(parts).reshape(-1, 1, 2)
         px = cv2.transform(points, m * _SCALE).reshape(-1, 2)
         px = np.rint(px, out=px).astype(np.int32)
@@ -234,6 +253,7 @@ class BevRenderer:
         for piece in pieces:
             route_px.append(px[offset : offset + len(piece)])
             offset += len(piece)
+        pending_px = px[offset : offset + 4 * len(pending)].reshape(-1, 4, 2)
 
         for t, targets in self._by_time.items():
             g, boxes, segments = per_time[t]
@@ -244,6 +264,9 @@ class BevRenderer:
                         fill_polygons(plane, route_px, 255, _SHIFT)
                 elif kind == "ego":
                     fill_convex(plane, ego_px, 255, _SHIFT)
+                elif kind == "stop_signs_pending":
+                    if len(pending_px):
+                        fill_convex(plane, pending_px, 255, _SHIFT)
                 elif kind in _TL_KINDS:
                     self._draw_signals(plane, segments, g.signal_values, kind)
                 else:
@@ -260,10 +283,30 @@ class BevRenderer:
         past = history.at(frame.time_s + offset_s)
         return frame if past is None or past.time_s > frame.time_s + 1e-6 else past
 
-    def push(self, frame: Frame, pose: Pose | None = None) -> np.ndarray:
-        """Add `frame` to the renderer's history, then render it: for a drive fed in order."""
+    def observe(self, frame: Frame) -> None:
+        """Add `frame` to what the renderer remembers of the drive (its history and stops) without
+        rendering it: for a drive fed in order whose every frame need not be drawn."""
+        if self._stop_memory is not None:
+            newest = self.history.newest()
+            if newest is not None and frame.time_s < newest.time_s:
+                self._stop_memory.reset()  # a new drive began
+            self._stop_memory.update(frame.ego)
         self.history.push(frame)
+
+    def push(self, frame: Frame, pose: Pose | None = None) -> np.ndarray:
+        """Observe `frame`, then render it: for a drive fed in order."""
+        self.observe(frame)
         return self.render(frame, pose)
+
+    def _pending_stop_quads(self, pose: Pose) -> np.ndarray:
+        """Quads of the stop-sign lines in reach of the view that the ego has not stopped at."""
+        memory = self._stop_memory
+        if memory is None or not len(self._stop_sign_quads_m):
+            return np.zeros((0, 4, 2))
+        gap = self._stop_sign_mid_m - np.array(pose[:2])
+        near = np.einsum("ij,ij->i", gap, gap) <= self._reach_m**2
+        near[memory.obeyed_or_behind()] = False
+        return self._stop_sign_quads_m[near]
 
     def _draw_static(self, out: np.ndarray, m: np.ndarray) -> None:
         if not self._static_out:

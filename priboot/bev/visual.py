@@ -18,6 +18,7 @@ KIND_COLOURS: dict[str, tuple[int, int, int]] = {
     "lane_markings": (255, 255, 255),
     "route": (200, 120, 40),
     "stop_signs": (255, 60, 255),
+    "stop_signs_pending": (255, 60, 255),
     "vehicles": (230, 170, 60),
     "bicycles": (0, 150, 255),
     "emergency": (255, 0, 160),

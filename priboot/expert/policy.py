@@ -130,7 +130,6 @@ class ExpertAgent:
         renderer = self._renderers.get(town.network_hash)
         if renderer is None:
             renderer = self._renderers[town.network_hash] = BevRenderer(town, self.policy.bev_config)
-        renderer.history.clear()
         renderer.set_route(path)
         self.renderer, self.path = renderer, path
 

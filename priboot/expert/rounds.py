@@ -63,8 +63,10 @@ def bootstrap_rounds(
         agent = ExpertAgent(policy=ExpertPolicy(model, bev))
         parts, scores, kinds = [], [], Counter()
         routes = []
+        n_towns, extra = len(towns), args.round_routes % len(towns)
         for k, town in enumerate(towns.values()):
-            count = args.round_routes // len(towns) + (1 if k < args.round_routes % len(towns) else 0)
+            # the towns that get one route more move on each round, so every town is driven
+            count = args.round_routes // n_towns + (1 if (k - (r - 1) * extra) % n_towns < extra else 0)
             routes += [(town, route) for route in sample_routes(town, count, ROUND_ROUTE_LENGTH_M,
                                                                  args.seed * 1000 + r, args.round_density)]  # fmt: skip
         for town, route in tqdm(routes, desc=f"round {r}: expert drives", unit="route"):
