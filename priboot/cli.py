@@ -202,12 +202,16 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     bench = sub.add_parser(
         "benchmark", help="closed-loop driving quality on a fixed, versioned suite of routes, beside the autopilot",
         description="Drives every route of a shipped suite (priboot/benchmark/suites: 'small' for quick checks, "
-        "'standard' for the full one) with one agent in worker processes, scores each as driven (lb2), writes a "
+        "'standard' for the full one) with one agent or several in worker processes, scores each as driven (lb2), "
+        "writes a "
         "leaderboard results file per condition and summary.json into --out, and prints one row per condition "
         "and driver: DS, RC, IRS, infractions per km by kind, with SUMO's driver (the autopilot) on the same "
         "routes and traffic (its figures are stored in the suite; --fresh-autopilot drives it again).",
     )  # fmt: skip
-    bench.add_argument("--agent", default="expert", help="expert (default), autopilot, blind or idle")
+    bench.add_argument("--agent", action="append", default=None, metavar="AGENT",
+                       help="expert (default), labeller, autopilot, blind or idle; several (repeated or "
+                       "comma-separated, e.g. expert,labeller) drive the same routes in one run, each agent's "
+                       "files in --out/<agent>/")  # fmt: skip
     bench.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     bench.add_argument("--suite", default="small", help="a shipped suite name (small, standard) or a suite .json")
     bench.add_argument("--out", type=Path, required=True, help="directory for the results files and summary.json")
@@ -697,11 +701,17 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
     suite = load_suite(args.suite)
-    agent = make_agent(args.agent, args.checkpoint)  # checks the name and the checkpoint before any driving
-    report = run_suite(suite, args.agent, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
-                       tuple(agent.sensors), not args.no_progress)  # fmt: skip
+    names = [n.strip() for given in (args.agent or ["expert"]) for n in given.split(",") if n.strip()]
+    agents = tuple(dict.fromkeys(names))
+    if not agents:
+        raise PribootError("--agent names no agent")
+    # each agent is made once here: its name and checkpoint are checked before any driving
+    sensors = {name: tuple(make_agent(name, args.checkpoint).sensors) for name in agents}
+    report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
+                       sensors, not args.no_progress)  # fmt: skip
     print(report_table(report))
-    print(f"wrote {args.out}/<condition>.json and {args.out}/summary.json")
+    where = args.out if len(agents) == 1 else args.out / "<agent>"
+    print(f"wrote {where}/<condition>.json and {where}/summary.json")
 
 
 def cmd_serve(args: argparse.Namespace) -> None:

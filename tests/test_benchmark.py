@@ -54,6 +54,28 @@ def test_a_suite_is_driven_and_written_per_condition_beside_the_autopilot(tmp_pa
     assert summary["conditions"]["one"]["ds"] < summary["autopilot_conditions"]["one"]["ds"]
 
 
+@pytest.mark.slow
+def test_several_agents_drive_the_same_routes_in_one_run(tmp_path, grid_routes, capsys):
+    from dataclasses import replace
+
+    suite = Suite("pair", 1, "a test suite", (Condition("one", "one grid route", (replace(grid_routes[0], id="r0"),)),))
+    path = tmp_path / "pair.json"
+    save_suite(suite, path)
+    out = tmp_path / "out"
+    args = ["benchmark", "--agent", "blind,labeller", "--agent", "blind", "--suite", str(path), "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("one ")]
+    assert [r[1] for r in rows] == ["blind", "labeller", "autopilot"]  # each agent once, then the reference
+    for agent in ("blind", "labeller"):
+        summary = json.loads((out / agent / "summary.json").read_text())
+        assert summary["agent"] == agent and summary["conditions"]["one"]["routes"] == 1
+        results = json.loads((out / agent / "one.json").read_text())
+        assert results["priboot"]["agent"] == agent
+    assert not (out / "summary.json").exists()
+    assert main(["benchmark", "--agent", ",", "--suite", str(path), "--out", str(out)]) == 2
+    assert "--agent names no agent" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     ("content", "message"),
     [

@@ -35,8 +35,8 @@ _agents: dict[tuple[str, str], Any] = {}
 @dataclass(frozen=True)
 class BenchmarkReport:
     suite: Suite
-    agent: str
-    figures: dict[str, dict[str, Any]]  # condition -> the agent's figures
+    agents: tuple[str, ...]
+    figures: dict[str, dict[str, dict[str, Any]]]  # agent -> condition -> its figures
     autopilot: dict[str, dict[str, Any] | None]  # condition -> the autopilot's (stored or fresh)
 
 
@@ -139,19 +139,42 @@ def drive_conditions(
 
 
 def run_suite(
-    suite: Suite, agent: str, checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
-    sensors: tuple[str, ...] = (), progress: bool = True,
+    suite: Suite, agents: tuple[str, ...], checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
+    sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True,
 ) -> BenchmarkReport:  # fmt: skip
-    """Drive the suite with `agent`; write `out/<condition>.json` (leaderboard results) and
-    `out/summary.json`; the autopilot's figures are the suite's stored ones unless
+    """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
+    agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
+    the same into `out/<agent>/` each. The autopilot's figures are the suite's stored ones unless
     `fresh_autopilot` (or the suite has none): then it drives the same routes too."""
-    need_autopilot = agent != "autopilot" and (fresh_autopilot or any(c.autopilot is None for c in suite.conditions))
-    agents = (agent, "autopilot") if need_autopilot else (agent,)
+    need_autopilot = "autopilot" not in agents and (
+        fresh_autopilot or any(c.autopilot is None for c in suite.conditions)
+    )
+    driving = (*agents, "autopilot") if need_autopilot else agents
     crashed: list[dict[str, str]] = []
-    driven = drive_conditions(suite.conditions, agents, checkpoint, workers, progress, crashed)
+    driven = drive_conditions(suite.conditions, driving, checkpoint, workers, progress, crashed)
+    reference: dict[str, dict[str, Any] | None] = {}
+    for condition in suite.conditions:
+        if "autopilot" in driving:
+            reference[condition.name] = figures(driven[(condition.name, "autopilot")])
+        else:
+            reference[condition.name] = condition.autopilot
+    results = {}
+    for agent in agents:
+        where = out if len(agents) == 1 else out / agent
+        agent_sensors = (sensors or {}).get(agent, ())
+        results[agent] = _write_agent(suite, agent, checkpoint, where, driven, crashed, reference, need_autopilot,
+                                      agent_sensors)  # fmt: skip
+    return BenchmarkReport(suite, agents, results, reference)
+
+
+def _write_agent(
+    suite: Suite, agent: str, checkpoint: str, out: Path, driven: dict[tuple[str, str], list[ScoredRoute]],
+    crashed: list[dict[str, str]], reference: dict[str, dict[str, Any] | None], fresh_autopilot: bool,
+    sensors: tuple[str, ...],
+) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """One agent's results file per condition and its summary.json into `out`; its figures."""
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[str, Any]] = {}
-    reference: dict[str, dict[str, Any] | None] = {}
     for condition in suite.conditions:
         scored = driven[(condition.name, agent)]
         run = {"agent": agent, "safety_overrides": False, "suite": suite.name, "suite_version": suite.suite_version,
@@ -162,29 +185,28 @@ def run_suite(
         results[condition.name] = figures(scored)
         results[condition.name]["crashed"] = sum(c["condition"] == condition.name and c["agent"] == agent
                                                  for c in crashed)  # fmt: skip
-        if agent == "autopilot":
-            reference[condition.name] = results[condition.name]
-        elif need_autopilot:
-            reference[condition.name] = figures(driven[(condition.name, "autopilot")])
-        else:
-            reference[condition.name] = condition.autopilot
     summary = {"suite": suite.name, "suite_version": suite.suite_version, "agent": agent,
                "checkpoint": checkpoint or ("shipped" if agent == "expert" else ""), "rules": RULES,
-               "autopilot": "fresh" if need_autopilot else "stored", "conditions": results,
-               "autopilot_conditions": reference, "crashed": crashed}  # fmt: skip
+               "autopilot": "fresh" if fresh_autopilot or agent == "autopilot" else "stored", "conditions": results,
+               "autopilot_conditions": reference,
+               "crashed": [c for c in crashed if c["agent"] == agent]}  # fmt: skip
     write_atomically(out / "summary.json", orjson.dumps(summary, option=orjson.OPT_INDENT_2))
-    return BenchmarkReport(suite, agent, results, reference)
+    return results
 
 
 def report_table(report: BenchmarkReport) -> str:
-    """One row per condition and driver: the agent's figures beside the autopilot's."""
-    kinds = sorted({k for f in (*report.figures.values(), *(r for r in report.autopilot.values() if r))
-                    for k in f.get("per_km", {})})  # fmt: skip
+    """One row per condition and driver: each agent's figures, then the autopilot's."""
+    every = [f for by_condition in report.figures.values() for f in by_condition.values()]
+    kinds = sorted({k for f in (*every, *(r for r in report.autopilot.values() if r)) for k in f.get("per_km", {})})
     short = {k: k.replace("_infractions", "").replace("collisions_", "coll_") for k in kinds}
     rows = []
-    for name, mine in report.figures.items():
-        for who, f in ((report.agent, mine), ("autopilot", report.autopilot.get(name))):
-            if f is None or (who == "autopilot" and report.agent == "autopilot"):
+    for condition in report.suite.conditions:
+        name = condition.name
+        drivers = [(agent, report.figures[agent][name]) for agent in report.agents]
+        if "autopilot" not in report.agents:
+            drivers.append(("autopilot", report.autopilot.get(name)))
+        for who, f in drivers:
+            if f is None:
                 continue
             per_km = ", ".join(f"{short[k]} {v:.2f}" for k, v in sorted(f.get("per_km", {}).items())) or "-"
             routes = f"{f['routes']}" + (f" (+{f['crashed']} crashed)" if f.get("crashed") else "")
