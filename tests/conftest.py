@@ -3,11 +3,20 @@
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 
 import pytest
 
-os.environ.setdefault("PRIBOOT_CACHE_DIR", tempfile.mkdtemp(prefix="priboot-test-cache-"))
+# A cache of our own (not the user's), removed when the session ends; a given one is left alone.
+_OWN_CACHE = None if "PRIBOOT_CACHE_DIR" in os.environ else tempfile.mkdtemp(prefix="priboot-test-cache-")
+if _OWN_CACHE is not None:
+    os.environ["PRIBOOT_CACHE_DIR"] = _OWN_CACHE
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE is not None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
