@@ -63,7 +63,7 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
         description="Drive an agent over routes in the live SUMO world. Without --routes, samples "
         "--count routes on --town with --seed.",
     )
-    drive.add_argument("--agent", default="autopilot", help="autopilot (default), expert, blind or idle")
+    drive.add_argument("--agent", default="autopilot", help="autopilot (default), expert, labeller, blind or idle")
     drive.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     drive.add_argument("--log-dir", type=Path, default=None, help="also write a log (.mcap) of each drive here")
     drive.add_argument("--town", default=None, help="town for sampled routes (default grid)")
@@ -706,7 +706,9 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     if not agents:
         raise PribootError("--agent names no agent")
     # each agent is made once here: its name and checkpoint are checked before any driving
-    sensors = {name: tuple(make_agent(name, args.checkpoint).sensors) for name in agents}
+    if args.checkpoint is not None and "expert" not in agents:
+        raise PribootError(f"--checkpoint is for the expert agent, not {', '.join(agents)}")
+    sensors = {name: tuple(make_agent(name, args.checkpoint if name == "expert" else None).sensors) for name in agents}
     report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
                        sensors, not args.no_progress)  # fmt: skip
     print(report_table(report))

@@ -62,18 +62,25 @@ def test_several_agents_drive_the_same_routes_in_one_run(tmp_path, grid_routes, 
     path = tmp_path / "pair.json"
     save_suite(suite, path)
     out = tmp_path / "out"
-    args = ["benchmark", "--agent", "blind,labeller", "--agent", "blind", "--suite", str(path), "--out", str(out)]
+    from priboot.expert.checkpoint import DEFAULT_CHECKPOINT
+
+    # the checkpoint goes to the expert only; each agent drives once however often it is named
+    args = ["benchmark", "--agent", "expert,labeller", "--agent", "expert", "--checkpoint", str(DEFAULT_CHECKPOINT),
+            "--suite", str(path), "--out", str(out)]  # fmt: skip
     assert main([*args, "--no-progress"]) == 0
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("one ")]
-    assert [r[1] for r in rows] == ["blind", "labeller", "autopilot"]  # each agent once, then the reference
-    for agent in ("blind", "labeller"):
+    assert [r[1] for r in rows] == ["expert", "labeller", "autopilot"]  # each agent, then the reference
+    for agent in ("expert", "labeller"):
         summary = json.loads((out / agent / "summary.json").read_text())
         assert summary["agent"] == agent and summary["conditions"]["one"]["routes"] == 1
         results = json.loads((out / agent / "one.json").read_text())
         assert results["priboot"]["agent"] == agent
+    assert json.loads((out / "expert" / "summary.json").read_text())["checkpoint"] == str(DEFAULT_CHECKPOINT)
     assert not (out / "summary.json").exists()
     assert main(["benchmark", "--agent", ",", "--suite", str(path), "--out", str(out)]) == 2
     assert "--agent names no agent" in capsys.readouterr().err
+    assert main(["benchmark", "--agent", "blind", "--checkpoint", "x.pt", "--suite", str(path), "--out", str(out)]) == 2
+    assert "--checkpoint is for the expert agent, not blind" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -52,7 +52,8 @@ def _drive(job: tuple[str, str, str, dict]) -> tuple[str, str, ScoredRoute]:
     route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
     town = _towns.get(route.town) or _towns.setdefault(route.town, Town.load(route.town))
     key = (agent_name, checkpoint)
-    agent = _agents.get(key) or _agents.setdefault(key, make_agent(agent_name, checkpoint or None))
+    expert_checkpoint = (checkpoint or None) if agent_name == "expert" else None  # the others take none
+    agent = _agents.get(key) or _agents.setdefault(key, make_agent(agent_name, expert_checkpoint))
     result = drive_route(town, route, agent)
     scored = score_outcome(result.outcome, rule_set(RULES), DEFAULT_IRS_LAMBDA, result.duration_system_s,
                            agent=agent_name)  # fmt: skip
