@@ -121,6 +121,16 @@ def _frame_on_route(frame: Frame, path, s_m: float, speed: float, actors=None, s
     return replace(frame, ego=ego, route=route, actors=actors or Actors.empty(), signals=signals or SignalLinks.empty())
 
 
+def test_round_routes_reach_every_town_in_turn_when_towns_outnumber_them():
+    from priboot.expert.rounds import round_route_counts
+
+    rounds = [round_route_counts(15, 12, r) for r in (1, 2, 3)]
+    assert all(sum(c) == 12 and set(c) <= {0, 1} for c in rounds)
+    assert all(any(c[k] for c in rounds[:2]) for k in range(15))  # two rounds cover all 15 towns
+    assert round_route_counts(3, 12, 1) == [4, 4, 4]
+    assert sorted(round_route_counts(3, 13, 2)) == [4, 4, 5]
+
+
 def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(grid_town, grid_routes):
     from priboot.expert.labels import MIN_GAP_M, STOP_LINE_MARGIN_M, DriverModelLabeller
     from priboot.routes import Route

@@ -28,6 +28,14 @@ if TYPE_CHECKING:
 ROUND_ROUTE_LENGTH_M = 400.0
 
 
+def round_route_counts(n_towns: int, routes: int, round_number: int) -> list[int]:
+    """Routes per town in round `round_number` (1-based): an even share, and the towns that get
+    one more move on each round, so with more towns than routes every town is driven in turn."""
+    extra = routes % n_towns
+    start = (round_number - 1) * extra
+    return [routes // n_towns + (1 if (k - start) % n_towns < extra else 0) for k in range(n_towns)]
+
+
 def bootstrap_rounds(
     model: ExpertNet,
     bev: BevConfig,
@@ -63,12 +71,10 @@ def bootstrap_rounds(
         agent = ExpertAgent(policy=ExpertPolicy(model, bev))
         parts, scores, kinds = [], [], Counter()
         routes = []
-        n_towns, extra = len(towns), args.round_routes % len(towns)
-        for k, town in enumerate(towns.values()):
-            # the towns that get one route more move on each round, so every town is driven
-            count = args.round_routes // n_towns + (1 if (k - (r - 1) * extra) % n_towns < extra else 0)
-            routes += [(town, route) for route in sample_routes(town, count, ROUND_ROUTE_LENGTH_M,
-                                                                 args.seed * 1000 + r, args.round_density)]  # fmt: skip
+        for town, count in zip(towns.values(), round_route_counts(len(towns), args.round_routes, r), strict=True):
+            if count:
+                sampled = sample_routes(town, count, ROUND_ROUTE_LENGTH_M, args.seed * 1000 + r, args.round_density)
+                routes += [(town, route) for route in sampled]
         for town, route in tqdm(routes, desc=f"round {r}: expert drives", unit="route"):
             result = rollout(town, route, agent, every=args.sample.every)
             parts.append(result.samples)
