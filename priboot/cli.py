@@ -203,8 +203,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
         "benchmark", help="closed-loop driving quality on a fixed, versioned suite of routes, beside the autopilot",
         description="Drives every route of a shipped suite (priboot/benchmark/suites: 'small' for quick checks, "
         "'standard' for the full one) with one agent or several in worker processes, scores each as driven (lb2), "
-        "writes a "
-        "leaderboard results file per condition and summary.json into --out, and prints one row per condition "
+        "writes a leaderboard results file per condition and summary.json into --out, and prints one row per condition "
         "and driver: DS, RC, IRS, infractions per km by kind, with SUMO's driver (the autopilot) on the same "
         "routes and traffic (its figures are stored in the suite; --fresh-autopilot drives it again).",
     )  # fmt: skip

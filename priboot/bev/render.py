@@ -82,18 +82,18 @@ class FrameHistory:
         self.horizon_s = horizon_s
         self._frames: deque[Frame] = deque()
 
-    def push(self, frame: Frame) -> None:
-        if self._frames and frame.time_s < self._frames[-1].time_s:
-            self._frames.clear()  # a new drive began
+    def push(self, frame: Frame) -> bool:
+        """Add `frame`; True when it begins a new drive (time went back), which clears the rest."""
+        new_drive = bool(self._frames) and frame.time_s < self._frames[-1].time_s
+        if new_drive:
+            self._frames.clear()
         self._frames.append(frame)
         while self._frames and self._frames[0].time_s < frame.time_s - self.horizon_s - 1e-6:
             self._frames.popleft()
+        return new_drive
 
     def clear(self) -> None:
         self._frames.clear()
-
-    def newest(self) -> Frame | None:
-        return self._frames[-1] if self._frames else None
 
     def at(self, time_s: float) -> Frame | None:
         """The first frame at or after time_s (the oldest one if the drive is younger than that)."""
@@ -152,7 +152,6 @@ class BevRenderer:
         if any(c.kind == "stop_signs_pending" for c in config.channels):
             self._stop_memory = StopSignMemory(town)
             self._stop_sign_quads_m = _line_quads(town.stop_sign_lines.segment_m, config.stop_line_width_m)
-            self._stop_sign_mid_m = self._stop_sign_quads_m.mean(axis=1)
         self._route: RoutePath | None = None
         self._ribbon_pieces: list[np.ndarray] = []
         self._ribbon_starts = np.zeros(0, int)
@@ -286,12 +285,11 @@ class BevRenderer:
     def observe(self, frame: Frame) -> None:
         """Add `frame` to what the renderer remembers of the drive (its history and stops) without
         rendering it: for a drive fed in order whose every frame need not be drawn."""
+        new_drive = self.history.push(frame)
         if self._stop_memory is not None:
-            newest = self.history.newest()
-            if newest is not None and frame.time_s < newest.time_s:
-                self._stop_memory.reset()  # a new drive began
+            if new_drive:
+                self._stop_memory.reset()
             self._stop_memory.update(frame.ego)
-        self.history.push(frame)
 
     def push(self, frame: Frame, pose: Pose | None = None) -> np.ndarray:
         """Observe `frame`, then render it: for a drive fed in order."""
@@ -303,7 +301,7 @@ class BevRenderer:
         memory = self._stop_memory
         if memory is None or not len(self._stop_sign_quads_m):
             return np.zeros((0, 4, 2))
-        gap = self._stop_sign_mid_m - np.array(pose[:2])
+        gap = memory.geometry.mid - np.array(pose[:2])
         near = np.einsum("ij,ij->i", gap, gap) <= self._reach_m**2
         near[memory.obeyed_or_behind()] = False
         return self._stop_sign_quads_m[near]
