@@ -52,6 +52,16 @@ class ModelConfig:
             raise PribootError(f"model config is malformed: {exc}") from None
 
 
+def check_inputs(c: ModelConfig, bev_shape: tuple[int, ...], measurement_shape: tuple[int, ...]) -> None:
+    """A clear error for a batch the network cannot take (every runtime checks the same)."""
+    if len(bev_shape) != 4 or tuple(bev_shape[1:]) != (c.channels, c.height_px, c.width_px):
+        raise PribootError(f"BEV batch must be (B, {c.channels}, {c.height_px}, {c.width_px}), got {bev_shape}")
+    if len(measurement_shape) != 2 or measurement_shape[1] != c.measurement_size:
+        raise PribootError(f"measurements must be (B, {c.measurement_size}), got {measurement_shape}")
+    if bev_shape[0] != measurement_shape[0]:
+        raise PribootError(f"BEV batch of {bev_shape[0]} but {measurement_shape[0]} measurement rows")
+
+
 def _block(c_in: int, c_out: int, kernel: int, stride: int) -> nn.Sequential:
     return nn.Sequential(
         nn.Conv2d(c_in, c_out, kernel, stride, padding=(kernel - 1) // 2 if stride < kernel else 0, bias=False),
@@ -84,12 +94,7 @@ class ExpertNet(nn.Module):
         """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns waypoints (B, K, 2) m
         and target speed (B,) m/s."""
         c = self.config
-        if bev_u8.ndim != 4 or tuple(bev_u8.shape[1:]) != (c.channels, c.height_px, c.width_px):
-            raise PribootError(
-                f"BEV batch must be (B, {c.channels}, {c.height_px}, {c.width_px}), got {tuple(bev_u8.shape)}"
-            )
-        if measurements.ndim != 2 or measurements.shape[1] != c.measurement_size:
-            raise PribootError(f"measurements must be (B, {c.measurement_size}), got {tuple(measurements.shape)}")
+        check_inputs(c, tuple(bev_u8.shape), tuple(measurements.shape))
         x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
         h = self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
         waypoints = self.waypoint_head(h).view(-1, c.waypoints, 2) * WAYPOINT_SCALE_M

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-import torch
 
 from logs.errors import PribootError
 from logs.frame import Frame
@@ -24,7 +23,8 @@ from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.expert.checkpoint import load_checkpoint
 from priboot.expert.features import measurements
-from priboot.expert.model import ExpertNet, for_inference
+from priboot.expert.model import ExpertNet, check_inputs, for_inference
+from priboot.expert.runtime import make_runtime
 from priboot.route_path import RoutePath
 from priboot.town import Town
 from priboot.vehicle import SpeedSteer, VehicleParams, pure_pursuit_steer
@@ -75,25 +75,28 @@ class ExpertPolicy:
 
     def __init__(
         self, model: ExpertNet, bev_config: BevConfig, record: dict | None = None,
-        vehicle: VehicleParams | None = None,
+        vehicle: VehicleParams | None = None, runtime: str | None = None,
     ) -> None:  # fmt: skip
         self.model, self.bev_config, self.record = for_inference(model), bev_config, record or {}
+        self.runtime = make_runtime(self.model, runtime)
         self.vehicle = vehicle or VehicleParams()
         self.stop_below_mps = STOP_BELOW_MPS
         self.lookahead_s = LOOKAHEAD_S
 
     @classmethod
-    def load(cls, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None) -> ExpertPolicy:
-        """The policy of a checkpoint (None: the shipped one)."""
+    def load(
+        cls, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None, runtime: str | None = None
+    ) -> ExpertPolicy:
+        """The policy of a checkpoint (None: the shipped one) on a runtime (None: the default)."""
         model, bev, record = load_checkpoint(checkpoint)
-        return cls(model, bev, record, vehicle)
+        return cls(model, bev, record, vehicle, runtime)
 
     def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched network outputs: waypoints (B, K, 2) m, target speed (B,) m/s."""
-        with torch.inference_mode():
-            waypoints, speed = self.model(torch.from_numpy(np.ascontiguousarray(bev_u8)),
-                                          torch.from_numpy(np.ascontiguousarray(measurement, np.float32)))  # fmt: skip
-        return waypoints.numpy(), speed.numpy()
+        bev_u8 = np.ascontiguousarray(bev_u8, np.uint8)
+        measurement = np.ascontiguousarray(measurement, np.float32)
+        check_inputs(self.model.config, bev_u8.shape, measurement.shape)
+        return self.runtime(bev_u8, measurement)
 
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAction]:
         """bev_u8: (B, C, H, W) uint8 rasters of the checkpoint's BEV config; measurement: (B, M)."""

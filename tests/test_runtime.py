@@ -1,0 +1,70 @@
+"""The expert's runtimes compute the same function: ONNX Runtime (the default) against eager
+torch on recorded inputs.
+
+`fixtures/expert_inputs.npz` holds 32 observations (BEV `default` and measurements) spread over
+the default job's routes (`priboot generate`, grid, regular, the shipped expert driving).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from logs.errors import PribootError
+from priboot.expert.policy import ExpertPolicy
+from priboot.expert.runtime import RUNTIME_ENV, default_runtime_name
+
+FIXTURE = Path(__file__).parent / "fixtures" / "expert_inputs.npz"
+WAYPOINT_TOLERANCE_M = 1e-3  # float rounding is ~1e-5 m; a layout or operator mistake is metres
+SPEED_TOLERANCE_MPS = 1e-3
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    data = np.load(FIXTURE)
+    return data["bev_u8"], data["measurements"]
+
+
+@pytest.fixture(scope="module")
+def policies():
+    return {name: ExpertPolicy.load(runtime=name) for name in ("torch", "onnxruntime")}
+
+
+def test_onnxruntime_agrees_with_torch_on_recorded_inputs(recorded, policies):
+    bev, meas = recorded
+    ref_wp, ref_speed = policies["torch"].predict(bev, meas)
+    assert np.ptp(ref_wp[:, -1, 1]) > 2.0, "the recorded inputs should include turns"
+    for batch in (1, 7, 32):  # batch 1 and odd sizes take other kernels
+        wp = np.concatenate([policies["onnxruntime"].predict(bev[i : i + batch], meas[i : i + batch])[0]
+                             for i in range(0, len(bev), batch)])  # fmt: skip
+        np.testing.assert_allclose(wp, ref_wp, atol=WAYPOINT_TOLERANCE_M)
+    _, speed = policies["onnxruntime"].predict(bev, meas)
+    np.testing.assert_allclose(speed, ref_speed, atol=SPEED_TOLERANCE_MPS)
+
+
+def test_both_runtimes_give_the_same_commands(recorded, policies):
+    bev, meas = recorded
+    torch_cmds = [a.command for a in policies["torch"].act(bev, meas)]
+    ort_cmds = [a.command for a in policies["onnxruntime"].act(bev, meas)]
+    for a, b in zip(torch_cmds, ort_cmds, strict=True):
+        assert a.target_speed_mps == pytest.approx(b.target_speed_mps, abs=1e-3)
+        assert a.steer == pytest.approx(b.steer, abs=1e-3)
+
+
+@pytest.mark.parametrize("name", ["torch", "onnxruntime"])
+def test_a_wrong_shape_is_refused_by_name(recorded, policies, name):
+    bev, meas = recorded
+    with pytest.raises(PribootError, match=r"BEV batch must be \(B, 16, 144, 144\)"):
+        policies[name].predict(bev[:, :3], meas)
+    with pytest.raises(PribootError, match="measurements must be"):
+        policies[name].predict(bev, meas[:, :5])
+    with pytest.raises(PribootError, match="BEV batch of 32 but 2 measurement rows"):
+        policies[name].predict(bev, meas[:2])
+
+
+def test_the_runtime_override_is_validated(monkeypatch):
+    monkeypatch.setenv(RUNTIME_ENV, "tensorrt")
+    with pytest.raises(PribootError, match=f"{RUNTIME_ENV}='tensorrt'"):
+        default_runtime_name()
+    monkeypatch.setenv(RUNTIME_ENV, "torch")
+    assert default_runtime_name() == "torch"
