@@ -3,8 +3,8 @@ and the Gymnasium environment's steps/s with and without the expert in info.
 
     python benchmarks/serve.py [--seconds 10] [--clients 1,8,32] [--threads 2] [--max-batch 32]
 
-The server runs as `priboot serve` in its own process (CPU inference, --threads torch
-threads); the clients are threads of one other process, each a synchronous trainer with one
+The server runs as `priboot serve` in its own process (CPU inference, --threads
+threads, --runtime); the clients are threads of one other process, each a synchronous trainer with one
 request out at a time, sending an observation already rasterised (the `act` call). Both share
 the machine's cores.
 """
@@ -86,9 +86,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--max-batch", type=int, default=32)
     parser.add_argument("--env-steps", type=int, default=600)
+    parser.add_argument("--runtime", default=None, help="the server's --runtime (default: priboot serve's)")
     args = parser.parse_args()
     cmd = [sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", str(args.threads),
-           "--max-batch", str(args.max_batch)]  # fmt: skip
+           "--max-batch", str(args.max_batch)] + (["--runtime", args.runtime] if args.runtime else [])  # fmt: skip
     server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         line = server.stdout.readline()

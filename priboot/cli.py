@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from logs.errors import PribootError
+from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
 
 if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
     from metrics.results import ScoredRoute
@@ -281,7 +282,17 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--port", type=int, default=DEFAULT_PORT, help=port_help)
     serve.add_argument("--max-batch", type=int, default=32, help="observations per network call at most (default 32)")
     serve.add_argument("--max-wait-ms", type=float, default=2.0, help="longest a request waits for a batch (default 2)")
-    serve.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    serve.add_argument("--threads", type=int, default=2, help="inference threads (default 2)")
+    serve.add_argument(
+        "--runtime", choices=RUNTIMES, default=None,
+        help=f"where the network runs (default {DEFAULT_RUNTIME}; openvino-int8: int8 convolutions, several "
+        "times faster at the batch sizes many clients reach, needs the openvino extra)",
+    )  # fmt: skip
+    serve.add_argument(
+        "--calibration", default=None,
+        help="int8 calibration observations, an .npz of bev_u8 and measurements (default: those shipped "
+        "with the shipped checkpoint; another checkpoint needs its own)",
+    )  # fmt: skip
     serve.add_argument(
         "--towns", default="", help="towns to load at start for act_frame, comma-separated (otherwise on first use)"
     )
@@ -721,7 +732,10 @@ def cmd_serve(args: argparse.Namespace) -> None:
     from priboot.serve.server import make_server
 
     towns = tuple(t for t in args.towns.split(",") if t)
-    server = make_server(args.checkpoint, args.host, args.port, args.max_batch, args.max_wait_ms, args.threads, towns)
+    server = make_server(
+        args.checkpoint, args.host, args.port, args.max_batch, args.max_wait_ms, args.threads, towns,
+        runtime=args.runtime, calibration=args.calibration,
+    )  # fmt: skip
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     print(f"serving the expert (model {server.model_hash}) on {server.address}; "

@@ -51,6 +51,35 @@ def test_both_runtimes_give_the_same_commands(recorded, policies):
         assert a.steer == pytest.approx(b.steer, abs=1e-3)
 
 
+INT8_WAYPOINT_TOLERANCE_M = 0.6  # measured: 0.23 m at most on these, 0.61 m on 256 observations outside a calibration set
+INT8_SPEED_TOLERANCE_MPS = 0.5
+
+
+def test_int8_stays_near_float_on_recorded_inputs(recorded, policies):
+    pytest.importorskip("openvino", reason="the openvino-int8 runtime is an extra: pip install 'priboot[openvino]'")
+    bev, meas = recorded
+    int8 = ExpertPolicy.load(runtime="openvino-int8")
+    ref_wp, ref_speed = policies["onnxruntime"].predict(bev, meas)
+    wp, speed = int8.predict(bev, meas)
+    assert 0 < np.abs(wp - ref_wp).max() < INT8_WAYPOINT_TOLERANCE_M  # quantized (not the float graph) yet close
+    np.testing.assert_allclose(speed, ref_speed, atol=INT8_SPEED_TOLERANCE_MPS)
+
+
+def test_int8_of_another_checkpoint_needs_its_own_calibration(tmp_path):
+    from priboot.expert.checkpoint import DEFAULT_CHECKPOINT
+
+    other = tmp_path / "mine.pt"
+    other.write_bytes(DEFAULT_CHECKPOINT.read_bytes())
+    with pytest.raises(PribootError, match="needs calibration observations for this checkpoint"):
+        ExpertPolicy.load(other, runtime="openvino-int8")
+    bad = tmp_path / "calibration.npz"
+    np.savez(bad, bev_u8=np.zeros((4, 3, 144, 144), np.uint8), measurements=np.zeros((4, 11), np.float32))
+    with pytest.raises(PribootError, match=rf"calibration {bad}: BEV batch must be"):
+        ExpertPolicy.load(other, runtime="openvino-int8", calibration=bad)
+    with pytest.raises(PribootError, match="not an .npz of bev_u8 and measurements"):
+        ExpertPolicy.load(other, runtime="openvino-int8", calibration=tmp_path / "missing.npz")
+
+
 @pytest.mark.parametrize("name", ["torch", "onnxruntime"])
 def test_a_wrong_shape_is_refused_by_name(recorded, policies, name):
     bev, meas = recorded

@@ -24,7 +24,7 @@ from priboot.bev.render import BevRenderer
 from priboot.expert.checkpoint import load_checkpoint
 from priboot.expert.features import measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
-from priboot.expert.runtime import make_runtime
+from priboot.expert.runtime import default_runtime_name, load_calibration, make_runtime
 from priboot.route_path import RoutePath
 from priboot.town import Town
 from priboot.vehicle import SpeedSteer, VehicleParams, pure_pursuit_steer
@@ -76,20 +76,28 @@ class ExpertPolicy:
     def __init__(
         self, model: ExpertNet, bev_config: BevConfig, record: dict | None = None,
         vehicle: VehicleParams | None = None, runtime: str | None = None,
+        calibration: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:  # fmt: skip
         self.model, self.bev_config, self.record = for_inference(model), bev_config, record or {}
-        self.runtime = make_runtime(self.model, runtime)
+        self.runtime = make_runtime(self.model, runtime, calibration)
         self.vehicle = vehicle or VehicleParams()
         self.stop_below_mps = STOP_BELOW_MPS
         self.lookahead_s = LOOKAHEAD_S
 
     @classmethod
     def load(
-        cls, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None, runtime: str | None = None
-    ) -> ExpertPolicy:
-        """The policy of a checkpoint (None: the shipped one) on a runtime (None: the default)."""
+        cls, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None, runtime: str | None = None,
+        calibration: Path | str | None = None,
+    ) -> ExpertPolicy:  # fmt: skip
+        """The policy of a checkpoint (None: the shipped one) on a runtime (None: the default).
+        int8 calibrates on `calibration` (an .npz of `bev_u8` and `measurements`; for the shipped
+        checkpoint, the observations shipped beside it)."""
         model, bev, record = load_checkpoint(checkpoint)
-        return cls(model, bev, record, vehicle, runtime)
+        runtime = runtime or default_runtime_name()
+        observations = None
+        if calibration is not None or (checkpoint is None and runtime == "openvino-int8"):
+            observations = load_calibration(calibration, model.config)
+        return cls(model, bev, record, vehicle, runtime, observations)
 
     def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched network outputs: waypoints (B, K, 2) m, target speed (B,) m/s."""

@@ -3,6 +3,11 @@
 - `onnxruntime` (default): the inference model (BatchNorm folded) exported to ONNX in memory and
   run by ONNX Runtime's CPU provider. About 2x eager torch at batch 1 on one thread, with the
   same function: outputs agree with torch to ~1e-5 m (BENCHMARKS.md, tests/test_runtime.py).
+- `openvino-int8`: the convolutions quantized to int8 (per-channel weights, activations
+  calibrated by ONNX Runtime's post-training quantizer on recorded observations; the dense
+  layers stay float) and run by OpenVINO, which pays at batch sizes a server reaches (about 4x
+  ONNX Runtime's float at batch 32 on an AMX/VNNI CPU). Outputs differ from float by up to
+  ~0.6 m at the farthest waypoint (BENCHMARKS.md). Needs the `openvino` extra.
 - `torch`: eager torch, the reference.
 
 The runtime takes its thread count from `torch.get_num_threads()` when it is built, so the one
@@ -13,18 +18,21 @@ overrides the default, to compare runtimes on the same command.
 from __future__ import annotations
 
 import io
+import logging
 import os
+import sys
+import tempfile
 import warnings
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 import torch
 
 from logs.errors import PribootError
-from priboot.expert.model import ExpertNet
+from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
+from priboot.expert.model import ExpertNet, ModelConfig, check_inputs
 
-RUNTIMES = ("onnxruntime", "torch")
-DEFAULT_RUNTIME = "onnxruntime"
 RUNTIME_ENV = "PRIBOOT_EXPERT_RUNTIME"
 
 
@@ -84,6 +92,82 @@ class OnnxRuntime:
         return waypoints, speed
 
 
+CALIBRATION_BATCH = 8
+DEFAULT_CALIBRATION = Path(__file__).with_name("default_calibration.npz")  # for the shipped checkpoint
+
+
+def load_calibration(path: Path | str | None, config: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Calibration observations (bev_u8, measurements) from an .npz (None: the shipped ones),
+    checked against the network's input shapes."""
+    path = Path(path) if path is not None else DEFAULT_CALIBRATION
+    try:
+        with np.load(path) as data:
+            bev, meas = (
+                np.ascontiguousarray(data["bev_u8"], np.uint8),
+                np.ascontiguousarray(data["measurements"], np.float32),
+            )
+    except (OSError, ValueError, KeyError) as exc:
+        raise PribootError(f"calibration {path}: not an .npz of bev_u8 and measurements ({exc})") from None
+    try:
+        check_inputs(config, bev.shape, meas.shape)
+    except PribootError as exc:
+        raise PribootError(f"calibration {path}: {exc}") from None
+    return bev, meas
+
+
+class OpenVinoInt8Runtime:
+    name = "openvino-int8"
+
+    def __init__(
+        self, model: ExpertNet, calibration: tuple[np.ndarray, np.ndarray], threads: int | None = None
+    ) -> None:
+        path_before = list(sys.path)
+        try:
+            import openvino
+            from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+        except ImportError:
+            raise PribootError("the openvino-int8 runtime needs OpenVINO: pip install 'priboot[openvino]'") from None
+        finally:  # onnxruntime.transformers appends its folder to sys.path; its metrics.py would shadow ours
+            sys.path[:] = path_before
+        bev, meas = calibration
+
+        class Observations(CalibrationDataReader):
+            def __init__(self) -> None:
+                self.starts = iter(range(0, len(bev), CALIBRATION_BATCH))
+
+            def get_next(self) -> dict[str, np.ndarray] | None:
+                i = next(self.starts, None)
+                end = None if i is None else i + CALIBRATION_BATCH
+                return None if i is None else {"bev_u8": bev[i:end], "measurements": meas[i:end]}
+
+        with tempfile.TemporaryDirectory(prefix="priboot-int8-") as tmp:
+            float_path, int8_path = Path(tmp) / "float.onnx", Path(tmp) / "int8.onnx"
+            float_path.write_bytes(onnx_bytes(model))
+            # Only the convolutions: quantizing the heads clips large turns' waypoints to the
+            # calibration range (measured: 9 m errors on the farthest waypoint).
+            root = logging.getLogger()
+            level, root.level = root.level, logging.ERROR  # its advice to pre-process is for other models
+            try:
+                quantize_static(
+                    str(float_path), str(int8_path), Observations(), quant_format=QuantFormat.QDQ,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
+                    op_types_to_quantize=["Conv"],
+                )  # fmt: skip
+            finally:
+                root.setLevel(level)
+            config = {
+                "INFERENCE_NUM_THREADS": threads or torch.get_num_threads(),
+                "INFERENCE_PRECISION_HINT": "f32",  # the float layers stay float (not bf16)
+                "PERFORMANCE_HINT": "LATENCY",
+            }
+            compiled = openvino.Core().compile_model(str(int8_path), "CPU", config)
+        self.request = compiled.create_infer_request()
+
+    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.request.infer({"bev_u8": bev_u8, "measurements": measurement})
+        return self.request.get_output_tensor(0).data.copy(), self.request.get_output_tensor(1).data.copy()
+
+
 def default_runtime_name() -> str:
     name = os.environ.get(RUNTIME_ENV, DEFAULT_RUNTIME)
     if name not in RUNTIMES:
@@ -91,11 +175,21 @@ def default_runtime_name() -> str:
     return name
 
 
-def make_runtime(model: ExpertNet, name: str | None = None) -> NetworkRuntime:
-    """The runtime `name` (None: the default) for an inference model (eval mode, see `for_inference`)."""
+def make_runtime(
+    model: ExpertNet, name: str | None = None, calibration: tuple[np.ndarray, np.ndarray] | None = None
+) -> NetworkRuntime:
+    """The runtime `name` (None: the default) for an inference model (eval mode, see
+    `for_inference`); `calibration` (BEV, measurements) observations are for int8."""
     name = name or default_runtime_name()
     if name == "torch":
         return TorchRuntime(model)
     if name == "onnxruntime":
         return OnnxRuntime(model)
+    if name == "openvino-int8":
+        if calibration is None:
+            raise PribootError(
+                "the openvino-int8 runtime needs calibration observations for this checkpoint "
+                "(--calibration: an .npz of bev_u8 and measurements recorded with its BEV preset)"
+            )
+        return OpenVinoInt8Runtime(model, calibration)
     raise PribootError(f"unknown expert runtime {name!r}; choose one of {', '.join(RUNTIMES)}")

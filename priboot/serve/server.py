@@ -260,7 +260,7 @@ class ExpertServer:
 
 def make_server(
     checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int,
-    towns: tuple[str, ...] = (),
+    towns: tuple[str, ...] = (), runtime: str | None = None, calibration: str | None = None,
 ) -> ExpertServer:  # fmt: skip
     """A server listening on host:port; `towns` are loaded now rather than on the first
     act_frame that names them (a town takes seconds to load, which would stall every client)."""
@@ -269,7 +269,7 @@ def make_server(
     if not 0 <= port <= 65535:
         raise PribootError(f"--port must be within 0-65535 (0: any free port), got {port}")
     torch.set_num_threads(threads)
-    policy = ExpertPolicy.load(checkpoint)
+    policy = ExpertPolicy.load(checkpoint, runtime=runtime, calibration=calibration)
     loaded = {name: Town.load(name) for name in towns}
     server = ExpertServer(
         policy, f"tcp://{host}:{port}", max_batch, max_wait_ms, model_hash=checkpoint_sha256(checkpoint)[:16]
