@@ -293,3 +293,29 @@ def test_on_the_route_only_the_light_of_the_routes_movement_shows(grid_town):
     assert not channel(raster, renderer.config, "tl_red").any()
     renderer.set_route(None)  # without a route every link shows
     assert channel(renderer.render(ego_at(x, y, yaw, signals=signals)), renderer.config, "tl_red").any()
+
+
+def test_every_preset_renders_a_recorded_drive_exactly_as_before(grid_town):
+    """Pixel identity on a recorded drive (grid, dense: vehicles, bicycles, pedestrians, an
+    emergency vehicle, lights in every state and stop signs the ego stops at): the sha256 of
+    every raster, recorded from the renderer of 2026-12-15. A faster renderer must match it; a
+    change to what the BEV shows must re-record `fixtures/bev_drive_rasters.json` on purpose."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    from logs.mcap_log import read_log
+    from priboot.route_path import build_route_path
+
+    fixtures = Path(__file__).parent / "fixtures"
+    expected = json.loads((fixtures / "bev_drive_rasters.json").read_text())
+    meta, frames = read_log(fixtures / expected["log"])
+    assert meta.network_hash == grid_town.network_hash and len(frames) == expected["frames"]
+    path = build_route_path(grid_town, tuple(meta.route["edges"]), meta.route["start_offset_m"])
+    for name, digest in expected["sha256"].items():
+        renderer = BevRenderer(grid_town, preset(name))
+        renderer.set_route(path)
+        h = hashlib.sha256()
+        for frame in frames:
+            h.update(renderer.push(frame).tobytes())
+        assert h.hexdigest() == digest, f"preset {name!r} no longer renders the recorded drive as before"

@@ -51,7 +51,7 @@ def test_both_runtimes_give_the_same_commands(recorded, policies):
         assert a.steer == pytest.approx(b.steer, abs=1e-3)
 
 
-INT8_WAYPOINT_TOLERANCE_M = 0.6  # measured: 0.23 m at most on these, 0.61 m on 256 observations outside a calibration set
+INT8_WAYPOINT_TOLERANCE_M = 0.6  # measured: 0.23 m at most here, 0.61 m on 256 observations outside a calibration set
 INT8_SPEED_TOLERANCE_MPS = 0.5
 
 
