@@ -6,10 +6,8 @@ import contextlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 import tomllib
@@ -396,54 +394,19 @@ def test_dataset_info_summarises_and_plots(small_dataset, tmp_path, capsys):
 
 
 # ---- Ray -----------------------------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _processes_of(marker: str) -> set[int]:
-    """Pids whose command line names `marker` (every process `ray start` spawns names its temp
-    dir), and their descendants (Ray's agents and workers rename themselves)."""
-    parents: dict[int, int] = {}
-    marked: set[int] = set()
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        with contextlib.suppress(OSError):
-            parents[int(proc.name)] = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            if marker.encode() in (proc / "cmdline").read_bytes():
-                marked.add(int(proc.name))
-    grown = True
-    while grown:
-        children = {pid for pid, parent in parents.items() if parent in marked} - marked
-        marked |= children
-        grown = bool(children)
-    return marked
-
-
 @pytest.fixture(scope="module")
 def ray_cluster():
-    """A throwaway loopback cluster, stopped by its own handle (its temp dir): `ray stop` would
-    stop every Ray process on the machine, not only this test's. Ray >= 2.61 turns token
-    authentication on by default and reads RAY_AUTH_MODE once, so it is set before `import ray`
-    (here and in the cluster's processes) and the throwaway cluster needs no token."""
-    os.environ["RAY_AUTH_MODE"] = "disabled"
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    pytest.importorskip("ray")
-    ray_bin = Path(sys.executable).with_name("ray")
-    port = _free_port()
-    temp = tempfile.mkdtemp(prefix="priboot-ray-", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
-    start = [str(ray_bin), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
-             "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"]  # fmt: skip
-    subprocess.run(start, check=True, capture_output=True)
-    try:
-        yield f"127.0.0.1:{port}"
-    finally:
-        for pid in _processes_of(temp):
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-        shutil.rmtree(temp, ignore_errors=True)
+    """A throwaway loopback cluster of two nodes (two raylets) with one CPU each, as a
+    two-machine cluster would schedule the routes."""
+    import importlib.util
+
+    from datagen.local_ray import local_cluster
+
+    if importlib.util.find_spec("ray") is None:  # not importorskip: Ray must not be imported before the cluster
+        pytest.skip("Ray is not installed (pip install 'priboot[ray]')")
+
+    with local_cluster(nodes=2, cpus_per_node=1) as address:
+        yield address
 
 
 def test_the_ray_backend_on_a_local_cluster_writes_the_same_dataset(small_dataset, ray_cluster, tmp_path, monkeypatch):

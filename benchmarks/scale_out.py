@@ -1,0 +1,77 @@
+"""Scale-out on one machine: the same generation job with 1 local worker, 2 local workers, and on
+a 2-node Ray cluster (two raylets on this machine, one CPU each), in one run.
+
+    python benchmarks/scale_out.py [--routes 8] [--min-length-m 400] [--density regular] [--seed 11]
+
+Prints wall-clock frames/s for each, the 1 -> 2 worker scaling, Ray's overhead against the
+local pool (wall clock, same job, same cores), and whether the three datasets' shards are the
+same bytes (the job is deterministic whatever runs it). Needs `pip install 'priboot[ray]'`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from datagen.job import JobSpec, RouteSpec
+from datagen.local_ray import local_cluster
+
+
+def _shards_digest(out: Path) -> str:
+    h = hashlib.sha256()
+    for shard in sorted(out.rglob("*.tar")):
+        h.update(shard.name.encode())
+        h.update(shard.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _run(job: JobSpec, backend: str, address: str | None = None) -> dict:
+    from datagen.generate import run_job
+
+    started = time.perf_counter()
+    report = run_job(job, backend=backend, address=address, progress=False)
+    wall = time.perf_counter() - started
+    frames = sum(r["frames"] for r in report.manifest["routes"] if r["status"] == "completed")
+    return {"frames": frames, "wall_s": wall, "fps": frames / wall, "digest": _shards_digest(Path(job.out))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--routes", type=int, default=8)
+    parser.add_argument("--min-length-m", type=float, default=400.0)
+    parser.add_argument("--density", default="regular")
+    parser.add_argument("--seed", type=int, default=11)
+    args = parser.parse_args()
+    root = Path(tempfile.mkdtemp(prefix="priboot-bench-scale-"))
+    routes = RouteSpec(densities=(args.density,), seeds=(args.seed,), count=args.routes, min_length_m=args.min_length_m)
+    job = JobSpec(routes=routes)
+    cores = sorted(os.sched_getaffinity(0))[:2]
+    results = {}
+    try:
+        os.sched_setaffinity(0, {cores[0]})
+        results["local, 1 worker"] = _run(replace(job, out=str(root / "one"), workers=1), "local")
+        os.sched_setaffinity(0, set(cores))
+        results["local, 2 workers"] = _run(replace(job, out=str(root / "two"), workers=2), "local")
+        with local_cluster(nodes=2, cpus_per_node=1) as address:
+            results["Ray, 2 nodes x 1 CPU"] = _run(replace(job, out=str(root / "ray"), workers=2), "ray", address)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    print(f"{'run':<22} {'frames':>7} {'wall s':>7} {'frames/s':>9}  shards sha256")
+    for name, r in results.items():
+        print(f"{name:<22} {r['frames']:>7} {r['wall_s']:>7.1f} {r['fps']:>9.0f}  {r['digest']}")
+    one, two, ray = results.values()
+    print(f"scaling 1 -> 2 local workers: {two['fps'] / one['fps']:.2f}x")
+    print(f"Ray against the local pool (2 workers): {ray['wall_s'] / two['wall_s']:.2f}x the wall time "
+          f"({ray['wall_s'] - two['wall_s']:+.1f} s)")  # fmt: skip
+    same = len({r["digest"] for r in results.values()}) == 1
+    print(f"the same shard bytes from all three: {'yes' if same else 'NO'}")
+
+
+if __name__ == "__main__":
+    main()
