@@ -97,3 +97,17 @@ def test_the_runtime_override_is_validated(monkeypatch):
         default_runtime_name()
     monkeypatch.setenv(RUNTIME_ENV, "torch")
     assert default_runtime_name() == "torch"
+
+
+def test_the_exported_graph_is_cached_and_a_damaged_cache_is_rebuilt(recorded, policies, tmp_path, monkeypatch):
+    from priboot.paths import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    bev, meas = recorded
+    ref = policies["onnxruntime"].predict(bev, meas)[0]
+    ExpertPolicy.load(runtime="onnxruntime")
+    (graph,) = (tmp_path / "onnx").glob("expert-*.onnx")
+    graph.write_bytes(b"not an onnx graph")
+    again = ExpertPolicy.load(runtime="onnxruntime")
+    np.testing.assert_array_equal(again.predict(bev, meas)[0], ref)
+    assert graph.read_bytes().startswith(b"\x08")  # a protobuf ModelProto again

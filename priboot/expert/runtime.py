@@ -17,6 +17,8 @@ overrides the default, to compare runtimes on the same command.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import io
 import logging
 import os
@@ -29,11 +31,14 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
 from priboot.expert.model import ExpertNet, ModelConfig, check_inputs
+from priboot.paths import cache_dir
 
 RUNTIME_ENV = "PRIBOOT_EXPERT_RUNTIME"
+EXPORT_VERSION = 1  # bump when the export changes (names, opset): cached graphs are keyed by it
 
 
 class NetworkRuntime(Protocol):
@@ -56,8 +61,24 @@ class TorchRuntime:
         return waypoints.numpy(), speed.numpy()
 
 
-def onnx_bytes(model: ExpertNet) -> bytes:
-    """The model as an ONNX graph with a dynamic batch dimension."""
+def onnx_bytes(model: ExpertNet, cached: bool = True) -> bytes:
+    """The model as an ONNX graph with a dynamic batch dimension, from the disk cache when this
+    network was exported before (an export takes ~0.7 s, which every worker process paid)."""
+    key = hashlib.sha256(repr((model.config, torch.__version__, EXPORT_VERSION)).encode())
+    for name, tensor in model.state_dict().items():
+        key.update(name.encode())
+        key.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    path = cache_dir() / "onnx" / f"expert-{key.hexdigest()[:24]}.onnx"
+    if cached:
+        with contextlib.suppress(OSError):
+            return path.read_bytes()
+    graph = _export(model)
+    with contextlib.suppress(OSError):  # a read-only cache only costs the next process an export
+        write_atomically(path, graph)
+    return graph
+
+
+def _export(model: ExpertNet) -> bytes:
     c = model.config
     bev = torch.zeros(1, c.channels, c.height_px, c.width_px, dtype=torch.uint8)
     example = (bev, torch.zeros(1, c.measurement_size))
@@ -85,7 +106,11 @@ class OnnxRuntime:
         # Idle pool threads would otherwise spin for the cores the simulator and clients need.
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         options.log_severity_level = 3
-        self.session = ort.InferenceSession(onnx_bytes(model), options, providers=["CPUExecutionProvider"])
+        cpu = ["CPUExecutionProvider"]
+        try:
+            self.session = ort.InferenceSession(onnx_bytes(model), options, providers=cpu)
+        except Exception:  # a damaged cache file: export again (and replace it)
+            self.session = ort.InferenceSession(onnx_bytes(model, cached=False), options, providers=cpu)
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         waypoints, speed = self.session.run(None, {"bev_u8": bev_u8, "measurements": measurement})
