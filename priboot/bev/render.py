@@ -105,33 +105,40 @@ class FrameHistory:
 
 class _FrameGeometry:
     """What one Frame contributes in world coordinates, computed once however many renders
-    (as the current frame, then as history) use it."""
+    (as the current frame, then as history) use it. Signal stop lines are ordered green, yellow,
+    red (`signal_ends` says where each colour's run ends), the order tl_stop_lines draws them in."""
 
-    __slots__ = ("corners_m", "kind_rows", "signal_segments_m", "signal_values")
+    __slots__ = ("corners_m", "kind_rows", "signal_segments_m", "signal_values", "signal_ends")
 
     def __init__(self, renderer: BevRenderer, frame: Frame) -> None:
         actors = frame.actors
-        self.corners_m = footprint_corners(actors.pose, actors.extent_m) if len(actors) else np.zeros((0, 4, 2))
+        self.corners_m = footprint_corners(actors.pose, actors.extent_m) if len(actors) else _NO_QUADS
         cls = actors.actor_class
-        self.kind_rows = {
-            "vehicles": np.flatnonzero(cls != _PEDESTRIAN),
-            "bicycles": np.flatnonzero(cls == _BICYCLE),
-            "pedestrians": np.flatnonzero(cls == _PEDESTRIAN),
-            "emergency": np.flatnonzero((cls == _EMERGENCY) & actors.blue_light),
-        }
-        rows, values = [], []
+        self.kind_rows = {kind: np.flatnonzero(select(cls, actors)) for kind, select in renderer._actor_kinds}
+        by_value: dict[int, list[int]] = {80: [], 170: [], 255: []}
         signals = frame.signals
         if len(signals):
-            state_values = _TL_VALUE[signals.state].tolist()
+            drawn = renderer._tl_rows_drawn
             keys = zip(signals.tls_ids.tolist(), signals.link_index.tolist(), strict=True)
-            for key, value in zip(keys, state_values, strict=True):
+            for key, value in zip(keys, _TL_VALUE[signals.state].tolist(), strict=True):
                 if value:
-                    for row in renderer._tl_rows.get(key, ()):
-                        if not renderer._route_skip[row]:
-                            rows.append(row)
-                            values.append(value)
-        self.signal_segments_m = renderer._stop_quads_m[np.array(rows, int)].reshape(-1, 4, 2)
-        self.signal_values = np.array(values, np.uint8)
+                    rows = drawn.get(key)
+                    if rows:
+                        by_value[value] += rows
+        green, yellow, red = by_value[80], by_value[170], by_value[255]
+        self.signal_ends = (len(green), len(green) + len(yellow), len(green) + len(yellow) + len(red))
+        self.signal_segments_m = renderer._stop_quads_m[green + yellow + red] if self.signal_ends[2] else _NO_QUADS
+        self.signal_values = [80] * len(green) + [170] * len(yellow) + [255] * len(red)
+
+
+_NO_QUADS = np.zeros((0, 4, 2))
+# Which actors each actor channel draws (rows of Frame.actors).
+_ACTOR_KINDS = {
+    "vehicles": lambda cls, actors: cls != _PEDESTRIAN,
+    "bicycles": lambda cls, actors: cls == _BICYCLE,
+    "pedestrians": lambda cls, actors: cls == _PEDESTRIAN,
+    "emergency": lambda cls, actors: (cls == _EMERGENCY) & actors.blue_light,
+}
 
 
 class BevRenderer:
@@ -156,6 +163,11 @@ class BevRenderer:
         self._ribbon_pieces: list[np.ndarray] = []
         self._ribbon_starts = np.zeros(0, int)
         self._route_skip: np.ndarray = np.zeros(len(lines), bool)
+        self._tl_rows_drawn: dict[tuple[str, int], list[int]] = {}
+        self._set_drawn_rows()
+        used = {c.kind for c in config.channels}
+        self._actor_kinds = [(kind, select) for kind, select in _ACTOR_KINDS.items() if kind in used]
+        self._last_static: tuple[Pose, list[np.ndarray]] | None = None  # a standing ego's view is reused
         h, w = config.size_px
         self._shape = (len(config.channels), h, w)
         self._static_out = [
@@ -207,13 +219,22 @@ class BevRenderer:
         lines = self.town.signal_stop_lines
         if path is None or not len(lines):
             self._route_skip = np.zeros(len(lines), bool)
-            self._geometry.clear()
-            return
-        edges, movements = route_movements(self.town, path)
-        on_route = np.isin(self._tl_from_edge, edges)
-        taken = np.array([(a, b) in movements for a, b in zip(self._tl_from_edge, self._tl_to_edge, strict=True)])
-        self._route_skip = on_route & ~taken
+        else:
+            edges, movements = route_movements(self.town, path)
+            on_route = np.isin(self._tl_from_edge, edges)
+            taken = np.array([(a, b) in movements for a, b in zip(self._tl_from_edge, self._tl_to_edge, strict=True)])
+            self._route_skip = on_route & ~taken
+        self._set_drawn_rows()
         self._geometry.clear()  # signal selections depend on the route
+
+    def _set_drawn_rows(self) -> None:
+        """For each light's link, the stop-line rows it draws on this route."""
+        skip = self._route_skip.tolist()
+        self._tl_rows_drawn = {}
+        for key, rows in self._tl_rows.items():
+            kept = [r for r in rows if not skip[r]]
+            if kept:
+                self._tl_rows_drawn[key] = kept
 
     # ---- rendering --------------------------------------------------------------------------
     def render(self, frame: Frame, pose: Pose | None = None, history: FrameHistory | None = None) -> np.ndarray:
@@ -221,12 +242,12 @@ class BevRenderer:
         `history` (default: the renderer's own, which `push` fills); the stop mask
         (`stop_signs_pending`) reads the stops of the drive that `push` has fed."""
         pose = (frame.ego.x_m, frame.ego.y_m, frame.ego.yaw_rad) if pose is None else tuple(map(float, pose))
-        if len(pose) != 3 or not np.all(np.isfinite(pose)):
+        if len(pose) != 3 or not all(map(math.isfinite, pose)):
             raise PribootError(f"BEV pose must be three finite numbers (x_m, y_m, yaw_rad), got {pose}")
         history = history if history is not None else self.history
         m = self.raster_from_world(pose)  # type: ignore[arg-type]
         out = np.zeros(self._shape, np.uint8)
-        self._draw_static(out, m)
+        self._draw_static(out, m, pose)  # type: ignore[arg-type]
 
         # Every world point of every dynamic channel goes through one affine transform.
         geometries = {t: self._frame_geometry(self._frame_at(frame, history, t)) for t in self._by_time}
@@ -267,7 +288,7 @@ class BevRenderer:
                     if len(pending_px):
                         fill_convex(plane, pending_px, 255, _SHIFT)
                 elif kind in _TL_KINDS:
-                    self._draw_signals(plane, segments, g.signal_values, kind)
+                    self._draw_signals(plane, segments, g, kind)
                 else:
                     rows = g.kind_rows[kind]
                     if len(rows):
@@ -306,8 +327,13 @@ class BevRenderer:
         near[memory.obeyed_or_behind()] = False
         return self._stop_sign_quads_m[near]
 
-    def _draw_static(self, out: np.ndarray, m: np.ndarray) -> None:
+    def _draw_static(self, out: np.ndarray, m: np.ndarray, pose: Pose | None = None) -> None:
+        """The static planes of the view `m`; `pose` (the view's) lets a standing ego's next
+        render reuse this one's warp."""
         if not self._static_out:
+            return
+        if pose is not None and self._last_static is not None and self._last_static[0] == pose:
+            self._copy_static(out, self._last_static[1])
             return
         s = self.static
         # raster_from_static_px = raster_from_world @ world_from_static_px
@@ -325,6 +351,10 @@ class BevRenderer:
         else:
             groups = s.groups
         planes = [cv2.warpAffine(g, warp, (w, h), flags=cv2.INTER_NEAREST, borderValue=0) for g in groups]
+        self._last_static = (pose, planes) if pose is not None else None
+        self._copy_static(out, planes)
+
+    def _copy_static(self, out: np.ndarray, planes: list[np.ndarray]) -> None:
         stacked = np.concatenate(planes, axis=2) if len(planes) > 1 else planes[0]
         for ci, si in self._static_out:
             out[ci] = stacked[:, :, si]
@@ -341,18 +371,17 @@ class BevRenderer:
         hi = int(np.searchsorted(self._ribbon_starts, last, side="right"))
         return self._ribbon_pieces[lo:hi]
 
-    def _draw_signals(self, plane: np.ndarray, segments: np.ndarray, values: np.ndarray, kind: str) -> None:
-        if not len(values):
+    @staticmethod
+    def _draw_signals(plane: np.ndarray, segments: np.ndarray, g: _FrameGeometry, kind: str) -> None:
+        green_end, yellow_end, red_end = g.signal_ends
+        if kind == "tl_stop_lines":  # green, yellow, red in that order: red wins where lines overlap
+            for segment, value in zip(segments, g.signal_values, strict=True):
+                cv2.fillConvexPoly(plane, segment, value, cv2.LINE_8, _SHIFT)
             return
-        if kind == "tl_stop_lines":
-            for value in (80, 170, 255):  # drawn in this order, red wins where lines overlap
-                chosen = segments[values == value]
-                if len(chosen):
-                    fill_convex(plane, chosen, value, _SHIFT)
-        else:
-            chosen = segments[values == _TL_COLOUR_OF_KIND[kind]]
-            if len(chosen):
-                fill_convex(plane, chosen, 255, _SHIFT)
+        runs = {"tl_green": (0, green_end), "tl_yellow": (green_end, yellow_end), "tl_red": (yellow_end, red_end)}
+        lo, hi = runs[kind]
+        if hi > lo:
+            fill_convex(plane, segments[lo:hi], 255, _SHIFT)
 
 
 def check_raster(raster: np.ndarray, config: BevConfig) -> None:
