@@ -4,6 +4,8 @@
 
 Records `--routes` human-style logs at the density (SUMO time is not counted), then times
 re-writing all their frames to a new log and reading them back (decode to Frames included).
+Then, on the same frames in memory, decoding alone in the log format's version 2 (binary
+columns, what logs are written in) against version 1 (JSON, what older logs hold).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from logs.codec import decode_frame, encode_frame, encode_json_frame
 from logs.mcap_log import LogReader, read_log, write_log
 from priboot.recorder import profile_for, record_route
 from priboot.routes import sample_routes
@@ -46,11 +49,22 @@ def main() -> None:
                 for _ in reader:
                     read += 1
         t2 = time.perf_counter()
+    every = [fr for _, f in logs for fr in f]
+    decode_s = {}
+    for name, encode in (("version 2", encode_frame), ("version 1", encode_json_frame)):
+        messages = [encode(fr) for fr in every]
+        t = time.perf_counter()
+        for message in messages:
+            decode_frame(message)
+        decode_s[name] = (time.perf_counter() - t, sum(map(len, messages)) / len(messages))
     print(f"town {town.name}, density {args.density}: {len(paths)} logs, {frames} frames, "
           f"{actors:.1f} actors and {signals:.1f} signal links per frame")  # fmt: skip
     print(f"bytes per frame (zstd chunks, with index):  {size / frames:8.0f}")
     print(f"write throughput:                           {frames / (t1 - t0):8.0f} frames/s")
     print(f"read throughput (decoded to Frames):        {read / (t2 - t1):8.0f} frames/s")
+    for name, (seconds, size) in decode_s.items():
+        print(f"decode alone, {name}:                     {len(every) / seconds:8.0f} frames/s "
+              f"({size:.0f} B a message before compression)")  # fmt: skip
 
 
 if __name__ == "__main__":

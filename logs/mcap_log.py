@@ -1,5 +1,8 @@
 """Logs as MCAP files: one `/priboot/frame` channel plus a `priboot.log` metadata record.
 
+Logs are written with schema version 2 (binary column frames) and read in versions 1 (JSON
+frames) and 2: `decode_frame` tells each message's version by its first bytes.
+
 A log is the ordered Frames of one drive plus its metadata. Files are written under a
 temporary name beside the target and renamed when complete, so a killed writer never leaves a
 file that looks whole; chunks are zstd-compressed and indexed, so a reader seeks to a time
@@ -23,7 +26,7 @@ from mcap.records import Channel, DataEnd, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from logs.codec import JSON_SCHEMA, SCHEMA_NAME, SCHEMA_VERSION, decode_frame, encode_frame
+from logs.codec import COLUMNS_ENCODING, COLUMNS_LAYOUT, SCHEMA_NAME, SCHEMA_VERSION, decode_frame, encode_frame
 from logs.errors import PribootError
 from logs.frame import Frame
 
@@ -101,8 +104,9 @@ class LogWriter:
         self._file = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
         self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._writer.start(profile="priboot", library=f"priboot {metadata.priboot_version}")
-        schema = self._writer.register_schema(SCHEMA_NAME, "jsonschema", json.dumps(JSON_SCHEMA).encode())
-        self._channel = self._writer.register_channel(FRAME_TOPIC, "json", schema)
+        # Version 2 frames: binary columns (logs/codec.py); the schema record carries their layout as text.
+        schema = self._writer.register_schema(SCHEMA_NAME, COLUMNS_ENCODING, COLUMNS_LAYOUT.encode())
+        self._channel = self._writer.register_channel(FRAME_TOPIC, COLUMNS_ENCODING, schema)
         self._writer.add_metadata(METADATA_NAME, metadata.to_record())
         self.frames = 0
 

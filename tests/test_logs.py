@@ -1,11 +1,13 @@
+import dataclasses
 import subprocess
 from dataclasses import asdict, fields
 
 import numpy as np
 import pytest
 
+from logs.codec import SCHEMA_VERSION, decode_frame, encode_frame, encode_json_frame
 from logs.errors import PribootError
-from logs.frame import SignalState
+from logs.frame import Actors, SignalLinks, SignalState
 from logs.mcap_log import LogReader, read_log
 from logs.summary import summarise_log
 from priboot.drivers import PROFILE_RANGES, sample_profile
@@ -65,7 +67,7 @@ def test_metadata_describes_the_drive(recorded, grid_town, short_route):
     assert meta.density == short_route.density and meta.seed == short_route.seed
     assert meta.step_length_s == 0.1 and meta.agent == "autopilot"
     assert meta.driver_profile == asdict(log.profile)
-    assert meta.priboot_version and meta.schema_version == 1
+    assert meta.priboot_version and meta.schema_version == SCHEMA_VERSION == 2
 
 
 def test_seek_by_time_reads_from_that_time_on(recorded):
@@ -252,3 +254,28 @@ def test_fcd_import_of_a_short_sumo_run(tmp_path, grid_town, grid_routes):
     assert any(len(f.signals) for f in frames)
     with pytest.raises(PribootError, match="no vehicle 'ghost'"):
         import_fcd(fcd, "grid", "ghost", tmp_path / "ghost.mcap")
+
+
+def test_version_1_logs_still_read_and_their_frames_round_trip_in_version_2():
+    """fixtures/bev_drive.mcap was written before version 2 (JSON frames)."""
+    from pathlib import Path
+
+    meta, frames = read_log(Path(__file__).parent / "fixtures" / "bev_drive.mcap")
+    assert meta.schema_version == 1 and len(frames) == 654
+    assert any(len(f.signals) == 0 for f in frames) and max(len(f.actors) for f in frames) > 10
+    empty = dataclasses.replace(frames[0], actors=Actors.empty(), signals=SignalLinks.empty())
+    assert decode_frame(encode_frame(empty)) == empty
+    for frame in frames:
+        again = decode_frame(encode_frame(frame))
+        assert again == frame and decode_frame(encode_json_frame(frame)) == frame
+        assert again.actors.pose.flags.writeable and again.actors.pose.flags.c_contiguous
+        assert again.actors.ids.dtype.kind == "U" and again.signals.link_index.dtype == np.int32
+
+
+def test_a_damaged_version_2_message_is_refused_by_name(recorded):
+    log, live = recorded
+    data = encode_frame(max(live, key=lambda f: len(f.actors)))
+    with pytest.raises(PribootError, match="frame message is truncated or damaged"):
+        decode_frame(data[: len(data) // 2])
+    with pytest.raises(PribootError, match="bytes beyond its columns"):
+        decode_frame(data + b"\0")
