@@ -1,5 +1,7 @@
 """The generation job's coordinator: plan routes, skip the done ones, run the rest on a backend,
-retry failures a bounded number of times, and keep the manifest current after every route."""
+retry failures a bounded number of times, and keep the manifest current: after the first route to
+finish, then at most every MANIFEST_EVERY_S, and when the job ends or stops (each route's own
+record is written as it finishes, so a resumed job never depends on the manifest's age)."""
 
 from __future__ import annotations
 
@@ -17,6 +19,9 @@ from datagen.manifest import DatasetLock, DatasetRecords, check_writable, claim_
 from datagen.shards import remove_parts
 from datagen.tasks import RouteTask, plan_tasks
 from datagen.worker import RECORDS_DIR, SHARDS_DIR
+
+# Rewriting the whole manifest per route grows with the job: ~0.2 s at 50k routes (BENCHMARKS.md).
+MANIFEST_EVERY_S = 5.0
 
 
 @dataclass
@@ -65,6 +70,7 @@ def _run(
     backend = make_backend(backend_name, job, str(out), address)
     in_flight = 0
     retry: deque[tuple[RouteTask, int]] = deque()
+    written_at_s = -MANIFEST_EVERY_S  # when the manifest was last written, since the start
     try:
         while pending or retry or in_flight:
             while in_flight < backend.slots and (retry or pending):
@@ -84,13 +90,17 @@ def _run(
                 report.ran += 1
                 report.frames_written += record.get("frames", 0)
                 records.add(record)
-                report.manifest = records.manifest()
-                write_manifest(out, report.manifest)
                 elapsed = time.perf_counter() - started
+                if elapsed - written_at_s >= MANIFEST_EVERY_S or not (pending or retry or in_flight):
+                    report.manifest = records.manifest()
+                    write_manifest(out, report.manifest)
+                    written_at_s = elapsed
                 bar.set_postfix(frames=report.frames_written, fps=f"{report.frames_written / max(elapsed, 1e-9):.0f}")
                 bar.update()
     except BaseException:
         backend.abort()
+        report.manifest = records.manifest()  # the routes' own records are on disk already; this is the summary
+        write_manifest(out, report.manifest)
         raise
     else:
         backend.close()

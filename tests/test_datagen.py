@@ -527,3 +527,19 @@ def test_a_route_submitted_after_a_worker_died_goes_to_a_fresh_pool(tmp_path):
         assert "died" in results[first.id][1] and results[second.id][0]["status"] == "completed"
     finally:
         backend.close()
+
+
+def test_the_manifest_is_written_after_the_first_route_then_at_most_every_interval_and_at_the_end(
+    tmp_path, monkeypatch
+):
+    """A job of 100k routes cannot rewrite its whole manifest per route (BENCHMARKS.md)."""
+    import datagen.generate as generate
+
+    writes: list[int] = []
+    real = generate.write_manifest
+    monkeypatch.setattr(generate, "MANIFEST_EVERY_S", 1e9)
+    monkeypatch.setattr(generate, "write_manifest", lambda out, m: (writes.append(m["frames"]), real(out, m)))
+    report = generate.run_job(small_job(tmp_path / "d"), backend="inline", progress=False)
+    assert report.ran == 3 and len(writes) == 3  # at the start, after the first route, at the end
+    assert 0 == writes[0] < writes[1] < writes[2] == report.manifest["frames"]
+    assert orjson.loads((tmp_path / "d" / "manifest.json").read_bytes())["frames"] == report.manifest["frames"]
