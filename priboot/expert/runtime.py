@@ -140,52 +140,62 @@ def load_calibration(path: Path | str | None, config: ModelConfig) -> tuple[np.n
     return bev, meas
 
 
+def int8_graph(model: ExpertNet, calibration: tuple[np.ndarray, np.ndarray]) -> bytes:
+    """The ONNX graph with its convolutions quantized to int8 (QDQ: per-channel weights,
+    activations calibrated on the observations by ONNX Runtime's post-training quantizer)."""
+    path_before = list(sys.path)
+    try:
+        from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    finally:  # onnxruntime.transformers appends its folder to sys.path; its metrics.py would shadow ours
+        sys.path[:] = path_before
+    bev, meas = calibration
+
+    class Observations(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.starts = iter(range(0, len(bev), CALIBRATION_BATCH))
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            i = next(self.starts, None)
+            end = None if i is None else i + CALIBRATION_BATCH
+            return None if i is None else {"bev_u8": bev[i:end], "measurements": meas[i:end]}
+
+    with tempfile.TemporaryDirectory(prefix="priboot-int8-") as tmp:
+        float_path, int8_path = Path(tmp) / "float.onnx", Path(tmp) / "int8.onnx"
+        float_path.write_bytes(onnx_bytes(model))
+        # Only the convolutions: quantizing the heads clips large turns' waypoints to the
+        # calibration range (measured: 9 m errors on the farthest waypoint).
+        root = logging.getLogger()
+        level, root.level = root.level, logging.ERROR  # its advice to pre-process is for other models
+        try:
+            quantize_static(
+                str(float_path), str(int8_path), Observations(), quant_format=QuantFormat.QDQ,
+                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
+                op_types_to_quantize=["Conv"],
+            )  # fmt: skip
+        finally:
+            root.setLevel(level)
+        return int8_path.read_bytes()
+
+
 class OpenVinoInt8Runtime:
     name = "openvino-int8"
 
     def __init__(
         self, model: ExpertNet, calibration: tuple[np.ndarray, np.ndarray], threads: int | None = None
     ) -> None:
-        path_before = list(sys.path)
         try:
             import openvino
-            from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
         except ImportError:
             raise PribootError("the openvino-int8 runtime needs OpenVINO: pip install 'priboot[openvino]'") from None
-        finally:  # onnxruntime.transformers appends its folder to sys.path; its metrics.py would shadow ours
-            sys.path[:] = path_before
-        bev, meas = calibration
-
-        class Observations(CalibrationDataReader):
-            def __init__(self) -> None:
-                self.starts = iter(range(0, len(bev), CALIBRATION_BATCH))
-
-            def get_next(self) -> dict[str, np.ndarray] | None:
-                i = next(self.starts, None)
-                end = None if i is None else i + CALIBRATION_BATCH
-                return None if i is None else {"bev_u8": bev[i:end], "measurements": meas[i:end]}
-
+        config = {
+            "INFERENCE_NUM_THREADS": threads or torch.get_num_threads(),
+            "INFERENCE_PRECISION_HINT": "f32",  # the float layers stay float (not bf16)
+            "PERFORMANCE_HINT": "LATENCY",
+        }
         with tempfile.TemporaryDirectory(prefix="priboot-int8-") as tmp:
-            float_path, int8_path = Path(tmp) / "float.onnx", Path(tmp) / "int8.onnx"
-            float_path.write_bytes(onnx_bytes(model))
-            # Only the convolutions: quantizing the heads clips large turns' waypoints to the
-            # calibration range (measured: 9 m errors on the farthest waypoint).
-            root = logging.getLogger()
-            level, root.level = root.level, logging.ERROR  # its advice to pre-process is for other models
-            try:
-                quantize_static(
-                    str(float_path), str(int8_path), Observations(), quant_format=QuantFormat.QDQ,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
-                    op_types_to_quantize=["Conv"],
-                )  # fmt: skip
-            finally:
-                root.setLevel(level)
-            config = {
-                "INFERENCE_NUM_THREADS": threads or torch.get_num_threads(),
-                "INFERENCE_PRECISION_HINT": "f32",  # the float layers stay float (not bf16)
-                "PERFORMANCE_HINT": "LATENCY",
-            }
-            compiled = openvino.Core().compile_model(str(int8_path), "CPU", config)
+            path = Path(tmp) / "int8.onnx"
+            path.write_bytes(int8_graph(model, calibration))
+            compiled = openvino.Core().compile_model(str(path), "CPU", config)
         self.request = compiled.create_infer_request()
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
