@@ -3,6 +3,9 @@ and the Gymnasium environment's steps/s with and without the expert in info.
 
     python benchmarks/serve.py [--seconds 10] [--clients 1,8,32] [--threads 2] [--max-batch 32]
 
+`--transport-only` serves a constant action instead of running the network: what the server's
+loop, msgpack and ZeroMQ allow on this machine, the bound on serving whatever the runtime.
+
 The server runs as `priboot serve` in its own process (CPU inference, --threads
 threads, --runtime); the clients are threads of one other process, each a synchronous trainer with one
 request out at a time, sending an observation already rasterised (the `act` call). Both share
@@ -79,6 +82,19 @@ def env_steps(expert: str | None, steps: int) -> float:
     return rate
 
 
+_TRANSPORT_ONLY_SERVER = """
+import numpy as np
+from priboot.expert.policy import ExpertAction, ExpertPolicy
+from priboot.serve.server import ExpertServer
+from priboot.vehicle import SpeedSteer
+policy = ExpertPolicy.load(runtime="torch")
+policy.act = lambda bev, meas: [ExpertAction(SpeedSteer(1.0, 0.0), np.zeros((4, 2), np.float32), 1.0) for _ in bev]
+server = ExpertServer(policy, "tcp://127.0.0.1:0", max_batch=MAX_BATCH)
+print(f"serving a constant action on {server.address}; no network", flush=True)
+server.serve_forever()
+"""
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
@@ -87,9 +103,12 @@ def main() -> None:
     parser.add_argument("--max-batch", type=int, default=32)
     parser.add_argument("--env-steps", type=int, default=600)
     parser.add_argument("--runtime", default=None, help="the server's --runtime (default: priboot serve's)")
+    parser.add_argument("--transport-only", action="store_true", help="a constant action instead of the network")
     args = parser.parse_args()
     cmd = [sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", str(args.threads),
            "--max-batch", str(args.max_batch)] + (["--runtime", args.runtime] if args.runtime else [])  # fmt: skip
+    if args.transport_only:
+        cmd = [sys.executable, "-c", _TRANSPORT_ONLY_SERVER.replace("MAX_BATCH", str(args.max_batch))]
     server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         line = server.stdout.readline()
