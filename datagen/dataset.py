@@ -27,8 +27,7 @@ from torch.utils.data import Dataset
 
 from datagen.manifest import read_manifest
 from datagen.samples import BEV_SUFFIX, decode_member
-from datagen.shards import SampleIndex, index_shard
-from datagen.worker import SHARDS_DIR
+from datagen.shards import SHARDS_DIR, SampleIndex, index_shard
 from logs.errors import PribootError
 
 

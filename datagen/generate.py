@@ -15,10 +15,17 @@ from tqdm import tqdm
 
 from datagen.backends import make_backend
 from datagen.job import JobSpec
-from datagen.manifest import DatasetLock, DatasetRecords, check_writable, claim_directory, write_failure, write_manifest
-from datagen.shards import remove_parts
+from datagen.manifest import (
+    RECORDS_DIR,
+    DatasetLock,
+    DatasetRecords,
+    check_writable,
+    claim_directory,
+    write_failure,
+    write_manifest,
+)
+from datagen.shards import SHARDS_DIR, remove_parts
 from datagen.tasks import RouteTask, plan_tasks
-from datagen.worker import RECORDS_DIR, SHARDS_DIR
 
 # Rewriting the whole manifest per route grows with the job: ~0.2 s at 50k routes (BENCHMARKS.md).
 MANIFEST_EVERY_S = 5.0

@@ -24,15 +24,16 @@ import orjson
 
 from datagen.job import JobSpec, job_toml
 from datagen.samples import BOX_COLUMNS
-from datagen.shards import PART_SUFFIX, SHARD_SUFFIX, shard_problem
+from datagen.shards import PART_SUFFIX, SHARD_SUFFIX, SHARDS_DIR, shard_problem
 from datagen.tasks import RouteTask
-from datagen.worker import RECORDS_DIR, SHARDS_DIR
 from logs.atomic import write_atomically
 from logs.errors import PribootError
 
 MANIFEST = "manifest.json"
 FORMAT = "priboot-dataset/1"
 DONE = ("completed", "filtered")
+
+RECORDS_DIR = "routes"  # a dataset directory's route records, one JSON each
 
 
 class DatasetLock:

@@ -31,6 +31,8 @@ PART_SUFFIX = ".part"
 INDEX_SUFFIX = ".idx"
 INDEX_FORMAT = "priboot-shard-index/1"
 
+SHARDS_DIR = "shards"  # a dataset directory's shards, beside manifest.json
+
 
 _BLOCK = 512
 _RECORD = 20 * _BLOCK  # tar's record size: archives end on a multiple of it

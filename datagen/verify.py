@@ -9,9 +9,8 @@ from pathlib import Path
 import orjson
 from tqdm import tqdm
 
-from datagen.manifest import read_manifest, record_problems
-from datagen.shards import PART_SUFFIX, index_shard, scan_shard
-from datagen.worker import RECORDS_DIR, SHARDS_DIR
+from datagen.manifest import RECORDS_DIR, read_manifest, record_problems
+from datagen.shards import PART_SUFFIX, SHARDS_DIR, index_shard, scan_shard
 from logs.errors import PribootError
 
 

@@ -17,8 +17,9 @@ import numpy as np
 import orjson
 
 from datagen.job import JobSpec
+from datagen.manifest import RECORDS_DIR
 from datagen.samples import encode_sample
-from datagen.shards import RouteShardWriter
+from datagen.shards import SHARDS_DIR, RouteShardWriter
 from datagen.tasks import RouteTask
 from logs.atomic import write_atomically
 from logs.errors import PribootError
@@ -35,9 +36,6 @@ from priboot.runner import drive_route
 from priboot.town import Town
 from priboot.vehicle import Command, SpeedSteer
 from priboot.world import EgoDriver, World
-
-SHARDS_DIR = "shards"
-RECORDS_DIR = "routes"
 
 
 class RouteFailed(PribootError):

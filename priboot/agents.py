@@ -9,8 +9,7 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.route_path import RoutePath
 from priboot.town import Town
-from priboot.vehicle import Command, SpeedSteer, VehicleParams, pure_pursuit_steer
-from priboot.world import EgoDriver
+from priboot.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 
 class Agent(Protocol):

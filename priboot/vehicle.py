@@ -10,6 +10,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
+
+
+class EgoDriver(Enum):
+    """Who moves the ego: SUMO's own driver model, or commands from outside (the bicycle model
+    placed into SUMO). Here rather than in the world so that agents and the expert can name it
+    without importing the simulator."""
+
+    SUMO = "sumo"
+    EXTERNAL = "external"
 
 
 @dataclass(frozen=True)

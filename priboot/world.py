@@ -25,7 +25,6 @@ import math
 import sys
 import tempfile
 from dataclasses import dataclass, field
-from enum import Enum
 from pathlib import Path
 
 import libsumo
@@ -42,7 +41,15 @@ from priboot.routes import Route, validate_route
 from priboot.sumo_actors import actors_from_sumo
 from priboot.town import Town
 from priboot.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
-from priboot.vehicle import BicycleState, Command, VehicleParams, centre_pose, state_from_centre, step_bicycle
+from priboot.vehicle import (  # EgoDriver: re-exported, the world is where callers meet it
+    BicycleState,
+    Command,
+    EgoDriver,
+    VehicleParams,
+    centre_pose,
+    state_from_centre,
+    step_bicycle,
+)
 
 EGO_ID = "ego"
 _ACTOR_VARS = [
@@ -87,11 +94,6 @@ class NextLink:
     state: str
     is_open: bool
     has_foe: bool
-
-
-class EgoDriver(Enum):
-    SUMO = "sumo"
-    EXTERNAL = "external"
 
 
 @dataclass(frozen=True)

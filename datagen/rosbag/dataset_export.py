@@ -14,8 +14,7 @@ from datagen.manifest import MANIFEST, read_manifest
 from datagen.rosbag.bag import check_bag_paths
 from datagen.rosbag.export import ExpertStep, ExportOptions, ExportSummary, export_drive
 from datagen.samples import decode_member
-from datagen.shards import iter_shard
-from datagen.worker import SHARDS_DIR
+from datagen.shards import SHARDS_DIR, iter_shard
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.recorder import drive_metadata

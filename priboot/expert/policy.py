@@ -27,8 +27,7 @@ from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.runtime import default_runtime_name, load_calibration, make_runtime
 from priboot.route_path import RoutePath
 from priboot.town import Town
-from priboot.vehicle import SpeedSteer, VehicleParams, pure_pursuit_steer
-from priboot.world import EgoDriver
+from priboot.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 STOP_BELOW_MPS = 0.5
 LOOKAHEAD_S = 0.9
