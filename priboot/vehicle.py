@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from logs.errors import PribootError
+
 
 class EgoDriver(Enum):
     """Who moves the ego: SUMO's own driver model, or commands from outside (the bicycle model
@@ -40,12 +42,12 @@ class VehicleParams:
 
     def __post_init__(self) -> None:
         if not 0 < self.wheelbase_m < self.length_m:
-            raise ValueError(f"wheelbase_m must lie in (0, length_m), got {self.wheelbase_m}")
+            raise PribootError(f"vehicle wheelbase_m must lie in (0, length_m), got {self.wheelbase_m}")
         if not 0 < self.max_steer_rad < math.pi / 2:
-            raise ValueError(f"max_steer_rad must lie in (0, pi/2), got {self.max_steer_rad}")
+            raise PribootError(f"vehicle max_steer_rad must lie in (0, pi/2), got {self.max_steer_rad}")
         for name in ("max_steer_rate_radps", "max_accel_mps2", "max_decel_mps2", "max_speed_mps"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive")
+                raise PribootError(f"vehicle {name} must be positive, got {getattr(self, name)}")
 
     @property
     def centre_ahead_of_rear_axle_m(self) -> float:

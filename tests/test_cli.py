@@ -13,10 +13,21 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_help_lists_every_command():
+    """Every sub-command the parser knows is listed in `priboot --help` with its help line, and
+    each one's own --help works."""
+    import argparse
+    import re
+
+    from priboot.cli import build_parser
+
+    (commands,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
     result = run_cli("--help")
     assert result.returncode == 0
-    for command in ("towns", "routes", "drive", "score", "logs", "bev"):
-        assert command in result.stdout
+    listed = re.findall(r"^    (\w+)(?:\s{2,}\S|\n\s{10,}\S)", result.stdout, flags=re.M)
+    assert listed == list(commands.choices), listed
+    assert len(listed) >= 12
+    for name, sub in commands.choices.items():
+        assert sub.format_help().startswith(f"usage: priboot {name}"), name
 
 
 @pytest.mark.parametrize(
@@ -78,11 +89,22 @@ def test_routes_sample_check_and_drive(tmp_path, capsys):
     assert all(r["status"] in ("Perfect", "Completed") for r in records)
 
 
-def test_towns_show_writes_a_picture(tmp_path):
+def test_towns_show_draws_the_roads_junction_control_and_signals(tmp_path):
+    import numpy as np
+
+    from priboot.townmap import BACKGROUND, JUNCTION_COLOURS, ROAD, SIDEWALK, SIGNAL_LINE, STOP_LINE
+
     out = tmp_path / "town.png"
     assert main(["towns", "show", "grid", "--out", str(out)]) == 0
     image = cv2.imread(str(out))
     assert image is not None and min(image.shape[:2]) > 500
+
+    def share(colour):
+        return float(np.all(image == np.array(colour, np.uint8), axis=2).mean())
+
+    assert 0.05 < share(ROAD) < 0.5 and share(SIDEWALK) > 0.01 and share(BACKGROUND) > 0.3  # a map, framed
+    for colour in (JUNCTION_COLOURS["traffic_light"], JUNCTION_COLOURS["allway_stop"], SIGNAL_LINE, STOP_LINE):
+        assert share(colour) > 1e-5, f"nothing drawn in {colour}"  # grid has lights and stop junctions
 
 
 def test_towns_list_and_build(capsys):

@@ -409,6 +409,7 @@ def ray_cluster():
         yield address
 
 
+@pytest.mark.slow  # a two-node cluster: ~15 s to start
 def test_the_ray_backend_on_a_local_cluster_writes_the_same_dataset(small_dataset, ray_cluster, tmp_path, monkeypatch):
     from datagen.generate import run_job
 

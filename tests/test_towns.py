@@ -13,8 +13,16 @@ from priboot.towns.recipe import load_recipe
 BUILTIN = ("arterial", "grid", "random", "spider")
 
 
-def test_at_least_four_builtin_towns():
+def test_at_least_four_builtin_towns_each_a_distinct_network_with_signals_and_stop_junctions():
     assert set(BUILTIN) <= set(recipe_names())
+    hashes = set()
+    for name in BUILTIN:
+        town = Town.load(name)
+        assert sum(lane.is_vehicle_lane for lane in town.lanes.values()) >= 100, name
+        assert len(set(town.signal_stop_lines.tls_ids.tolist())) >= 5, f"{name}: few traffic lights"
+        assert len(town.stop_sign_lines) >= 10, f"{name}: few stop-sign lines"
+        hashes.add(town.network_hash)
+    assert len(hashes) == len(BUILTIN), "two built-in towns are the same network"
 
 
 def test_town_builds_are_byte_identical():
@@ -90,15 +98,22 @@ def test_drivable_area_holds_lanes_not_sidewalks_or_open_ground(grid_town):
     assert not area.contains(np.array([[-30.0, -30.0], [1e5, 0.0], [230.0, 230.0]])).any()  # outside, block interior
 
 
-def test_footprint_query_is_vectorised(grid_town):
+def test_footprint_query_is_vectorised_and_sees_a_car_leave_the_road(grid_town):
     lane = next(ln for ln in grid_town.lanes.values() if ln.is_vehicle_lane and ln.length_m > 50)
     d = lane.shape_m[-1] - lane.shape_m[0]
     yaw = np.arctan2(d[1], d[0])
     mid = lane.shape_m[0] + 0.5 * d
     normal = np.array([-np.sin(yaw), np.cos(yaw)])
-    poses = np.array([[*mid, yaw], [*(mid + 40 * normal), yaw]])
-    fraction = grid_town.drivable_area.footprint_fraction(poses, np.array([[4.6, 1.9], [4.6, 1.9]]))
-    assert fraction[0] == pytest.approx(1.0) and fraction[1] == pytest.approx(0.0)
+    offsets = np.linspace(0.0, 40.0, 81)  # from the lane's centre out across the kerb, half a metre apart
+    poses = np.array([[*(mid + o * normal), yaw] for o in offsets])
+    extents = np.tile([4.6, 1.9], (len(poses), 1))
+    fraction = grid_town.drivable_area.footprint_fraction(poses, extents)
+    assert fraction.shape == (len(poses),)
+    assert fraction[0] == pytest.approx(1.0) and fraction[-1] == pytest.approx(0.0)
+    assert ((fraction > 0.0) & (fraction < 1.0)).any()  # a car astride the kerb is partly on the road
+    area = grid_town.drivable_area
+    one_by_one = [area.footprint_fraction(p[None], e[None])[0] for p, e in zip(poses, extents, strict=True)]
+    np.testing.assert_array_equal(fraction, one_by_one)  # the batch is the same query, each pose alone
 
 
 def test_unknown_town_lists_the_known_ones():

@@ -2,6 +2,7 @@ import math
 
 import pytest
 
+from logs.errors import PribootError
 from priboot.vehicle import (
     BicycleState,
     Control,
@@ -64,6 +65,14 @@ def test_centre_and_rear_axle_round_trip():
     assert centre_pose(PARAMS, state) == pytest.approx((3.0, 4.0, 1.0))
 
 
-def test_invalid_params_are_refused():
-    with pytest.raises(ValueError, match="wheelbase_m"):
-        VehicleParams(wheelbase_m=5.0)
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"wheelbase_m": 5.0}, r"vehicle wheelbase_m must lie in \(0, length_m\), got 5.0"),
+        ({"max_steer_rad": 2.0}, r"vehicle max_steer_rad must lie in \(0, pi/2\), got 2.0"),
+        ({"max_decel_mps2": 0.0}, "vehicle max_decel_mps2 must be positive, got 0.0"),
+    ],
+)
+def test_invalid_params_are_refused_with_the_error_users_are_shown(change, message):
+    with pytest.raises(PribootError, match=message):  # the CLI prints PribootError on one line
+        VehicleParams(**change)
