@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from datagen.manifest import read_manifest
+from datagen.manifest import RouteStatus, read_manifest
 from datagen.samples import BEV_SUFFIX, decode_member
 from datagen.shards import SHARDS_DIR, SampleIndex, index_shard
 from logs.errors import PribootError
@@ -49,7 +49,7 @@ class GeneratedDataset(Dataset):
         self.shards: list[Path] = []
         self.samples: list[tuple[int, SampleIndex]] = []
         for record in self.manifest["routes"]:
-            if record["status"] != "completed":
+            if record["status"] != RouteStatus.COMPLETED:
                 continue
             for name in record["shards"]:
                 path = self.root / SHARDS_DIR / name

@@ -17,6 +17,7 @@ import fcntl
 import os
 import tempfile
 from collections.abc import Sequence
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,18 @@ from logs.errors import PribootError
 
 MANIFEST = "manifest.json"
 FORMAT = "priboot-dataset/1"
-DONE = ("completed", "filtered")
+
+
+class RouteStatus(StrEnum):
+    """A route's status in its record and the manifest (written as its value)."""
+
+    COMPLETED = "completed"  # driven, kept, its shards written
+    FILTERED = "filtered"  # driven and scored, below --min-ds: no shards
+    FAILED = "failed"  # failed after every attempt
+    PENDING = "pending"  # not driven yet (in the manifest only)
+
+
+DONE = (RouteStatus.COMPLETED, RouteStatus.FILTERED)
 
 RECORDS_DIR = "routes"  # a dataset directory's route records, one JSON each
 
@@ -131,7 +143,8 @@ def record_problems(directory: Path, record: dict[str, Any]) -> list[str]:
 
 
 def write_failure(directory: Path, task: RouteTask, attempts: int, error: str) -> dict[str, Any]:
-    record = {**task.to_dict(), "status": "failed", "attempts": attempts, "error": error, "frames": 0, "shards": []}
+    record = {**task.to_dict(), "status": RouteStatus.FAILED, "attempts": attempts, "error": error, "frames": 0,
+              "shards": []}  # fmt: skip
     _write_json(directory / RECORDS_DIR / f"{task.id}.json", record)
     return record
 
@@ -162,9 +175,9 @@ class DatasetRecords:
         self.records[record["id"]] = record
 
     def manifest(self) -> dict[str, Any]:
-        routes = [self.records.get(t.id) or {**t.to_dict(), "status": "pending", "frames": 0, "shards": []}
+        routes = [self.records.get(t.id) or {**t.to_dict(), "status": RouteStatus.PENDING, "frames": 0, "shards": []}
                   for t in self.tasks]  # fmt: skip
-        kept = [r for r in routes if r["status"] == "completed"]
+        kept = [r for r in routes if r["status"] == RouteStatus.COMPLETED]
         store = self.job.store
         return {
             "format": FORMAT,

@@ -8,6 +8,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from datagen.manifest import RouteStatus
 from priboot.expert.curves import SERIES_COLOURS
 from priboot.table import format_table
 
@@ -16,12 +17,12 @@ HEADERS = ["town", "density", "routes", "kept", "filtered", "failed", "pending",
 
 def _row(name: tuple[str, str], routes: list[dict[str, Any]]) -> list[object]:
     scored = [r for r in routes if "ds" in r]  # completed and filtered routes
-    kept = [r for r in routes if r["status"] == "completed"]
+    kept = [r for r in routes if r["status"] == RouteStatus.COMPLETED]
 
     def mean(key: str) -> object:
         return sum(r[key] for r in scored) / len(scored) if scored else "-"
 
-    statuses = [sum(r["status"] == s for r in routes) for s in ("completed", "filtered", "failed", "pending")]
+    statuses = [sum(r["status"] == s for r in routes) for s in RouteStatus]
     km = sum(r["km"] for r in scored)
     return [*name, len(routes), *statuses, sum(r["frames"] for r in kept), f"{km:.2f}", mean("ds"), mean("irs")]
 

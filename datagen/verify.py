@@ -9,7 +9,7 @@ from pathlib import Path
 import orjson
 from tqdm import tqdm
 
-from datagen.manifest import RECORDS_DIR, read_manifest, record_problems
+from datagen.manifest import RECORDS_DIR, RouteStatus, read_manifest, record_problems
 from datagen.shards import PART_SUFFIX, SHARDS_DIR, index_shard, scan_shard
 from logs.errors import PribootError
 
@@ -33,7 +33,7 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
     the frames the record counts. Left-over `.part` files are reported too."""
     manifest = read_manifest(directory)
     report = VerifyReport()
-    kept = [r for r in manifest["routes"] if r.get("status") == "completed"]
+    kept = [r for r in manifest["routes"] if r.get("status") == RouteStatus.COMPLETED]
     for route in tqdm(kept, desc="verifying", unit="route", disable=not progress):
         report.routes += 1
         rid = route.get("id", "?")
@@ -42,7 +42,7 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
         except (OSError, orjson.JSONDecodeError) as exc:
             report.problems.append(f"route {rid}: its record cannot be read ({exc})")
             continue
-        if record.get("status") != "completed" or record.get("shards") != route.get("shards"):
+        if record.get("status") != RouteStatus.COMPLETED or record.get("shards") != route.get("shards"):
             report.problems.append(f"route {rid}: its record and the manifest disagree")
         damaged = record_problems(directory, record)
         report.problems += [f"route {rid}: {problem}" for problem in damaged]

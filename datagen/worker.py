@@ -17,7 +17,7 @@ import numpy as np
 import orjson
 
 from datagen.job import JobSpec
-from datagen.manifest import RECORDS_DIR
+from datagen.manifest import RECORDS_DIR, RouteStatus
 from datagen.samples import encode_sample
 from datagen.shards import SHARDS_DIR, RouteShardWriter
 from datagen.tasks import RouteTask
@@ -168,7 +168,7 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
     s = scored.score
     record = {
         **task.to_dict(),
-        "status": "completed" if kept else "filtered",
+        "status": RouteStatus.COMPLETED if kept else RouteStatus.FILTERED,
         "seed": task.route.seed,
         "town": town.name,
         "density": task.route.density,

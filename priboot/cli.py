@@ -665,7 +665,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
 
 
 def cmd_dataset(args: argparse.Namespace) -> None:
-    from datagen.manifest import dataset_bytes, read_manifest
+    from datagen.manifest import RouteStatus, dataset_bytes, read_manifest
 
     if args.dataset_command == "verify":
         _verify_dataset(args.dir, not args.no_progress)
@@ -681,7 +681,7 @@ def cmd_dataset(args: argparse.Namespace) -> None:
           f"fields: {', '.join(manifest['fields'])}")  # fmt: skip
     if args.failed:
         for r in manifest["routes"]:
-            if r["status"] == "failed":
+            if r["status"] == RouteStatus.FAILED:
                 print(f"failed: {r['id']}: {r.get('error', '?')}")
     if args.plot is not None:
         from priboot.png import write_png

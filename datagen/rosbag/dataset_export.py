@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from datagen.manifest import MANIFEST, read_manifest
+from datagen.manifest import MANIFEST, RouteStatus, read_manifest
 from datagen.rosbag.bag import check_bag_paths
 from datagen.rosbag.export import ExpertStep, ExportOptions, ExportSummary, export_drive
 from datagen.samples import decode_member
@@ -72,7 +72,7 @@ def export_dataset(root: Path, out: Path, options: ExportOptions) -> list[Export
             f"{root}: the dataset stores no full Frames (store.fields has no 'frame'); generate it with "
             "'frame' in store.fields to export ROS bags"
         )
-    records = [r for r in manifest["routes"] if r["status"] == "completed"]
+    records = [r for r in manifest["routes"] if r["status"] == RouteStatus.COMPLETED]
     if not records:
         raise PribootError(f"{root}: the dataset has no completed route to export")
     plan = [(r, out / options.fmt.bag_name(route_file_name(r["id"]))) for r in records]

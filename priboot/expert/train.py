@@ -17,6 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -83,8 +84,18 @@ class TrainArgs:
             raise PribootError(f"val-fraction must lie in (0, 1), got {self.val_fraction}")
 
 
+class TrainingBatch(NamedTuple):
+    """One sample as tensors, or a batch of them (the DataLoader collates the fields)."""
+
+    bev_u8: torch.Tensor  # (B, C, H, W) uint8
+    measurements: torch.Tensor  # (B, M)
+    waypoints_m: torch.Tensor  # (B, K, 2), ego frame
+    target_speed_mps: torch.Tensor  # (B,)
+    weight: torch.Tensor  # (B,) the sample's weight in the loss
+
+
 class SampleDataset(Dataset):
-    """Samples as tensors: (BEV uint8 (C, H, W), measurements, waypoints (K, 2), target speed, weight)."""
+    """Samples as TrainingBatch tensors."""
 
     def __init__(self, samples: Samples, bev: BevConfig) -> None:
         self.samples, self.bev = samples, bev
@@ -92,18 +103,19 @@ class SampleDataset(Dataset):
     def __len__(self) -> int:
         return len(self.samples)
 
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, ...]:
+    def __getitem__(self, i: int) -> TrainingBatch:
         s = self.samples
         raster = decompress_raster(s.rasters[i], self.bev).copy()
-        return (torch.from_numpy(raster), torch.from_numpy(s.measurements[i]), torch.from_numpy(s.waypoints[i]),
-                torch.tensor(s.target_speed[i]), torch.tensor(s.weight[i]))  # fmt: skip
+        return TrainingBatch(torch.from_numpy(raster), torch.from_numpy(s.measurements[i]),
+                             torch.from_numpy(s.waypoints[i]), torch.tensor(s.target_speed[i]),
+                             torch.tensor(s.weight[i]))  # fmt: skip
 
 
-def loss_terms(model: ExpertNet, batch: tuple[torch.Tensor, ...], speed_weight: float) -> tuple[torch.Tensor, ...]:
-    bev, meas, waypoints, speed, weight = batch
-    pred_wp, pred_speed = model(bev, meas)
-    wp_err = (pred_wp - waypoints).abs().mean(dim=(1, 2))
-    speed_err = (pred_speed - speed).abs()
+def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
+    weight = batch.weight
+    pred_wp, pred_speed = model(batch.bev_u8, batch.measurements)
+    wp_err = (pred_wp - batch.waypoints_m).abs().mean(dim=(1, 2))
+    speed_err = (pred_speed - batch.target_speed_mps).abs()
     total = ((wp_err + speed_weight * speed_err) * weight).sum() / weight.sum()
     return total, (wp_err * weight).sum() / weight.sum(), (speed_err * weight).sum() / weight.sum()
 
@@ -155,7 +167,7 @@ def evaluate(model: ExpertNet, loader: DataLoader, speed_weight: float) -> tuple
     sums, n = np.zeros(3), 0.0
     with torch.no_grad():
         for batch in loader:
-            w = float(batch[4].sum())
+            w = float(batch.weight.sum())
             sums += np.array([float(t) for t in loss_terms(model, batch, speed_weight)]) * w
             n += w
     return tuple(sums / max(n, 1e-9))  # type: ignore[return-value]
@@ -206,8 +218,8 @@ def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig
             loss.backward()
             optimizer.step()
             scheduler.step()
-            total += loss.item() * len(batch[0])
-            count += len(batch[0])
+            total += loss.item() * len(batch.weight)
+            count += len(batch.weight)
             bar.set_postfix(loss=f"{total / count:.3f}")
         history.samples_per_s.append(count / (time.perf_counter() - started))
         val, val_wp, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
