@@ -99,6 +99,16 @@ class RouteMonitor:
         self._previous = frame
         return new
 
+    def arrive(self) -> None:
+        """The ego reached its route's end where no Frame shows it (SUMO takes a SUMO-driven ego
+        off at its last edge's end): the route is complete and the drive ends."""
+        self.completed = self.ended = True
+
+    def end(self) -> None:
+        """The drive ends now for a reason of the caller's (an env's terminal infraction): later
+        frames are not scored."""
+        self.ended = True
+
     def finish(self) -> RouteOutcome:
         last = self._previous
         for detector in self._detectors:

@@ -178,7 +178,7 @@ class UrbanDriveEnv(gym.Env):
         before_m = self._best_progress_m
         self.world.step(command)
         if self.world.ego_arrived:  # SUMO took the ego off at its route's end: the goal
-            self.monitor.completed = self.monitor.ended = True
+            self.monitor.arrive()
             return self._obs, 0.0, True, False, self._info(final=True)
         self._observe()
         new = self.monitor.update(self._frame)
@@ -190,7 +190,7 @@ class UrbanDriveEnv(gym.Env):
         if failed and not self.monitor.completed:
             reward -= self.reward_config.terminal_penalty
         if terminated or truncated:
-            self.monitor.ended = True
+            self.monitor.end()
         return self._obs, reward, terminated, truncated, self._info(final=terminated or truncated)
 
     def _command(self, action: np.ndarray) -> tuple[Command, float]:

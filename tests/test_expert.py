@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from logs.errors import PribootError
-from logs.frame import ActorClass, Actors, Frame, SignalLinks, SignalState
+from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks, SignalState
 from logs.mcap_log import read_log
 from priboot.bev.config import preset
 from priboot.expert.features import MEASUREMENT_SIZE, navigation_command, to_ego_frame, to_world_frame
@@ -332,3 +332,18 @@ def test_the_shipped_checkpoint_completes_a_short_route_at_empty_density_obeying
     tolerated = {InfractionKind.MIN_SPEED, InfractionKind.COLLISION_LAYOUT}
     assert [e.description for e in result.outcome.events if e.kind not in tolerated] == []
     assert result.outcome.completed and result.outcome.completion_pct == 100.0
+
+
+def test_the_measurement_layout_decodes_what_it_encodes(grid_town, grid_routes):
+    from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, measurements
+    from priboot.route_path import build_route_path
+
+    route = grid_routes[0]
+    path = build_route_path(grid_town, route.edges, route.start_offset_m)
+    ego = EgoState(0.0, 0.0, 0.0, 7.25, 1.2, 0.0, 0.1, 4.6, 1.9)
+    frame = Frame(0, 0.0, ego, Actors.empty(), SignalLinks.empty(), RouteProgress(3.0, path.length_m, 0.0))
+    m = measurements(frame, path)
+    assert m.shape == (MEASUREMENT_SIZE,) == (LAYOUT.size,)
+    assert LAYOUT.speed_mps(m) == pytest.approx(7.25, rel=1e-6)
+    assert m[1] * LAYOUT.steer_scale_rad == pytest.approx(0.1) and m[2] * LAYOUT.accel_scale_mps2 == pytest.approx(1.2)
+    assert m[7:].sum() == 1.0  # one navigation command

@@ -1,6 +1,6 @@
 """What the expert is told besides its BEV, from a Frame and its route: the measurements.
 
-measurements (MEASUREMENT_SIZE,) float32:
+measurements (MEASUREMENT_SIZE,) float32, laid out and scaled by `LAYOUT` (MeasurementLayout):
   0   speed / 10 m/s
   1   front-wheel angle / 0.6 rad            (the previous command's steering, as the car holds it)
   2   longitudinal acceleration / 3 m/s^2     (the previous command's throttle or brake)
@@ -8,11 +8,13 @@ measurements (MEASUREMENT_SIZE,) float32:
   5-6 route point FAR_TARGET_M ahead, ego frame / 40 m
   7-10 navigation command one-hot: follow lane, turn left, turn right, go straight (through the
        next junction, from COMMAND_RANGE_M before it until the route leaves it)
+Whatever reads a quantity back (the policy reads the speed) decodes it through `LAYOUT` too.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,9 +25,39 @@ NEAR_TARGET_M = 10.0
 FAR_TARGET_M = 25.0
 COMMAND_RANGE_M = 25.0
 COMMANDS = ("follow", "left", "right", "straight")
-MEASUREMENT_SIZE = 11
 _DIRECTION_COMMAND = {"l": 1, "L": 1, "t": 1, "r": 2, "R": 2, "s": 3}
 JUNCTION_LENGTH_M = 25.0  # a command lasts this far past the junction entry at most
+
+
+@dataclass(frozen=True)
+class MeasurementLayout:
+    """Where each quantity sits in the measurement vector and its scale: one object encodes and
+    decodes, so a scale changes in one place."""
+
+    speed_scale_mps: float = 10.0
+    steer_scale_rad: float = 0.6
+    accel_scale_mps2: float = 3.0
+    near_scale_m: float = 20.0
+    far_scale_m: float = 40.0
+    size: int = 11
+
+    def encode(self, speed_mps: float, steer_rad: float, accel_mps2: float, near_ego_m: np.ndarray,
+               far_ego_m: np.ndarray, command: int) -> np.ndarray:  # fmt: skip
+        out = np.zeros(self.size, np.float32)
+        out[0] = speed_mps / self.speed_scale_mps
+        out[1] = steer_rad / self.steer_scale_rad
+        out[2] = accel_mps2 / self.accel_scale_mps2
+        out[3:5] = near_ego_m / self.near_scale_m
+        out[5:7] = far_ego_m / self.far_scale_m
+        out[7 + command] = 1.0
+        return out
+
+    def speed_mps(self, measurement: np.ndarray) -> float:
+        return float(measurement[0]) * self.speed_scale_mps
+
+
+LAYOUT = MeasurementLayout()
+MEASUREMENT_SIZE = LAYOUT.size
 
 
 def to_ego_frame(points_m: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
@@ -61,11 +93,4 @@ def measurements(
     x, y, yaw = pose if pose is not None else (ego.x_m, ego.y_m, ego.yaw_rad)
     s = frame.route.distance_along_m if progress_m is None else progress_m
     near, far = to_ego_frame(path.point_at(path.start_m + s + np.array([NEAR_TARGET_M, FAR_TARGET_M])), x, y, yaw)
-    out = np.zeros(MEASUREMENT_SIZE, np.float32)
-    out[0] = ego.speed_mps / 10.0
-    out[1] = ego.steer_rad / 0.6
-    out[2] = ego.accel_mps2 / 3.0
-    out[3:5] = near / 20.0
-    out[5:7] = far / 40.0
-    out[7 + navigation_command(path, s)] = 1.0
-    return out
+    return LAYOUT.encode(ego.speed_mps, ego.steer_rad, ego.accel_mps2, near, far, navigation_command(path, s))

@@ -22,7 +22,7 @@ from logs.frame import Frame
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.expert.checkpoint import load_checkpoint
-from priboot.expert.features import measurements
+from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.runtime import default_runtime_name, load_calibration, make_runtime
 from priboot.route_path import RoutePath
@@ -113,7 +113,7 @@ class ExpertPolicy:
         waypoints, speeds = self.predict(bev_u8, measurement)
         actions = []
         for wp, target, m in zip(waypoints, speeds, measurement, strict=True):
-            speed_now = float(m[0]) * 10.0
+            speed_now = LAYOUT.speed_mps(m)
             target_speed = min(max(0.0, float(target)), self.vehicle.max_speed_mps)  # the car cannot go faster
             if target_speed < self.stop_below_mps:
                 target_speed = 0.0
