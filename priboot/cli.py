@@ -9,7 +9,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from logs.errors import PribootError
+from priboot.cli_options import add_field_options, field_values
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
+from priboot.expert.train_args import TrainArgs
 
 if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
     from metrics.results import ScoredRoute
@@ -102,15 +104,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     train.add_argument("--logs", type=Path, required=True, help="directory of logs (priboot logs record)")
     train.add_argument("--out", type=Path, required=True, help="checkpoint to write (.pt)")
-    train.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
-    train.add_argument("--epochs", type=int, default=8, help="behaviour-cloning epochs at most (default 8)")
-    train.add_argument("--rounds", type=int, default=0, help="bootstrapping rounds after it (default 0)")
-    train.add_argument("--round-routes", type=int, default=12, help="routes driven per round (default 12)")
-    train.add_argument("--round-epochs", type=int, default=3, help="epochs per round (default 3)")
-    train.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
-    train.add_argument("--lr", type=float, default=1e-3, help="learning rate (default 1e-3)")
-    train.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
-    train.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    add_field_options(train, TrainArgs)  # --preset, --epochs, --rounds, ...: TrainArgs' fields and defaults
     train.add_argument(
         "--resume", action="store_true",
         help="go on from OUT.state/ where an interrupted run with the same arguments and logs stopped (its "
@@ -267,7 +261,7 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:
-    from priboot.serve.protocol import DEFAULT_PORT
+    from priboot.serve.protocol import DEFAULT_MAX_BATCH, DEFAULT_MAX_WAIT_MS, DEFAULT_PORT
 
     serve = sub.add_parser(
         "serve",
@@ -280,8 +274,10 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
     port_help = f"TCP port, 0-65535, 0 for any free one (default {DEFAULT_PORT})"
     serve.add_argument("--port", type=int, default=DEFAULT_PORT, help=port_help)
-    serve.add_argument("--max-batch", type=int, default=32, help="observations per network call at most (default 32)")
-    serve.add_argument("--max-wait-ms", type=float, default=2.0, help="longest a request waits for a batch (default 2)")
+    serve.add_argument("--max-batch", type=int, default=DEFAULT_MAX_BATCH,
+                       help=f"observations per network call at most (default {DEFAULT_MAX_BATCH})")  # fmt: skip
+    serve.add_argument("--max-wait-ms", type=float, default=DEFAULT_MAX_WAIT_MS,
+                       help=f"longest a request waits for a batch (default {DEFAULT_MAX_WAIT_MS:g})")  # fmt: skip
     serve.add_argument("--threads", type=int, default=2, help="inference threads (default 2)")
     serve.add_argument(
         "--runtime", choices=RUNTIMES, default=None,
@@ -602,13 +598,9 @@ def cmd_bev(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    from priboot.expert.train import TrainArgs, train
+    from priboot.expert.train import train
 
-    metrics = train(TrainArgs(
-        logs=args.logs, out=args.out, preset=args.preset, epochs=args.epochs, rounds=args.rounds, seed=args.seed,
-        batch_size=args.batch_size, lr=args.lr, round_routes=args.round_routes, round_epochs=args.round_epochs,
-        threads=args.threads, resume=args.resume,
-    ))  # fmt: skip
+    metrics = train(TrainArgs(logs=args.logs, out=args.out, resume=args.resume, **field_values(args, TrainArgs)))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}: validation waypoint L1 "
           f"{metrics['val_waypoint_l1_m']:.2f} m, speed L1 {metrics['val_speed_l1_mps']:.2f} m/s, "
           f"{metrics['train_time_s'] / 60:.1f} min")  # fmt: skip

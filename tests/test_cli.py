@@ -212,3 +212,19 @@ def test_train_reports_bad_input(tmp_path, capsys):
     assert "epochs must be >= 1" in capsys.readouterr().err
     assert main(["drive", "--agent", "expert", "--checkpoint", str(tmp_path / "none.pt")]) == 2
     assert "none.pt does not exist" in capsys.readouterr().err
+
+
+def test_train_options_are_train_args_fields_with_their_defaults():
+    """One source for every default: `priboot train`'s options come from TrainArgs."""
+    from dataclasses import fields
+
+    from priboot.cli import build_parser
+    from priboot.cli_options import field_values
+    from priboot.expert.train_args import TrainArgs
+
+    args = build_parser().parse_args(["train", "--logs", "L", "--out", "o.pt"])
+    values = field_values(args, TrainArgs)
+    offered = {f.name: f.default for f in fields(TrainArgs) if "help" in f.metadata}
+    assert values == offered and {"epochs", "rounds", "seed", "lr", "preset", "threads"} <= set(values)
+    args = build_parser().parse_args(["train", "--logs", "L", "--out", "o.pt", "--round-routes", "5", "--lr", "0.01"])
+    assert field_values(args, TrainArgs)["round_routes"] == 5 and field_values(args, TrainArgs)["lr"] == 0.01

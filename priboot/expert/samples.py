@@ -23,39 +23,18 @@ from pathlib import Path
 import numpy as np
 
 from logs.atomic import file_sha256
-from logs.errors import PribootError
 from logs.frame import Frame
 from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements, to_ego_frame
+from priboot.expert.train_args import SampleConfig  # re-exported: where samples are configured
 from priboot.log_town import route_path_for_log, town_for_log
 from priboot.route_path import RoutePath
 from priboot.town import Town
 
 WAYPOINT_TIMES_S = (0.5, 1.0, 1.5, 2.0)
 TARGET_SPEED_AHEAD_S = 1.0
-
-
-@dataclass(frozen=True)
-class SampleConfig:
-    every: int = 2  # sample every Nth frame (neighbours are near duplicates)
-    perturb_fraction: float = 0.5  # share of moving frames that also get a perturbed copy
-    lateral_m: float = 1.0
-    heading_deg: float = 12.0
-    recovery_s: float = 2.0
-    perturbed_weight: float = 0.5
-    min_speed_to_perturb_mps: float = 1.0
-    max_curvature_per_m: float = 0.2  # 5 m radius; the car can do 0.25 (tan(35 deg) / 2.8 m)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.every < 1:
-            raise PribootError(f"sample every must be >= 1, got {self.every}")
-        if not 0.0 <= self.perturb_fraction <= 1.0:
-            raise PribootError(f"perturb_fraction must lie in [0, 1], got {self.perturb_fraction}")
-        if self.lateral_m < 0 or self.heading_deg < 0 or self.recovery_s <= 0:
-            raise PribootError("perturbation ranges must be >= 0 and recovery_s > 0")
 
 
 @dataclass

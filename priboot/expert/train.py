@@ -42,46 +42,14 @@ from priboot.expert.resume import (
 )
 from priboot.expert.samples import (
     WAYPOINT_TIMES_S,
-    SampleConfig,
     Samples,
     decompress_raster,
     log_hash,
     samples_from_log,
 )
+from priboot.expert.train_args import SampleConfig, TrainArgs  # TrainArgs re-exported: train(TrainArgs(...))
 from priboot.log_town import log_town_source
 from priboot.png import write_png
-
-
-@dataclass(frozen=True)
-class TrainArgs:
-    logs: Path
-    out: Path
-    preset: str = "default"
-    epochs: int = 8
-    rounds: int = 0
-    seed: int = 0
-    batch_size: int = 64
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    patience: int = 2  # epochs without a better validation loss before stopping
-    val_fraction: float = 0.15  # share of logs held out (at least one)
-    speed_loss_weight: float = 1.0
-    round_routes: int = 12  # routes the expert drives per bootstrapping round
-    round_epochs: int = 3
-    round_density: str = "regular"
-    threads: int = 2
-    render_workers: int = 2
-    sample: SampleConfig = field(default_factory=SampleConfig)
-    resume: bool = False  # go on from `<out>.state/` (priboot.expert.resume)
-
-    def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "round_routes", "round_epochs", "threads", "render_workers"):
-            if getattr(self, name) < 1:
-                raise PribootError(f"{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.rounds < 0:
-            raise PribootError(f"rounds must be >= 0, got {self.rounds}")
-        if not 0.0 < self.val_fraction < 1.0:
-            raise PribootError(f"val-fraction must lie in (0, 1), got {self.val_fraction}")
 
 
 class TrainingBatch(NamedTuple):

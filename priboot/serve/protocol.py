@@ -25,6 +25,8 @@ from logs.errors import PribootError
 
 SCHEMA_VERSION = 1
 DEFAULT_PORT = 7701
+DEFAULT_MAX_BATCH = 32  # observations per network call at most
+DEFAULT_MAX_WAIT_MS = 2.0  # longest a request waits for a batch
 MAX_REQUEST_BYTES = 4 * 1024 * 1024  # larger requests get an error reply ...
 MAX_MESSAGE_BYTES = 4 * MAX_REQUEST_BYTES  # ... up to this; beyond it ZeroMQ drops the connection unanswered
 MAX_ERROR_CHARS = 300

@@ -60,7 +60,8 @@ class _Pending:
 
 class ExpertServer:
     def __init__(
-        self, policy: ExpertPolicy, address: str, max_batch: int = 32, max_wait_ms: float = 2.0,
+        self, policy: ExpertPolicy, address: str, max_batch: int = wire.DEFAULT_MAX_BATCH,
+        max_wait_ms: float = wire.DEFAULT_MAX_WAIT_MS,
         max_request_bytes: int = wire.MAX_REQUEST_BYTES, model_hash: str = "",
     ) -> None:  # fmt: skip
         if max_batch < 1 or max_wait_ms < 0:

@@ -1,0 +1,70 @@
+"""How the expert is trained: the training arguments and how samples are cut from logs.
+
+Light on purpose (no torch): the command line builds its `train` options from these fields,
+their defaults and their `help`, so a default changes here and nowhere else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from logs.errors import PribootError
+
+
+def _option(default: object, help_text: str) -> object:
+    """A field the command line offers as --its-name, with this help (priboot.cli_options)."""
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    every: int = 2  # sample every Nth frame (neighbours are near duplicates)
+    perturb_fraction: float = 0.5  # share of moving frames that also get a perturbed copy
+    lateral_m: float = 1.0
+    heading_deg: float = 12.0
+    recovery_s: float = 2.0
+    perturbed_weight: float = 0.5
+    min_speed_to_perturb_mps: float = 1.0
+    max_curvature_per_m: float = 0.2  # 5 m radius; the car can do 0.25 (tan(35 deg) / 2.8 m)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise PribootError(f"sample every must be >= 1, got {self.every}")
+        if not 0.0 <= self.perturb_fraction <= 1.0:
+            raise PribootError(f"perturb_fraction must lie in [0, 1], got {self.perturb_fraction}")
+        if self.lateral_m < 0 or self.heading_deg < 0 or self.recovery_s <= 0:
+            raise PribootError("perturbation ranges must be >= 0 and recovery_s > 0")
+
+
+@dataclass(frozen=True)
+class TrainArgs:
+    logs: Path
+    out: Path
+    preset: str = _option("default", "BEV preset: default, roach or priboot")
+    epochs: int = _option(8, "behaviour-cloning epochs at most")
+    rounds: int = _option(0, "bootstrapping rounds after it")
+    seed: int = _option(0, "seed of everything random")
+    batch_size: int = _option(64, "batch size")
+    lr: float = _option(1e-3, "learning rate")
+    weight_decay: float = 1e-4
+    patience: int = 2  # epochs without a better validation loss before stopping
+    val_fraction: float = 0.15  # share of logs held out (at least one)
+    speed_loss_weight: float = 1.0
+    round_routes: int = _option(12, "routes the expert drives per bootstrapping round")
+    round_epochs: int = _option(3, "epochs per round")
+    round_density: str = "regular"
+    threads: int = _option(2, "torch threads")
+    render_workers: int = 2
+    sample: SampleConfig = field(default_factory=SampleConfig)
+    resume: bool = False  # go on from `<out>.state/` (priboot.expert.resume)
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "round_routes", "round_epochs", "threads", "render_workers"):
+            if getattr(self, name) < 1:
+                raise PribootError(f"{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.rounds < 0:
+            raise PribootError(f"rounds must be >= 0, got {self.rounds}")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise PribootError(f"val-fraction must lie in (0, 1), got {self.val_fraction}")
