@@ -22,33 +22,58 @@ FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
 DEFAULT_FIELDS = ("bev", "measurements", "expert", "boxes", "signals")
 
 
+def _doc(default: Any, text: str) -> Any:
+    """A job key with its documentation: the printed job (`job_toml`) comments each key with it."""
+    return field(default=default, metadata={"doc": text})
+
+
+def _docs(spec: type, prefix: str = "") -> dict[str, str]:
+    return {prefix + f.name: f.metadata["doc"] for f in fields(spec) if "doc" in f.metadata}
+
+
 @dataclass(frozen=True)
 class RouteSpec:
-    towns: tuple[str, ...] = ("grid",)
-    densities: tuple[str, ...] = ("regular",)
-    seeds: tuple[int, ...] = (0,)
-    count: int = 4
-    min_length_m: float = 400.0
-    files: tuple[str, ...] = ()
+    towns: tuple[str, ...] = _doc(
+        ("grid",),
+        "towns: built-in names (priboot towns list), sumo:<name>, gen:<family>:<seed> or a range "
+        "gen:<family>:<a>-<b>, or .net.xml paths",
+    )
+    densities: tuple[str, ...] = _doc(("regular",), "background traffic: empty, regular, dense")
+    seeds: tuple[int, ...] = _doc((0,), "each seed samples its own routes and traffic")
+    count: int = _doc(4, "routes sampled per town, density and seed")
+    min_length_m: float = _doc(400.0, "length of sampled routes")
+    files: tuple[str, ...] = _doc(
+        (), "route-set JSON files (priboot routes sample), driven as they are, besides the sampled ones"
+    )
 
 
 @dataclass(frozen=True)
 class StoreSpec:
-    fields: tuple[str, ...] = DEFAULT_FIELDS
-    bev_presets: tuple[str, ...] = ("default",)
-    every_n_steps: int = 1
-    frames_per_shard: int = 1000
+    fields: tuple[str, ...] = _doc(
+        DEFAULT_FIELDS,
+        "per stored frame: bev, measurements, expert (waypoints, target speed, command), "
+        "boxes (every actor, ego frame), signals, frame (the full Frame)",
+    )
+    bev_presets: tuple[str, ...] = _doc(("default",), "BEV presets stored with the bev field (priboot bev presets)")
+    every_n_steps: int = _doc(1, "store every Nth simulation step (10 Hz / N)")
+    frames_per_shard: int = _doc(1000, "frames per shard file at most")
 
 
 @dataclass(frozen=True)
 class JobSpec:
-    out: str = "priboot-dataset"
-    agent: str = "expert"
-    checkpoint: str = ""
-    workers: int = 2
-    retries: int = 2
-    min_ds: float = 0.0
-    rules: str = "lb2"
+    out: str = _doc(
+        "priboot-dataset", "output directory; rerunning the job into it resumes (completed routes are skipped)"
+    )
+    agent: str = _doc(
+        "expert",
+        "who drives: expert (the BEV expert), autopilot (SUMO's driver), labeller (the privileged teacher), "
+        "blind or idle",
+    )
+    checkpoint: str = _doc("", 'the expert\'s checkpoint (.pt); "" is the shipped one')
+    workers: int = _doc(2, "worker processes, one SUMO world each (with --backend ray: routes in flight)")
+    retries: int = _doc(2, "extra tries for a route whose world fails, before it is marked failed")
+    min_ds: float = _doc(0.0, "keep only routes whose Driving Score is at least this (0 keeps every route)")
+    rules: str = _doc("lb2", "scoring rule set: lb2, lb1, lb21 or bench2drive")
     routes: RouteSpec = field(default_factory=RouteSpec)
     store: StoreSpec = field(default_factory=StoreSpec)
 
@@ -222,30 +247,6 @@ def load_job(path: Path) -> JobSpec:
     return job_from_dict(data, f"job file {path}")
 
 
-_COMMENTS = {
-    "out": "output directory; rerunning the job into it resumes (completed routes are skipped)",
-    "agent": "who drives: expert (the BEV expert), autopilot (SUMO's driver), labeller (the privileged teacher), "
-    "blind or idle",
-    "checkpoint": 'the expert\'s checkpoint (.pt); "" is the shipped one',
-    "workers": "worker processes, one SUMO world each (with --backend ray: routes in flight)",
-    "retries": "extra tries for a route whose world fails, before it is marked failed",
-    "min_ds": "keep only routes whose Driving Score is at least this (0 keeps every route)",
-    "rules": "scoring rule set: lb2, lb1, lb21 or bench2drive",
-    "routes.towns": "towns: built-in names (priboot towns list), sumo:<name>, gen:<family>:<seed> or a range "
-    "gen:<family>:<a>-<b>, or .net.xml paths",
-    "routes.densities": "background traffic: empty, regular, dense",
-    "routes.seeds": "each seed samples its own routes and traffic",
-    "routes.count": "routes sampled per town, density and seed",
-    "routes.min_length_m": "length of sampled routes",
-    "routes.files": "route-set JSON files (priboot routes sample), driven as they are, besides the sampled ones",
-    "store.fields": "per stored frame: bev, measurements, expert (waypoints, target speed, command), "
-    "boxes (every actor, ego frame), signals, frame (the full Frame)",
-    "store.bev_presets": "BEV presets stored with the bev field (priboot bev presets)",
-    "store.every_n_steps": "store every Nth simulation step (10 Hz / N)",
-    "store.frames_per_shard": "frames per shard file at most",
-}
-
-
 def _toml_value(value: Any) -> str:
     if isinstance(value, tuple | list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
@@ -260,11 +261,12 @@ def job_toml(job: JobSpec, title: str = "a priboot generate job") -> str:
     """The job as documented TOML that `load_job` reads back to the same job."""
     lines = [f"# {title}", "# every key is optional: a missing one takes its built-in default", ""]
     data = job.to_dict()
+    docs = {**_docs(JobSpec), **_docs(RouteSpec, "routes."), **_docs(StoreSpec, "store.")}
 
     def emit(prefix: str, table: dict[str, Any]) -> None:
         for key, value in table.items():
             if not isinstance(value, dict):
-                lines.extend([f"# {_COMMENTS[prefix + key]}", f"{key} = {_toml_value(value)}"])
+                lines.extend([f"# {docs[prefix + key]}", f"{key} = {_toml_value(value)}"])
 
     emit("", data)
     for section in _SECTIONS:
