@@ -17,6 +17,7 @@ from typing import Any
 
 from logs.atomic import file_sha256
 from logs.errors import PribootError
+from priboot.towns import absolute_town
 
 FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
 DEFAULT_FIELDS = ("bev", "measurements", "expert", "boxes", "signals")
@@ -86,8 +87,6 @@ class JobSpec:
     def with_absolute_paths(self) -> JobSpec:
         """The same job with every path absolute: workers (Ray's above all) need not share the
         directory the job was started in."""
-        from datagen.tasks import absolute_town
-
         def absolute(path: str) -> str:
             return str(Path(path).resolve()) if path else path
 

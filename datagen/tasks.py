@@ -12,7 +12,7 @@ from logs.errors import PribootError
 from priboot.route_path import build_route_path
 from priboot.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
 from priboot.town import Town
-from priboot.towns import is_network_path, recipe_names
+from priboot.towns import absolute_town
 from priboot.towns.generated import expand_town_names
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_-]+")
@@ -31,13 +31,6 @@ class RouteTask:
     def to_dict(self) -> dict:
         return {"index": self.index, "id": self.id, "route": route_to_dict(self.route), "source": self.source,
                 "length_m": self.length_m}  # fmt: skip
-
-
-def absolute_town(source: str) -> str:
-    """A built-in town name as it is; a network path made absolute."""
-    if source in recipe_names() or not is_network_path(source):
-        return source
-    return str(Path(source).resolve())
 
 
 MAX_TASK_ID_BYTES = 64  # shard members are named <id>-<step>.<field>, in tar's 100 bytes

@@ -8,6 +8,7 @@ from typing import ClassVar, Protocol
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.route_path import RoutePath
+from priboot.sensors import EXPERT_SENSORS, PRIVILEGED_SENSORS
 from priboot.town import Town
 from priboot.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
@@ -28,7 +29,6 @@ class Agent(Protocol):
     def act(self, frame: Frame) -> Command | None: ...
 
 
-PRIVILEGED_SENSORS = ("priboot.privileged.sumo_state",)  # drivers that read SUMO's state itself
 
 
 class Autopilot:
@@ -100,8 +100,6 @@ AGENTS: dict[str, type] = {a.name: a for a in (Autopilot, Idle, Blind)}
 
 AGENT_NAMES = (*AGENTS, "expert", "labeller")  # these two (torch) are imported only when asked for
 
-
-EXPERT_SENSORS = ("priboot.bev", "priboot.measurements")
 
 
 def agent_sensors(name: str) -> tuple[str, ...]:

@@ -5,10 +5,13 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from priboot.town import Lane
+if TYPE_CHECKING:  # annotations only: the town module builds lane indexes, so it imports this one
+    from priboot.town import Lane
+
 
 
 @dataclass(frozen=True)

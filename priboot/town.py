@@ -12,16 +12,13 @@ import xml.sax
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import sumolib
 
-if TYPE_CHECKING:
-    from priboot.lane_index import LaneIndex
-
 from logs.errors import PribootError
 from priboot.drivable import AreaLayers, DrivableArea
+from priboot.lane_index import LaneIndex
 from priboot.towns import network_path, town_name
 
 VEHICLE_FUNCTIONS = ("", "internal")  # sumolib: "" = normal lane
@@ -343,8 +340,6 @@ class Town:
     @cached_property
     def car_lane_index(self) -> LaneIndex:
         """Nearest-lane queries over the lanes a passenger car may use (junction lanes included)."""
-        from priboot.lane_index import LaneIndex
-
         return LaneIndex(ln for ln in self.lanes.values() if ln.is_vehicle_lane and "passenger" in ln.allowed)
 
     @cached_property

@@ -39,3 +39,82 @@ def test_the_expert_server_starts_and_answers_without_libsumo():
     result = _run(code)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip().endswith("False")
+
+
+# ---- the import graph ----------------------------------------------------------------------
+ROOMS = ("logs", "metrics", "priboot", "datagen")
+
+
+def _module_graph():
+    """(imports at module level, imports inside functions) between the project's modules, from
+    their source. TYPE_CHECKING blocks are left out: they run only for type checkers."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    names = {}
+    for room in ROOMS:
+        for path in (root / room).rglob("*.py"):
+            parts = path.relative_to(root).with_suffix("").parts
+            names[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    top: dict[str, set[str]] = {m: set() for m in names}
+    inner: dict[str, set[str]] = {m: set() for m in names}
+
+    def targets(node) -> set[str]:
+        found = set()
+        for alias in node.names:
+            full = alias.name if isinstance(node, ast.Import) else f"{node.module}.{alias.name}"
+            for candidate in (full, node.module if isinstance(node, ast.ImportFrom) else None):
+                while candidate:
+                    if candidate in names:
+                        found.add(candidate)
+                        break
+                    candidate = candidate.rpartition(".")[0]
+        return found
+
+    def walk(module: str, body, in_function: bool) -> None:
+        for node in body:
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                walk(module, node.orelse, in_function)
+                continue
+            if isinstance(node, ast.Import | ast.ImportFrom) and (isinstance(node, ast.Import) or node.level == 0):
+                (inner if in_function else top)[module].update(targets(node) - {module})
+            inside = in_function or isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda)
+            for child_body in ("body", "orelse", "finalbody", "handlers"):
+                children = getattr(node, child_body, None)
+                if isinstance(children, list):
+                    walk(module, children, inside)
+
+    for module, path in names.items():
+        walk(module, ast.parse(path.read_text()).body, False)
+    return top, inner
+
+
+def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for nxt in graph.get(todo.pop(), ()):
+            if nxt not in seen:
+                seen.add(nxt)
+                todo.append(nxt)
+    return seen
+
+
+def test_module_level_imports_have_no_cycle():
+    top, _ = _module_graph()
+    cycles = sorted(m for m in top if m in _reachable(top, m) and not m.endswith(("__init__",)))
+    # a package and its own submodules re-exporting each other is how packages work; anything else is a cycle
+    real = [m for m in cycles if any(not (n.startswith(m + ".") or m.startswith(n + ".")) for n in _cycle_of(top, m))]
+    assert not real, f"module-level import cycles through: {real}"
+
+
+def _cycle_of(graph: dict[str, set[str]], module: str) -> set[str]:
+    return {n for n in _reachable(graph, module) if module in _reachable(graph, n)}
+
+
+def test_no_function_level_import_hides_a_cycle():
+    """An import inside a function is fine for speed or an optional dependency; one whose target
+    imports the importer back (at module level) hides a cycle between two modules."""
+    top, inner = _module_graph()
+    hidden = sorted(f"{m} -> {t}" for m, ts in inner.items() for t in ts if m in _reachable(top, t))
+    assert not hidden, f"function-level imports that hide a cycle: {hidden}"

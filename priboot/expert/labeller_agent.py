@@ -13,10 +13,10 @@ from typing import ClassVar
 
 from logs.errors import PribootError
 from logs.frame import Frame
-from priboot.agents import PRIVILEGED_SENSORS
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.policy import STOP_BELOW_MPS, steer_to_waypoints
 from priboot.route_path import RoutePath
+from priboot.sensors import PRIVILEGED_SENSORS
 from priboot.town import Town
 from priboot.vehicle import SpeedSteer, VehicleParams
 from priboot.world import EgoDriver, World

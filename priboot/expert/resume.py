@@ -34,7 +34,8 @@ from logs.errors import PribootError
 from priboot.expert.samples import Samples
 
 if TYPE_CHECKING:
-    from priboot.expert.train import History, TrainArgs
+    from priboot.expert.fit import History
+    from priboot.expert.train_args import TrainArgs
 
 STATE_VERSION = 1
 _NOT_FINGERPRINTED = ("out", "threads", "render_workers", "rounds", "resume")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections import Counter
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -14,16 +13,14 @@ from metrics.results import score_outcome
 from metrics.rules import rule_set
 from priboot.bev.config import BevConfig
 from priboot.expert.bootstrap import rollout
+from priboot.expert.fit import FitRun, History, fit
 from priboot.expert.model import ExpertNet
 from priboot.expert.policy import ExpertAgent, ExpertPolicy
+from priboot.expert.resume import Progress, TrainingState, history_dict, random_states
 from priboot.expert.samples import Samples
+from priboot.expert.train_args import TrainArgs
 from priboot.routes import sample_routes
 from priboot.town import Town
-
-if TYPE_CHECKING:
-    from priboot.expert.resume import Progress as ProgressType
-    from priboot.expert.resume import TrainingState
-    from priboot.expert.train import History, TrainArgs
 
 ROUND_ROUTE_LENGTH_M = 400.0
 
@@ -46,13 +43,11 @@ def bootstrap_rounds(
     history: History,
     generator: torch.Generator,
     state: TrainingState,
-    progress: ProgressType | None = None,
+    progress: Progress | None = None,
 ) -> Samples:
     """Run args.rounds rounds on the towns the logs came from; returns the training set with every
     round's samples added. Each round's samples are saved as soon as it has driven, and rounds
     that `progress` (a resumed run) has finished are not driven or fitted again."""
-    from priboot.expert.resume import Progress, history_dict, random_states
-    from priboot.expert.train import FitRun, fit
 
     towns = {source: Town.load(source) for source in town_sources}
     rules = rule_set("lb2")

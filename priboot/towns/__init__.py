@@ -26,6 +26,13 @@ __all__ = [
 ]
 
 
+def absolute_town(source: str) -> str:
+    """A built-in town name as it is; a network path made absolute (workers may run elsewhere)."""
+    if source in recipe_names() or not is_network_path(source):
+        return source
+    return str(Path(source).resolve())
+
+
 def is_network_path(town: str) -> bool:
     if is_sumo_network(town) or is_generated(town):
         return False

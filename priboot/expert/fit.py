@@ -1,0 +1,158 @@
+"""One fit of the expert's network: epochs of AdamW on a weighted L1 loss (waypoints in metres
++ target speed in m/s) with early stopping on the validation loss, its progress saved for
+resuming. Behaviour cloning (priboot.expert.train) and each bootstrapping round
+(priboot.expert.rounds) run it.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, RandomSampler
+from tqdm import tqdm
+
+from priboot.bev.config import BevConfig
+from priboot.expert.model import ExpertNet
+from priboot.expert.resume import FitProgress, Progress, TrainingState, history_dict, random_states
+from priboot.expert.samples import Samples, decompress_raster
+from priboot.expert.train_args import TrainArgs
+
+
+class TrainingBatch(NamedTuple):
+    """One sample as tensors, or a batch of them (the DataLoader collates the fields)."""
+
+    bev_u8: torch.Tensor  # (B, C, H, W) uint8
+    measurements: torch.Tensor  # (B, M)
+    waypoints_m: torch.Tensor  # (B, K, 2), ego frame
+    target_speed_mps: torch.Tensor  # (B,)
+    weight: torch.Tensor  # (B,) the sample's weight in the loss
+
+
+class SampleDataset(Dataset):
+    """Samples as TrainingBatch tensors."""
+
+    def __init__(self, samples: Samples, bev: BevConfig) -> None:
+        self.samples, self.bev = samples, bev
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, i: int) -> TrainingBatch:
+        s = self.samples
+        raster = decompress_raster(s.rasters[i], self.bev).copy()
+        return TrainingBatch(torch.from_numpy(raster), torch.from_numpy(s.measurements[i]),
+                             torch.from_numpy(s.waypoints[i]), torch.tensor(s.target_speed[i]),
+                             torch.tensor(s.weight[i]))  # fmt: skip
+
+
+def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
+    weight = batch.weight
+    pred_wp, pred_speed = model(batch.bev_u8, batch.measurements)
+    wp_err = (pred_wp - batch.waypoints_m).abs().mean(dim=(1, 2))
+    speed_err = (pred_speed - batch.target_speed_mps).abs()
+    total = ((wp_err + speed_weight * speed_err) * weight).sum() / weight.sum()
+    return total, (wp_err * weight).sum() / weight.sum(), (speed_err * weight).sum() / weight.sum()
+
+
+@dataclass
+class History:
+    train: list[float] = field(default_factory=list)
+    val: list[float] = field(default_factory=list)
+    val_waypoint_m: list[float] = field(default_factory=list)
+    val_speed_mps: list[float] = field(default_factory=list)
+    markers: list[tuple[int, str]] = field(default_factory=list)
+    rounds: list[dict] = field(default_factory=list)
+    samples_per_s: list[float] = field(default_factory=list)
+
+
+def evaluate(model: ExpertNet, loader: DataLoader, speed_weight: float) -> tuple[float, float, float]:
+    model.eval()
+    sums, n = np.zeros(3), 0.0
+    with torch.no_grad():
+        for batch in loader:
+            w = float(batch.weight.sum())
+            sums += np.array([float(t) for t in loss_terms(model, batch, speed_weight)]) * w
+            n += w
+    return tuple(sums / max(n, 1e-9))  # type: ignore[return-value]
+
+
+@dataclass
+class FitRun:
+    """Where a fit saves its progress: the run's state, the phase it is, where it starts from."""
+
+    state: TrainingState
+    phase: int
+    start: FitProgress | None = None
+
+
+def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig, args: TrainArgs, epochs: int,
+        lr: float, history: History, generator: torch.Generator, label: str,
+        run: FitRun | None = None) -> dict:  # fmt: skip
+    """Epochs with early stopping; returns the best state dict (by validation loss). With `run`,
+    the progress is saved after every epoch and at the end, and an unfinished fit goes on."""
+    drop_last = len(train) > args.batch_size
+    dataset = SampleDataset(train, bev)
+    # the shuffle draws from `generator` once per epoch and nothing else does, so a resumed fit
+    # (whose loader is new) shuffles as the uninterrupted one would; the decompressing worker
+    # needs no randomness and gets its base seed from a generator of its own
+    loader = DataLoader(dataset, batch_size=args.batch_size, sampler=RandomSampler(dataset, generator=generator),
+                        num_workers=1, generator=torch.Generator().manual_seed(args.seed), persistent_workers=True,
+                        drop_last=drop_last)  # fmt: skip
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=args.weight_decay)
+    steps = epochs * len(loader)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda k: 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps))
+    )
+    best_state, best_val, stale, first = copy.deepcopy(model.state_dict()), math.inf, 0, 0
+    start = run.start if run is not None else None
+    if start is not None:
+        model.load_state_dict(start.model)
+        optimizer.load_state_dict(start.optimizer)
+        scheduler.load_state_dict(start.scheduler)
+        best_state, best_val, stale, first = start.best_state, start.best_val, start.stale, start.epochs_done
+        tqdm.write(f"{label}: resuming after epoch {first}")
+    for epoch in range(first, epochs):
+        model.train()
+        total, count, started = 0.0, 0, time.perf_counter()
+        bar = tqdm(loader, desc=f"{label} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)
+        for batch in bar:
+            loss, _, _ = loss_terms(model, batch, args.speed_loss_weight)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            scheduler.step()
+            total += loss.item() * len(batch.weight)
+            count += len(batch.weight)
+            bar.set_postfix(loss=f"{total / count:.3f}")
+        history.samples_per_s.append(count / (time.perf_counter() - started))
+        val, val_wp, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
+        history.train.append(total / max(count, 1))
+        history.val.append(val)
+        history.val_waypoint_m.append(val_wp)
+        history.val_speed_mps.append(val_speed)
+        tqdm.write(
+            f"{label} epoch {epoch + 1}: train {total / max(count, 1):.3f}, val {val:.3f} (waypoints "
+            f"{val_wp:.2f} m, speed {val_speed:.2f} m/s), {history.samples_per_s[-1]:.0f} samples/s"
+        )
+        if val < best_val - 1e-4:
+            best_val, stale, best_state = val, 0, copy.deepcopy(model.state_dict())
+        else:
+            stale += 1
+        if stale >= args.patience:
+            tqdm.write(f"{label}: stopping early, validation loss has not improved for {stale} epochs")
+            break
+        if run is not None and epoch + 1 < epochs:
+            progress = FitProgress(epoch + 1, model.state_dict(), optimizer.state_dict(), scheduler.state_dict(),
+                                   best_state, best_val, stale)  # fmt: skip
+            run.state.save(Progress(run.phase, False, model.state_dict(), history_dict(history),
+                                    random_states(generator), progress))  # fmt: skip
+    model.load_state_dict(best_state)
+    if run is not None:
+        run.state.save(Progress(run.phase, True, model.state_dict(), history_dict(history), random_states(generator)))
+    return best_state
