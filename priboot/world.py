@@ -158,6 +158,8 @@ class World:
         self.ego_arrived = False
         self.ego_teleports = 0
         self._progress_m = 0.0
+        self._offset_m = 0.0
+        self._ego: EgoState | None = None  # as of the last step (_observe_ego)
         self._next_actor = 0
         self._bicycle: BicycleState | None = None
         self._last_ego_yaw: float | None = None
@@ -335,6 +337,13 @@ class World:
             x, y, yaw = self._sumo_ego_centre()
             self._bicycle = state_from_centre(self.config.vehicle, x, y, yaw, float(self._ego_sumo[tc.VAR_SPEED]))
         self._progress_m = self.path.project(np.array(self._sumo_ego_centre()[:2]), None)[0]
+        self._observe_ego()
+
+    def _observe_ego(self) -> None:
+        """The ego's state and its progress along the route, once per step: what `frame` reports
+        (the progress is tracked from step to step, so reading a frame changes nothing)."""
+        self._ego = self._ego_state()
+        self._progress_m, self._offset_m = self.path.project(np.array([self._ego.x_m, self._ego.y_m]), self._progress_m)
 
     def _sumo_ego_edges(self) -> list[str]:
         """The route plus one edge beyond it, so that SUMO does not take the ego off at the end
@@ -398,6 +407,7 @@ class World:
             self.ego_arrived = True
             return
         self._read_ego()
+        self._observe_ego()
         if self.step_count % max(1, int(round(self.config.top_up_period_s / dt))) == 0:
             self._remove_stuck()
             self._populate(initial=False)
@@ -515,14 +525,13 @@ class World:
         """The world now, as a Frame."""
         if self.ego_arrived:
             raise PribootError("the ego has arrived; there is no further frame")
-        ego = self._ego_state()
-        ego_xy = np.array([ego.x_m, ego.y_m])
-        self._progress_m, offset = self.path.project(ego_xy, self._progress_m)
+        ego = self._ego
+        assert ego is not None  # observed when the ego was inserted, then every step
         return Frame(
             step=self.step_count,
             time_s=round(self.time_s, 6),
             ego=ego,
             actors=self._actors(),
-            signals=self._signals(ego_xy),
-            route=RouteProgress(self._progress_m, self.path.length_m, offset),
+            signals=self._signals(np.array([ego.x_m, ego.y_m])),
+            route=RouteProgress(self._progress_m, self.path.length_m, self._offset_m),
         )
