@@ -33,9 +33,9 @@ def _drive(job: tuple[str, str, str | None, dict, float | None, float | None]) -
     import torch
 
     from priboot.agents import make_agent
+    from priboot.map.town import Town
     from priboot.routes import Route
     from priboot.runner import drive_route
-    from priboot.town import Town
 
     torch.set_num_threads(1)
     condition, agent_name, checkpoint, route_dict, stop_below, lookahead_s = job
@@ -59,9 +59,9 @@ def _drive(job: tuple[str, str, str | None, dict, float | None, float | None]) -
 
 def main() -> None:
     from priboot.expert.checkpoint import load_checkpoint
+    from priboot.map.town import Town
     from priboot.routes import route_to_dict, sample_routes
     from priboot.table import format_table
-    from priboot.town import Town
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=None)

@@ -24,10 +24,10 @@ from priboot.agents import make_agent
 from priboot.bev.config import preset
 from priboot.bev.static import MAX_TILES, TILE_PX, TILED_ABOVE_BYTES, static_layers
 from priboot.bev.static import _grid as static_grid
+from priboot.map.town import Town
 from priboot.routes import sample_routes
 from priboot.runner import drive_route
 from priboot.table import format_table
-from priboot.town import Town
 from priboot.towns.sumo_networks import NETWORKS
 
 

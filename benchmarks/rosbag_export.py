@@ -23,9 +23,9 @@ from datagen.rosbag.export import ExportOptions, export_log
 from logs.mcap_log import LogReader, read_log, write_log
 from priboot.bev.config import preset
 from priboot.bev.render import BevRenderer
+from priboot.map.town import Town
 from priboot.recorder import profile_for, record_route
 from priboot.routes import sample_routes
-from priboot.town import Town
 
 
 def _size(path: Path) -> int:

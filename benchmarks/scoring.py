@@ -19,10 +19,10 @@ from metrics.monitor import RouteMonitor
 from metrics.replay import score_log
 from metrics.rules import rule_set
 from priboot.agents import make_agent
+from priboot.map.route_path import build_route_path
+from priboot.map.town import Town
 from priboot.recorder import record_drive
-from priboot.route_path import build_route_path
 from priboot.routes import sample_routes
-from priboot.town import Town
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from priboot.town import Town
+from priboot.map.town import Town
 from priboot.towns.build import sumo_tool
 
 

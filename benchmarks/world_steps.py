@@ -21,8 +21,8 @@ import time
 import libsumo
 from libsumo import constants as tc
 
+from priboot.map.town import Town
 from priboot.routes import Route, sample_routes
-from priboot.town import Town
 from priboot.vehicle import SpeedSteer
 from priboot.world import EGO_ID, EgoDriver, World
 

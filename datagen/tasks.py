@@ -9,9 +9,9 @@ from pathlib import Path
 
 from datagen.job import JobSpec
 from logs.errors import PribootError
-from priboot.route_path import build_route_path
+from priboot.map.route_path import build_route_path
+from priboot.map.town import Town
 from priboot.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
-from priboot.town import Town
 from priboot.towns import absolute_town
 from priboot.towns.generated import expand_town_names
 

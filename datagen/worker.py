@@ -31,9 +31,9 @@ from priboot.agents import Agent, make_agent
 from priboot.bev.config import preset
 from priboot.bev.render import BevRenderer
 from priboot.expert.features import measurements
-from priboot.route_path import RoutePath
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
 from priboot.runner import drive_route
-from priboot.town import Town
 from priboot.vehicle import Command, SpeedSteer
 from priboot.world import EgoDriver, World
 

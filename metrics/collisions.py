@@ -18,7 +18,7 @@ import numpy as np
 from logs.frame import ACTOR_CLASS_NAMES, ActorClass, Frame
 from metrics.context import Detector, RouteContext, ego_extent_m, ego_pose
 from metrics.events import Infraction, InfractionKind
-from priboot.geometry import boxes_penetration_m
+from priboot.map.geometry import boxes_penetration_m
 
 CONTACT_SEPARATION_S = 5.0
 CONTACT_DEPTH_M = 0.0

@@ -9,8 +9,8 @@ import numpy as np
 
 from logs.frame import EgoState, Frame
 from metrics.events import Infraction
-from priboot.route_path import RoutePath
-from priboot.town import Town
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
 
 # The time a route may take: a 2 m/s average (lights, queues, stop signs) plus a minute.
 BUDGET_S_PER_M = 0.5

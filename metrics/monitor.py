@@ -20,8 +20,8 @@ from metrics.lanes import OutsideRouteLanes
 from metrics.route_end import Blocked, RouteDeviation, RouteTimeout
 from metrics.traffic_control import RedLights, StopSigns
 from metrics.traffic_speed import EmergencyVehicleYield, MinimumSpeed
-from priboot.route_path import RoutePath
-from priboot.town import Town
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
 
 GOAL_FRACTION = 0.99
 GOAL_DISTANCE_M = 10.0

@@ -9,9 +9,9 @@ from logs.mcap_log import LogReader
 from metrics.monitor import RouteMonitor
 from metrics.results import ScoredRoute, score_outcome
 from metrics.rules import RuleSet
-from priboot.log_town import route_edges, town_for_log
-from priboot.route_path import build_route_path
-from priboot.town import Town
+from priboot.map.log_town import route_edges, town_for_log
+from priboot.map.route_path import build_route_path
+from priboot.map.town import Town
 
 
 def score_log(path: Path | str, rules: RuleSet, irs_lambda: float, towns: dict[str, Town] | None = None) -> ScoredRoute:

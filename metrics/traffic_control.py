@@ -6,7 +6,7 @@
   no link to it, every link of the lane must be red. The state is the one in force when the
   crossing began (the previous Frame's), so entering on yellow is no infraction.
 - Stop sign: at two-way and all-way stop junctions, the front bumper crosses the stop line
-  without the ego having stopped in the line's stop zone first (priboot.stop_lines: below
+  without the ego having stopped in the line's stop zone first (priboot.map.stop_lines: below
   0.1 m/s, as the leaderboard, in the last 5 m of the lane; the BEV's stop mask uses the same rule).
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 from logs.frame import Frame, SignalLinks, SignalState
 from metrics.context import Detector, RouteContext
 from metrics.events import Infraction, InfractionKind
-from priboot.stop_lines import StopLineGeometry, StopSignMemory, front_bumper_m
+from priboot.map.stop_lines import StopLineGeometry, StopSignMemory, front_bumper_m
 
 RED_STATES = frozenset({SignalState.RED, SignalState.RED_YELLOW})
 

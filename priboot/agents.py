@@ -7,9 +7,9 @@ from typing import ClassVar, Protocol
 
 from logs.errors import PribootError
 from logs.frame import Frame
-from priboot.route_path import RoutePath
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
 from priboot.sensors import EXPERT_SENSORS, PRIVILEGED_SENSORS
-from priboot.town import Town
 from priboot.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 

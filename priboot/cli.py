@@ -16,7 +16,7 @@ from priboot.expert.train_args import TrainArgs
 if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
     from metrics.results import ScoredRoute
     from metrics.rules import RuleSet
-    from priboot.town import Town
+    from priboot.map.town import Town
 
 DESCRIPTION = """\
 priboot: a driving expert learned from privileged bird's-eye views and human-style driving
@@ -343,15 +343,15 @@ def cmd_towns(args: argparse.Namespace) -> None:
             built = build_generated_town(name, args.force) if is_generated(name) else build_town(name, args.force)
             print(f"{name}: {built}")
     elif args.towns_command == "show":
+        from priboot.map.town import Town
         from priboot.png import write_png
-        from priboot.town import Town
         from priboot.townmap import town_picture
 
         town = Town.load(args.name)
         write_png(args.out, town_picture(town))
         print(f"wrote {args.out}")
     elif args.towns_command == "import-osm":
-        from priboot.town import Town
+        from priboot.map.town import Town
         from priboot.towns.osm_import import import_osm
 
         path = import_osm(args.osm, args.out)
@@ -363,8 +363,8 @@ def cmd_towns(args: argparse.Namespace) -> None:
 
 
 def cmd_routes(args: argparse.Namespace) -> None:
+    from priboot.map.town import Town
     from priboot.routes import load_routes, sample_routes, save_routes, validate_route
-    from priboot.town import Town
     from priboot.towns import DEFAULT_TOWN
 
     if args.routes_command == "sample":
@@ -387,10 +387,10 @@ def cmd_drive(args: argparse.Namespace) -> None:
     from logs.mcap_log import LOG_SUFFIX
     from metrics.results import score_outcome
     from priboot.agents import make_agent
+    from priboot.map.town import Town
     from priboot.recorder import record_drive
     from priboot.routes import load_routes, route_file_name, sample_routes
     from priboot.runner import drive_route
-    from priboot.town import Town
     from priboot.towns import DEFAULT_TOWN
 
     rules = _scoring_rules(args)
@@ -486,10 +486,10 @@ def _logs_record(args: argparse.Namespace) -> None:
     from metrics.rules import DEFAULT_RULES, rule_set
     from metrics.scores import DEFAULT_IRS_LAMBDA
     from priboot.agents import Autopilot
+    from priboot.map.town import Town
     from priboot.recorder import record_logs
     from priboot.routes import load_routes, sample_routes
     from priboot.table import format_table
-    from priboot.town import Town
     from priboot.towns import DEFAULT_TOWN
     from priboot.traffic import DENSITIES
 
@@ -581,7 +581,7 @@ def cmd_bev(args: argparse.Namespace) -> None:
         print(f"rendered {count} frames of {args.log} ({config.name}) to {' and '.join(written)}")
     else:
         from priboot.bev.video import pose_picture
-        from priboot.town import Town
+        from priboot.map.town import Town
         from priboot.towns import DEFAULT_TOWN
 
         try:

@@ -52,8 +52,8 @@ from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.bev.config import preset as bev_preset
 from priboot.bev.render import BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
+from priboot.map.town import Town
 from priboot.routes import sample_routes
-from priboot.town import Town
 from priboot.vehicle import Command, Control, SpeedSteer, VehicleParams
 from priboot.world import EgoDriver, World
 from priboot.world_process import WorldProcess, open_world

@@ -18,10 +18,10 @@ from logs.fcd import FcdObject, read_fcd
 from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks, SignalState
 from logs.mcap_log import LogMetadata, LogWriter
 from priboot import __version__
-from priboot.geometry import centre_from_front, yaw_from_nav_deg
-from priboot.route_path import build_route_path
+from priboot.map.geometry import centre_from_front, yaw_from_nav_deg
+from priboot.map.route_path import build_route_path
+from priboot.map.town import Town
 from priboot.sumo_actors import actors_from_sumo
-from priboot.town import Town
 from priboot.traffic import PEDESTRIAN_TYPE, VEHICLE_TYPES
 from priboot.vehicle import VehicleParams
 

@@ -16,9 +16,9 @@ from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
 from priboot import __version__
 from priboot.agents import Agent, Autopilot
 from priboot.drivers import DriverProfile, LateralWander, sample_profile
+from priboot.map.town import Town
 from priboot.routes import Route, route_file_name, route_to_dict
 from priboot.runner import DriveResult, drive_route
-from priboot.town import Town
 from priboot.world import WorldConfig
 
 

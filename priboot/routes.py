@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from logs.errors import PribootError
-from priboot.route_path import build_route_path
-from priboot.town import Town
+from priboot.map.route_path import build_route_path
+from priboot.map.town import Town
 from priboot.traffic import DENSITIES
 
 MAX_ROUTE_ID_BYTES = 100

@@ -16,8 +16,8 @@ from logs.frame import Frame
 from metrics.monitor import RouteMonitor, RouteOutcome
 from priboot.agents import Agent
 from priboot.drivers import DriverProfile
+from priboot.map.town import Town
 from priboot.routes import Route
-from priboot.town import Town
 from priboot.world import World, WorldConfig
 
 

@@ -13,9 +13,9 @@ import numpy as np
 from logs.errors import PribootError
 from metrics.events import InfractionKind as K
 from metrics.results import ScoredRoute
+from priboot.map.town import Town
 from priboot.png import write_png
 from priboot.table import format_table
-from priboot.town import Town
 from priboot.townmap import Legend, draw_town, with_legend_panel
 
 SHORT_NAMES = {

@@ -1,7 +1,7 @@
 """The live world: SUMO through libsumo, with an ego that SUMO's driver or an agent drives.
 
 This is the only module that talks to SUMO. Conventions are converted here, once: SUMO's
-front-bumper positions and navigation angles become centre poses and yaw (priboot.geometry).
+front-bumper positions and navigation angles become centre poses and yaw (priboot.map.geometry).
 
 The ego is either
 - **sumo-driven** (`EgoDriver.SUMO`): SUMO's own car-following and lane-change models drive it
@@ -35,11 +35,11 @@ from logs.errors import PribootError
 from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks
 from logs.frame import signal_state_from_sumo as _signal_state
 from priboot.drivers import DriverProfile
-from priboot.geometry import centre_from_front, front_from_centre, nav_deg_from_yaw, yaw_from_nav_deg
-from priboot.route_path import RoutePath, build_route_path
+from priboot.map.geometry import centre_from_front, front_from_centre, nav_deg_from_yaw, yaw_from_nav_deg
+from priboot.map.route_path import RoutePath, build_route_path
+from priboot.map.town import Town
 from priboot.routes import Route, validate_route
 from priboot.sumo_actors import actors_from_sumo
-from priboot.town import Town
 from priboot.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
 from priboot.vehicle import (  # EgoDriver: re-exported, the world is where callers meet it
     BicycleState,

@@ -18,10 +18,10 @@ from typing import Any
 
 from logs.errors import PribootError
 from logs.frame import Frame
+from priboot.map.route_path import RoutePath, build_route_path
+from priboot.map.town import Town
 from priboot.processes import die_with_parent
-from priboot.route_path import RoutePath, build_route_path
 from priboot.routes import Route, validate_route
-from priboot.town import Town
 from priboot.vehicle import Command
 from priboot.world import EgoDriver, World, WorldConfig, world_is_open
 

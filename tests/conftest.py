@@ -21,7 +21,7 @@ def pytest_unconfigure(config):
 
 @pytest.fixture(scope="session")
 def grid_town():
-    from priboot.town import Town
+    from priboot.map.town import Town
 
     return Town.load("grid")
 

@@ -235,7 +235,7 @@ def test_static_layers_are_cached_in_memory_and_on_disk(grid_town, monkeypatch, 
 def test_a_city_drawn_in_tiles_renders_exactly_as_drawn_whole_with_bounded_memory(preset_name, monkeypatch):
     """A real city's static layers drawn in tiles on demand give the same pixels as the whole
     grid, from poses all over the town, with at most MAX_TILES tiles held."""
-    from priboot.town import Town
+    from priboot.map.town import Town
 
     town = Town.load("sumo:braunschweig")
     config = preset(preset_name)
@@ -274,7 +274,7 @@ def test_bad_input_is_refused(roach):
 
 
 def test_on_the_route_only_the_light_of_the_routes_movement_shows(grid_town):
-    from priboot.route_path import build_route_path
+    from priboot.map.route_path import build_route_path
 
     lines = grid_town.signal_stop_lines
     to_edge = np.array([grid_town.lanes[ln].edge_id for ln in lines.to_lane_ids])
@@ -305,7 +305,7 @@ def test_every_preset_renders_a_recorded_drive_exactly_as_before(grid_town):
     from pathlib import Path
 
     from logs.mcap_log import read_log
-    from priboot.route_path import build_route_path
+    from priboot.map.route_path import build_route_path
 
     fixtures = Path(__file__).parent / "fixtures"
     expected = json.loads((fixtures / "bev_drive_rasters.json").read_text())

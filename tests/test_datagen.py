@@ -128,7 +128,7 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
     from datagen.shards import iter_shard
     from priboot.bev.config import preset
     from priboot.bev.render import BevRenderer
-    from priboot.route_path import build_route_path
+    from priboot.map.route_path import build_route_path
 
     out, _ = small_dataset
     manifest = read_manifest(out)

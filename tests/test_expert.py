@@ -92,7 +92,7 @@ def test_recovery_reaches_the_logged_point_at_the_recovery_time():
 
 
 def test_navigation_commands_come_from_the_route_turns(grid_town, grid_routes):
-    from priboot.route_path import build_route_path
+    from priboot.map.route_path import build_route_path
 
     path = build_route_path(grid_town, grid_routes[0].edges, 5.0)
     entry, direction = path.turns[0]
@@ -336,7 +336,7 @@ def test_the_shipped_checkpoint_completes_a_short_route_at_empty_density_obeying
 
 def test_the_measurement_layout_decodes_what_it_encodes(grid_town, grid_routes):
     from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, measurements
-    from priboot.route_path import build_route_path
+    from priboot.map.route_path import build_route_path
 
     route = grid_routes[0]
     path = build_route_path(grid_town, route.edges, route.start_offset_m)

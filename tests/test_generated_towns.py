@@ -18,9 +18,9 @@ from priboot.towns.generated import FAMILIES, expand_town_names, generated_recip
 @pytest.mark.parametrize("family", FAMILIES)
 def test_every_family_builds_the_same_bytes_and_sumos_driver_drives_it(family, tmp_path, capsys):
     from priboot.agents import make_agent
+    from priboot.map.town import Town
     from priboot.routes import sample_routes
     from priboot.runner import drive_route
-    from priboot.town import Town
     from priboot.towns.build import build_generated_town
 
     name = f"gen:{family}:3"
@@ -39,7 +39,7 @@ def test_every_family_builds_the_same_bytes_and_sumos_driver_drives_it(family, t
 
 
 def test_seeds_give_different_towns_and_families_their_geometry():
-    from priboot.town import Town
+    from priboot.map.town import Town
 
     a, b = Town.load("gen:irregular:1"), Town.load("gen:irregular:2")
     assert a.network_hash != b.network_hash

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from priboot.geometry import (
+from priboot.map.geometry import (
     centre_from_front,
     footprint_corners,
     front_from_centre,

@@ -118,3 +118,24 @@ def test_no_function_level_import_hides_a_cycle():
     top, inner = _module_graph()
     hidden = sorted(f"{m} -> {t}" for m, ts in inner.items() for t in ts if m in _reachable(top, t))
     assert not hidden, f"function-level imports that hide a cycle: {hidden}"
+
+
+def test_metrics_imports_only_logs_and_the_map():
+    """Scoring reads logs and the map: nothing of the simulator, the BEV, the expert or datasets."""
+    top, inner = _module_graph()
+    allowed = ("logs", "metrics", "priboot.map")
+    reached = {t for m in top if m.startswith("metrics") for t in top[m] | inner[m]}
+    outside = sorted(t for t in reached if t != "priboot" and not t.startswith(allowed))  # priboot: __version__
+    assert not outside, f"metrics imports {outside}"
+
+
+def test_the_map_loads_without_the_simulator_or_the_town_build_pipeline():
+    code = (
+        "import sys\n"
+        "sys.modules['priboot.towns.build'] = None\n"
+        "import priboot.map.town, priboot.map.route_path, priboot.map.stop_lines, priboot.map.log_town\n"
+        "import metrics.monitor, metrics.results\n"
+        "print('ok')\n"
+    )
+    result = _run(code)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]

@@ -19,7 +19,7 @@ from metrics.rules import rule_set
 from metrics.scores import infraction_rate_score, penalty, score_route
 from metrics.traffic_control import RedLights, StopSigns
 from metrics.traffic_speed import EmergencyVehicleYield, MinimumSpeed
-from priboot.route_path import build_route_path
+from priboot.map.route_path import build_route_path
 
 LB2 = rule_set("lb2")
 

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow
 def test_a_real_network_drives_records_scores_renders_and_generates(name, tmp_path, capsys):
     from datagen.generate import run_job
     from datagen.manifest import read_manifest
-    from priboot.town import Town
+    from priboot.map.town import Town
 
     town_name = f"sumo:{name}"
     town = Town.load(town_name)
@@ -109,9 +109,9 @@ def test_import_osm_is_deterministic_and_gives_a_network_to_drive(tmp_path, caps
     import sumo
 
     from priboot.agents import make_agent
+    from priboot.map.town import Town
     from priboot.routes import sample_routes
     from priboot.runner import drive_route
-    from priboot.town import Town
 
     osm = Path(sumo.SUMO_HOME) / "tools" / "game" / "racing" / "spreewaldring.osm"  # the .osm SUMO ships
     first, second = tmp_path / "a.net.xml.gz", tmp_path / "b.net.xml"

@@ -18,7 +18,7 @@ from priboot.bev.config import preset
 from priboot.bev.render import BevRenderer
 from priboot.bev.visual import composite
 from priboot.cli import main
-from priboot.log_town import route_path_for_log
+from priboot.map.log_town import route_path_for_log
 
 PER_FRAME = ["/clock", "/tf", "/ego/odom", "/actors", "/signals", "/bev/image", "/expert/waypoints", "/expert/cmd"]
 

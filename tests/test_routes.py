@@ -3,7 +3,7 @@ import json
 import pytest
 
 from logs.errors import PribootError
-from priboot.route_path import build_route_path
+from priboot.map.route_path import build_route_path
 from priboot.routes import Route, load_routes, sample_routes, save_routes, validate_route
 
 

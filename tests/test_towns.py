@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from logs.errors import PribootError
-from priboot.town import Town
+from priboot.map.town import Town
 from priboot.towns import build_town, network_path, recipe_names
 from priboot.towns.build import build_network_text
 from priboot.towns.recipe import load_recipe

@@ -17,9 +17,9 @@ from datagen.samples import decode_member
 from datagen.shards import SHARDS_DIR, iter_shard
 from logs.errors import PribootError
 from logs.frame import Frame
+from priboot.map.town import Town
 from priboot.recorder import drive_metadata
 from priboot.routes import Route, route_file_name
-from priboot.town import Town
 from priboot.vehicle import VehicleParams
 from priboot.world import WorldConfig
 

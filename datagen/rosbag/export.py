@@ -39,8 +39,8 @@ from logs.mcap_log import LogMetadata, LogReader, named_log_files
 from priboot.bev.config import BevConfig, preset
 from priboot.bev.render import BevRenderer
 from priboot.bev.visual import composite
-from priboot.log_town import route_path_for_log, town_for_log
-from priboot.town import Town
+from priboot.map.log_town import route_path_for_log, town_for_log
+from priboot.map.town import Town
 
 TOPICS = {
     "/clock": "rosgraph_msgs/msg/Clock",

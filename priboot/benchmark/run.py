@@ -44,8 +44,8 @@ def _drive(job: tuple[str, str, str, dict]) -> tuple[str, str, ScoredRoute]:
     import torch
 
     from priboot.agents import make_agent
+    from priboot.map.town import Town
     from priboot.runner import drive_route
-    from priboot.town import Town
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
     condition, agent_name, checkpoint, route_dict = job

@@ -18,11 +18,11 @@ from logs.errors import PribootError
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.bev.config import STATIC_KINDS, BevConfig
 from priboot.bev.static import StaticLayers, TiledStaticLayers, static_layers
-from priboot.geometry import footprint_corners
+from priboot.map.geometry import footprint_corners
+from priboot.map.route_path import RoutePath, route_movements
+from priboot.map.stop_lines import StopSignMemory
+from priboot.map.town import Town, lane_polygon
 from priboot.raster import fill_convex, fill_polygons
-from priboot.route_path import RoutePath, route_movements
-from priboot.stop_lines import StopSignMemory
-from priboot.town import Town, lane_polygon
 
 _SHIFT = 4
 _SCALE = 1 << _SHIFT

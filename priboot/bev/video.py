@@ -13,9 +13,9 @@ from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.bev.visual import colourise
-from priboot.log_town import route_path_for_log, town_for_log
+from priboot.map.log_town import route_path_for_log, town_for_log
+from priboot.map.town import Town
 from priboot.png import write_png
-from priboot.town import Town
 
 
 def renderer_for_log(reader: LogReader, config: BevConfig, towns: dict[str, Town] | None = None) -> BevRenderer:

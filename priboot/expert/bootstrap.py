@@ -16,8 +16,8 @@ from metrics.monitor import RouteMonitor, RouteOutcome
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.policy import ExpertAgent
 from priboot.expert.samples import Samples, compress_raster
+from priboot.map.town import Town
 from priboot.routes import Route
-from priboot.town import Town
 from priboot.world import World, WorldConfig
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from logs.frame import Frame
-from priboot.route_path import RoutePath
+from priboot.map.route_path import RoutePath
 
 NEAR_TARGET_M = 10.0
 FAR_TARGET_M = 25.0

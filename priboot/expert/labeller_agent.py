@@ -15,9 +15,9 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.policy import STOP_BELOW_MPS, steer_to_waypoints
-from priboot.route_path import RoutePath
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
 from priboot.sensors import PRIVILEGED_SENSORS
-from priboot.town import Town
 from priboot.vehicle import SpeedSteer, VehicleParams
 from priboot.world import EgoDriver, World
 

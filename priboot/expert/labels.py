@@ -38,9 +38,9 @@ import numpy as np
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.expert.features import to_ego_frame
 from priboot.expert.samples import TARGET_SPEED_AHEAD_S, WAYPOINT_TIMES_S, smoothstep
-from priboot.geometry import project_onto_polyline
-from priboot.route_path import RoutePath, route_movements
-from priboot.town import StopLines, Town
+from priboot.map.geometry import project_onto_polyline
+from priboot.map.route_path import RoutePath, route_movements
+from priboot.map.town import StopLines, Town
 from priboot.world import World
 
 CORRIDOR_M = 1.3  # half the ego's width (0.95 m) and a margin: a vehicle's box this near is in the way

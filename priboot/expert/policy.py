@@ -25,8 +25,8 @@ from priboot.expert.checkpoint import load_checkpoint
 from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.runtime import default_runtime_name, load_calibration, make_runtime
-from priboot.route_path import RoutePath
-from priboot.town import Town
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
 from priboot.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 STOP_BELOW_MPS = 0.5

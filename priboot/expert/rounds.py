@@ -19,8 +19,8 @@ from priboot.expert.policy import ExpertAgent, ExpertPolicy
 from priboot.expert.resume import Progress, TrainingState, history_dict, random_states
 from priboot.expert.samples import Samples
 from priboot.expert.train_args import TrainArgs
+from priboot.map.town import Town
 from priboot.routes import sample_routes
-from priboot.town import Town
 
 ROUND_ROUTE_LENGTH_M = 400.0
 

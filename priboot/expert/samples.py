@@ -29,9 +29,9 @@ from priboot.bev.config import BevConfig
 from priboot.bev.render import BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements, to_ego_frame
 from priboot.expert.train_args import SampleConfig  # re-exported: where samples are configured
-from priboot.log_town import route_path_for_log, town_for_log
-from priboot.route_path import RoutePath
-from priboot.town import Town
+from priboot.map.log_town import route_path_for_log, town_for_log
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
 
 WAYPOINT_TIMES_S = (0.5, 1.0, 1.5, 2.0)
 TARGET_SPEED_AHEAD_S = 1.0

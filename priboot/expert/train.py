@@ -42,7 +42,7 @@ from priboot.expert.samples import (
     samples_from_log,
 )
 from priboot.expert.train_args import SampleConfig, TrainArgs  # TrainArgs re-exported: train(TrainArgs(...))
-from priboot.log_town import log_town_source
+from priboot.map.log_town import log_town_source
 from priboot.png import write_png
 
 

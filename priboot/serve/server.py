@@ -24,10 +24,10 @@ from priboot.bev.render import BevRenderer
 from priboot.expert.checkpoint import checkpoint_sha256
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.expert.policy import ExpertPolicy
-from priboot.route_path import build_route_path
+from priboot.map.route_path import build_route_path
+from priboot.map.town import Town
 from priboot.serve import protocol as wire
 from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
-from priboot.town import Town
 from priboot.towns import recipe_names
 from priboot.towns.build import cached_town_path
 

@@ -10,7 +10,7 @@ from functools import cached_property
 import numpy as np
 
 from logs.errors import PribootError
-from priboot.town import Connection, Town
+from priboot.map.town import Connection, Town
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from logs.frame import EgoState
-from priboot.town import StopLines, Town
+from priboot.map.town import StopLines, Town
 
 STOP_SPEED_MPS = 0.1
 STOP_ZONE_M = 5.0

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # annotations only: the town module builds lane indexes, so it imports this one
-    from priboot.town import Lane
+    from priboot.map.town import Lane
 
 
 

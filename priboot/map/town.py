@@ -17,9 +17,8 @@ import numpy as np
 import sumolib
 
 from logs.errors import PribootError
-from priboot.drivable import AreaLayers, DrivableArea
-from priboot.lane_index import LaneIndex
-from priboot.towns import network_path, town_name
+from priboot.map.drivable import AreaLayers, DrivableArea
+from priboot.map.lane_index import LaneIndex
 
 VEHICLE_FUNCTIONS = ("", "internal")  # sumolib: "" = normal lane
 
@@ -147,7 +146,12 @@ class Town:
     # ---- loading -------------------------------------------------------------------------
     @classmethod
     def load(cls, town: str) -> Town:
-        """A built-in town name or a path to a .net.xml(.gz)."""
+        """A built-in town name or a path to a .net.xml(.gz). A built-in town is built first if
+        this machine has not built it yet."""
+        # Deferred: the build pipeline (netconvert, recipes) is needed only to load by name, so
+        # the map itself (scoring a log, serving) does not import it.
+        from priboot.towns import network_path, town_name
+
         path = network_path(town)
         content = _network_bytes(path)
         try:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 from logs.errors import PribootError
 from logs.mcap_log import LogMetadata, LogReader
-from priboot.route_path import RoutePath, build_route_path
-from priboot.town import Town
+from priboot.map.route_path import RoutePath, build_route_path
+from priboot.map.town import Town
 
 
 def town_source(meta: LogMetadata) -> str:
