@@ -21,11 +21,11 @@ import numpy as np
 from logs.mcap_log import read_log
 from priboot.bev import BevRenderer, preset
 from priboot.bev.config import STATIC_KINDS
+from priboot.map.raster import fill_polygons
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town, lane_polygon
-from priboot.raster import fill_polygons
-from priboot.recorder import profile_for, record_route
-from priboot.routes import sample_routes
+from priboot.sim.recorder import profile_for, record_route
+from priboot.sim.routes import sample_routes
 
 
 def naive_static_polygons(town: Town) -> list[tuple[str, list[np.ndarray]]]:

@@ -32,10 +32,10 @@ _agents: dict = {}
 def _drive(job: tuple[str, str, str | None, dict, float | None, float | None]) -> dict:
     import torch
 
-    from priboot.agents import make_agent
     from priboot.map.town import Town
-    from priboot.routes import Route
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.routes import Route
+    from priboot.sim.runner import drive_route
 
     torch.set_num_threads(1)
     condition, agent_name, checkpoint, route_dict, stop_below, lookahead_s = job
@@ -60,8 +60,8 @@ def _drive(job: tuple[str, str, str | None, dict, float | None, float | None]) -
 def main() -> None:
     from priboot.expert.checkpoint import load_checkpoint
     from priboot.map.town import Town
-    from priboot.routes import route_to_dict, sample_routes
-    from priboot.table import format_table
+    from priboot.report.table import format_table
+    from priboot.sim.routes import route_to_dict, sample_routes
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=None)

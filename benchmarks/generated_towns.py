@@ -21,11 +21,11 @@ os.environ["PRIBOOT_CACHE_DIR"] = tempfile.mkdtemp(prefix="priboot-bench-gen-") 
 
 from metrics.results import score_outcome  # noqa: E402
 from metrics.rules import rule_set  # noqa: E402
-from priboot.agents import make_agent  # noqa: E402
 from priboot.map.town import Town  # noqa: E402
-from priboot.routes import sample_routes  # noqa: E402
-from priboot.runner import drive_route  # noqa: E402
-from priboot.table import format_table  # noqa: E402
+from priboot.report.table import format_table  # noqa: E402
+from priboot.sim.agents import make_agent  # noqa: E402
+from priboot.sim.routes import sample_routes  # noqa: E402
+from priboot.sim.runner import drive_route  # noqa: E402
 from priboot.towns.build import build_generated_town  # noqa: E402
 from priboot.towns.generated import FAMILIES  # noqa: E402
 

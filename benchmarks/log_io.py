@@ -18,8 +18,8 @@ from pathlib import Path
 from logs.codec import decode_frame, encode_frame, encode_json_frame
 from logs.mcap_log import LogReader, read_log, write_log
 from priboot.map.town import Town
-from priboot.recorder import profile_for, record_route
-from priboot.routes import sample_routes
+from priboot.sim.recorder import profile_for, record_route
+from priboot.sim.routes import sample_routes
 
 
 def main() -> None:

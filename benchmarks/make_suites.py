@@ -18,7 +18,7 @@ from pathlib import Path
 from priboot.benchmark.run import drive_conditions, figures
 from priboot.benchmark.suite import SUITE_DIR, Condition, Suite, save_suite
 from priboot.map.town import Town
-from priboot.routes import Route, sample_routes
+from priboot.sim.routes import Route, sample_routes
 from priboot.towns.generated import FAMILIES
 from priboot.towns.sumo_networks import HELD_OUT
 

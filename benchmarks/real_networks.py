@@ -20,14 +20,14 @@ import numpy as np
 
 from metrics.results import score_outcome
 from metrics.rules import rule_set
-from priboot.agents import make_agent
 from priboot.bev.config import preset
 from priboot.bev.static import MAX_TILES, TILE_PX, TILED_ABOVE_BYTES, static_layers
 from priboot.bev.static import _grid as static_grid
 from priboot.map.town import Town
-from priboot.routes import sample_routes
-from priboot.runner import drive_route
-from priboot.table import format_table
+from priboot.report.table import format_table
+from priboot.sim.agents import make_agent
+from priboot.sim.routes import sample_routes
+from priboot.sim.runner import drive_route
 from priboot.towns.sumo_networks import NETWORKS
 
 

@@ -24,8 +24,8 @@ from logs.mcap_log import LogReader, read_log, write_log
 from priboot.bev.config import preset
 from priboot.bev.render import BevRenderer
 from priboot.map.town import Town
-from priboot.recorder import profile_for, record_route
-from priboot.routes import sample_routes
+from priboot.sim.recorder import profile_for, record_route
+from priboot.sim.routes import sample_routes
 
 
 def _size(path: Path) -> int:

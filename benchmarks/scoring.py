@@ -18,11 +18,11 @@ from logs.mcap_log import read_log
 from metrics.monitor import RouteMonitor
 from metrics.replay import score_log
 from metrics.rules import rule_set
-from priboot.agents import make_agent
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
-from priboot.recorder import record_drive
-from priboot.routes import sample_routes
+from priboot.sim.agents import make_agent
+from priboot.sim.recorder import record_drive
+from priboot.sim.routes import sample_routes
 
 
 def main() -> None:

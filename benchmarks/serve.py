@@ -86,7 +86,7 @@ _TRANSPORT_ONLY_SERVER = """
 import numpy as np
 from priboot.expert.policy import ExpertAction, ExpertPolicy
 from priboot.serve.server import ExpertServer
-from priboot.vehicle import SpeedSteer
+from priboot.sim.vehicle import SpeedSteer
 policy = ExpertPolicy.load(runtime="torch")
 policy.act = lambda bev, meas: [ExpertAction(SpeedSteer(1.0, 0.0), np.zeros((4, 2), np.float32), 1.0) for _ in bev]
 server = ExpertServer(policy, "tcp://127.0.0.1:0", max_batch=MAX_BATCH)

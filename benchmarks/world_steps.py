@@ -22,9 +22,9 @@ import libsumo
 from libsumo import constants as tc
 
 from priboot.map.town import Town
-from priboot.routes import Route, sample_routes
-from priboot.vehicle import SpeedSteer
-from priboot.world import EGO_ID, EgoDriver, World
+from priboot.sim.routes import Route, sample_routes
+from priboot.sim.vehicle import SpeedSteer
+from priboot.sim.world import EGO_ID, EgoDriver, World
 
 
 def steps_per_s(town: Town, route: Route, driver: EgoDriver, steps: int, read_frames: bool) -> tuple[float, float]:

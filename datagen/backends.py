@@ -13,7 +13,7 @@ from datagen.job import JobSpec
 from datagen.tasks import RouteTask
 from datagen.worker import failure_reason, generate_route
 from logs.errors import PribootError
-from priboot.processes import die_with_parent
+from priboot.sim.processes import die_with_parent
 
 Finished = tuple[RouteTask, int, dict[str, Any] | None, str | None]  # task, attempt, record, error
 

@@ -122,12 +122,12 @@ def _fail(where: str, key: str, message: str) -> PribootError:
 def validate_job(job: JobSpec, where: str) -> None:
     """Check every value; `where` names the file in the error."""
     from metrics.rules import RULE_SETS
-    from priboot.agents import AGENT_NAMES
     from priboot.bev.config import PRESETS
-    from priboot.routes import MAX_SEED
+    from priboot.sim.agents import AGENT_NAMES
+    from priboot.sim.routes import MAX_SEED
+    from priboot.sim.traffic import DENSITIES
     from priboot.towns import check_town
     from priboot.towns.generated import expand_town_names
-    from priboot.traffic import DENSITIES
 
     if job.agent not in AGENT_NAMES:
         raise _fail(where, "agent", f"must be one of {', '.join(AGENT_NAMES)}, got {job.agent!r}")

@@ -10,7 +10,7 @@ import numpy as np
 
 from datagen.manifest import RouteStatus
 from priboot.expert.curves import SERIES_COLOURS
-from priboot.table import format_table
+from priboot.report.table import format_table
 
 HEADERS = ["town", "density", "routes", "kept", "filtered", "failed", "pending", "frames", "km", "DS", "IRS"]
 

@@ -27,7 +27,7 @@ import zstandard
 from logs.codec import decode_frame, encode_frame
 from logs.errors import PribootError
 from logs.frame import Frame
-from priboot.vehicle import SpeedSteer
+from priboot.sim.vehicle import SpeedSteer
 
 BOX_COLUMNS = ("actor_class", "x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "blue_light")
 BEV_PREFIX = "bev_"

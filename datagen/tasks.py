@@ -11,7 +11,7 @@ from datagen.job import JobSpec
 from logs.errors import PribootError
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
-from priboot.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
+from priboot.sim.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
 from priboot.towns import absolute_town
 from priboot.towns.generated import expand_town_names
 

@@ -27,15 +27,15 @@ from logs.frame import Frame
 from metrics.results import score_outcome
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
-from priboot.agents import Agent, make_agent
 from priboot.bev.config import preset
 from priboot.bev.render import BevRenderer
 from priboot.expert.features import measurements
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
-from priboot.runner import drive_route
-from priboot.vehicle import Command, SpeedSteer
-from priboot.world import EgoDriver, World
+from priboot.sim.agents import Agent, make_agent
+from priboot.sim.runner import drive_route
+from priboot.sim.vehicle import Command, SpeedSteer
+from priboot.sim.world import EgoDriver, World
 
 
 class RouteFailed(PribootError):

@@ -42,7 +42,7 @@ _CHUNK_BYTES = 256 * 1024  # small enough that seeking decompresses little, big 
 
 @dataclass(frozen=True)
 class LogMetadata:
-    """What a log says about its drive. `route` is the route-set entry (see priboot.routes)."""
+    """What a log says about its drive. `route` is the route-set entry (see priboot.sim.routes)."""
 
     town: str
     network_hash: str

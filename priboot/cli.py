@@ -321,7 +321,7 @@ def _version() -> str:
 
 # ---- commands ---------------------------------------------------------------------------
 def cmd_towns(args: argparse.Namespace) -> None:
-    from priboot.table import format_table
+    from priboot.report.table import format_table
     from priboot.towns import build_generated_town, build_town, cached_town_path, load_recipe, recipe_names
     from priboot.towns.generated import expand_town_names, is_generated
     from priboot.towns.sumo_networks import HELD_OUT, NETWORKS
@@ -344,8 +344,8 @@ def cmd_towns(args: argparse.Namespace) -> None:
             print(f"{name}: {built}")
     elif args.towns_command == "show":
         from priboot.map.town import Town
-        from priboot.png import write_png
-        from priboot.townmap import town_picture
+        from priboot.report.png import write_png
+        from priboot.report.townmap import town_picture
 
         town = Town.load(args.name)
         write_png(args.out, town_picture(town))
@@ -364,7 +364,7 @@ def cmd_towns(args: argparse.Namespace) -> None:
 
 def cmd_routes(args: argparse.Namespace) -> None:
     from priboot.map.town import Town
-    from priboot.routes import load_routes, sample_routes, save_routes, validate_route
+    from priboot.sim.routes import load_routes, sample_routes, save_routes, validate_route
     from priboot.towns import DEFAULT_TOWN
 
     if args.routes_command == "sample":
@@ -386,11 +386,11 @@ def cmd_drive(args: argparse.Namespace) -> None:
 
     from logs.mcap_log import LOG_SUFFIX
     from metrics.results import score_outcome
-    from priboot.agents import make_agent
     from priboot.map.town import Town
-    from priboot.recorder import record_drive
-    from priboot.routes import load_routes, route_file_name, sample_routes
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.recorder import record_drive
+    from priboot.sim.routes import load_routes, route_file_name, sample_routes
+    from priboot.sim.runner import drive_route
     from priboot.towns import DEFAULT_TOWN
 
     rules = _scoring_rules(args)
@@ -431,7 +431,7 @@ def _report_scores(
     run: dict | None = None, sensors: Sequence[str] = (),
 ) -> None:  # fmt: skip
     from metrics.results import write_results
-    from priboot.score_report import results_table, write_route_plots
+    from priboot.report.score_report import results_table, write_route_plots
 
     document = write_results(args.out, scored, rules, args.irs_lambda, run, sensors)
     print(results_table(document))
@@ -446,7 +446,7 @@ def cmd_score(args: argparse.Namespace) -> None:
 
     from logs.mcap_log import named_log_files
     from metrics.replay import score_log
-    from priboot.agents import agent_sensors
+    from priboot.sim.agents import agent_sensors
 
     rules = _scoring_rules(args)
     files = named_log_files(args.logs)
@@ -470,7 +470,7 @@ def cmd_logs(args: argparse.Namespace) -> None:
         _logs_record(args)
     elif args.logs_command == "import-fcd":
         from logs.mcap_log import LogReader
-        from priboot.fcd_import import import_fcd
+        from priboot.sim.fcd_import import import_fcd
 
         path = import_fcd(args.fcd, args.net, args.ego, args.out)
         with LogReader(path) as reader:
@@ -485,13 +485,13 @@ def _logs_record(args: argparse.Namespace) -> None:
     from metrics.results import score_outcome, write_results
     from metrics.rules import DEFAULT_RULES, rule_set
     from metrics.scores import DEFAULT_IRS_LAMBDA
-    from priboot.agents import Autopilot
     from priboot.map.town import Town
-    from priboot.recorder import record_logs
-    from priboot.routes import load_routes, sample_routes
-    from priboot.table import format_table
+    from priboot.report.table import format_table
+    from priboot.sim.agents import Autopilot
+    from priboot.sim.recorder import record_logs
+    from priboot.sim.routes import load_routes, sample_routes
+    from priboot.sim.traffic import DENSITIES
     from priboot.towns import DEFAULT_TOWN
-    from priboot.traffic import DENSITIES
 
     if args.density is not None and args.density not in DENSITIES:
         raise PribootError(f"unknown density {args.density!r}; known: {', '.join(DENSITIES)}")
@@ -527,7 +527,7 @@ def _logs_record(args: argparse.Namespace) -> None:
 def _logs_info(path: Path) -> None:
     from logs.mcap_log import log_files
     from logs.summary import summarise_log
-    from priboot.table import format_table
+    from priboot.report.table import format_table
 
     files = log_files(path)
     if not files:
@@ -562,7 +562,7 @@ def cmd_bev(args: argparse.Namespace) -> None:
     from priboot.bev.config import PRESETS, preset
 
     if args.bev_command == "presets":
-        from priboot.table import format_table
+        from priboot.report.table import format_table
 
         rows = []
         for config in PRESETS.values():
@@ -591,7 +591,7 @@ def cmd_bev(args: argparse.Namespace) -> None:
         import math
 
         town = Town.load(args.town or DEFAULT_TOWN)
-        from priboot.png import write_png
+        from priboot.report.png import write_png
 
         write_png(args.out, pose_picture(town, config, x, y, math.radians(yaw_deg)))
         print(f"wrote {args.out}")
@@ -609,7 +609,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 def cmd_export(args: argparse.Namespace) -> None:
     from datagen.rosbag.bag import bag_format
     from datagen.rosbag.export import ExportOptions, export_logs
-    from priboot.table import format_table
+    from priboot.report.table import format_table
 
     if args.no_bev and args.bev_channels:
         raise PribootError("--bev-channels needs the BEV: drop --no-bev")
@@ -676,7 +676,7 @@ def cmd_dataset(args: argparse.Namespace) -> None:
             if r["status"] == RouteStatus.FAILED:
                 print(f"failed: {r['id']}: {r.get('error', '?')}")
     if args.plot is not None:
-        from priboot.png import write_png
+        from priboot.report.png import write_png
 
         write_png(args.plot, score_distribution_picture(manifest))
         print(f"wrote {args.plot}")
@@ -696,9 +696,9 @@ def _verify_dataset(directory: Path, progress: bool) -> None:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> None:
-    from priboot.agents import make_agent
     from priboot.benchmark.run import report_table, run_suite
     from priboot.benchmark.suite import load_suite
+    from priboot.sim.agents import make_agent
 
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")

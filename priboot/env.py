@@ -53,10 +53,10 @@ from priboot.bev.config import preset as bev_preset
 from priboot.bev.render import BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.map.town import Town
-from priboot.routes import sample_routes
-from priboot.vehicle import Command, Control, SpeedSteer, VehicleParams
-from priboot.world import EgoDriver, World
-from priboot.world_process import WorldProcess, open_world
+from priboot.sim.routes import sample_routes
+from priboot.sim.vehicle import Command, Control, SpeedSteer, VehicleParams
+from priboot.sim.world import EgoDriver, World
+from priboot.sim.world_process import WorldProcess, open_world
 
 ACTION_TYPES = ("speed_steer", "continuous")
 K = InfractionKind

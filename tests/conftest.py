@@ -28,6 +28,6 @@ def grid_town():
 
 @pytest.fixture(scope="session")
 def grid_routes(grid_town):
-    from priboot.routes import sample_routes
+    from priboot.sim.routes import sample_routes
 
     return sample_routes(grid_town, 4, min_length_m=350.0, seed=3, density="regular")

@@ -190,8 +190,8 @@ def test_the_stop_mask_has_no_history_channels():
 
 
 def test_render_from_the_egos_own_pose_equals_the_plain_render(roach, grid_routes):
-    from priboot.agents import make_agent
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.runner import drive_route
 
     frames = []
     drive_route(roach.town, grid_routes[0], make_agent("autopilot"), on_frame=frames.append)

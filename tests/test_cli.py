@@ -92,7 +92,7 @@ def test_routes_sample_check_and_drive(tmp_path, capsys):
 def test_towns_show_draws_the_roads_junction_control_and_signals(tmp_path):
     import numpy as np
 
-    from priboot.townmap import BACKGROUND, JUNCTION_COLOURS, ROAD, SIDEWALK, SIGNAL_LINE, STOP_LINE
+    from priboot.report.townmap import BACKGROUND, JUNCTION_COLOURS, ROAD, SIDEWALK, SIGNAL_LINE, STOP_LINE
 
     out = tmp_path / "town.png"
     assert main(["towns", "show", "grid", "--out", str(out)]) == 0

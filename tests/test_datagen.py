@@ -491,7 +491,7 @@ def test_a_dataset_with_frames_exports_as_ros_bags_with_the_experts_steps(small_
 
 
 def test_the_fingerprint_covers_the_route_files_content(tmp_path, grid_routes):
-    from priboot.routes import save_routes
+    from priboot.sim.routes import save_routes
 
     routes = tmp_path / "routes.json"
     save_routes(grid_routes[:1], routes)

@@ -25,7 +25,7 @@ def test_the_environment_passes_gymnasiums_checker_with_no_checks_skipped(action
 def test_a_second_environment_in_one_process_runs_beside_the_first():
     """A training env and an evaluation env in one process (SB3's EvalCallback): the second's
     world runs in a child process, and both give what each would give alone."""
-    from priboot.world import world_is_open
+    from priboot.sim.world import world_is_open
 
     alone = gym.make("priboot/UrbanDrive-v0", **SHORT)
     alone_obs = [alone.reset(seed=3)[0]["measurements"]]

@@ -22,14 +22,14 @@ from priboot.expert.samples import (
     path_curvatures,
     samples_from_log,
 )
-from priboot.vehicle import VehicleParams
+from priboot.sim.vehicle import VehicleParams
 
 BEV = preset("default")
 
 
 @pytest.fixture(scope="module")
 def small_logs(tmp_path_factory, grid_town, grid_routes):
-    from priboot.recorder import profile_for, record_route
+    from priboot.sim.recorder import profile_for, record_route
 
     directory = tmp_path_factory.mktemp("expert-logs")
     return [record_route(grid_town, route, profile_for(5, i), directory / f"{route.id}.mcap").path
@@ -133,8 +133,8 @@ def test_round_routes_reach_every_town_in_turn_when_towns_outnumber_them():
 
 def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(grid_town, grid_routes):
     from priboot.expert.labels import MIN_GAP_M, STOP_LINE_MARGIN_M, DriverModelLabeller
-    from priboot.routes import Route
-    from priboot.world import EgoDriver, World
+    from priboot.sim.routes import Route
+    from priboot.sim.world import EgoDriver, World
 
     route = Route(**{**grid_routes[0].__dict__, "density": "empty"})
     with World(grid_town, route, EgoDriver.EXTERNAL) as world:
@@ -320,9 +320,9 @@ def test_bad_checkpoints_get_clear_errors(tmp_path):
 
 def test_the_shipped_checkpoint_completes_a_short_route_at_empty_density_obeying_lights_and_stops(grid_town):
     from metrics.events import InfractionKind
-    from priboot.agents import make_agent
-    from priboot.routes import sample_routes
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.routes import sample_routes
+    from priboot.sim.runner import drive_route
 
     route = sample_routes(grid_town, 1, min_length_m=300.0, seed=11, density="empty")[0]
     result = drive_route(grid_town, route, make_agent("expert"))

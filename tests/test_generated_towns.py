@@ -17,10 +17,10 @@ from priboot.towns.generated import FAMILIES, expand_town_names, generated_recip
 @pytest.mark.slow
 @pytest.mark.parametrize("family", FAMILIES)
 def test_every_family_builds_the_same_bytes_and_sumos_driver_drives_it(family, tmp_path, capsys):
-    from priboot.agents import make_agent
     from priboot.map.town import Town
-    from priboot.routes import sample_routes
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.routes import sample_routes
+    from priboot.sim.runner import drive_route
     from priboot.towns.build import build_generated_town
 
     name = f"gen:{family}:3"

@@ -13,7 +13,7 @@ def _run(code: str) -> subprocess.CompletedProcess:
 
 
 def test_libsumo_blocked_is_really_blocked():
-    result = _run("import priboot.world")
+    result = _run("import priboot.sim.world")
     assert result.returncode != 0 and "import of libsumo halted" in result.stderr
 
 

@@ -10,10 +10,10 @@ from logs.errors import PribootError
 from logs.frame import Actors, SignalLinks, SignalState
 from logs.mcap_log import LogReader, read_log
 from logs.summary import summarise_log
-from priboot.drivers import PROFILE_RANGES, sample_profile
-from priboot.fcd_import import import_fcd
-from priboot.recorder import profile_for, record_route
-from priboot.routes import Route
+from priboot.sim.drivers import PROFILE_RANGES, sample_profile
+from priboot.sim.fcd_import import import_fcd
+from priboot.sim.recorder import profile_for, record_route
+from priboot.sim.routes import Route
 from priboot.towns.build import sumo_tool
 
 
@@ -25,7 +25,7 @@ def short_route(grid_routes):
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory, grid_town, short_route):
     """A log recorded with a human-style profile, and the live frames it came from."""
-    from priboot import recorder
+    from priboot.sim import recorder
 
     live = []
     original = recorder.with_lateral_offset

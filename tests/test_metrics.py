@@ -294,9 +294,9 @@ def test_monitor_completes_at_99_percent_within_10_m_and_ends_on_route_end_event
 # ---- real drives -----------------------------------------------------------------------
 def test_baselines_behave_idle_blocks_blind_breaks_rules_autopilot_drives_well(grid_town):
     from metrics.results import score_outcome
-    from priboot.agents import make_agent
-    from priboot.routes import sample_routes
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.routes import sample_routes
+    from priboot.sim.runner import drive_route
 
     routes = sample_routes(grid_town, 3, min_length_m=400.0, seed=0, density="regular")
     idle = drive_route(grid_town, routes[0], make_agent("idle"))
@@ -322,9 +322,9 @@ def test_live_and_replayed_scoring_of_one_drive_agree_exactly(tmp_path, grid_tow
     from metrics.replay import score_log
     from metrics.results import score_outcome
     from priboot import __version__
-    from priboot.agents import make_agent
-    from priboot.routes import route_to_dict
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.routes import route_to_dict
+    from priboot.sim.runner import drive_route
 
     route = grid_routes[1]
     meta = LogMetadata(grid_town.name, grid_town.network_hash, route_to_dict(route), route.density, route.seed, 0.1,

@@ -108,10 +108,10 @@ def sumo_network_file(relative: str) -> str:
 def test_import_osm_is_deterministic_and_gives_a_network_to_drive(tmp_path, capsys):
     import sumo
 
-    from priboot.agents import make_agent
     from priboot.map.town import Town
-    from priboot.routes import sample_routes
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.routes import sample_routes
+    from priboot.sim.runner import drive_route
 
     osm = Path(sumo.SUMO_HOME) / "tools" / "game" / "racing" / "spreewaldring.osm"  # the .osm SUMO ships
     first, second = tmp_path / "a.net.xml.gz", tmp_path / "b.net.xml"

@@ -64,9 +64,9 @@ def test_results_file_has_the_leaderboard_layout(tmp_path):
 def test_priboot_score_replays_logs_and_rejects_bad_ones(tmp_path, grid_town, grid_routes, capsys):
     from logs.mcap_log import LogMetadata, LogWriter
     from priboot import __version__
-    from priboot.agents import make_agent
-    from priboot.routes import route_to_dict
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.routes import route_to_dict
+    from priboot.sim.runner import drive_route
 
     route = grid_routes[2]
     meta = LogMetadata(grid_town.name, grid_town.network_hash, route_to_dict(route), route.density, route.seed, 0.1,

@@ -26,7 +26,7 @@ PER_FRAME = ["/clock", "/tf", "/ego/odom", "/actors", "/signals", "/bev/image", 
 @pytest.fixture(scope="module")
 def short_log(tmp_path_factory, grid_town, grid_routes):
     """A 120-frame log at regular density that has actors and signal links."""
-    from priboot.recorder import profile_for, record_route
+    from priboot.sim.recorder import profile_for, record_route
 
     directory = tmp_path_factory.mktemp("bag-logs")
     full = record_route(grid_town, grid_routes[0], profile_for(3, 0), directory / "full.mcap").path

@@ -4,7 +4,7 @@ import pytest
 
 from logs.errors import PribootError
 from priboot.map.route_path import build_route_path
-from priboot.routes import Route, load_routes, sample_routes, save_routes, validate_route
+from priboot.sim.routes import Route, load_routes, sample_routes, save_routes, validate_route
 
 
 def test_sampled_routes_are_connected_long_enough_and_turn(grid_town, grid_routes):
@@ -98,7 +98,7 @@ def test_malformed_route_files_are_refused_with_the_file_named(tmp_path, content
 def test_a_start_offset_beyond_the_first_edge_is_refused(grid_town, grid_routes):
     from dataclasses import replace
 
-    from priboot.routes import validate_route
+    from priboot.sim.routes import validate_route
 
     with pytest.raises(PribootError, match="start_offset_m 1000000000.0 is beyond its first edge"):
         validate_route(grid_town, replace(grid_routes[0], start_offset_m=1e9))

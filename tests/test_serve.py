@@ -61,7 +61,7 @@ def test_a_round_trip_returns_exactly_what_the_local_policy_returns(server, poli
 
 
 def test_frames_rasterised_by_the_server_give_the_experts_own_actions(server, grid_town, grid_routes):
-    from priboot.world import World
+    from priboot.sim.world import World
 
     route = grid_routes[0]
     agent = ExpertAgent()

@@ -3,7 +3,7 @@ import math
 import pytest
 
 from logs.errors import PribootError
-from priboot.vehicle import (
+from priboot.sim.vehicle import (
     BicycleState,
     Control,
     SpeedSteer,

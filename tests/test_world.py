@@ -6,11 +6,11 @@ import pytest
 
 from logs.errors import PribootError
 from logs.frame import ActorClass, SignalState
-from priboot.agents import make_agent
-from priboot.routes import Route
-from priboot.runner import drive_route
-from priboot.vehicle import SpeedSteer
-from priboot.world import EGO_ID, EgoDriver, World, WorldConfig
+from priboot.sim.agents import make_agent
+from priboot.sim.routes import Route
+from priboot.sim.runner import drive_route
+from priboot.sim.vehicle import SpeedSteer
+from priboot.sim.world import EGO_ID, EgoDriver, World, WorldConfig
 
 
 def test_autopilot_finishes_a_route_at_regular_density_without_teleport(grid_town, grid_routes):

@@ -18,10 +18,10 @@ from datagen.shards import SHARDS_DIR, iter_shard
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.map.town import Town
-from priboot.recorder import drive_metadata
-from priboot.routes import Route, route_file_name
-from priboot.vehicle import VehicleParams
-from priboot.world import WorldConfig
+from priboot.sim.recorder import drive_metadata
+from priboot.sim.routes import Route, route_file_name
+from priboot.sim.vehicle import VehicleParams
+from priboot.sim.world import WorldConfig
 
 
 def is_dataset(path: Path) -> bool:

@@ -23,9 +23,9 @@ from metrics.results import ScoredRoute, score_outcome, write_results
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.benchmark.suite import Condition, Suite
-from priboot.processes import die_with_parent
-from priboot.routes import Route, route_to_dict
-from priboot.table import format_table
+from priboot.report.table import format_table
+from priboot.sim.processes import die_with_parent
+from priboot.sim.routes import Route, route_to_dict
 
 RULES = "lb2"
 _towns: dict[str, Any] = {}
@@ -43,9 +43,9 @@ class BenchmarkReport:
 def _drive(job: tuple[str, str, str, dict]) -> tuple[str, str, ScoredRoute]:
     import torch
 
-    from priboot.agents import make_agent
     from priboot.map.town import Town
-    from priboot.runner import drive_route
+    from priboot.sim.agents import make_agent
+    from priboot.sim.runner import drive_route
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
     condition, agent_name, checkpoint, route_dict = job

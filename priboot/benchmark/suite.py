@@ -6,7 +6,7 @@ on them, in one versioned JSON file shipped with priboot (`priboot/benchmark/sui
                      "autopilot": {"ds": 88.0, "rc": 99.1, "irs": 86.0, "km": 3.9,
                                    "per_km": {"collisions_vehicle": 0.0, ...}}}]}
 
-The routes are the route-set format's entries (priboot.routes); `autopilot` holds SUMO's own
+The routes are the route-set format's entries (priboot.sim.routes); `autopilot` holds SUMO's own
 driver's figures on exactly those routes and traffic seeds (`benchmarks/make_suites.py` drives
 them), so a run compares against them without driving the autopilot again.
 """
@@ -21,7 +21,7 @@ from typing import Any
 from logs.atomic import write_atomically
 from logs.errors import PribootError
 from logs.json_file import read_json
-from priboot.routes import Route, route_to_dict
+from priboot.sim.routes import Route, route_to_dict
 
 SUITE_DIR = Path(__file__).parent / "suites"
 FORMAT, VERSION = "priboot-suite", 1

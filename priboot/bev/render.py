@@ -19,10 +19,10 @@ from logs.frame import ActorClass, Frame, SignalState
 from priboot.bev.config import STATIC_KINDS, BevConfig
 from priboot.bev.static import StaticLayers, TiledStaticLayers, static_layers
 from priboot.map.geometry import footprint_corners
+from priboot.map.raster import fill_convex, fill_polygons
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.stop_lines import StopSignMemory
 from priboot.map.town import Town, lane_polygon
-from priboot.raster import fill_convex, fill_polygons
 
 _SHIFT = 4
 _SCALE = 1 << _SHIFT

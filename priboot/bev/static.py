@@ -18,9 +18,9 @@ import numpy as np
 from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.bev.config import BROKEN_MARKING, BevConfig
+from priboot.map.raster import fill_polygons
 from priboot.map.town import Town, lane_polygon
 from priboot.paths import cache_dir
-from priboot.raster import fill_polygons
 
 _SHIFT = 4  # sub-pixel bits for cv2's fixed-point drawing
 _DASH_M = 3.0  # broken markings: 3 m painted, 3 m gap

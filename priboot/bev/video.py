@@ -15,7 +15,7 @@ from priboot.bev.render import BevRenderer
 from priboot.bev.visual import colourise
 from priboot.map.log_town import route_path_for_log, town_for_log
 from priboot.map.town import Town
-from priboot.png import write_png
+from priboot.report.png import write_png
 
 
 def renderer_for_log(reader: LogReader, config: BevConfig, towns: dict[str, Town] | None = None) -> BevRenderer:

@@ -17,8 +17,8 @@ from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.policy import ExpertAgent
 from priboot.expert.samples import Samples, compress_raster
 from priboot.map.town import Town
-from priboot.routes import Route
-from priboot.world import World, WorldConfig
+from priboot.sim.routes import Route
+from priboot.sim.world import World, WorldConfig
 
 
 @dataclass(frozen=True)

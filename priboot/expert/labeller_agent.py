@@ -17,9 +17,9 @@ from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.policy import STOP_BELOW_MPS, steer_to_waypoints
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
-from priboot.sensors import PRIVILEGED_SENSORS
-from priboot.vehicle import SpeedSteer, VehicleParams
-from priboot.world import EgoDriver, World
+from priboot.sim.sensors import PRIVILEGED_SENSORS
+from priboot.sim.vehicle import SpeedSteer, VehicleParams
+from priboot.sim.world import EgoDriver, World
 
 # Pure pursuit cuts corners by an amount that grows with the lookahead: on 8 grid routes the
 # labeller's exact centre-line waypoints gave 1.77 layout collisions per km at 0.9 s (the

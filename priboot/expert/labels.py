@@ -41,7 +41,7 @@ from priboot.expert.samples import TARGET_SPEED_AHEAD_S, WAYPOINT_TIMES_S, smoot
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.town import StopLines, Town
-from priboot.world import World
+from priboot.sim.world import World
 
 CORRIDOR_M = 1.3  # half the ego's width (0.95 m) and a margin: a vehicle's box this near is in the way
 BOX_STATIONS = 5

@@ -27,7 +27,7 @@ from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.runtime import default_runtime_name, load_calibration, make_runtime
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
-from priboot.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
+from priboot.sim.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 STOP_BELOW_MPS = 0.5
 LOOKAHEAD_S = 0.9

@@ -20,7 +20,7 @@ from priboot.expert.resume import Progress, TrainingState, history_dict, random_
 from priboot.expert.samples import Samples
 from priboot.expert.train_args import TrainArgs
 from priboot.map.town import Town
-from priboot.routes import sample_routes
+from priboot.sim.routes import sample_routes
 
 ROUND_ROUTE_LENGTH_M = 400.0
 

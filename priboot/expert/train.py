@@ -43,7 +43,7 @@ from priboot.expert.samples import (
 )
 from priboot.expert.train_args import SampleConfig, TrainArgs  # TrainArgs re-exported: train(TrainArgs(...))
 from priboot.map.log_town import log_town_source
-from priboot.png import write_png
+from priboot.report.png import write_png
 
 
 def _log_samples(job: tuple[Path, dict, dict]) -> Samples:

@@ -13,7 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from priboot.raster import fill_polygons
+from priboot.map.raster import fill_polygons
 
 TILE_PX = 4096  # multiple of 8, so tiles pack into whole bytes
 

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 from logs.frame import Frame
 from metrics.monitor import RouteMonitor, RouteOutcome
-from priboot.agents import Agent
-from priboot.drivers import DriverProfile
 from priboot.map.town import Town
-from priboot.routes import Route
-from priboot.world import World, WorldConfig
+from priboot.sim.agents import Agent
+from priboot.sim.drivers import DriverProfile
+from priboot.sim.routes import Route
+from priboot.sim.world import World, WorldConfig
 
 
 @dataclass(frozen=True)

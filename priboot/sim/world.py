@@ -34,14 +34,14 @@ from libsumo import constants as tc
 from logs.errors import PribootError
 from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks
 from logs.frame import signal_state_from_sumo as _signal_state
-from priboot.drivers import DriverProfile
 from priboot.map.geometry import centre_from_front, front_from_centre, nav_deg_from_yaw, yaw_from_nav_deg
 from priboot.map.route_path import RoutePath, build_route_path
 from priboot.map.town import Town
-from priboot.routes import Route, validate_route
-from priboot.sumo_actors import actors_from_sumo
-from priboot.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
-from priboot.vehicle import (  # EgoDriver: re-exported, the world is where callers meet it
+from priboot.sim.drivers import DriverProfile
+from priboot.sim.routes import Route, validate_route
+from priboot.sim.sumo_actors import actors_from_sumo
+from priboot.sim.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
+from priboot.sim.vehicle import (  # EgoDriver: re-exported, the world is where callers meet it
     BicycleState,
     Command,
     EgoDriver,

@@ -14,12 +14,12 @@ from tqdm import tqdm
 from logs.frame import Frame
 from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
 from priboot import __version__
-from priboot.agents import Agent, Autopilot
-from priboot.drivers import DriverProfile, LateralWander, sample_profile
 from priboot.map.town import Town
-from priboot.routes import Route, route_file_name, route_to_dict
-from priboot.runner import DriveResult, drive_route
-from priboot.world import WorldConfig
+from priboot.sim.agents import Agent, Autopilot
+from priboot.sim.drivers import DriverProfile, LateralWander, sample_profile
+from priboot.sim.routes import Route, route_file_name, route_to_dict
+from priboot.sim.runner import DriveResult, drive_route
+from priboot.sim.world import WorldConfig
 
 
 @dataclass(frozen=True)

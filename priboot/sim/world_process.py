@@ -20,10 +20,10 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.map.route_path import RoutePath, build_route_path
 from priboot.map.town import Town
-from priboot.processes import die_with_parent
-from priboot.routes import Route, validate_route
-from priboot.vehicle import Command
-from priboot.world import EgoDriver, World, WorldConfig, world_is_open
+from priboot.sim.processes import die_with_parent
+from priboot.sim.routes import Route, validate_route
+from priboot.sim.vehicle import Command
+from priboot.sim.world import EgoDriver, World, WorldConfig, world_is_open
 
 _CLOSE_TIMEOUT_S = 10.0
 

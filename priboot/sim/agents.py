@@ -9,8 +9,8 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
-from priboot.sensors import EXPERT_SENSORS, PRIVILEGED_SENSORS
-from priboot.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
+from priboot.sim.sensors import EXPERT_SENSORS, PRIVILEGED_SENSORS
+from priboot.sim.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 
 class Agent(Protocol):

@@ -21,9 +21,9 @@ from priboot import __version__
 from priboot.map.geometry import centre_from_front, yaw_from_nav_deg
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
-from priboot.sumo_actors import actors_from_sumo
-from priboot.traffic import PEDESTRIAN_TYPE, VEHICLE_TYPES
-from priboot.vehicle import VehicleParams
+from priboot.sim.sumo_actors import actors_from_sumo
+from priboot.sim.traffic import PEDESTRIAN_TYPE, VEHICLE_TYPES
+from priboot.sim.vehicle import VehicleParams
 
 _KNOWN = {t.id: (t.actor_class, t.length_m, t.width_m) for t in VEHICLE_TYPES}
 _KNOWN[PEDESTRIAN_TYPE] = (ActorClass.PEDESTRIAN, 0.3, 0.5)

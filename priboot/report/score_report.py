@@ -14,9 +14,9 @@ from logs.errors import PribootError
 from metrics.events import InfractionKind as K
 from metrics.results import ScoredRoute
 from priboot.map.town import Town
-from priboot.png import write_png
-from priboot.table import format_table
-from priboot.townmap import Legend, draw_town, with_legend_panel
+from priboot.report.png import write_png
+from priboot.report.table import format_table
+from priboot.report.townmap import Legend, draw_town, with_legend_panel
 
 SHORT_NAMES = {
     K.COLLISION_PEDESTRIAN: "ped",

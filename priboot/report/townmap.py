@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from priboot.map.raster import fill_polygons
 from priboot.map.town import Town, lane_polygon
-from priboot.raster import fill_polygons
 
 # BGR colours
 JUNCTION_COLOURS = {

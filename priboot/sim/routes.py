@@ -30,7 +30,7 @@ import numpy as np
 from logs.errors import PribootError
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
-from priboot.traffic import DENSITIES
+from priboot.sim.traffic import DENSITIES
 
 MAX_ROUTE_ID_BYTES = 100
 MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit int
