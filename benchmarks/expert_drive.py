@@ -32,7 +32,7 @@ _agents: dict = {}
 def _drive(job: tuple[str, str, str | None, dict, float | None, float | None]) -> dict:
     import torch
 
-    from priboot.map.town import Town
+    from priboot.map.town import cached_town
     from priboot.sim.agents import make_agent
     from priboot.sim.routes import Route
     from priboot.sim.runner import drive_route
@@ -40,7 +40,7 @@ def _drive(job: tuple[str, str, str | None, dict, float | None, float | None]) -
     torch.set_num_threads(1)
     condition, agent_name, checkpoint, route_dict, stop_below, lookahead_s = job
     route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
-    town = _towns.get(route.town) or _towns.setdefault(route.town, Town.load(route.town))
+    town = cached_town(_towns, route.town)
     agent = _agents.get(agent_name)
     if agent is None:
         agent = _agents[agent_name] = make_agent(agent_name, checkpoint)

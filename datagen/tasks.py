@@ -10,7 +10,7 @@ from pathlib import Path
 from datagen.job import JobSpec
 from logs.errors import PribootError
 from priboot.map.route_path import build_route_path
-from priboot.map.town import Town
+from priboot.map.town import Town, cached_town
 from priboot.sim.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
 from priboot.towns import absolute_town
 from priboot.towns.generated import expand_town_names
@@ -51,7 +51,7 @@ def plan_tasks(job: JobSpec, towns: dict[str, Town] | None = None) -> list[Route
     towns = towns if towns is not None else {}
 
     def town(source: str) -> Town:
-        return towns.get(source) or towns.setdefault(source, Town.load(source))
+        return cached_town(towns, source)
 
     planned: list[tuple[str, Route, str]] = []
     r = job.routes

@@ -31,7 +31,7 @@ from priboot.bev.config import preset
 from priboot.bev.render import BevRenderer
 from priboot.expert.features import measurements
 from priboot.map.route_path import RoutePath
-from priboot.map.town import Town
+from priboot.map.town import Town, cached_town
 from priboot.sim.agents import Agent, make_agent
 from priboot.sim.runner import drive_route
 from priboot.sim.vehicle import Command, SpeedSteer
@@ -58,7 +58,7 @@ _process = _Process({}, {}, {})
 
 
 def _town(source: str) -> Town:
-    return _process.towns.get(source) or _process.towns.setdefault(source, Town.load(source))
+    return cached_town(_process.towns, source)
 
 
 def _agent(name: str, checkpoint: str) -> Any:

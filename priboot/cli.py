@@ -363,7 +363,7 @@ def cmd_towns(args: argparse.Namespace) -> None:
 
 
 def cmd_routes(args: argparse.Namespace) -> None:
-    from priboot.map.town import Town
+    from priboot.map.town import Town, cached_town
     from priboot.sim.routes import load_routes, sample_routes, save_routes, validate_route
     from priboot.towns import DEFAULT_TOWN
 
@@ -376,7 +376,7 @@ def cmd_routes(args: argparse.Namespace) -> None:
         routes = load_routes(args.file)
         towns: dict[str, Town] = {}
         for route in routes:
-            town = towns.setdefault(route.town, Town.load(route.town))
+            town = cached_town(towns, route.town)
             validate_route(town, route)
         print(f"{args.file}: {len(routes)} valid routes")
 
@@ -386,7 +386,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
 
     from logs.mcap_log import LOG_SUFFIX
     from metrics.results import score_outcome
-    from priboot.map.town import Town
+    from priboot.map.town import Town, cached_town
     from priboot.sim.agents import make_agent
     from priboot.sim.recorder import record_drive
     from priboot.sim.routes import load_routes, route_file_name, sample_routes
@@ -404,7 +404,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
         routes = sample_routes(town, args.count, args.min_length_m, args.seed, args.density)
     scored, teleports = [], 0
     for route in tqdm(routes, desc=f"driving ({agent.name})", unit="route", disable=len(routes) < 2):
-        town = towns.get(route.town) or towns.setdefault(route.town, Town.load(route.town))
+        town = cached_town(towns, route.town)
         log = None if args.log_dir is None else args.log_dir / route_file_name(route.id, LOG_SUFFIX)
         result = record_drive(town, route, agent, log) if log is not None else drive_route(town, route, agent)
         teleports += result.teleports

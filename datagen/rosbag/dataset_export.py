@@ -17,7 +17,7 @@ from datagen.samples import decode_member
 from datagen.shards import SHARDS_DIR, iter_shard
 from logs.errors import PribootError
 from logs.frame import Frame
-from priboot.map.town import Town
+from priboot.map.town import Town, cached_town
 from priboot.sim.recorder import drive_metadata
 from priboot.sim.routes import Route, route_file_name
 from priboot.sim.vehicle import VehicleParams
@@ -84,7 +84,7 @@ def export_dataset(root: Path, out: Path, options: ExportOptions) -> list[Export
     for record, bag in tqdm(plan, desc="exporting", unit="route", disable=len(plan) < 2):
         route_dict = record["route"]
         route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
-        town = towns.get(route.town) or towns.setdefault(route.town, Town.load(route.town))
+        town = cached_town(towns, route.town)
         meta = drive_metadata(town, route, str(manifest.get("agent", "expert")), config, "generated")
         drive = _Lockstep(_route_samples(root, record, vehicle))
         try:

@@ -43,14 +43,14 @@ class BenchmarkReport:
 def _drive(job: tuple[str, str, str, dict]) -> tuple[str, str, ScoredRoute]:
     import torch
 
-    from priboot.map.town import Town
+    from priboot.map.town import cached_town
     from priboot.sim.agents import make_agent
     from priboot.sim.runner import drive_route
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
     condition, agent_name, checkpoint, route_dict = job
     route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
-    town = _towns.get(route.town) or _towns.setdefault(route.town, Town.load(route.town))
+    town = cached_town(_towns, route.town)
     key = (agent_name, checkpoint)
     expert_checkpoint = (checkpoint or None) if agent_name == "expert" else None  # the others take none
     agent = _agents.get(key) or _agents.setdefault(key, make_agent(agent_name, expert_checkpoint))

@@ -7,7 +7,7 @@ from pathlib import Path
 from logs.errors import PribootError
 from logs.mcap_log import LogMetadata, LogReader
 from priboot.map.route_path import RoutePath, build_route_path
-from priboot.map.town import Town
+from priboot.map.town import Town, cached_town
 
 
 def town_source(meta: LogMetadata) -> str:
@@ -25,7 +25,7 @@ def town_for_log(meta: LogMetadata, path: Path, towns: dict[str, Town] | None = 
     loaded towns by the name or path the route gives."""
     source = town_source(meta)
     towns = towns if towns is not None else {}
-    town = towns.get(source) or towns.setdefault(source, Town.load(source))
+    town = cached_town(towns, source)
     if town.network_hash != meta.network_hash:
         raise PribootError(
             f"{path}: recorded on another version of town {meta.town!r} than {town.path} (network hash differs)"

@@ -389,3 +389,12 @@ def _stop_lines(
         junction_ids=np.array(junction_ids, dtype=str),
         kind=np.array(kind, dtype=str),
     )
+
+
+def cached_town(towns: dict[str, Town], source: str) -> Town:
+    """The town `source` from `towns` (a process's or a command's cache), loaded into it the first
+    time: whoever drives many routes loads each town once."""
+    town = towns.get(source)
+    if town is None:
+        town = towns[source] = Town.load(source)
+    return town

@@ -14,7 +14,7 @@ from tqdm import tqdm
 from logs.frame import Frame
 from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
 from priboot import __version__
-from priboot.map.town import Town
+from priboot.map.town import Town, cached_town
 from priboot.sim.agents import Agent, Autopilot
 from priboot.sim.drivers import DriverProfile, LateralWander, sample_profile
 from priboot.sim.routes import Route, route_file_name, route_to_dict
@@ -87,7 +87,7 @@ _towns: dict[str, Town] = {}
 
 
 def _record_task(route: Route, profile: DriverProfile, path: Path) -> RecordedLog:
-    town = _towns.get(route.town) or _towns.setdefault(route.town, Town.load(route.town))
+    town = cached_town(_towns, route.town)
     return record_route(town, route, profile, path)
 
 
