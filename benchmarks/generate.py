@@ -43,16 +43,21 @@ def _run(job: JobSpec, cores: set[int]) -> dict:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def benchmark_job(parser: argparse.ArgumentParser) -> JobSpec:
+    """The generation benchmarks' job (8 routes of >= 400 m on grid at regular, seed 11), from
+    the options it adds to `parser`."""
     parser.add_argument("--routes", type=int, default=8)
     parser.add_argument("--min-length-m", type=float, default=400.0)
     parser.add_argument("--density", default="regular")
     parser.add_argument("--seed", type=int, default=11)
     args = parser.parse_args()
-    root = Path(tempfile.mkdtemp(prefix="priboot-bench-gen-"))
     routes = RouteSpec(densities=(args.density,), seeds=(args.seed,), count=args.routes, min_length_m=args.min_length_m)
-    job = JobSpec(routes=routes)
+    return JobSpec(routes=routes)
+
+
+def main() -> None:
+    job = benchmark_job(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
+    root = Path(tempfile.mkdtemp(prefix="priboot-bench-gen-"))
     cores = sorted(os.sched_getaffinity(0))
     try:
         one = _run(replace(job, out=str(root / "one"), workers=1), {cores[0]})

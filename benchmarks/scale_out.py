@@ -19,7 +19,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from datagen.job import JobSpec, RouteSpec
+from generate import benchmark_job  # the same job as benchmarks/generate.py
+
+from datagen.job import JobSpec
 from datagen.local_ray import local_cluster
 
 
@@ -43,14 +45,8 @@ def _run(job: JobSpec, backend: str, address: str | None = None) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--routes", type=int, default=8)
-    parser.add_argument("--min-length-m", type=float, default=400.0)
-    parser.add_argument("--density", default="regular")
-    parser.add_argument("--seed", type=int, default=11)
-    args = parser.parse_args()
+    job = benchmark_job(parser)
     root = Path(tempfile.mkdtemp(prefix="priboot-bench-scale-"))
-    routes = RouteSpec(densities=(args.density,), seeds=(args.seed,), count=args.routes, min_length_m=args.min_length_m)
-    job = JobSpec(routes=routes)
     cores = sorted(os.sched_getaffinity(0))[:2]
     results = {}
     try:
