@@ -347,3 +347,16 @@ def test_the_measurement_layout_decodes_what_it_encodes(grid_town, grid_routes):
     assert LAYOUT.speed_mps(m) == pytest.approx(7.25, rel=1e-6)
     assert m[1] * LAYOUT.steer_scale_rad == pytest.approx(0.1) and m[2] * LAYOUT.accel_scale_mps2 == pytest.approx(1.2)
     assert m[7:].sum() == 1.0  # one navigation command
+
+
+def test_route_progress_and_polyline_arc_meet_at_the_start_offset(grid_town, grid_routes):
+    from priboot.map.route_path import build_route_path
+
+    route = next(r for r in grid_routes if r.start_offset_m > 0)
+    path = build_route_path(grid_town, route.edges, route.start_offset_m)
+    assert path.start_m > 0
+    np.testing.assert_array_equal(path.point_along(0.0), path.point_at(path.start_m))
+    ahead = np.array([3.0, 8.0])
+    np.testing.assert_array_equal(path.point_along(12.0, ahead), path.point_at(path.start_m + 12.0 + ahead))
+    projected, _ = path.project(path.point_along(20.0), None)
+    assert projected == pytest.approx(20.0, abs=0.05)  # project reports progress, not polyline arc

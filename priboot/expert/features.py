@@ -92,5 +92,5 @@ def measurements(
     ego = frame.ego
     x, y, yaw = pose if pose is not None else (ego.x_m, ego.y_m, ego.yaw_rad)
     s = frame.route.distance_along_m if progress_m is None else progress_m
-    near, far = to_ego_frame(path.point_at(path.start_m + s + np.array([NEAR_TARGET_M, FAR_TARGET_M])), x, y, yaw)
+    near, far = to_ego_frame(path.point_along(s, np.array([NEAR_TARGET_M, FAR_TARGET_M])), x, y, yaw)
     return LAYOUT.encode(ego.speed_mps, ego.steer_rad, ego.accel_mps2, near, far, navigation_command(path, s))

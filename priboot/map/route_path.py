@@ -34,14 +34,23 @@ class RoutePath:
         """Length still to drive from the start offset to the end of the last edge."""
         return float(self.arc_m[-1] - self.start_m)
 
-    def speed_limit_at(self, arc_length_m: float) -> float:
-        """The speed limit at an arc length from the route start (the lower of the two ends of
-        the segment there, so a car slows before a junction lane rather than inside it)."""
-        s = arc_length_m + self.start_m
+    # Two distances: `progress_m` is from the route's start (what a Frame's RouteProgress and
+    # every driver use); `arc_m` is along the whole polyline (the start offset included), what
+    # `arc_m`, `turns` and `junctions` hold. progress_m + start_m = arc_m.
+
+    def speed_limit_at(self, progress_m: float) -> float:
+        """The speed limit `progress_m` from the route start (the lower of the two ends of the
+        segment there, so a car slows before a junction lane rather than inside it)."""
+        s = progress_m + self.start_m
         i = min(max(0, bisect.bisect_right(self._arc_list, s) - 1), len(self.arc_m) - 2)
         return float(min(self.speed_limit_mps[i], self.speed_limit_mps[i + 1]))
 
+    def point_along(self, progress_m: float, ahead_m: float | np.ndarray = 0.0) -> np.ndarray:
+        """The route's point(s) `ahead_m` beyond `progress_m` from its start (clipped to its ends)."""
+        return self.point_at(self.start_m + progress_m + ahead_m)
+
     def point_at(self, arc_length_m: float | np.ndarray) -> np.ndarray:
+        """The point(s) at arc lengths along the whole polyline (see point_along for progress)."""
         s = np.clip(arc_length_m, 0.0, self.arc_m[-1])
         x = np.interp(s, self.arc_m, self.polyline_m[:, 0])
         y = np.interp(s, self.arc_m, self.polyline_m[:, 1])

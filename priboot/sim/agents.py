@@ -88,7 +88,7 @@ class Blind:
         ego, v = frame.ego, self.vehicle
         lookahead = min(self.MAX_LOOKAHEAD_M, max(self.MIN_LOOKAHEAD_M, abs(ego.speed_mps) * self.LOOKAHEAD_S))
         progress = frame.route.distance_along_m
-        target = self.path.point_at(self.path.start_m + progress + lookahead)
+        target = self.path.point_along(progress, lookahead)
         dx, dy = float(target[0]) - ego.x_m, float(target[1]) - ego.y_m
         c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
         steer = pure_pursuit_steer(v, c * dx + s * dy, -s * dx + c * dy)
