@@ -3,8 +3,8 @@
 Version 2 (written): binary columns, `COLUMNS_LAYOUT` below. A header of fixed fields, then
 each array as one contiguous little-endian column, so decoding is a few `np.frombuffer` calls a
 frame whatever the number of actors (faster to read and write than version 1 and half its size
-before compression, BENCHMARKS.md); strings
-(actor and light ids) are one NUL-joined UTF-8 column each. Values round-trip exactly.
+before compression, BENCHMARKS.md); strings (actor and light ids) are one NUL-joined UTF-8
+column each. Values round-trip exactly.
 
 Version 1 (read, and what logs before it hold): JSON (MCAP `json` message encoding with a
 `jsonschema` schema), columnar lists per field, floats as shortest round-trip decimals.

@@ -1,5 +1,6 @@
 """Import rules a user relies on: training from a dataset and serving the expert need no SUMO."""
 
+import functools
 import subprocess
 import sys
 
@@ -45,6 +46,7 @@ def test_the_expert_server_starts_and_answers_without_libsumo():
 ROOMS = ("logs", "metrics", "priboot", "datagen")
 
 
+@functools.cache
 def _module_graph():
     """(imports at module level, imports inside functions) between the project's modules, from
     their source. TYPE_CHECKING blocks are left out: they run only for type checkers."""
@@ -102,7 +104,7 @@ def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
 
 def test_module_level_imports_have_no_cycle():
     top, _ = _module_graph()
-    cycles = sorted(m for m in top if m in _reachable(top, m) and not m.endswith(("__init__",)))
+    cycles = sorted(m for m in top if m in _reachable(top, m))
     # a package and its own submodules re-exporting each other is how packages work; anything else is a cycle
     real = [m for m in cycles if any(not (n.startswith(m + ".") or m.startswith(n + ".")) for n in _cycle_of(top, m))]
     assert not real, f"module-level import cycles through: {real}"

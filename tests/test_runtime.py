@@ -111,3 +111,16 @@ def test_the_exported_graph_is_cached_and_a_damaged_cache_is_rebuilt(recorded, p
     again = ExpertPolicy.load(runtime="onnxruntime")
     np.testing.assert_array_equal(again.predict(bev, meas)[0], ref)
     assert graph.read_bytes().startswith(b"\x08")  # a protobuf ModelProto again
+
+
+def test_the_int8_graph_is_cached_and_a_damaged_one_is_quantized_again(recorded, tmp_path, monkeypatch):
+    pytest.importorskip("openvino", reason="the openvino-int8 runtime is an extra: pip install 'priboot[openvino]'")
+    from priboot.paths import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    bev, meas = recorded
+    ref = ExpertPolicy.load(runtime="openvino-int8").predict(bev, meas)[0]
+    (graph,) = (tmp_path / "onnx").glob("expert-int8-*.onnx")
+    graph.write_bytes(b"not an onnx graph")
+    np.testing.assert_array_equal(ExpertPolicy.load(runtime="openvino-int8").predict(bev, meas)[0], ref)
+    assert graph.read_bytes().startswith(b"\x08")

@@ -106,9 +106,9 @@ class FrameHistory:
 class _FrameGeometry:
     """What one Frame contributes in world coordinates, computed once however many renders
     (as the current frame, then as history) use it. Signal stop lines are ordered green, yellow,
-    red (`signal_ends` says where each colour's run ends), the order tl_stop_lines draws them in."""
+    red, the order tl_stop_lines draws them in; `signal_runs` says where each colour's lines lie."""
 
-    __slots__ = ("corners_m", "kind_rows", "signal_segments_m", "signal_values", "signal_ends")
+    __slots__ = ("corners_m", "kind_rows", "signal_segments_m", "signal_values", "signal_runs")
 
     def __init__(self, renderer: BevRenderer, frame: Frame) -> None:
         actors = frame.actors
@@ -125,10 +125,12 @@ class _FrameGeometry:
                     rows = drawn.get(key)
                     if rows:
                         by_value[value] += rows
-        green, yellow, red = by_value[80], by_value[170], by_value[255]
-        self.signal_ends = (len(green), len(green) + len(yellow), len(green) + len(yellow) + len(red))
-        self.signal_segments_m = renderer._stop_quads_m[green + yellow + red] if self.signal_ends[2] else _NO_QUADS
-        self.signal_values = [80] * len(green) + [170] * len(yellow) + [255] * len(red)
+        rows, self.signal_values, self.signal_runs = [], [], {}
+        for value, value_rows in by_value.items():  # green, yellow, red
+            self.signal_runs[value] = (len(rows), len(rows) + len(value_rows))
+            rows += value_rows
+            self.signal_values += [value] * len(value_rows)
+        self.signal_segments_m = renderer._stop_quads_m[rows] if rows else _NO_QUADS
 
 
 _NO_QUADS = np.zeros((0, 4, 2))
@@ -373,13 +375,11 @@ class BevRenderer:
 
     @staticmethod
     def _draw_signals(plane: np.ndarray, segments: np.ndarray, g: _FrameGeometry, kind: str) -> None:
-        green_end, yellow_end, red_end = g.signal_ends
         if kind == "tl_stop_lines":  # green, yellow, red in that order: red wins where lines overlap
             for segment, value in zip(segments, g.signal_values, strict=True):
                 cv2.fillConvexPoly(plane, segment, value, cv2.LINE_8, _SHIFT)
             return
-        runs = {"tl_green": (0, green_end), "tl_yellow": (green_end, yellow_end), "tl_red": (yellow_end, red_end)}
-        lo, hi = runs[kind]
+        lo, hi = g.signal_runs[_TL_COLOUR_OF_KIND[kind]]
         if hi > lo:
             fill_convex(plane, segments[lo:hi], 255, _SHIFT)
 

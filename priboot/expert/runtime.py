@@ -25,6 +25,7 @@ import os
 import sys
 import tempfile
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
 
@@ -61,21 +62,51 @@ class TorchRuntime:
         return waypoints.numpy(), speed.numpy()
 
 
-def onnx_bytes(model: ExpertNet, cached: bool = True) -> bytes:
-    """The model as an ONNX graph with a dynamic batch dimension, from the disk cache when this
-    network was exported before (an export takes ~0.7 s, which every worker process paid)."""
+def _graph_key(model: ExpertNet, *inputs: bytes) -> str:
+    """What names an exported graph: the network (config and weights), the exporter, and any
+    further inputs (int8's calibration observations)."""
     key = hashlib.sha256(repr((model.config, torch.__version__, EXPORT_VERSION)).encode())
     for name, tensor in model.state_dict().items():
         key.update(name.encode())
         key.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    path = cache_dir() / "onnx" / f"expert-{key.hexdigest()[:24]}.onnx"
-    if cached:
-        with contextlib.suppress(OSError):
-            return path.read_bytes()
-    graph = _export(model)
-    with contextlib.suppress(OSError):  # a read-only cache only costs the next process an export
+    for data in inputs:
+        key.update(data)
+    return key.hexdigest()[:24]
+
+
+def _is_graph(data: bytes) -> bool:
+    """Whether bytes load as an ONNX model (~20 ms, without optimising it): a damaged cache file
+    must never reach a runtime (OpenVINO, handed garbage, tries every frontend and corrupted the
+    process). ONNX Runtime rather than the `onnx` package, whose import alone takes ~1 s."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.log_severity_level = 4
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    try:
+        ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
+    except Exception:  # noqa: BLE001 - ONNX Runtime raises its own types for each kind of damage
+        return False
+    return True
+
+
+def _cached_graph(name: str, build: Callable[[], bytes]) -> bytes:
+    """A graph from the disk cache, else built and stored there (a damaged file is rebuilt)."""
+    path = cache_dir() / "onnx" / f"{name}.onnx"
+    with contextlib.suppress(OSError):
+        data = path.read_bytes()
+        if _is_graph(data):
+            return data
+    graph = build()
+    with contextlib.suppress(OSError):  # a read-only cache only costs the next process a rebuild
         write_atomically(path, graph)
     return graph
+
+
+def onnx_bytes(model: ExpertNet) -> bytes:
+    """The model as an ONNX graph with a dynamic batch dimension, from the disk cache when this
+    network was exported before (an export takes ~0.7 s, which every worker process paid)."""
+    return _cached_graph(f"expert-{_graph_key(model)}", lambda: _export(model))
 
 
 def _export(model: ExpertNet) -> bytes:
@@ -106,11 +137,7 @@ class OnnxRuntime:
         # Idle pool threads would otherwise spin for the cores the simulator and clients need.
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         options.log_severity_level = 3
-        cpu = ["CPUExecutionProvider"]
-        try:
-            self.session = ort.InferenceSession(onnx_bytes(model), options, providers=cpu)
-        except Exception:  # a damaged cache file: export again (and replace it)
-            self.session = ort.InferenceSession(onnx_bytes(model, cached=False), options, providers=cpu)
+        self.session = ort.InferenceSession(onnx_bytes(model), options, providers=["CPUExecutionProvider"])
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         waypoints, speed = self.session.run(None, {"bev_u8": bev_u8, "measurements": measurement})
@@ -142,7 +169,14 @@ def load_calibration(path: Path | str | None, config: ModelConfig) -> tuple[np.n
 
 def int8_graph(model: ExpertNet, calibration: tuple[np.ndarray, np.ndarray]) -> bytes:
     """The ONNX graph with its convolutions quantized to int8 (QDQ: per-channel weights,
-    activations calibrated on the observations by ONNX Runtime's post-training quantizer)."""
+    activations calibrated on the observations by ONNX Runtime's post-training quantizer), from
+    the disk cache when this network was quantized on these observations before (~2 s)."""
+    bev, meas = calibration
+    key = _graph_key(model, bev.tobytes(), meas.tobytes())
+    return _cached_graph(f"expert-int8-{key}", lambda: _quantize(model, calibration))
+
+
+def _quantize(model: ExpertNet, calibration: tuple[np.ndarray, np.ndarray]) -> bytes:
     path_before = list(sys.path)
     try:
         from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
