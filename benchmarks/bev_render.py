@@ -21,7 +21,7 @@ import numpy as np
 from logs.mcap_log import read_log
 from priboot.bev import BevRenderer, preset
 from priboot.bev.config import STATIC_KINDS
-from priboot.map.raster import fill_polygons
+from priboot.bev.polygon_fill import fill_polygons
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town, lane_polygon
 from priboot.sim.recorder import profile_for, record_route

@@ -322,7 +322,8 @@ def _version() -> str:
 # ---- commands ---------------------------------------------------------------------------
 def cmd_towns(args: argparse.Namespace) -> None:
     from priboot.report.table import format_table
-    from priboot.towns import build_generated_town, build_town, cached_town_path, load_recipe, recipe_names
+    from priboot.towns import cached_town_path, load_recipe, recipe_names
+    from priboot.towns.build import build_generated_town, build_town
     from priboot.towns.generated import expand_town_names, is_generated
     from priboot.towns.sumo_networks import HELD_OUT, NETWORKS
 

@@ -3,9 +3,11 @@
 import functools
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+FIXTURE_LOG = Path(__file__).parent / "fixtures" / "bev_drive.mcap"
 BLOCK_LIBSUMO = "import sys; sys.modules['libsumo'] = None  # importing it now raises ImportError\n"
 
 
@@ -131,13 +133,23 @@ def test_metrics_imports_only_logs_and_the_map():
     assert not outside, f"metrics imports {outside}"
 
 
-def test_the_map_loads_without_the_simulator_or_the_town_build_pipeline():
+def test_scoring_a_log_needs_neither_the_simulator_nor_the_town_build_pipeline_nor_opencv(grid_town):
+    """The map (Town, lanes, stop lines, route paths, drivable area) and the scorer run on logs
+    and numpy alone: a drive recorded on the (built) grid town is scored, off-road checks included,
+    with all three blocked."""
     code = (
         "import sys\n"
         "sys.modules['priboot.towns.build'] = None\n"
-        "import priboot.map.town, priboot.map.route_path, priboot.map.stop_lines, priboot.map.log_town\n"
-        "import metrics.monitor, metrics.results\n"
-        "print('ok')\n"
+        "sys.modules['cv2'] = None\n"
+        "from metrics.replay import score_log\n"
+        "from metrics.rules import rule_set\n"
+        f"scored = score_log({str(FIXTURE_LOG)!r}, rule_set('lb2'), 1.0)\n"
+        "print(scored.score.driving_score, len(scored.outcome.events))\n"
     )
     result = _run(code)
-    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]
+    assert result.returncode == 0, result.stderr[-2000:]
+    from metrics.replay import score_log
+    from metrics.rules import rule_set
+
+    scored = score_log(FIXTURE_LOG, rule_set("lb2"), 1.0)
+    assert result.stdout.split() == [str(scored.score.driving_score), str(len(scored.outcome.events))]

@@ -6,8 +6,8 @@ import pytest
 
 from logs.errors import PribootError
 from priboot.map.town import Town
-from priboot.towns import build_town, network_path, recipe_names
-from priboot.towns.build import build_network_text
+from priboot.towns import network_path, recipe_names
+from priboot.towns.build import build_network_text, build_town
 from priboot.towns.recipe import load_recipe
 
 BUILTIN = ("arterial", "grid", "random", "spider")

@@ -17,9 +17,9 @@ import numpy as np
 from logs.errors import PribootError
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.bev.config import STATIC_KINDS, BevConfig
+from priboot.bev.polygon_fill import fill_convex, fill_polygons
 from priboot.bev.static import StaticLayers, TiledStaticLayers, static_layers
 from priboot.map.geometry import footprint_corners
-from priboot.map.raster import fill_convex, fill_polygons
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.stop_lines import StopSignMemory
 from priboot.map.town import Town, lane_polygon

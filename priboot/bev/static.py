@@ -18,7 +18,7 @@ import numpy as np
 from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.bev.config import BROKEN_MARKING, BevConfig
-from priboot.map.raster import fill_polygons
+from priboot.bev.polygon_fill import fill_polygons
 from priboot.map.town import Town, lane_polygon
 from priboot.paths import cache_dir
 

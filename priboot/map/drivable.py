@@ -2,7 +2,8 @@
 
 Rasterised once per town at `resolution_m` (0.2 m: a box edge is placed to +-0.1 m), one bit
 per cell, drawn in tiles so that a large imported network never needs one huge image: a
-4 km x 4 km network takes 50 MB.
+4 km x 4 km network takes 50 MB. A cell is drivable where a lane or junction reaches within
+half a cell of it (`touched_spans`), less the walking areas' cells by the same rule.
 """
 
 from __future__ import annotations
@@ -13,9 +14,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from priboot.map.raster import fill_polygons
+from priboot.map.scanline import fill_spans, rows_slice, spans_by_row, touched_spans
 
 TILE_PX = 4096  # multiple of 8, so tiles pack into whole bytes
+# Cells are sampled half a cell toward -x, -y of the cell `contains` maps a point to (0.1 m at
+# 0.2 m cells): the convention every score so far was computed with, kept so that none moves.
+SAMPLE_SHIFT_PX = 0.5
 
 
 @dataclass(frozen=True)
@@ -40,20 +44,19 @@ class DrivableArea:
         width_px = (width_px + 7) // 8 * 8
         self.shape_px = (height_px, width_px)
         self.bits = np.zeros((height_px, width_px // 8), np.uint8)
-        shift = 4  # sub-pixel precision for cv2's fixed-point polygon filling
-        scale = (1 << shift) / resolution_m
+        def to_cells(polygons: Sequence[np.ndarray]) -> list[np.ndarray]:
+            return [(np.asarray(p, float) - self.origin_m) / resolution_m + SAMPLE_SHIFT_PX for p in polygons]
 
-        def to_px(poly: np.ndarray, x0: int, y0: int) -> np.ndarray:
-            p = (np.asarray(poly, float) - self.origin_m) * scale
-            p -= np.array([x0, y0]) * (1 << shift)
-            return np.round(p).astype(np.int32)
-
+        spans = [
+            (spans_by_row(touched_spans(to_cells(polygons))), value)
+            for polygons, value in ((layers.fill, 1), (layers.cut, 0), (layers.fill_after, 1))
+        ]
         for y0 in range(0, height_px, TILE_PX):
+            band = [(rows_slice(layer_spans, y0, y0 + TILE_PX), value) for layer_spans, value in spans]
             for x0 in range(0, width_px, TILE_PX):
                 tile = np.zeros((min(TILE_PX, height_px - y0), min(TILE_PX, width_px - x0)), np.uint8)
-                for polys, value in ((layers.fill, 1), (layers.cut, 0), (layers.fill_after, 1)):
-                    if polys:
-                        fill_polygons(tile, [to_px(p, x0, y0) for p in polys], value, shift)
+                for layer_spans, value in band:
+                    fill_spans(tile, layer_spans, value, (x0, y0))
                 self.bits[y0 : y0 + tile.shape[0], x0 // 8 : (x0 + tile.shape[1]) // 8] = np.packbits(tile, axis=1)
 
     @property

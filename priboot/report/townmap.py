@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from priboot.map.raster import fill_polygons
+from priboot.bev.polygon_fill import fill_polygons
 from priboot.map.town import Town, lane_polygon
 
 # BGR colours

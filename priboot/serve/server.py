@@ -29,7 +29,7 @@ from priboot.map.town import Town
 from priboot.serve import protocol as wire
 from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
 from priboot.towns import recipe_names
-from priboot.towns.build import cached_town_path
+from priboot.towns.cache import cached_town_path
 
 MAX_SESSIONS = 256
 ACTIVE_S = 1.0  # a client that sent within this long counts as active

@@ -6,7 +6,7 @@ import gzip
 from pathlib import Path
 
 from logs.errors import PribootError
-from priboot.towns.build import build_generated_town, build_town, cached_town_path
+from priboot.towns.cache import cached_town_path, generated_town_path
 from priboot.towns.generated import is_generated, parse_generated
 from priboot.towns.recipe import load_recipe, recipe_names
 from priboot.towns.sumo_networks import is_sumo_network, sumo_network
@@ -16,7 +16,6 @@ DEFAULT_TOWN = "grid"
 
 __all__ = [
     "DEFAULT_TOWN",
-    "build_town",
     "cached_town_path",
     "check_town",
     "load_recipe",
@@ -68,13 +67,17 @@ def network_path(town: str) -> Path:
     """A built-in town name (built on first use), `sumo:<name>`, or a path to a .net.xml(.gz) file."""
     if is_sumo_network(town):
         return sumo_network(town).path
-    if is_generated(town):
-        return build_generated_town(town)
     if is_network_path(town):
         path = Path(town).expanduser()
         _check_sumo_network(path)
         return path
-    return build_town(town)
+    path = generated_town_path(town) if is_generated(town) else cached_town_path(town)
+    if path.is_file():
+        return path
+    # Built on first use only: loading a town that is already built imports no build pipeline.
+    from priboot.towns.build import build_generated_town, build_town
+
+    return build_generated_town(town) if is_generated(town) else build_town(town)
 
 
 def town_name(town: str) -> str:

@@ -9,8 +9,6 @@ always gives the same bytes.
 
 from __future__ import annotations
 
-import hashlib
-import os
 import random
 import re
 import subprocess
@@ -18,16 +16,12 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import sumo
-
 from logs.atomic import write_atomically
 from logs.errors import PribootError
-from priboot.paths import cache_dir
+from priboot.towns.cache import recipe_network_path, sumo_env, sumo_tool
 from priboot.towns.generated import StreetGeometry, generated_recipe
 from priboot.towns.recipe import CONTROLLED_TYPES, TownRecipe, load_recipe
 
-# Bump when the pipeline below changes what a recipe produces.
-PIPELINE_VERSION = "2"  # 2: 8 m junction corner radius (cars no longer sweep sidewalk corners)
 REQUIRED_JUNCTION_TYPES = ("traffic_light", "priority", "allway_stop")
 
 # Junction corners every priboot network gets (built-in towns and OSM imports): an 8 m radius, so
@@ -50,43 +44,13 @@ _NETCONVERT_OPTIONS = [
 ]  # fmt: skip
 
 
-def sumo_tool(name: str) -> str:
-    return str(Path(sumo.SUMO_HOME) / "bin" / name)
-
-
-def _sumo_env() -> dict[str, str]:
-    return {**os.environ, "SUMO_HOME": str(sumo.SUMO_HOME)}
-
-
-def _sumo_version() -> str:
-    out = subprocess.run([sumo_tool("netconvert"), "--version"], capture_output=True, text=True)
-    return out.stdout.splitlines()[0] if out.stdout else "unknown"
-
-
-def recipe_key(recipe: TownRecipe) -> str:
-    digest = hashlib.sha256()
-    for part in (recipe.source_text, PIPELINE_VERSION, _sumo_version()):
-        digest.update(part.encode())
-        digest.update(b"\0")
-    return digest.hexdigest()[:12]
-
-
-def town_cache_dir() -> Path:
-    return cache_dir() / "towns"
-
-
-def cached_town_path(name: str) -> Path:
-    recipe = load_recipe(name)
-    return town_cache_dir() / f"{name}-{recipe_key(recipe)}.net.xml"
-
-
 def strip_generator_header(xml_text: str) -> str:
     """Drop SUMO's leading '<!-- generated on ... -->' comment (timestamp and options)."""
     return re.sub(r"<!-- generated on .*?-->\s*", "", xml_text, count=1, flags=re.S)
 
 
 def _run(cmd: list[str], what: str) -> None:
-    result = subprocess.run(cmd, capture_output=True, text=True, env=_sumo_env())
+    result = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env())
     if result.returncode != 0:
         lines = [ln for ln in (result.stderr or result.stdout).splitlines() if ln.strip()]
         detail = lines[-1] if lines else f"exit code {result.returncode}"
@@ -332,14 +296,9 @@ def build_generated_town(town: str, force: bool = False) -> Path:
     return _build_cached(recipe, geometry, force)
 
 
-def generated_town_path(town: str) -> Path:
-    recipe, _ = generated_recipe(town)
-    return town_cache_dir() / f"{recipe.name}-{recipe_key(recipe)}.net.xml"
-
-
 def _build_cached(recipe: TownRecipe, geometry: StreetGeometry | None, force: bool) -> Path:
     name = recipe.name
-    path = town_cache_dir() / f"{name}-{recipe_key(recipe)}.net.xml"
+    path = recipe_network_path(recipe)
     if path.is_file() and not force:
         return path
     write_atomically(path, build_network_text(recipe, geometry).encode())

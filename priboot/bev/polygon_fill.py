@@ -2,8 +2,8 @@
 
 cv2.fillPoly given several polygons in one call fills by the even-odd rule across all of
 them: where two overlap, the overlap is left empty (two cars touching would show a hole, two
-lanes sharing an edge a hairline gap). Every filler in priboot goes through here, which
-draws polygons one by one.
+lanes sharing an edge a hairline gap). Every drawing of polygons (the BEV, town maps) goes through
+here, which draws them one by one; the map's own raster is `priboot.map.scanline`, without OpenCV.
 """
 
 from __future__ import annotations
