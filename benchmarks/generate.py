@@ -31,14 +31,14 @@ def _run(job: JobSpec, cores: set[int]) -> dict:
     started = time.perf_counter()
     report = run_job(job, progress=False)
     wall = time.perf_counter() - started
-    routes = [r for r in report.manifest["routes"] if r["status"] == "completed"]
-    frames = sum(r["frames"] for r in routes)
+    routes = report.manifest.kept
+    frames = report.manifest.frames
     return {
         "workers": job.workers,
         "frames": frames,
         "wall_s": wall,
         "fps": frames / wall,
-        "fps_routes": frames / sum(r["duration_s"] for r in routes) * job.workers,
+        "fps_routes": frames / sum(r.score.duration_s for r in routes if r.score) * job.workers,
         "bytes_per_frame": dataset_bytes(Path(job.out)) / max(frames, 1),
     }
 

@@ -16,8 +16,12 @@ import time
 from pathlib import Path
 
 from datagen.job import JobSpec
-from datagen.manifest import DatasetRecords, write_manifest
+from datagen.manifest import DatasetRecords, task_record, write_manifest
+from datagen.records import RouteScore, RouteStatus
 from datagen.tasks import plan_tasks
+
+SCORE = RouteScore(ds=64.0, rc=100.0, irs=60.0, km=0.5, infractions={}, end="completed", frames_driven=900,
+                   duration_s=3.0)
 
 
 def main() -> None:
@@ -32,8 +36,8 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             records = DatasetRecords(Path(tmp), job, "x" * 16, tasks)
             for t in tasks:
-                records.add({**t.to_dict(), "status": "completed", "frames": 900, "shards": [f"{t.id}-000000.tar"],
-                             "duration_s": 3.0, "driving_score": 64.0})  # fmt: skip
+                records.add(task_record(t, status=RouteStatus.COMPLETED, frames=900, shards=(f"{t.id}-000000.tar",),
+                                        score=SCORE))  # fmt: skip
             t0 = time.perf_counter()
             manifest = records.manifest()
             write_manifest(Path(tmp), manifest)

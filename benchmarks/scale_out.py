@@ -39,7 +39,7 @@ def _run(job: JobSpec, backend: str, address: str | None = None) -> dict:
     started = time.perf_counter()
     report = run_job(job, backend=backend, address=address, progress=False)
     wall = time.perf_counter() - started
-    frames = sum(r["frames"] for r in report.manifest["routes"] if r["status"] == "completed")
+    frames = report.manifest.frames
     return {"frames": frames, "wall_s": wall, "fps": frames / wall, "digest": _shards_digest(Path(job.out))}
 
 

@@ -10,12 +10,13 @@ from multiprocessing import get_context
 from typing import Any, Protocol
 
 from datagen.job import JobSpec
+from datagen.records import RouteRecord
 from datagen.tasks import RouteTask
 from datagen.worker import failure_reason, generate_route
 from logs.errors import PribootError
 from priboot.sim.processes import die_with_parent
 
-Finished = tuple[RouteTask, int, dict[str, Any] | None, str | None]  # task, attempt, record, error
+Finished = tuple[RouteTask, int, RouteRecord | None, str | None]  # task, attempt, record, error
 
 
 class Backend(Protocol):

@@ -8,7 +8,7 @@
 
 A sample is a dict: "key", "meta" (route, step, time_s, command), then per stored member
 "bev_<preset>" (C, H, W) uint8, "measurements" (11,) float32, "expert" (waypoints_m (K, 2),
-target_speed_mps, command), "boxes" (N, 9) float32 (manifest["box_columns"]), "signals",
+target_speed_mps, command), "boxes" (N, 9) float32 (manifest.box_columns), "signals",
 "frame" (a logs.frame.Frame). Only the routes the manifest lists as completed are read, so a
 dataset being written or left by a killed job reads as the routes finished so far. The shards
 are plain WebDataset tars: the `webdataset` library reads them too.
@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from datagen.manifest import RouteStatus, read_manifest
+from datagen.manifest import read_manifest
 from datagen.samples import BEV_SUFFIX, decode_member
 from datagen.shards import SHARDS_DIR, SampleIndex, index_shard
 from logs.errors import PribootError
@@ -48,10 +48,8 @@ class GeneratedDataset(Dataset):
         self.fields = None if fields is None else set(fields)
         self.shards: list[Path] = []
         self.samples: list[tuple[int, SampleIndex]] = []
-        for record in self.manifest["routes"]:
-            if record["status"] != RouteStatus.COMPLETED:
-                continue
-            for name in record["shards"]:
+        for record in self.manifest.kept:
+            for name in record.shards:
                 path = self.root / SHARDS_DIR / name
                 self.shards.append(path)
                 self.samples.extend((len(self.shards) - 1, s) for s in index_shard(path))

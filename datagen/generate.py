@@ -9,7 +9,6 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from tqdm import tqdm
 
@@ -24,6 +23,7 @@ from datagen.manifest import (
     write_failure,
     write_manifest,
 )
+from datagen.records import Manifest, RouteRecord
 from datagen.shards import SHARDS_DIR, remove_parts
 from datagen.tasks import RouteTask, plan_tasks
 
@@ -34,12 +34,12 @@ MANIFEST_EVERY_S = 5.0
 @dataclass
 class GenerateReport:
     out: Path
-    manifest: dict[str, Any]
+    manifest: Manifest
     skipped: int = 0
     ran: int = 0
     frames_written: int = 0
     duration_s: float = 0.0
-    failed: list[dict[str, Any]] = field(default_factory=list)
+    failed: list[RouteRecord] = field(default_factory=list)
 
     @property
     def frames_per_s(self) -> float:
@@ -95,7 +95,7 @@ def _run(
                     report.failed.append(record)
                     bar.write(f"priboot: route {task.id} failed after {attempt} attempts: {error}")
                 report.ran += 1
-                report.frames_written += record.get("frames", 0)
+                report.frames_written += record.frames
                 records.add(record)
                 elapsed = time.perf_counter() - started
                 if elapsed - written_at_s >= MANIFEST_EVERY_S or not (pending or retry or in_flight):

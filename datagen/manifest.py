@@ -17,13 +17,13 @@ import fcntl
 import os
 import tempfile
 from collections.abc import Sequence
-from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
 import orjson
 
 from datagen.job import JobSpec, job_toml
+from datagen.records import Manifest, RouteRecord, RouteStatus
 from datagen.samples import BOX_COLUMNS
 from datagen.shards import PART_SUFFIX, SHARD_SUFFIX, SHARDS_DIR, shard_problem
 from datagen.tasks import RouteTask
@@ -31,19 +31,6 @@ from logs.atomic import write_atomically
 from logs.errors import PribootError
 
 MANIFEST = "manifest.json"
-FORMAT = "priboot-dataset/1"
-
-
-class RouteStatus(StrEnum):
-    """A route's status in its record and the manifest (written as its value)."""
-
-    COMPLETED = "completed"  # driven, kept, its shards written
-    FILTERED = "filtered"  # driven and scored, below --min-ds: no shards
-    FAILED = "failed"  # failed after every attempt
-    PENDING = "pending"  # not driven yet (in the manifest only)
-
-
-DONE = (RouteStatus.COMPLETED, RouteStatus.FILTERED)
 
 RECORDS_DIR = "routes"  # a dataset directory's route records, one JSON each
 
@@ -123,29 +110,52 @@ def claim_directory(directory: Path, job: JobSpec, fingerprint: str) -> None:
     )
 
 
-def _read_record(directory: Path, task_id: str) -> dict[str, Any] | None:
+def record_path(directory: Path, task_id: str) -> Path:
+    return directory / RECORDS_DIR / f"{task_id}.json"
+
+
+def read_record(directory: Path, task_id: str) -> RouteRecord:
+    """A route's record; a one-line error naming the file when it is missing or damaged."""
+    path = record_path(directory, task_id)
     try:
-        return orjson.loads((directory / RECORDS_DIR / f"{task_id}.json").read_bytes())
-    except (FileNotFoundError, orjson.JSONDecodeError):  # unreadable cannot happen with atomic writes: not done
+        data = orjson.loads(path.read_bytes())
+    except OSError as exc:
+        raise PribootError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except orjson.JSONDecodeError as exc:
+        raise PribootError(f"{path}: not valid JSON ({exc})") from None
+    return RouteRecord.from_dict(data, str(path))
+
+
+def _done_record(directory: Path, task_id: str) -> RouteRecord | None:
+    try:
+        return read_record(directory, task_id)
+    except PribootError:  # none, or unreadable (atomic writes make that unlikely): not done
         return None
 
 
-def record_problems(directory: Path, record: dict[str, Any]) -> list[str]:
+def record_problems(directory: Path, record: RouteRecord) -> list[str]:
     """What is wrong with a done route's shards on disk: missing, cut short, overwritten (a
     record of before digests were kept is checked for its shards' presence only)."""
     shards = directory / SHARDS_DIR
-    digests = record.get("shard_digests")
-    if digests is None:
-        return [f"{name} is missing" for name in record.get("shards", []) if not (shards / name).is_file()]
-    if [d.get("name") for d in digests] != record.get("shards", []):
+    if record.shard_digests is None:
+        return [f"{name} is missing" for name in record.shards if not (shards / name).is_file()]
+    if tuple(d.name for d in record.shard_digests) != record.shards:
         return ["its record's shard list and digests disagree"]
-    return [problem for d in digests if (problem := shard_problem(shards / d["name"], d)) is not None]
+    return [p for d in record.shard_digests if (p := shard_problem(shards / d.name, d.to_dict())) is not None]
 
 
-def write_failure(directory: Path, task: RouteTask, attempts: int, error: str) -> dict[str, Any]:
-    record = {**task.to_dict(), "status": RouteStatus.FAILED, "attempts": attempts, "error": error, "frames": 0,
-              "shards": []}  # fmt: skip
-    _write_json(directory / RECORDS_DIR / f"{task.id}.json", record)
+def task_record(task: RouteTask, **outcome: Any) -> RouteRecord:
+    """The record of a task, with what came of it (status, frames, score, ...)."""
+    return RouteRecord(task.index, task.id, task.route, task.source, task.length_m, **outcome)
+
+
+def write_record(directory: Path, record: RouteRecord) -> None:
+    _write_json(record_path(directory, record.id), record.to_dict())
+
+
+def write_failure(directory: Path, task: RouteTask, attempts: int, error: str) -> RouteRecord:
+    record = task_record(task, status=RouteStatus.FAILED, attempts=attempts, error=error)
+    write_record(directory, record)
     return record
 
 
@@ -162,52 +172,45 @@ class DatasetRecords:
 
     def __init__(self, directory: Path, job: JobSpec, fingerprint: str, tasks: Sequence[RouteTask]) -> None:
         self.directory, self.job, self.fingerprint, self.tasks = directory, job, fingerprint, tasks
-        self.records: dict[str, dict[str, Any]] = {}
+        self.records: dict[str, RouteRecord] = {}
         for task in tasks:
-            record = _read_record(directory, task.id)
-            if record is not None and not (record.get("status") in DONE and record_problems(directory, record)):
+            record = _done_record(directory, task.id)
+            if record is not None and not (record.done and record_problems(directory, record)):
                 self.records[task.id] = record  # (a done route whose shards are missing or damaged is redone)
 
     def is_done(self, task: RouteTask) -> bool:
-        return self.records.get(task.id, {}).get("status") in DONE
+        record = self.records.get(task.id)
+        return record is not None and record.done
 
-    def add(self, record: dict[str, Any]) -> None:
-        self.records[record["id"]] = record
+    def add(self, record: RouteRecord) -> None:
+        self.records[record.id] = record
 
-    def manifest(self) -> dict[str, Any]:
-        routes = [self.records.get(t.id) or {**t.to_dict(), "status": RouteStatus.PENDING, "frames": 0, "shards": []}
-                  for t in self.tasks]  # fmt: skip
-        kept = [r for r in routes if r["status"] == RouteStatus.COMPLETED]
+    def manifest(self) -> Manifest:
         store = self.job.store
-        return {
-            "format": FORMAT,
-            "fingerprint": self.fingerprint,
-            "agent": self.job.agent,
-            "fields": list(store.fields),
-            "bev_presets": list(store.bev_presets) if "bev" in store.fields else [],
-            "every_n_steps": store.every_n_steps,
-            "box_columns": list(BOX_COLUMNS),
-            "frames": sum(r["frames"] for r in kept),
-            "shards": [s for r in kept for s in r["shards"]],
-            "routes": routes,
-        }
+        return Manifest(
+            fingerprint=self.fingerprint,
+            agent=self.job.agent,
+            fields=tuple(store.fields),
+            bev_presets=tuple(store.bev_presets) if "bev" in store.fields else (),
+            every_n_steps=store.every_n_steps,
+            box_columns=tuple(BOX_COLUMNS),
+            routes=tuple(self.records.get(t.id) or task_record(t) for t in self.tasks),
+        )
 
 
-def write_manifest(directory: Path, manifest: dict[str, Any]) -> None:
-    _write_json(directory / MANIFEST, manifest)
+def write_manifest(directory: Path, manifest: Manifest) -> None:
+    _write_json(directory / MANIFEST, manifest.to_dict())
 
 
-def read_manifest(directory: Path) -> dict[str, Any]:
+def read_manifest(directory: Path) -> Manifest:
     path = directory / MANIFEST
     try:
-        manifest = orjson.loads(path.read_bytes())
+        data = orjson.loads(path.read_bytes())
     except FileNotFoundError:
         raise PribootError(f"{directory}: no {MANIFEST}; not a dataset written by priboot generate") from None
     except orjson.JSONDecodeError as exc:
         raise PribootError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise PribootError(f"{path}: not a {FORMAT} manifest")
-    return manifest
+    return Manifest.from_dict(data, str(path))
 
 
 def dataset_bytes(directory: Path) -> int:

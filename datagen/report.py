@@ -3,51 +3,50 @@
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Any
+from collections.abc import Callable, Sequence
 
 import cv2
 import numpy as np
 
-from datagen.manifest import RouteStatus
+from datagen.records import Manifest, RouteRecord, RouteScore, RouteStatus
 from priboot.expert.curves import SERIES_COLOURS
 from priboot.report.table import format_table
 
 HEADERS = ["town", "density", "routes", "kept", "filtered", "failed", "pending", "frames", "km", "DS", "IRS"]
 
 
-def _row(name: tuple[str, str], routes: list[dict[str, Any]]) -> list[object]:
-    scored = [r for r in routes if "ds" in r]  # completed and filtered routes
-    kept = [r for r in routes if r["status"] == RouteStatus.COMPLETED]
+def _row(name: tuple[str, str], routes: Sequence[RouteRecord]) -> list[object]:
+    scores = [r.score for r in routes if r.score is not None]  # completed and filtered routes
+    frames = sum(r.frames for r in routes if r.status == RouteStatus.COMPLETED)
 
-    def mean(key: str) -> object:
-        return sum(r[key] for r in scored) / len(scored) if scored else "-"
+    def mean(value: Callable[[RouteScore], float]) -> object:
+        return sum(value(s) for s in scores) / len(scores) if scores else "-"
 
-    statuses = [sum(r["status"] == s for r in routes) for s in RouteStatus]
-    km = sum(r["km"] for r in scored)
-    return [*name, len(routes), *statuses, sum(r["frames"] for r in kept), f"{km:.2f}", mean("ds"), mean("irs")]
+    statuses = [sum(r.status == s for r in routes) for s in RouteStatus]
+    km = sum(s.km for s in scores)
+    return [*name, len(routes), *statuses, frames, f"{km:.2f}", mean(lambda s: s.ds), mean(lambda s: s.irs)]
 
 
-def dataset_table(manifest: dict[str, Any]) -> str:
+def dataset_table(manifest: Manifest) -> str:
     """Routes by status, stored frames, km driven and mean DS / IRS of the scored routes."""
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
-    for r in manifest["routes"]:
-        town = r.get("town") or str(r["route"]["town"])
-        groups[(town, r.get("density") or r["route"].get("density", "?"))].append(r)
+    groups: dict[tuple[str, str], list[RouteRecord]] = defaultdict(list)
+    for r in manifest.routes:
+        groups[(r.town or r.route.town, r.density)].append(r)
     rows = [_row(key, routes) for key, routes in groups.items()]
     if len(rows) > 1:
-        rows.append(_row(("all", ""), manifest["routes"]))
+        rows.append(_row(("all", ""), manifest.routes))
     return format_table(HEADERS, rows)
 
 
-def score_distribution_picture(manifest: dict[str, Any], size: tuple[int, int] = (900, 420)) -> np.ndarray:
+def score_distribution_picture(manifest: Manifest, size: tuple[int, int] = (900, 420)) -> np.ndarray:
     """Histograms of the routes' DS and IRS (10-point bins), side by side."""
     width, height = size
     image = np.full((height, width, 3), 255, np.uint8)
     font = cv2.FONT_HERSHEY_SIMPLEX
-    scored = [r for r in manifest["routes"] if "ds" in r]
+    scores = [r.score for r in manifest.routes if r.score is not None]
     panel_w = (width - 100) // 2
     for k, (key, label) in enumerate((("ds", "Driving Score"), ("irs", "Infraction Rate Score"))):
-        values = np.array([r[key] for r in scored], float)
+        values = np.array([getattr(s, key) for s in scores], float)
         counts = np.histogram(values, bins=10, range=(0.0, 100.0))[0] if len(values) else np.zeros(10, int)
         x0, y0, w, h = 40 + k * (panel_w + 20), 50, panel_w, height - 100
         mean = f"mean {values.mean():.1f}" if len(values) else "no scored route"

@@ -6,10 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import orjson
 from tqdm import tqdm
 
-from datagen.manifest import RECORDS_DIR, RouteStatus, read_manifest, record_problems
+from datagen.manifest import read_manifest, read_record, record_problems
+from datagen.records import RouteStatus
 from datagen.shards import PART_SUFFIX, SHARDS_DIR, index_shard, scan_shard
 from logs.errors import PribootError
 
@@ -33,23 +33,22 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
     the frames the record counts. Left-over `.part` files are reported too."""
     manifest = read_manifest(directory)
     report = VerifyReport()
-    kept = [r for r in manifest["routes"] if r.get("status") == RouteStatus.COMPLETED]
-    for route in tqdm(kept, desc="verifying", unit="route", disable=not progress):
+    for route in tqdm(manifest.kept, desc="verifying", unit="route", disable=not progress):
         report.routes += 1
-        rid = route.get("id", "?")
+        rid = route.id
         try:
-            record = orjson.loads((directory / RECORDS_DIR / f"{rid}.json").read_bytes())
-        except (OSError, orjson.JSONDecodeError) as exc:
+            record = read_record(directory, rid)
+        except PribootError as exc:
             report.problems.append(f"route {rid}: its record cannot be read ({exc})")
             continue
-        if record.get("status") != RouteStatus.COMPLETED or record.get("shards") != route.get("shards"):
+        if record.status != RouteStatus.COMPLETED or record.shards != route.shards:
             report.problems.append(f"route {rid}: its record and the manifest disagree")
         damaged = record_problems(directory, record)
         report.problems += [f"route {rid}: {problem}" for problem in damaged]
         if damaged:
             continue
         frames = 0
-        for name in record.get("shards", []):
+        for name in record.shards:
             shard = directory / SHARDS_DIR / name
             report.shards += 1
             report.bytes += shard.stat().st_size
@@ -62,11 +61,10 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
                 report.problems.append(f"route {rid}: {name}.idx does not describe {name}")
             frames += len(samples)
         report.frames += frames
-        if frames != record.get("frames"):
-            said = record.get("frames")
-            report.problems.append(f"route {rid}: its shards hold {frames} frames, its record says {said}")
-    if report.frames != manifest.get("frames"):
-        report.problems.append(f"the manifest counts {manifest.get('frames')} frames, the shards hold {report.frames}")
+        if frames != record.frames:
+            report.problems.append(f"route {rid}: its shards hold {frames} frames, its record says {record.frames}")
+    if report.frames != manifest.frames:
+        report.problems.append(f"the manifest counts {manifest.frames} frames, the shards hold {report.frames}")
     for part in sorted(directory.rglob(f"*{PART_SUFFIX}")):
         report.problems.append(f"{part.relative_to(directory)}: a partly written file (the next run deletes it)")
     return report

@@ -14,14 +14,13 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-import orjson
 
 from datagen.job import JobSpec
-from datagen.manifest import RECORDS_DIR, RouteStatus
+from datagen.manifest import task_record, write_record
+from datagen.records import RouteRecord, RouteScore, RouteStatus
 from datagen.samples import encode_sample
 from datagen.shards import SHARDS_DIR, RouteShardWriter
 from datagen.tasks import RouteTask
-from logs.atomic import write_atomically
 from logs.errors import PribootError
 from logs.frame import Frame
 from metrics.results import score_outcome
@@ -143,7 +142,7 @@ class StoringAgent:
         self.writer.add(f"{self.task.id}-{frame.step:06d}", members)
 
 
-def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1) -> dict[str, Any]:
+def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1) -> RouteRecord:
     """Drive, store and score one route; write its record; return the record. Raises
     RouteFailed (nothing of the route is left) when its world or drive fails."""
     started = time.perf_counter()
@@ -166,25 +165,20 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
         writer.abort()
         raise RouteFailed(f"route {task.id}: {failure_reason(exc)}") from None
     s = scored.score
-    record = {
-        **task.to_dict(),
-        "status": RouteStatus.COMPLETED if kept else RouteStatus.FILTERED,
-        "seed": task.route.seed,
-        "town": town.name,
-        "density": task.route.density,
-        "frames": writer.frames if kept else 0,
-        "frames_driven": result.frames,
-        "shards": shards,
-        "shard_digests": [d.to_dict() for d in writer.digests] if kept else [],
-        "bytes": writer.bytes if kept else 0,
-        "end": result.end_reason,
-        "ds": s.driving_score,
-        "rc": s.route_completion_pct,
-        "irs": s.infraction_rate_score,
-        "km": s.km_driven,
-        "infractions": dict(sorted(Counter(e.kind.value for e in result.outcome.events).items())),
-        "attempts": attempt,
-        "duration_s": time.perf_counter() - started,
-    }
-    write_atomically(out / RECORDS_DIR / f"{task.id}.json", orjson.dumps(record, option=orjson.OPT_INDENT_2))
+    record = task_record(
+        task,
+        status=RouteStatus.COMPLETED if kept else RouteStatus.FILTERED,
+        attempts=attempt,
+        frames=writer.frames if kept else 0,
+        shards=tuple(shards),
+        shard_digests=tuple(writer.digests) if kept else (),
+        bytes=writer.bytes if kept else 0,
+        score=RouteScore(
+            ds=s.driving_score, rc=s.route_completion_pct, irs=s.infraction_rate_score, km=s.km_driven,
+            infractions=dict(sorted(Counter(e.kind.value for e in result.outcome.events).items())),
+            end=result.end_reason, frames_driven=result.frames, duration_s=time.perf_counter() - started,
+        ),  # fmt: skip
+        town=town.name,
+    )
+    write_record(out, record)
     return record

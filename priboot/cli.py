@@ -652,13 +652,14 @@ def cmd_generate(args: argparse.Namespace) -> None:
               f"({report.frames_per_s:.0f} frames/s); {report.skipped} were already done")  # fmt: skip
     else:
         print(f"nothing to do: all {report.skipped} routes were already done")
-    print(f"dataset: {report.out} ({report.manifest['frames']} frames, {_disk_bytes(report.out) / 1e6:.1f} MB)")
+    print(f"dataset: {report.out} ({report.manifest.frames} frames, {_disk_bytes(report.out) / 1e6:.1f} MB)")
     if report.failed:
         raise PribootError(f"{len(report.failed)} routes failed (see {report.out}/manifest.json); rerun to retry them")
 
 
 def cmd_dataset(args: argparse.Namespace) -> None:
-    from datagen.manifest import RouteStatus, dataset_bytes, read_manifest
+    from datagen.manifest import dataset_bytes, read_manifest
+    from datagen.records import RouteStatus
 
     if args.dataset_command == "verify":
         _verify_dataset(args.dir, not args.no_progress)
@@ -668,14 +669,14 @@ def cmd_dataset(args: argparse.Namespace) -> None:
     manifest = read_manifest(args.dir)
     print(dataset_table(manifest))
     size = dataset_bytes(args.dir)
-    frames = manifest["frames"]
+    frames = manifest.frames
     per_frame = f", {size / frames / 1e3:.1f} KB/frame" if frames else ""
-    print(f"{args.dir}: {frames} frames in {len(manifest['shards'])} shards, {size / 1e6:.1f} MB{per_frame}; "
-          f"fields: {', '.join(manifest['fields'])}")  # fmt: skip
+    print(f"{args.dir}: {frames} frames in {len(manifest.shards)} shards, {size / 1e6:.1f} MB{per_frame}; "
+          f"fields: {', '.join(manifest.fields)}")  # fmt: skip
     if args.failed:
-        for r in manifest["routes"]:
-            if r["status"] == RouteStatus.FAILED:
-                print(f"failed: {r['id']}: {r.get('error', '?')}")
+        for r in manifest.routes:
+            if r.status == RouteStatus.FAILED:
+                print(f"failed: {r.id}: {r.error or '?'}")
     if args.plot is not None:
         from priboot.report.png import write_png
 

@@ -127,7 +127,7 @@ def test_the_labeller_drives_itself_in_drive_and_in_a_generation_job(tmp_path, c
         store=StoreSpec(fields=("measurements",)),
     )
     report = run_job(job, progress=False)  # fmt: skip
-    assert not report.failed and report.manifest["routes"][0]["status"] == "completed"
+    assert not report.failed and report.manifest.routes[0].status == "completed"
     capsys.readouterr()
     assert main(["drive", "--agent", "labeller", "--checkpoint", "x.pt"]) == 2
     assert "--checkpoint is for the expert agent" in capsys.readouterr().err

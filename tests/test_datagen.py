@@ -108,15 +108,17 @@ def test_small_job_writes_whole_shards_a_manifest_and_the_job(small_dataset):
 
     out, report = small_dataset
     manifest = read_manifest(out)
-    assert [r["status"] for r in manifest["routes"]] == ["completed"] * 3
+    assert [r.status for r in manifest.routes] == ["completed"] * 3
     assert report.ran == 3 and not report.failed
     assert load_job(out / "job.toml") == small_job(out)
     assert not list(out.rglob("*.part"))
-    for r in manifest["routes"]:
-        assert r["frames"] > 100 and 0 <= r["ds"] <= 100 and 0 <= r["irs"] <= 100 and r["seed"] == r["route"]["seed"]
-        counts = [len(index_shard(out / "shards" / name)) for name in r["shards"]]
-        assert sum(counts) == r["frames"] and max(counts) <= 120  # frames_per_shard
-    assert manifest["frames"] == sum(r["frames"] for r in manifest["routes"])
+    for r in manifest.routes:
+        assert r.frames > 100 and 0 <= r.score.ds <= 100 and 0 <= r.score.irs <= 100 and r.town == "grid"
+        counts = [len(index_shard(out / "shards" / name)) for name in r.shards]
+        assert sum(counts) == r.frames and max(counts) <= 120  # frames_per_shard
+    on_disk = orjson.loads((out / "manifest.json").read_bytes())
+    assert on_disk["frames"] == sum(r["frames"] for r in on_disk["routes"]) == manifest.frames
+    assert [r["seed"] for r in on_disk["routes"]] == [r.route.seed for r in manifest.routes]
 
 
 def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
@@ -132,9 +134,9 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
 
     out, _ = small_dataset
     manifest = read_manifest(out)
-    written = [(key, members) for name in manifest["shards"] for key, members in iter_shard(out / "shards" / name)]
+    written = [(key, members) for name in manifest.shards for key, members in iter_shard(out / "shards" / name)]
     data = GeneratedDataset(out)
-    assert len(data) == len(written) == manifest["frames"]
+    assert len(data) == len(written) == manifest.frames
     loader = DataLoader(data, batch_size=50, shuffle=False, num_workers=2, collate_fn=collate_samples)
     keys, bevs = [], []
     for batch in loader:
@@ -151,10 +153,10 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
         assert sample["meta"]["step"] == sample["frame"].step and sample["boxes"].shape == (
             len(sample["frame"].actors), len(BOX_COLUMNS))  # fmt: skip
     # The stored BEV is lossless: the first route's Frames, rendered again in order, give it back.
-    route = manifest["routes"][0]
+    route = manifest.routes[0]
     renderer = BevRenderer(grid_town, preset("default"))
-    renderer.set_route(build_route_path(grid_town, route["route"]["edges"], route["route"]["start_offset_m"]))
-    for i in range(route["frames"]):
+    renderer.set_route(build_route_path(grid_town, route.route.edges, route.route.start_offset_m))
+    for i in range(route.frames):
         np.testing.assert_array_equal(renderer.push(data[i]["frame"]), bev[i])
 
 
@@ -165,7 +167,7 @@ def test_same_shards_whatever_the_worker_count_and_a_rerun_skips_done_routes(sma
     one = run_job(small_job(tmp_path / "one", workers=1), progress=False)
     assert shard_bytes(tmp_path / "one") == shard_bytes(out)
     again = run_job(small_job(tmp_path / "one", workers=2), progress=False)
-    assert (again.skipped, again.ran) == (3, 0) and again.manifest["frames"] == one.manifest["frames"]
+    assert (again.skipped, again.ran) == (3, 0) and again.manifest.frames == one.manifest.frames
 
 
 def _session_processes(session_id: int) -> list[int]:
@@ -214,7 +216,7 @@ def test_kill_9_of_the_job_ends_its_workers_and_resume_gives_the_same_bytes(smal
     assert not list(out.rglob("*.part"))
     data = GeneratedDataset(out, fields=("meta",))
     keys = [data[i]["key"] for i in range(len(data))]
-    assert len(keys) == len(set(keys)) == report.manifest["frames"] > done_before
+    assert len(keys) == len(set(keys)) == report.manifest.frames > done_before
     assert shard_bytes(out) == shard_bytes(reference)
 
 
@@ -315,7 +317,7 @@ def test_a_worker_killed_mid_route_is_replaced_and_its_route_retried(small_datas
     report = run_job(small_job(out), progress=False)
     killer.join()
     assert killed and not report.failed
-    assert max(r["attempts"] for r in report.manifest["routes"]) == 2  # the routes it held ran again
+    assert max(r.attempts for r in report.manifest.routes) == 2  # the routes it held ran again
     assert shard_bytes(out) == shard_bytes(reference)
 
 
@@ -337,15 +339,15 @@ def test_a_failing_route_is_retried_then_marked_failed_and_the_job_goes_on(tmp_p
 
     monkeypatch.setattr(backends, "generate_route", flaky)
     report = run_job(job, backend="inline", progress=False)
-    statuses = [r["status"] for r in report.manifest["routes"]]
+    statuses = [r.status for r in report.manifest.routes]
     assert statuses == ["completed", "failed", "completed"]
-    failed = report.manifest["routes"][1]
-    assert failed["attempts"] == 2 and "injected" in failed["error"] and calls.count(failed["id"]) == 2
+    failed = report.manifest.routes[1]
+    assert failed.attempts == 2 and "injected" in failed.error and calls.count(failed.id) == 2
     monkeypatch.setattr(backends, "generate_route", generate_route)
     assert main(["dataset", "info", job.out, "--failed"]) == 0
-    assert f"failed: {failed['id']}: " in capsys.readouterr().out
+    assert f"failed: {failed.id}: " in capsys.readouterr().out
     rerun = run_job(job, backend="inline", progress=False)  # a rerun retries only the failed route
-    assert rerun.ran == 1 and [r["status"] for r in rerun.manifest["routes"]] == ["completed"] * 3
+    assert rerun.ran == 1 and [r.status for r in rerun.manifest.routes] == ["completed"] * 3
 
 
 def test_min_ds_keeps_only_routes_that_score_and_records_the_others(tmp_path, capsys):
@@ -359,9 +361,9 @@ def test_min_ds_keeps_only_routes_that_score_and_records_the_others(tmp_path, ca
     args = ["generate", str(job_file), "--out", str(out), "--min-ds", "1", "--backend", "inline", "--no-progress"]
     assert main(args) == 0
     manifest = read_manifest(out)
-    (record,) = manifest["routes"]
-    assert record["status"] == "filtered" and record["ds"] == 0 and record["shards"] == []
-    assert manifest["frames"] == 0 and not list((out / "shards").iterdir())
+    (record,) = manifest.routes
+    assert record.status == "filtered" and record.score.ds == 0 and record.shards == ()
+    assert manifest.frames == 0 and not list((out / "shards").iterdir())
     assert "filtered" in capsys.readouterr().out and not (tmp_path / "elsewhere").exists()
 
 
@@ -387,7 +389,7 @@ def test_dataset_info_summarises_and_plots(small_dataset, tmp_path, capsys):
     out, report = small_dataset
     assert main(["dataset", "info", str(out), "--plot", str(tmp_path / "scores.png")]) == 0
     text = capsys.readouterr().out
-    assert f"{report.manifest['frames']} frames" in text and "KB/frame" in text and "grid" in text
+    assert f"{report.manifest.frames} frames" in text and "KB/frame" in text and "grid" in text
     assert (tmp_path / "scores.png").read_bytes().startswith(b"\x89PNG")
     assert main(["dataset", "info", str(tmp_path)]) == 2
     assert "no manifest.json" in capsys.readouterr().err
@@ -465,14 +467,14 @@ def test_a_dataset_with_frames_exports_as_ros_bags_with_the_experts_steps(small_
     manifest = read_manifest(out)
     assert main(["export", "rosbag", str(out), "--out", str(tmp_path / "bags"), "--no-bev"]) == 0
     first = GeneratedDataset(out, fields=("expert",))[0]["expert"]["waypoints_m"]
-    for record in manifest["routes"]:
-        with AnyReader([tmp_path / "bags" / record["id"]], default_typestore=typestore(False)) as reader:
+    for record in manifest.routes:
+        with AnyReader([tmp_path / "bags" / record.id], default_typestore=typestore(False)) as reader:
             counts = {c.topic: c.msgcount for c in reader.connections}
             (connection,) = [c for c in reader.connections if c.topic == "/expert/waypoints"]
             _, _, raw = next(reader.messages(connections=[connection]))
             path = reader.deserialize(raw, connection.msgtype)
-        assert counts["/ego/odom"] == counts["/expert/cmd"] == counts["/expert/waypoints"] == record["frames"]
-        if record is manifest["routes"][0]:  # the bag's waypoints are the stored ones
+        assert counts["/ego/odom"] == counts["/expert/cmd"] == counts["/expert/waypoints"] == record.frames
+        if record is manifest.routes[0]:  # the bag's waypoints are the stored ones
             got = [[p.pose.position.x, p.pose.position.y] for p in path.poses]
             np.testing.assert_allclose(got, first, atol=1e-9)
     assert main(["export", "rosbag", str(out), "--out", str(tmp_path / "bags"), "--no-bev"]) == 2  # exists
@@ -483,8 +485,9 @@ def test_a_dataset_with_frames_exports_as_ros_bags_with_the_experts_steps(small_
     victim = tmp_path / "victim"
     victim.mkdir()
     (victim / "precious.txt").write_text("mine")
-    manifest["routes"][0]["id"] = "../victim"
-    (hostile / "manifest.json").write_bytes(orjson.dumps(manifest))
+    on_disk = orjson.loads((out / "manifest.json").read_bytes())
+    on_disk["routes"][0]["id"] = "../victim"
+    (hostile / "manifest.json").write_bytes(orjson.dumps(on_disk))
     assert main(["export", "rosbag", str(hostile), "--out", str(tmp_path / "bags2"), "--no-bev", "--overwrite"]) == 2
     assert "cannot name a file" in capsys.readouterr().err
     assert (victim / "precious.txt").read_text() == "mine" and not (tmp_path / "bags2").exists()
@@ -525,7 +528,7 @@ def test_a_route_submitted_after_a_worker_died_goes_to_a_fresh_pool(tmp_path):
         while len(results) < 2:
             for task, _, record, error in backend.finished():
                 results[task.id] = (record, error)
-        assert "died" in results[first.id][1] and results[second.id][0]["status"] == "completed"
+        assert "died" in results[first.id][1] and results[second.id][0].status == "completed"
     finally:
         backend.close()
 
@@ -539,8 +542,34 @@ def test_the_manifest_is_written_after_the_first_route_then_at_most_every_interv
     writes: list[int] = []
     real = generate.write_manifest
     monkeypatch.setattr(generate, "MANIFEST_EVERY_S", 1e9)
-    monkeypatch.setattr(generate, "write_manifest", lambda out, m: (writes.append(m["frames"]), real(out, m)))
+    monkeypatch.setattr(generate, "write_manifest", lambda out, m: (writes.append(m.frames), real(out, m)))
     report = generate.run_job(small_job(tmp_path / "d"), backend="inline", progress=False)
     assert report.ran == 3 and len(writes) == 3  # at the start, after the first route, at the end
-    assert 0 == writes[0] < writes[1] < writes[2] == report.manifest["frames"]
-    assert orjson.loads((tmp_path / "d" / "manifest.json").read_bytes())["frames"] == report.manifest["frames"]
+    assert 0 == writes[0] < writes[1] < writes[2] == report.manifest.frames
+    assert orjson.loads((tmp_path / "d" / "manifest.json").read_bytes())["frames"] == report.manifest.frames
+
+
+def test_route_records_round_trip_and_a_damaged_manifest_names_its_file_and_key(tmp_path, grid_routes):
+    from datagen.manifest import MANIFEST, read_manifest
+    from datagen.records import Manifest, RouteRecord, RouteScore, RouteStatus
+    from datagen.shards import ShardDigest
+
+    score = RouteScore(ds=71.5, rc=100.0, irs=64.0, km=0.52, infractions={"min_speed": 1}, end="completed",
+                       frames_driven=400, duration_s=2.5)  # fmt: skip
+    kept = RouteRecord(0, "a", grid_routes[0], "sampled", 520.0, RouteStatus.COMPLETED, attempts=1, frames=40,
+                       shards=("a-000000.tar",), shard_digests=(ShardDigest("a-000000.tar", 10, "f" * 64),),
+                       bytes=10, score=score, town="grid")  # fmt: skip
+    failed = RouteRecord(1, "b", grid_routes[1], "sampled", 480.0, RouteStatus.FAILED, attempts=2, error="no world")
+    manifest = Manifest("x" * 16, "autopilot", ("frame",), (), 1, ("x",), (kept, failed))
+    again = Manifest.from_dict(orjson.loads(orjson.dumps(manifest.to_dict())), "m")
+    assert again == manifest and again.frames == 40 and again.shards == ("a-000000.tar",)
+    assert again.kept == (kept,) and not failed.done and kept.done
+    data = manifest.to_dict()
+    del data["routes"][1]["status"]
+    (tmp_path / MANIFEST).write_bytes(orjson.dumps(data))
+    with pytest.raises(PribootError, match=r"manifest.json: route #1: the route record lacks 'status'"):
+        read_manifest(tmp_path)
+    data["routes"][1]["status"] = "lost"
+    (tmp_path / MANIFEST).write_bytes(orjson.dumps(data))
+    with pytest.raises(PribootError, match=r"route #1: a damaged route record \('lost' is not a valid RouteStatus\)"):
+        read_manifest(tmp_path)

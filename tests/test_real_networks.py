@@ -52,7 +52,7 @@ def test_a_real_network_drives_records_scores_renders_and_generates(name, tmp_pa
     )  # fmt: skip
     report = run_job(job, progress=False)
     manifest = read_manifest(tmp_path / "data")
-    assert not report.failed and manifest["routes"][0]["status"] == "completed" and manifest["frames"] > 0
+    assert not report.failed and manifest.routes[0].status == "completed" and manifest.frames > 0
     capsys.readouterr()
 
 

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from datagen.manifest import MANIFEST, RouteStatus, read_manifest
+from datagen.manifest import MANIFEST, read_manifest
+from datagen.records import RouteRecord
 from datagen.rosbag.bag import check_bag_paths
 from datagen.rosbag.export import ExpertStep, ExportOptions, ExportSummary, export_drive
 from datagen.samples import decode_member
@@ -19,7 +20,7 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.map.town import Town, cached_town
 from priboot.sim.recorder import drive_metadata
-from priboot.sim.routes import Route, route_file_name
+from priboot.sim.routes import route_file_name
 from priboot.sim.vehicle import VehicleParams
 from priboot.sim.world import WorldConfig
 
@@ -28,8 +29,10 @@ def is_dataset(path: Path) -> bool:
     return path.is_dir() and (path / MANIFEST).is_file()
 
 
-def _route_samples(root: Path, record: dict, vehicle: VehicleParams) -> Iterator[tuple[Frame, ExpertStep | None]]:
-    for shard in record["shards"]:
+def _route_samples(
+    root: Path, record: RouteRecord, vehicle: VehicleParams
+) -> Iterator[tuple[Frame, ExpertStep | None]]:
+    for shard in record.shards:
         for key, members in iter_shard(root / SHARDS_DIR / shard):
             if "frame.bin" not in members:
                 raise PribootError(f"{root}: sample {key} has no frame.bin")
@@ -67,30 +70,29 @@ class _Lockstep:
 def export_dataset(root: Path, out: Path, options: ExportOptions) -> list[ExportSummary]:
     """One bag per kept route of the dataset at `root`, named by route id, in directory `out`."""
     manifest = read_manifest(root)
-    if "frame" not in manifest["fields"]:
+    if "frame" not in manifest.fields:
         raise PribootError(
             f"{root}: the dataset stores no full Frames (store.fields has no 'frame'); generate it with "
             "'frame' in store.fields to export ROS bags"
         )
-    records = [r for r in manifest["routes"] if r["status"] == RouteStatus.COMPLETED]
+    records = manifest.kept
     if not records:
         raise PribootError(f"{root}: the dataset has no completed route to export")
-    plan = [(r, out / options.fmt.bag_name(route_file_name(r["id"]))) for r in records]
+    plan = [(r, out / options.fmt.bag_name(route_file_name(r.id))) for r in records]
     check_bag_paths([bag for _, bag in plan], options.overwrite)
     out.mkdir(parents=True, exist_ok=True)
     towns: dict[str, Town] = {}
     vehicle, config = VehicleParams(), WorldConfig()
     done = []
     for record, bag in tqdm(plan, desc="exporting", unit="route", disable=len(plan) < 2):
-        route_dict = record["route"]
-        route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
+        route = record.route
         town = cached_town(towns, route.town)
-        meta = drive_metadata(town, route, str(manifest.get("agent", "expert")), config, "generated")
+        meta = drive_metadata(town, route, manifest.agent, config, "generated")
         drive = _Lockstep(_route_samples(root, record, vehicle))
         try:
             done.append(export_drive(drive.frames(), meta, town, bag, options,
-                                     experts=drive.experts() if "expert" in manifest["fields"] else None,
-                                     source=root / SHARDS_DIR / record["shards"][0]))  # fmt: skip
+                                     experts=drive.experts() if "expert" in manifest.fields else None,
+                                     source=root / SHARDS_DIR / record.shards[0]))  # fmt: skip
         except PribootError as exc:
-            print(f"priboot: warning: skipped route {record['id']}: {exc}", file=sys.stderr)
+            print(f"priboot: warning: skipped route {record.id}: {exc}", file=sys.stderr)
     return done

@@ -100,6 +100,22 @@ def validate_route(town: Town, route: Route) -> None:
                            f"{route.edges[0]!r} ({first_m:.1f} m long)")  # fmt: skip
 
 
+ROUTE_KEYS = {"id", "town", "edges", "start_offset_m", "density", "seed"}
+
+
+def route_from_dict(item: dict) -> Route:
+    """A route as `route_to_dict` writes it. Raises KeyError, TypeError, ValueError or
+    PribootError (a bad id, edge list or density); callers name the file."""
+    return Route(
+        id=item["id"],
+        town=str(item["town"]),
+        edges=tuple(str(e) for e in item["edges"]),
+        start_offset_m=_number(item.get("start_offset_m", 5.0), "start_offset_m"),
+        density=str(item.get("density", "regular")),
+        seed=item.get("seed", 0),
+    )
+
+
 def route_to_dict(route: Route) -> dict:
     return {**asdict(route), "edges": list(route.edges)}
 
@@ -134,27 +150,17 @@ def load_routes(path: Path | str) -> list[Route]:
             f"route file {path}: unsupported version {data.get('version')!r} (this priboot reads {VERSION})"
         )
     routes: list[Route] = []
-    known = {"id", "town", "edges", "start_offset_m", "density", "seed"}
     items = data.get("routes", [])
     if not isinstance(items, list):
         raise PribootError(f'route file {path}: "routes" must be a list of route objects, got {type(items).__name__}')
     for i, item in enumerate(items):
         if not isinstance(item, dict):
             raise PribootError(f"route file {path}: route #{i} is not an object")
-        unknown = set(item) - known
+        unknown = set(item) - ROUTE_KEYS
         if unknown:
             raise PribootError(f"route file {path}: route #{i} has unknown key(s) {sorted(unknown)}")
         try:
-            routes.append(
-                Route(
-                    id=item["id"],
-                    town=str(item["town"]),
-                    edges=tuple(str(e) for e in item["edges"]),
-                    start_offset_m=_number(item.get("start_offset_m", 5.0), "start_offset_m"),
-                    density=str(item.get("density", "regular")),
-                    seed=item.get("seed", 0),
-                )
-            )
+            routes.append(route_from_dict(item))
         except KeyError as exc:
             raise PribootError(f"route file {path}: route #{i} lacks {exc.args[0]!r}") from None
         except PribootError as exc:
