@@ -81,12 +81,13 @@ def main() -> None:
     for name in ("default", "roach", "priboot"):
         config = preset(name)
         renderer = BevRenderer(town, config)
-        renderer.set_route(path)
+        drive = renderer.start_drive(path)
         for f in frames[:20]:
-            renderer.push(f)
+            drive.push(f)
+        drive = renderer.start_drive(path)
         t0 = time.perf_counter()
         for f in frames:
-            renderer.push(f)
+            drive.push(f)
         rate = len(frames) / (time.perf_counter() - t0)
         sample = frames[:: max(1, len(frames) // 60)]
         t0 = time.perf_counter()

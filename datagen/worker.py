@@ -1,7 +1,7 @@
 """A worker's job: drive one route in its own SUMO world, store the frames, score the drive.
 
 Runs in a worker process (libsumo allows one simulation per process): towns, the agent and
-BEV renderers are kept between the routes a process drives, and torch runs on one thread, so
+BEV renderers are kept between the routes a process drives (`worker_state`), and torch runs on one thread, so
 a route's samples are the same bytes whichever process drives it.
 """
 
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -27,13 +26,14 @@ from metrics.results import score_outcome
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.bev.config import preset
-from priboot.bev.render import BevRenderer
+from priboot.bev.render import BevDrive
 from priboot.expert.features import measurements
 from priboot.map.route_path import RoutePath
-from priboot.map.town import Town, cached_town
-from priboot.sim.agents import Agent, make_agent
+from priboot.map.town import Town
+from priboot.sim.agents import Agent
 from priboot.sim.runner import drive_route
 from priboot.sim.vehicle import Command, SpeedSteer
+from priboot.sim.worker_state import worker_state
 from priboot.sim.world import EgoDriver, World
 
 
@@ -44,38 +44,6 @@ class RouteFailed(PribootError):
 def failure_reason(exc: Exception) -> str:
     """One line for an error: priboot's own messages as they are, others with their type."""
     return str(exc) if isinstance(exc, PribootError) else f"{type(exc).__name__}: {exc}"
-
-
-@dataclass
-class _Process:
-    towns: dict[str, Town]
-    agents: dict[tuple[str, str], Any]
-    renderers: dict[tuple[str, str], BevRenderer]
-
-
-_process = _Process({}, {}, {})
-
-
-def _town(source: str) -> Town:
-    return cached_town(_process.towns, source)
-
-
-def _agent(name: str, checkpoint: str) -> Any:
-    key = (name, checkpoint)
-    if key not in _process.agents:
-        if name == "expert":
-            import torch
-
-            torch.set_num_threads(1)  # the same arithmetic in every worker: byte-identical shards
-        _process.agents[key] = make_agent(name, checkpoint or None)
-    return _process.agents[key]
-
-
-def _renderer(town: Town, preset_name: str) -> BevRenderer:
-    key = (town.network_hash, preset_name)
-    if key not in _process.renderers:
-        _process.renderers[key] = BevRenderer(town, preset(preset_name))
-    return _process.renderers[key]
 
 
 class StoringAgent:
@@ -89,7 +57,7 @@ class StoringAgent:
         self.task, self.job, self.agent, self.labeller, self.writer = task, job, agent, labeller, writer
         self.driver: EgoDriver = agent.driver
         self.expert = agent if agent.name == "expert" else labeller
-        self.renderers: dict[str, BevRenderer] = {}
+        self.drives: dict[str, BevDrive] = {}  # per stored preset, this route's
         self.path: RoutePath | None = None
 
     def reset(self, town: Town, path: RoutePath) -> None:
@@ -97,15 +65,14 @@ class StoringAgent:
         if self.labeller is not None:
             self.labeller.reset(town, path)
         self.path = path
-        self.renderers = {}
+        self.drives = {}
         if "bev" in self.job.store.fields:
             expert_bev = self.expert.policy.bev_config if self.expert is not None else None
             for name in self.job.store.bev_presets:
                 # the expert's own raster is stored only where its config is the preset's (a
                 # checkpoint trained on an older version of the preset keeps that version)
                 if expert_bev != preset(name):
-                    renderer = self.renderers[name] = _renderer(town, name)
-                    renderer.set_route(path)
+                    self.drives[name] = worker_state().renderer(town, name).start_drive(path)
 
     def attach_world(self, world: World) -> None:
         for agent in (self.agent, self.labeller):  # a privileged driver (the labeller) reads the world
@@ -117,8 +84,8 @@ class StoringAgent:
         command = self.agent.act(frame)
         if self.labeller is not None:
             self.labeller.act(frame)
-        for renderer in self.renderers.values():
-            renderer.observe(frame)
+        for drive in self.drives.values():
+            drive.observe(frame)
         if frame.step % self.job.store.every_n_steps == 0:
             self._store(frame, command)
         return command
@@ -132,8 +99,8 @@ class StoringAgent:
             expert = (action.waypoints_m, action.target_speed_mps, action.command)
             bev[self.expert.policy.bev_config.name] = raster
         if "bev" in self.job.store.fields:
-            for name, renderer in self.renderers.items():
-                bev[name] = renderer.render(frame)
+            for name, drive in self.drives.items():
+                bev[name] = drive.render(frame)
             bev = {name: bev[name] for name in self.job.store.bev_presets}
         if measurement is None and "measurements" in self.job.store.fields:
             measurement = measurements(frame, self.path)
@@ -149,9 +116,11 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
     out = Path(out_dir)
     writer = RouteShardWriter(out / SHARDS_DIR, task.id, job.store.frames_per_shard)
     try:
-        town = _town(task.route.town)
-        agent = _agent(job.agent, job.checkpoint)
-        labeller = _agent("expert", job.checkpoint) if job.agent != "expert" and "expert" in job.store.fields else None
+        state = worker_state()
+        town = state.town(task.route.town)
+        agent = state.agent(job.agent, job.checkpoint)
+        labelled = job.agent != "expert" and "expert" in job.store.fields
+        labeller = state.agent("expert", job.checkpoint) if labelled else None
         storing = StoringAgent(task, job, agent, labeller, writer)
         result = drive_route(town, task.route, storing)
         scored = score_outcome(result.outcome, rule_set(job.rules), DEFAULT_IRS_LAMBDA, result.duration_system_s)

@@ -50,7 +50,7 @@ from metrics.results import score_outcome
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.bev.config import preset as bev_preset
-from priboot.bev.render import BevRenderer
+from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.map.town import Town
 from priboot.sim.routes import sample_routes
@@ -126,6 +126,8 @@ class UrbanDriveEnv(gym.Env):
         self._expert_renderer: BevRenderer | None = None
         if self.expert is not None and self.expert.bev_config.name != self.bev_config.name:
             self._expert_renderer = BevRenderer(self.town, self.expert.bev_config)
+        self._drive: BevDrive | None = None  # the episode's, as each renderer draws it
+        self._expert_drive: BevDrive | None = None
         c = len(self.bev_config.channels)
         h, w = self.bev_config.size_px
         self.observation_space = spaces.Dict({
@@ -157,9 +159,8 @@ class UrbanDriveEnv(gym.Env):
         self.world = open_world(self.town, route, EgoDriver.EXTERNAL)  # in a child if this process runs one
         path = self.world.path
         self.monitor = RouteMonitor(self.town, path, route.id, route.edges)
-        for renderer in (self.renderer, self._expert_renderer):
-            if renderer is not None:
-                renderer.set_route(path)
+        self._drive = self.renderer.start_drive(path)
+        self._expert_drive = None if self._expert_renderer is None else self._expert_renderer.start_drive(path)
         self._previous_steer, self._best_progress_m = 0.0, 0.0
         self._observe()
         assert self.monitor is not None and self._frame is not None
@@ -205,10 +206,11 @@ class UrbanDriveEnv(gym.Env):
         frame = self._frame = self.world.frame()
         path = self.world.path
         meas = np.clip(measurements(frame, path), -MEASUREMENT_BOUND, MEASUREMENT_BOUND)
-        self._obs = {"bev": self.renderer.push(frame), "measurements": meas}
+        assert self._drive is not None
+        self._obs = {"bev": self._drive.push(frame), "measurements": meas}
         self._expert_info = None
         if self.expert is not None:
-            raster = self._obs["bev"] if self._expert_renderer is None else self._expert_renderer.push(frame)
+            raster = self._obs["bev"] if self._expert_drive is None else self._expert_drive.push(frame)
             command, waypoints, target = self.expert.act(raster, meas)
             # within the speed-steer bounds whatever max_speed_mps says (the network's own target stays as it is)
             command = np.clip(command, self.speed_steer_space.low, self.speed_steer_space.high).astype(np.float32)

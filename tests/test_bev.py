@@ -6,7 +6,7 @@ import pytest
 
 from logs.errors import PribootError
 from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks, SignalState
-from priboot.bev import BevRenderer, FrameHistory, check_raster, preset
+from priboot.bev import BevRenderer, check_raster, preset
 from priboot.bev import static as static_module
 from priboot.bev.config import BevConfig, Channel
 
@@ -85,15 +85,15 @@ def test_overlapping_boxes_are_both_filled(roach):
 
 def test_history_channels_show_past_poses_at_their_times(roach):
     x0, y0 = 300.0, 300.0
-    history = FrameHistory(2.0)
+    drive = roach.start_drive(None)
     frames = []
     for step in range(21):  # an actor drives ahead at 2 m/s for 2 s while the ego stands
         t = 0.1 * step
         ax, ay = world_from_ego(x0, y0, YAW, 10.0 + 2.0 * t, 0.0)
         frame = ego_at(x0, y0, YAW, t, actors([(ActorClass.CAR, ax, ay, YAW, 1.0, 1.0)]), step=step)
-        history.push(frame)
+        drive.observe(frame)
         frames.append(frame)
-    raster = roach.render(frames[-1], history=history)
+    raster = roach.render(frames[-1], drive)
     for name, t in (("vehicles@-1.5s", 0.5), ("vehicles@-1.0s", 1.0), ("vehicles@-0.5s", 1.5), ("vehicles", 2.0)):
         rows, _ = np.nonzero(channel(raster, roach.config, name))
         assert rows.mean() == pytest.approx(roach.config.ego_px[0] - (10.0 + 2.0 * t) * 5.0, abs=1.0), name
@@ -146,10 +146,10 @@ def test_a_stop_sign_line_shows_in_its_channel(grid_town):
     assert near.any() and np.abs(cols[near] - config.ego_px[1]).min() <= 2
 
 
-def _stop_line_ahead_px(renderer, frame, back_m):
+def _stop_line_ahead_px(drive, frame, back_m):
     """Pixels of the stop mask on the row of a stop line back_m ahead of the ego's centre."""
-    config = renderer.config
-    rows, cols = np.nonzero(channel(renderer.push(frame), config, "stop_signs_pending"))
+    config = drive.renderer.config
+    rows, cols = np.nonzero(channel(drive.push(frame), config, "stop_signs_pending"))
     near = (np.abs(rows - (config.ego_px[0] - back_m * config.pixels_per_m)) <= 2) & (
         np.abs(cols - config.ego_px[1]) <= 4
     )
@@ -170,17 +170,19 @@ def _drive_to_stop_line(town, stop_speed_mps):
 
 def test_the_stop_mask_hides_a_stop_line_once_the_ego_has_stopped_at_it(grid_town):
     renderer = BevRenderer(grid_town, preset("default"))
-    seen = [_stop_line_ahead_px(renderer, frame, back) for frame, back in _drive_to_stop_line(grid_town, 0.0)]
+    drive = renderer.start_drive(None)
+    seen = [_stop_line_ahead_px(drive, frame, back) for frame, back in _drive_to_stop_line(grid_town, 0.0)]
     assert all(n > 0 for n in seen[:3]), seen  # approaching: the line shows
     assert seen[3:] == [0, 0]  # stopped in the zone: it is obeyed, the mask drops it
-    # a new drive (time goes back) forgets the stop
     frame, back = _drive_to_stop_line(grid_town, 0.0)[0]
-    assert _stop_line_ahead_px(renderer, frame, back) > 0
+    # another drive on the same renderer has its own stops; time going back in one begins anew
+    assert _stop_line_ahead_px(renderer.start_drive(None), frame, back) > 0
+    assert _stop_line_ahead_px(drive, frame, back) > 0
 
 
 def test_the_stop_mask_keeps_a_stop_line_the_ego_only_slowed_for(grid_town):
-    renderer = BevRenderer(grid_town, preset("default"))
-    seen = [_stop_line_ahead_px(renderer, frame, back) for frame, back in _drive_to_stop_line(grid_town, 0.5)]
+    drive = BevRenderer(grid_town, preset("default")).start_drive(None)
+    seen = [_stop_line_ahead_px(drive, frame, back) for frame, back in _drive_to_stop_line(grid_town, 0.5)]
     assert all(n > 0 for n in seen), seen  # 0.5 m/s is not a stop (the leaderboard's 0.1 m/s)
 
 
@@ -284,15 +286,16 @@ def test_on_the_route_only_the_light_of_the_routes_movement_shows(grid_town):
     lane, rows = next((ln, r) for ln, r in rows_by_lane.items() if len({to_edge[i] for i in r}) >= 2)
     taken, other = rows[0], next(r for r in rows if to_edge[r] != to_edge[rows[0]])
     renderer = BevRenderer(grid_town, preset("priboot"))
-    renderer.set_route(build_route_path(grid_town, [grid_town.lanes[lane].edge_id, to_edge[taken]]))
+    on_route = renderer.start_drive(build_route_path(grid_town, [grid_town.lanes[lane].edge_id, to_edge[taken]]))
     x, y, yaw = _approach(grid_town, lines, taken)
     states = np.array([SignalState.GREEN_PRIORITY, SignalState.RED], np.uint8)
     signals = SignalLinks(lines.tls_ids[[taken, other]], lines.link_index[[taken, other]], states)
-    raster = renderer.render(ego_at(x, y, yaw, signals=signals))
+    frame = ego_at(x, y, yaw, signals=signals)
+    raster = on_route.render(frame)
     assert channel(raster, renderer.config, "tl_green").any()
     assert not channel(raster, renderer.config, "tl_red").any()
-    renderer.set_route(None)  # without a route every link shows
-    assert channel(renderer.render(ego_at(x, y, yaw, signals=signals)), renderer.config, "tl_red").any()
+    assert channel(renderer.render(frame), renderer.config, "tl_red").any()  # without a route every link shows
+    assert not channel(on_route.render(frame), renderer.config, "tl_red").any()  # each drive keeps its own
 
 
 def test_every_preset_renders_a_recorded_drive_exactly_as_before(grid_town):
@@ -313,9 +316,8 @@ def test_every_preset_renders_a_recorded_drive_exactly_as_before(grid_town):
     assert meta.network_hash == grid_town.network_hash and len(frames) == expected["frames"]
     path = build_route_path(grid_town, tuple(meta.route["edges"]), meta.route["start_offset_m"])
     for name, digest in expected["sha256"].items():
-        renderer = BevRenderer(grid_town, preset(name))
-        renderer.set_route(path)
+        drive = BevRenderer(grid_town, preset(name)).start_drive(path)
         h = hashlib.sha256()
         for frame in frames:
-            h.update(renderer.push(frame).tobytes())
+            h.update(drive.push(frame).tobytes())
         assert h.hexdigest() == digest, f"preset {name!r} no longer renders the recorded drive as before"

@@ -154,10 +154,11 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
             len(sample["frame"].actors), len(BOX_COLUMNS))  # fmt: skip
     # The stored BEV is lossless: the first route's Frames, rendered again in order, give it back.
     route = manifest.routes[0]
-    renderer = BevRenderer(grid_town, preset("default"))
-    renderer.set_route(build_route_path(grid_town, route.route.edges, route.route.start_offset_m))
+    drive = BevRenderer(grid_town, preset("default")).start_drive(
+        build_route_path(grid_town, route.route.edges, route.route.start_offset_m)
+    )
     for i in range(route.frames):
-        np.testing.assert_array_equal(renderer.push(data[i]["frame"]), bev[i])
+        np.testing.assert_array_equal(drive.push(data[i]["frame"]), bev[i])
 
 
 def test_same_shards_whatever_the_worker_count_and_a_rerun_skips_done_routes(small_dataset, tmp_path):

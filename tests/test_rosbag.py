@@ -106,9 +106,8 @@ def test_bag_reads_back_with_one_message_per_frame_equal_to_the_frames(tmp_path,
     assert all(x.from_lane and x.to_lane for x in signals)
 
     config = preset("default")
-    renderer = BevRenderer(grid_town, config)
-    renderer.set_route(route_path_for_log(grid_town, meta, log))
-    expected = composite(renderer.push(frames[0]), config)
+    drive = BevRenderer(grid_town, config).start_drive(route_path_for_log(grid_town, meta, log))
+    expected = composite(drive.push(frames[0]), config)
     image = messages["/bev/image"][0][1]
     assert (image.encoding, image.height, image.width) == ("bgr8", *config.size_px)
     assert np.array_equal(image.data.reshape(expected.shape), expected)
@@ -130,9 +129,8 @@ def test_bev_channels_as_mono_images(tmp_path, short_log, grid_town):
     config = preset("roach")
     topics = [channel_topic(n) for n in config.channel_names]
     assert all(counts[t] == 5 for t in topics) and len(set(topics)) == len(topics)
-    renderer = BevRenderer(grid_town, config)
-    renderer.set_route(route_path_for_log(grid_town, meta, log))
-    raster = renderer.push(frames[0])
+    drive = BevRenderer(grid_town, config).start_drive(route_path_for_log(grid_town, meta, log))
+    raster = drive.push(frames[0])
     for plane, topic in zip(raster, topics, strict=True):
         image = messages[topic][0][1]
         assert image.encoding == "mono8" and np.array_equal(image.data.reshape(plane.shape), plane)

@@ -124,10 +124,7 @@ def export_drive(
     """Write one drive's Frames (and, where given, the expert's step at each) as a bag."""
     route = route_path_for_log(town, meta, source or path)
     config = options.bev_config
-    renderer = None
-    if config is not None:
-        renderer = BevRenderer(town, config)
-        renderer.set_route(route)
+    drive = None if config is None else BevRenderer(town, config).start_drive(route)
     stop_lines = _stop_lines(town)
     expert_steps: Iterator[ExpertStep | None] = iter(experts) if experts is not None else iter(())
     count = 0
@@ -137,7 +134,7 @@ def export_drive(
         marker_ids: dict[str, int] = {}
         signals_wire = SignalsWire(stop_lines, ros1)
         conn = {topic: bag.topic(topic, msgtype) for topic, msgtype in TOPICS.items()}
-        if renderer is not None:
+        if drive is not None:
             conn[BEV_TOPIC] = bag.topic(BEV_TOPIC, IMAGE_TYPE)
             channel_conns = (
                 [bag.topic(channel_topic(name), IMAGE_TYPE) for name in config.channel_names]  # type: ignore[union-attr]
@@ -156,8 +153,8 @@ def export_drive(
             bag.write(conn["/ego/odom"], t_ns, build.odometry(frame, t_ns))
             bag.write_serialized(conn["/actors"], t_ns, actor_markers_bytes(frame, t_ns, ros1, marker_ids))
             bag.write_serialized(conn["/signals"], t_ns, signals_wire(frame, t_ns))
-            if renderer is not None:
-                raster = renderer.push(frame)
+            if drive is not None:
+                raster = drive.push(frame)
                 bag.write(conn[BEV_TOPIC], t_ns, build.image(composite(raster, config), t_ns, "bgr8"))  # type: ignore[arg-type]
                 for plane, channel_conn in zip(raster, channel_conns, strict=False):
                     bag.write(channel_conn, t_ns, build.image(plane, t_ns, "mono8"))

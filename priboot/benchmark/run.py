@@ -28,8 +28,6 @@ from priboot.sim.processes import die_with_parent
 from priboot.sim.routes import Route, route_to_dict
 
 RULES = "lb2"
-_towns: dict[str, Any] = {}
-_agents: dict[tuple[str, str], Any] = {}
 
 
 @dataclass(frozen=True)
@@ -43,17 +41,15 @@ class BenchmarkReport:
 def _drive(job: tuple[str, str, str, dict]) -> tuple[str, str, ScoredRoute]:
     import torch
 
-    from priboot.map.town import cached_town
-    from priboot.sim.agents import make_agent
     from priboot.sim.runner import drive_route
+    from priboot.sim.worker_state import worker_state
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
     condition, agent_name, checkpoint, route_dict = job
     route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
-    town = cached_town(_towns, route.town)
-    key = (agent_name, checkpoint)
-    expert_checkpoint = (checkpoint or None) if agent_name == "expert" else None  # the others take none
-    agent = _agents.get(key) or _agents.setdefault(key, make_agent(agent_name, expert_checkpoint))
+    state = worker_state()
+    town = state.town(route.town)
+    agent = state.agent(agent_name, checkpoint if agent_name == "expert" else "")  # the others take none
     result = drive_route(town, route, agent)
     scored = score_outcome(result.outcome, rule_set(RULES), DEFAULT_IRS_LAMBDA, result.duration_system_s,
                            agent=agent_name)  # fmt: skip

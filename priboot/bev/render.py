@@ -103,6 +103,85 @@ class FrameHistory:
         return self._frames[-1] if self._frames else None
 
 
+class BevDrive:
+    """One drive as a renderer draws it: its route (the ribbon, and which lights show on it) and
+    what has been seen of it so far (recent frames for history channels, stops made for the stop
+    mask). Made by `BevRenderer.start_drive`; feed it the drive's frames in order with `observe`
+    (or `push`, which also renders). Each drive is its own: one renderer can draw several."""
+
+    def __init__(self, renderer: BevRenderer, path: RoutePath | None) -> None:
+        self.renderer, self.route = renderer, path
+        config = renderer.config
+        self.history = FrameHistory(-min(config.history_s, default=0.0))
+        self.stops = StopSignMemory(renderer.town) if renderer.draws_stop_mask else None
+        self.ribbon_pieces, self.ribbon_starts = (
+            ([], np.zeros(0, int)) if path is None else _ribbon(path.polyline_m, config.route_width_m)
+        )
+        skip = renderer.lights_off_route(path).tolist()
+        self.tl_rows_drawn: dict[tuple[str, int], list[int]] = {}
+        for key, rows in renderer.light_rows.items():
+            kept = [r for r in rows if not skip[r]]
+            if kept:
+                self.tl_rows_drawn[key] = kept
+        # Per frame, by time; a frame is known by identity too (a client may send two at one time).
+        self._geometry: dict[float, tuple[Frame, _FrameGeometry]] = {}
+
+    def observe(self, frame: Frame) -> None:
+        """Add `frame` to what the drive remembers (its history and stops) without rendering it."""
+        new_drive = self.history.push(frame)  # time went back: a new drive fed to this one
+        if self.stops is not None:
+            if new_drive:
+                self.stops.reset()
+            self.stops.update(frame.ego)
+
+    def push(self, frame: Frame, pose: Pose | None = None) -> np.ndarray:
+        """Observe `frame`, then render it."""
+        self.observe(frame)
+        return self.renderer.render(frame, self, pose)
+
+    def render(self, frame: Frame, pose: Pose | None = None) -> np.ndarray:
+        return self.renderer.render(frame, self, pose)
+
+    def geometry(self, frame: Frame) -> _FrameGeometry:
+        cached = self._geometry.get(frame.time_s)
+        if cached is not None and cached[0] is frame:
+            return cached[1]
+        if len(self._geometry) > 64:
+            self._geometry.clear()
+        geometry = _FrameGeometry(self.renderer, self, frame)
+        self._geometry[frame.time_s] = (frame, geometry)
+        return geometry
+
+    def frame_at(self, frame: Frame, offset_s: float) -> Frame:
+        """The frame offset_s before `frame`; `frame` itself when the history has nothing older."""
+        if offset_s == 0:
+            return frame
+        past = self.history.at(frame.time_s + offset_s)
+        return frame if past is None or past.time_s > frame.time_s + 1e-6 else past
+
+    def route_pieces(self, now: Frame, reach_m: float) -> list[np.ndarray]:
+        """Ribbon polygons of the route from a little behind the ego's progress to reach_m ahead."""
+        path = self.route
+        if path is None or not self.ribbon_pieces:
+            return []
+        s0 = path.start_m + now.route.distance_along_m
+        first = int(np.searchsorted(path.arc_m, s0 - 2.0)) - 1
+        last = int(np.searchsorted(path.arc_m, s0 + reach_m))
+        lo = max(0, int(np.searchsorted(self.ribbon_starts, first, side="right")) - 1)
+        hi = int(np.searchsorted(self.ribbon_starts, last, side="right"))
+        return self.ribbon_pieces[lo:hi]
+
+    def pending_stop_quads(self, pose: Pose) -> np.ndarray:
+        """Quads of the stop-sign lines in reach of the view that the ego has not stopped at."""
+        renderer, memory = self.renderer, self.stops
+        if memory is None or not len(renderer.stop_sign_quads_m):
+            return np.zeros((0, 4, 2))
+        gap = memory.geometry.mid - np.array(pose[:2])
+        near = np.einsum("ij,ij->i", gap, gap) <= renderer.reach_m**2
+        near[memory.obeyed_or_behind()] = False
+        return renderer.stop_sign_quads_m[near]
+
+
 class _FrameGeometry:
     """What one Frame contributes in world coordinates, computed once however many renders
     (as the current frame, then as history) use it. Signal stop lines are ordered green, yellow,
@@ -110,7 +189,7 @@ class _FrameGeometry:
 
     __slots__ = ("corners_m", "kind_rows", "signal_segments_m", "signal_values", "signal_runs")
 
-    def __init__(self, renderer: BevRenderer, frame: Frame) -> None:
+    def __init__(self, renderer: BevRenderer, drive: BevDrive, frame: Frame) -> None:
         actors = frame.actors
         self.corners_m = footprint_corners(actors.pose, actors.extent_m) if len(actors) else _NO_QUADS
         cls = actors.actor_class
@@ -118,7 +197,7 @@ class _FrameGeometry:
         by_value: dict[int, list[int]] = {80: [], 170: [], 255: []}
         signals = frame.signals
         if len(signals):
-            drawn = renderer._tl_rows_drawn
+            drawn = drive.tl_rows_drawn
             keys = zip(signals.tls_ids.tolist(), signals.link_index.tolist(), strict=True)
             for key, value in zip(keys, _TL_VALUE[signals.state].tolist(), strict=True):
                 if value:
@@ -151,22 +230,16 @@ class BevRenderer:
         self.static: StaticLayers | TiledStaticLayers = static_layers(town, config, use_disk_cache)
         self._static_index = {k: i for i, k in enumerate(self.static.kinds)}
         lines = town.signal_stop_lines
-        self._tl_rows: dict[tuple[str, int], list[int]] = {}
+        self.light_rows: dict[tuple[str, int], list[int]] = {}  # a light's link -> its stop-line rows
         for row, key in enumerate(zip(lines.tls_ids.tolist(), lines.link_index.tolist(), strict=True)):
-            self._tl_rows.setdefault(key, []).append(row)
+            self.light_rows.setdefault(key, []).append(row)
         self._tl_from_edge = np.array([town.lanes[ln].edge_id for ln in lines.lane_ids.tolist()], dtype=object)
         self._tl_to_edge = np.array([town.lanes[ln].edge_id for ln in lines.to_lane_ids.tolist()], dtype=object)
         self._stop_quads_m = _line_quads(lines.segment_m, config.stop_line_width_m)
-        self._stop_memory: StopSignMemory | None = None
-        if any(c.kind == "stop_signs_pending" for c in config.channels):
-            self._stop_memory = StopSignMemory(town)
-            self._stop_sign_quads_m = _line_quads(town.stop_sign_lines.segment_m, config.stop_line_width_m)
-        self._route: RoutePath | None = None
-        self._ribbon_pieces: list[np.ndarray] = []
-        self._ribbon_starts = np.zeros(0, int)
-        self._route_skip: np.ndarray = np.zeros(len(lines), bool)
-        self._tl_rows_drawn: dict[tuple[str, int], list[int]] = {}
-        self._set_drawn_rows()
+        self.draws_stop_mask = any(c.kind == "stop_signs_pending" for c in config.channels)
+        self.stop_sign_quads_m = (
+            _line_quads(town.stop_sign_lines.segment_m, config.stop_line_width_m) if self.draws_stop_mask else _NO_QUADS
+        )
         used = {c.kind for c in config.channels}
         self._actor_kinds = [(kind, select) for kind, select in _ACTOR_KINDS.items() if kind in used]
         self._last_static: tuple[Pose, list[np.ndarray]] | None = None  # a standing ego's view is reused
@@ -179,21 +252,9 @@ class BevRenderer:
         for ci, c in enumerate(config.channels):
             if c.kind not in STATIC_KINDS:
                 self._by_time.setdefault(c.time_s, []).append((ci, c.kind))
-        self.history = FrameHistory(-min(config.history_s, default=0.0))
-        self._geometry: dict[int, tuple[Frame, _FrameGeometry]] = {}
-        ppm = config.pixels_per_m
-        self._reach_m = float(np.hypot(h, w)) / ppm
+        self.reach_m = float(np.hypot(h, w)) / config.pixels_per_m  # the farthest a drawn point can be
         self._draws_route = any(c.kind == "route" for c in config.channels)
-
-    def _frame_geometry(self, frame: Frame) -> _FrameGeometry:
-        cached = self._geometry.get(id(frame))
-        if cached is not None and cached[0] is frame:
-            return cached[1]
-        if len(self._geometry) > 64:
-            self._geometry.clear()
-        geometry = _FrameGeometry(self, frame)
-        self._geometry[id(frame)] = (frame, geometry)
-        return geometry
+        self._routeless: BevDrive | None = None  # what `render` without a drive draws with
 
     # ---- geometry ---------------------------------------------------------------------------
     def raster_from_world(self, pose: Pose) -> np.ndarray:
@@ -207,58 +268,44 @@ class BevRenderer:
         b = np.array([col0, row0]) - a @ np.array([x0, y0])
         return np.column_stack([a, b])
 
-    # ---- route ------------------------------------------------------------------------------
-    def set_route(self, path: RoutePath | None) -> None:
-        """Begin a drive on `path` (None: no route drawn): forgets the history and the stops. On the
-        route's own approaches only the route's movement's light shows."""
-        self._route = path
-        self.history.clear()
-        if self._stop_memory is not None:
-            self._stop_memory.reset()
-        self._ribbon_pieces, self._ribbon_starts = (
-            ([], np.zeros(0, int)) if path is None else _ribbon(path.polyline_m, self.config.route_width_m)
-        )
+    # ---- drives -----------------------------------------------------------------------------
+    def start_drive(self, path: RoutePath | None) -> BevDrive:
+        """A new drive on `path` (None: no route drawn, every light shows)."""
+        return BevDrive(self, path)
+
+    def lights_off_route(self, path: RoutePath | None) -> np.ndarray:
+        """Per signal stop line, True where it is on the route's approaches but not of the
+        route's own movement: on the route only the route's movement's light shows."""
         lines = self.town.signal_stop_lines
         if path is None or not len(lines):
-            self._route_skip = np.zeros(len(lines), bool)
-        else:
-            edges, movements = route_movements(self.town, path)
-            on_route = np.isin(self._tl_from_edge, edges)
-            taken = np.array([(a, b) in movements for a, b in zip(self._tl_from_edge, self._tl_to_edge, strict=True)])
-            self._route_skip = on_route & ~taken
-        self._set_drawn_rows()
-        self._geometry.clear()  # signal selections depend on the route
-
-    def _set_drawn_rows(self) -> None:
-        """For each light's link, the stop-line rows it draws on this route."""
-        skip = self._route_skip.tolist()
-        self._tl_rows_drawn = {}
-        for key, rows in self._tl_rows.items():
-            kept = [r for r in rows if not skip[r]]
-            if kept:
-                self._tl_rows_drawn[key] = kept
+            return np.zeros(len(lines), bool)
+        edges, movements = route_movements(self.town, path)
+        on_route = np.isin(self._tl_from_edge, edges)
+        taken = np.array([(a, b) in movements for a, b in zip(self._tl_from_edge, self._tl_to_edge, strict=True)])
+        return on_route & ~taken
 
     # ---- rendering --------------------------------------------------------------------------
-    def render(self, frame: Frame, pose: Pose | None = None, history: FrameHistory | None = None) -> np.ndarray:
-        """The raster of `frame` seen from `pose` (default: the ego's). History channels read
-        `history` (default: the renderer's own, which `push` fills); the stop mask
-        (`stop_signs_pending`) reads the stops of the drive that `push` has fed."""
+    def render(self, frame: Frame, drive: BevDrive | None = None, pose: Pose | None = None) -> np.ndarray:
+        """The raster of `frame` of `drive` seen from `pose` (default: the ego's). The route, the
+        history channels and the stop mask come from the drive: what it has observed. Without a
+        drive: no route, no past (history channels repeat the frame), every stop line pending."""
+        if drive is None:
+            drive = self._routeless = self._routeless or BevDrive(self, None)
         pose = (frame.ego.x_m, frame.ego.y_m, frame.ego.yaw_rad) if pose is None else tuple(map(float, pose))
         if len(pose) != 3 or not all(map(math.isfinite, pose)):
             raise PribootError(f"BEV pose must be three finite numbers (x_m, y_m, yaw_rad), got {pose}")
-        history = history if history is not None else self.history
         m = self.raster_from_world(pose)  # type: ignore[arg-type]
         out = np.zeros(self._shape, np.uint8)
         self._draw_static(out, m, pose)  # type: ignore[arg-type]
 
         # Every world point of every dynamic channel goes through one affine transform.
-        geometries = {t: self._frame_geometry(self._frame_at(frame, history, t)) for t in self._by_time}
+        geometries = {t: drive.geometry(drive.frame_at(frame, t)) for t in self._by_time}
         parts = [_box_corners(pose, frame.ego.length_m, frame.ego.width_m)]
         for g in geometries.values():
             parts += [g.corners_m.reshape(-1, 2), g.signal_segments_m.reshape(-1, 2)]
-        pieces = self._route_pieces(frame)
+        pieces = drive.route_pieces(frame, self.reach_m) if self._draws_route else []
         parts += pieces
-        pending = self._pending_stop_quads(pose)
+        pending = drive.pending_stop_quads(pose)
         parts.append(pending.reshape(-1, 2))
         points = np.concatenate(parts).reshape(-1, 1, 2)
         px = cv2.transform(points, m * _SCALE).reshape(-1, 2)
@@ -297,38 +344,6 @@ class BevRenderer:
                         fill_convex(plane, boxes[rows], 255, _SHIFT)
         return out
 
-    @staticmethod
-    def _frame_at(frame: Frame, history: FrameHistory, offset_s: float) -> Frame:
-        """The frame offset_s before `frame`; `frame` itself when the history has nothing older."""
-        if offset_s == 0:
-            return frame
-        past = history.at(frame.time_s + offset_s)
-        return frame if past is None or past.time_s > frame.time_s + 1e-6 else past
-
-    def observe(self, frame: Frame) -> None:
-        """Add `frame` to what the renderer remembers of the drive (its history and stops) without
-        rendering it: for a drive fed in order whose every frame need not be drawn."""
-        new_drive = self.history.push(frame)
-        if self._stop_memory is not None:
-            if new_drive:
-                self._stop_memory.reset()
-            self._stop_memory.update(frame.ego)
-
-    def push(self, frame: Frame, pose: Pose | None = None) -> np.ndarray:
-        """Observe `frame`, then render it: for a drive fed in order."""
-        self.observe(frame)
-        return self.render(frame, pose)
-
-    def _pending_stop_quads(self, pose: Pose) -> np.ndarray:
-        """Quads of the stop-sign lines in reach of the view that the ego has not stopped at."""
-        memory = self._stop_memory
-        if memory is None or not len(self._stop_sign_quads_m):
-            return np.zeros((0, 4, 2))
-        gap = memory.geometry.mid - np.array(pose[:2])
-        near = np.einsum("ij,ij->i", gap, gap) <= self._reach_m**2
-        near[memory.obeyed_or_behind()] = False
-        return self._stop_sign_quads_m[near]
-
     def _draw_static(self, out: np.ndarray, m: np.ndarray, pose: Pose | None = None) -> None:
         """The static planes of the view `m`; `pose` (the view's) lets a standing ego's next
         render reuse this one's warp."""
@@ -360,18 +375,6 @@ class BevRenderer:
         stacked = np.concatenate(planes, axis=2) if len(planes) > 1 else planes[0]
         for ci, si in self._static_out:
             out[ci] = stacked[:, :, si]
-
-    def _route_pieces(self, now: Frame) -> list[np.ndarray]:
-        """Ribbon polygons of the route from a little behind the ego's progress to the edge of the view."""
-        path = self._route
-        if path is None or not self._draws_route or not self._ribbon_pieces:
-            return []
-        s0 = path.start_m + now.route.distance_along_m
-        first = int(np.searchsorted(path.arc_m, s0 - 2.0)) - 1
-        last = int(np.searchsorted(path.arc_m, s0 + self._reach_m))
-        lo = max(0, int(np.searchsorted(self._ribbon_starts, first, side="right")) - 1)
-        hi = int(np.searchsorted(self._ribbon_starts, last, side="right"))
-        return self._ribbon_pieces[lo:hi]
 
     @staticmethod
     def _draw_signals(plane: np.ndarray, segments: np.ndarray, g: _FrameGeometry, kind: str) -> None:

@@ -11,19 +11,17 @@ from tqdm import tqdm
 from logs.errors import PribootError
 from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
-from priboot.bev.render import BevRenderer
+from priboot.bev.render import BevDrive, BevRenderer
 from priboot.bev.visual import colourise
 from priboot.map.log_town import route_path_for_log, town_for_log
 from priboot.map.town import Town
 from priboot.report.png import write_png
 
 
-def renderer_for_log(reader: LogReader, config: BevConfig, towns: dict[str, Town] | None = None) -> BevRenderer:
-    """A renderer on the log's town (checked against its network hash) with the log's route."""
+def drive_for_log(reader: LogReader, config: BevConfig, towns: dict[str, Town] | None = None) -> BevDrive:
+    """The log's drive, to be fed its frames, on its town (checked against its network hash) and route."""
     town = town_for_log(reader.metadata, reader.path, towns)
-    renderer = BevRenderer(town, config)
-    renderer.set_route(route_path_for_log(town, reader.metadata, reader.path))
-    return renderer
+    return BevRenderer(town, config).start_drive(route_path_for_log(town, reader.metadata, reader.path))
 
 
 def render_log(
@@ -35,7 +33,7 @@ def render_log(
     if every < 1:
         raise PribootError(f"--every must be >= 1, got {every}")
     with LogReader(log) as reader:
-        renderer = renderer_for_log(reader, config)
+        drive = drive_for_log(reader, config)
         fps = 1.0 / reader.metadata.step_length_s
         writer = tmp = None
         if video is not None:
@@ -46,7 +44,7 @@ def render_log(
         count = 0
         try:
             for frame in tqdm(reader, total=reader.frame_count, desc=f"rendering {log.name}", unit="frame"):
-                picture = colourise(renderer.push(frame), config)
+                picture = colourise(drive.push(frame), config)
                 if tmp is not None:
                     if writer is None:
                         height, width = picture.shape[:2]

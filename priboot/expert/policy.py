@@ -20,7 +20,7 @@ import numpy as np
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.bev.config import BevConfig
-from priboot.bev.render import BevRenderer
+from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.checkpoint import load_checkpoint
 from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
@@ -132,7 +132,7 @@ class ExpertAgent:
         self.policy = policy or ExpertPolicy.load(checkpoint)
         self.sensors = (f"priboot.bev.{self.policy.bev_config.name}", "priboot.measurements")
         self._renderers: dict[str, BevRenderer] = {}
-        self.renderer: BevRenderer | None = None
+        self.drive: BevDrive | None = None
         self.path: RoutePath | None = None
         self.last: tuple[np.ndarray, np.ndarray, ExpertAction] | None = None  # what it saw and did
 
@@ -140,13 +140,12 @@ class ExpertAgent:
         renderer = self._renderers.get(town.network_hash)
         if renderer is None:
             renderer = self._renderers[town.network_hash] = BevRenderer(town, self.policy.bev_config)
-        renderer.set_route(path)
-        self.renderer, self.path = renderer, path
+        self.drive, self.path = renderer.start_drive(path), path
 
     def act(self, frame: Frame) -> SpeedSteer:
-        if self.renderer is None or self.path is None:
+        if self.drive is None or self.path is None:
             raise PribootError("the expert agent was not reset onto a route")
-        raster = self.renderer.push(frame)
+        raster = self.drive.push(frame)
         meas = measurements(frame, self.path)
         action = self.policy.act(raster[None], meas[None])[0]
         self.last = (raster, meas, action)

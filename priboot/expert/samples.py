@@ -26,7 +26,7 @@ from logs.atomic import file_sha256
 from logs.frame import Frame
 from logs.mcap_log import LogReader
 from priboot.bev.config import BevConfig
-from priboot.bev.render import BevRenderer
+from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements, to_ego_frame
 from priboot.expert.train_args import SampleConfig  # re-exported: where samples are configured
 from priboot.map.log_town import route_path_for_log, town_for_log
@@ -120,16 +120,16 @@ def _future(frames: list[Frame], i: int, steps: list[int]) -> list[Frame] | None
 
 
 def samples_from_frames(
-    frames: list[Frame], renderer: BevRenderer, route: RoutePath, config: SampleConfig, rng: np.random.Generator,
+    frames: list[Frame], drive: BevDrive, route: RoutePath, config: SampleConfig, rng: np.random.Generator,
     step_length_s: float,
 ) -> Samples:  # fmt: skip
-    """Samples of one drive; `renderer` must be fresh for this drive (history is fed in order)."""
+    """Samples of one drive, its frames fed in order to `drive` (a fresh one: history channels)."""
     steps = [int(round(t / step_length_s)) for t in WAYPOINT_TIMES_S]
     speed_step = int(round(TARGET_SPEED_AHEAD_S / step_length_s))
     rasters, meas, wps, speeds, weights, perturbed, perturbation = [], [], [], [], [], [], []
     max_curv = config.max_curvature_per_m
     for i, frame in enumerate(frames):
-        raster = renderer.push(frame)  # every frame, so history channels are right
+        raster = drive.push(frame)  # every frame, so history channels are right
         if i % config.every:
             continue
         future = _future(frames, i, [*steps, speed_step])
@@ -158,7 +158,7 @@ def samples_from_frames(
         if path_curvatures(recovered).max(initial=0.0) > max_curv:
             continue
         progress, _ = route.project(np.array(pose[:2]), frame.route.distance_along_m)
-        rasters.append(compress_raster(renderer.render(frame, pose=pose)))
+        rasters.append(compress_raster(drive.render(frame, pose=pose)))
         meas.append(measurements(frame, route, pose=pose, progress_m=progress))
         wps.append(recovered)
         speeds.append(target_speed)
@@ -182,7 +182,6 @@ def samples_from_log(path: Path, bev: BevConfig, config: SampleConfig, towns: di
         route = route_path_for_log(town, reader.metadata, path)
         frames = list(reader.frames())
         step_length_s = reader.metadata.step_length_s
-    renderer = BevRenderer(town, bev)
-    renderer.set_route(route)
+    drive = BevRenderer(town, bev).start_drive(route)
     rng = np.random.default_rng([config.seed, int(log_hash(path)[:8], 16)])
-    return samples_from_frames(frames, renderer, route, config, rng, step_length_s)
+    return samples_from_frames(frames, drive, route, config, rng, step_length_s)

@@ -20,7 +20,7 @@ import zmq
 
 from logs.codec import decode_frame
 from logs.errors import PribootError
-from priboot.bev.render import BevRenderer
+from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.checkpoint import checkpoint_sha256
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.expert.policy import ExpertPolicy
@@ -87,7 +87,8 @@ class ExpertServer:
         self._pending: list[_Pending] = []
         self._active: dict[bytes, float] = {}  # client identity -> when it last sent, oldest first
         self._towns: dict[str, Town] = {}
-        self._sessions: OrderedDict[str, tuple[tuple, BevRenderer, Any]] = OrderedDict()
+        self._renderers: dict[str, BevRenderer] = {}  # per town; each session is a drive of its town's
+        self._sessions: OrderedDict[str, tuple[tuple, BevDrive, Any]] = OrderedDict()
 
     # ---- the loop ----------------------------------------------------------------------------
     def serve_forever(self) -> None:
@@ -174,14 +175,16 @@ class ExpertServer:
             if unknown is not None:
                 raise ProtocolError(f"route edge {wire.shown(unknown)} is not in town {town_name!r}")
             path = build_route_path(town, edges, start_m)
-            renderer = BevRenderer(town, self.policy.bev_config)
-            renderer.set_route(path)
-            entry = (key, renderer, path)
+            renderer = self._renderers.get(town_name)
+            if renderer is None:
+                renderer = self._renderers[town_name] = BevRenderer(town, self.policy.bev_config)
+            drive = renderer.start_drive(path)
+            entry = (key, drive, path)
             self._sessions[session] = entry
             while len(self._sessions) > MAX_SESSIONS:
                 self._sessions.popitem(last=False)
         self._sessions.move_to_end(session)
-        _, renderer, path = entry
+        _, drive, path = entry
         try:
             frame = decode_frame(wire.field(message, "frame", bytes))
         except PribootError:
@@ -195,7 +198,7 @@ class ExpertServer:
         meas = measurements(frame, path)
         if not np.all(np.isfinite(meas)):
             raise ProtocolError("the frame gives non-finite measurements")
-        return renderer.push(frame), meas
+        return drive.push(frame), meas
 
     def _town(self, name: str) -> Town:
         """The towns loaded at start (--towns, by the names given there) and the built-in towns

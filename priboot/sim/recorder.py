@@ -14,11 +14,12 @@ from tqdm import tqdm
 from logs.frame import Frame
 from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
 from priboot import __version__
-from priboot.map.town import Town, cached_town
+from priboot.map.town import Town
 from priboot.sim.agents import Agent, Autopilot
 from priboot.sim.drivers import DriverProfile, LateralWander, sample_profile
 from priboot.sim.routes import Route, route_file_name, route_to_dict
 from priboot.sim.runner import DriveResult, drive_route
+from priboot.sim.worker_state import worker_state
 from priboot.sim.world import WorldConfig
 
 
@@ -83,12 +84,8 @@ def record_route(
     return RecordedLog(path, writer.frames, result, profile)
 
 
-_towns: dict[str, Town] = {}
-
-
 def _record_task(route: Route, profile: DriverProfile, path: Path) -> RecordedLog:
-    town = cached_town(_towns, route.town)
-    return record_route(town, route, profile, path)
+    return record_route(worker_state().town(route.town), route, profile, path)
 
 
 def record_logs(routes: list[Route], out_dir: Path, seed: int, workers: int = 1) -> list[RecordedLog]:
