@@ -17,6 +17,7 @@ from typing import Any
 
 from logs.atomic import file_sha256
 from logs.errors import PribootError
+from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
 from priboot.towns import absolute_town
 
 FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
@@ -39,10 +40,10 @@ class RouteSpec:
         "towns: built-in names (priboot towns list), sumo:<name>, gen:<family>:<seed> or a range "
         "gen:<family>:<a>-<b>, or .net.xml paths",
     )
-    densities: tuple[str, ...] = _doc(("regular",), "background traffic: empty, regular, dense")
-    seeds: tuple[int, ...] = _doc((0,), "each seed samples its own routes and traffic")
+    densities: tuple[str, ...] = _doc((DEFAULT_DENSITY,), "background traffic: empty, regular, dense")
+    seeds: tuple[int, ...] = _doc((DEFAULT_SAMPLING_SEED,), "each seed samples its own routes and traffic")
     count: int = _doc(4, "routes sampled per town, density and seed")
-    min_length_m: float = _doc(400.0, "length of sampled routes")
+    min_length_m: float = _doc(DEFAULT_MIN_ROUTE_LENGTH_M, "length of sampled routes")
     files: tuple[str, ...] = _doc(
         (), "route-set JSON files (priboot routes sample), driven as they are, besides the sampled ones"
     )

@@ -12,6 +12,7 @@ from logs.errors import PribootError
 from priboot.cli_options import add_field_options, field_values
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
 from priboot.expert.train_args import TrainArgs
+from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED, DEFAULT_TOWN
 
 if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
     from metrics.results import ScoredRoute
@@ -45,15 +46,27 @@ def _add_towns(sub: argparse._SubParsersAction) -> None:
     osm.add_argument("--out", type=Path, required=True, help="network to write: .net.xml or .net.xml.gz")
 
 
+def _add_sampling_options(
+    parser: argparse.ArgumentParser, count: int | None, count_help: str, density: str | None = DEFAULT_DENSITY,
+    density_help: str = "background traffic: empty, regular, dense", seed_help: str = "sampling seed",
+) -> None:  # fmt: skip
+    """--town, --count, --min-length-m, --density and --seed, for the commands that sample routes."""
+    def shown(text: str, default: object) -> str:
+        return text if default is None or "default" in text else f"{text} (default {default})"
+
+    parser.add_argument("--town", default=None, help=f"town name or network path (default {DEFAULT_TOWN})")
+    parser.add_argument("--count", type=int, default=count, help=shown(count_help, count))
+    parser.add_argument("--min-length-m", type=float, default=DEFAULT_MIN_ROUTE_LENGTH_M,
+                        help=shown("length of sampled routes", f"{DEFAULT_MIN_ROUTE_LENGTH_M:g}"))  # fmt: skip
+    parser.add_argument("--density", default=density, help=shown(density_help, density))
+    parser.add_argument("--seed", type=int, default=DEFAULT_SAMPLING_SEED, help=shown(seed_help, DEFAULT_SAMPLING_SEED))
+
+
 def _add_routes(sub: argparse._SubParsersAction) -> None:
     routes = sub.add_parser("routes", help="sample and check route sets")
     rsub = routes.add_subparsers(dest="routes_command", required=True, metavar="ACTION")
     sample = rsub.add_parser("sample", help="sample connected routes with turns at junctions")
-    sample.add_argument("--town", default=None, help="town name or network path (default: grid)")
-    sample.add_argument("--count", type=int, default=10, help="number of routes (default 10)")
-    sample.add_argument("--min-length-m", type=float, default=400.0, help="minimum route length (default 400)")
-    sample.add_argument("--density", default="regular", help="background traffic: empty, regular, dense")
-    sample.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    _add_sampling_options(sample, count=10, count_help="number of routes")
     sample.add_argument("--out", type=Path, required=True, help="route-set JSON file to write")
     check = rsub.add_parser("check", help="validate a route-set file against its towns")
     check.add_argument("file", type=Path)
@@ -69,12 +82,8 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
     drive.add_argument("--agent", default="autopilot", help="autopilot (default), expert, labeller, blind or idle")
     drive.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     drive.add_argument("--log-dir", type=Path, default=None, help="also write a log (.mcap) of each drive here")
-    drive.add_argument("--town", default=None, help="town for sampled routes (default grid)")
     drive.add_argument("--routes", type=Path, default=None, help="route-set JSON file")
-    drive.add_argument("--count", type=int, default=1, help="routes to sample without --routes (default 1)")
-    drive.add_argument("--min-length-m", type=float, default=400.0, help="length of sampled routes (default 400)")
-    drive.add_argument("--density", default="regular", help="traffic for sampled routes (default regular)")
-    drive.add_argument("--seed", type=int, default=0, help="seed for sampled routes (default 0)")
+    _add_sampling_options(drive, count=1, count_help="routes to sample without --routes")
     _add_scoring_options(drive)
 
 
@@ -133,12 +142,12 @@ def _add_logs(sub: argparse._SubParsersAction) -> None:
         description="Drive each route with the autopilot in human style (a driver profile drawn per log) "
         "and write one MCAP log per route. Without --routes, samples --count routes on --town.",
     )
-    record.add_argument("--town", default=None, help="town for sampled routes (default grid)")
     record.add_argument("--routes", type=Path, default=None, help="route-set JSON file (default: sample routes)")
-    record.add_argument("--count", type=int, default=None, help="number of logs (default: all routes, or 4 sampled)")
-    record.add_argument("--density", default=None, help="override the routes' background traffic density")
-    record.add_argument("--min-length-m", type=float, default=400.0, help="length of sampled routes (default 400)")
-    record.add_argument("--seed", type=int, default=0, help="seeds route sampling and driver profiles (default 0)")
+    _add_sampling_options(
+        record, count=None, count_help="number of logs (default: all routes, or 4 sampled)", density=None,
+        density_help="override the routes' background traffic density",
+        seed_help="seeds route sampling and driver profiles",
+    )  # fmt: skip
     record.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     record.add_argument("--out", type=Path, required=True, help="directory for the logs")
     fcd = lsub.add_parser("import-fcd", help="turn SUMO FCD output into a log, one vehicle as the ego")
@@ -366,7 +375,6 @@ def cmd_towns(args: argparse.Namespace) -> None:
 def cmd_routes(args: argparse.Namespace) -> None:
     from priboot.map.town import Town, cached_town
     from priboot.sim.routes import load_routes, sample_routes, save_routes, validate_route
-    from priboot.towns import DEFAULT_TOWN
 
     if args.routes_command == "sample":
         town = Town.load(args.town or DEFAULT_TOWN)
@@ -392,7 +400,6 @@ def cmd_drive(args: argparse.Namespace) -> None:
     from priboot.sim.recorder import record_drive
     from priboot.sim.routes import load_routes, route_file_name, sample_routes
     from priboot.sim.runner import drive_route
-    from priboot.towns import DEFAULT_TOWN
 
     rules = _scoring_rules(args)
     agent = make_agent(args.agent, args.checkpoint)
@@ -492,7 +499,6 @@ def _logs_record(args: argparse.Namespace) -> None:
     from priboot.sim.recorder import record_logs
     from priboot.sim.routes import load_routes, sample_routes
     from priboot.sim.traffic import DENSITIES
-    from priboot.towns import DEFAULT_TOWN
 
     if args.density is not None and args.density not in DENSITIES:
         raise PribootError(f"unknown density {args.density!r}; known: {', '.join(DENSITIES)}")
@@ -583,7 +589,6 @@ def cmd_bev(args: argparse.Namespace) -> None:
     else:
         from priboot.bev.video import pose_picture
         from priboot.map.town import Town
-        from priboot.towns import DEFAULT_TOWN
 
         try:
             x, y, yaw_deg = (float(v) for v in args.at.split(","))

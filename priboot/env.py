@@ -53,6 +53,7 @@ from priboot.bev.config import preset as bev_preset
 from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.map.town import Town
+from priboot.route_defaults import DEFAULT_MIN_ROUTE_LENGTH_M
 from priboot.sim.routes import sample_routes
 from priboot.sim.vehicle import Command, Control, SpeedSteer, VehicleParams
 from priboot.sim.world import EgoDriver, World
@@ -99,7 +100,7 @@ class UrbanDriveEnv(gym.Env):
         density: str = "regular",
         preset: str = "default",
         action_type: str = "speed_steer",
-        route_length_m: float = 400.0,
+        route_length_m: float = DEFAULT_MIN_ROUTE_LENGTH_M,
         expert: Any = None,
         reward: RewardConfig | None = None,
         terminate_on: tuple[InfractionKind | str, ...] = DEFAULT_TERMINATE_ON,

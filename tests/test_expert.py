@@ -170,7 +170,7 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
 
         # a red light on the route's movement: the driver model's stop speed for the line
         lines = grid_town.signal_stop_lines
-        rows, arcs = labeller._signal_rows, labeller._signal_arc
+        rows, arcs = labeller._signal_rows, labeller._signal_progress_m
         row, arc = int(rows[np.argmin(arcs)]), float(arcs.min())
         signals = SignalLinks(lines.tls_ids[[row]], lines.link_index[[row]].astype(np.int32),
                               np.array([SignalState.RED], np.uint8))  # fmt: skip

@@ -164,9 +164,9 @@ class BevDrive:
         path = self.route
         if path is None or not self.ribbon_pieces:
             return []
-        s0 = path.start_m + now.route.distance_along_m
-        first = int(np.searchsorted(path.arc_m, s0 - 2.0)) - 1
-        last = int(np.searchsorted(path.arc_m, s0 + reach_m))
+        progress_m = now.route.distance_along_m
+        first = path.vertex_index(progress_m - 2.0) - 1
+        last = path.vertex_index(progress_m + reach_m)
         lo = max(0, int(np.searchsorted(self.ribbon_starts, first, side="right")) - 1)
         hi = int(np.searchsorted(self.ribbon_starts, last, side="right"))
         return self.ribbon_pieces[lo:hi]

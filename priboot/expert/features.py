@@ -75,8 +75,8 @@ def to_world_frame(points_ego: np.ndarray, x_m: float, y_m: float, yaw_rad: floa
 
 def navigation_command(path: RoutePath, progress_m: float) -> int:
     """Index into COMMANDS for the ego `progress_m` along its route."""
-    s = progress_m + path.start_m
-    for entry_m, direction in path.turns:
+    s = progress_m
+    for entry_m, direction in path.turns_progress:
         if entry_m - COMMAND_RANGE_M <= s <= entry_m + JUNCTION_LENGTH_M:
             return _DIRECTION_COMMAND.get(direction, 0)
         if entry_m > s:

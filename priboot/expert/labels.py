@@ -98,10 +98,10 @@ class DriverModelLabeller:
         self.accel = world.profile.accel_mps2
         self.decel = world.profile.decel_mps2
         edges, movements = route_movements(town, path)
-        self._signal_rows, self._signal_arc = self._route_lines(town.signal_stop_lines, movements)
+        self._signal_rows, self._signal_progress_m = self._route_lines(town.signal_stop_lines, movements)
         stop_lines = town.stop_sign_lines
         on_route = [i for i, ln in enumerate(stop_lines.lane_ids.tolist()) if town.lanes[ln].edge_id in edges]
-        self._stop_arc = self._arcs(stop_lines.segment_m[on_route]) if on_route else np.zeros(0)
+        self._stop_progress_m = self._progress_of(stop_lines.segment_m[on_route]) if on_route else np.zeros(0)
         self._stopped_at: dict[int, float] = {}  # stop-sign index -> time the ego stood there since
         self._gate_closed_since: float | None = None
         self._curve_limit_mps = curve_speed_limits(path)
@@ -112,18 +112,18 @@ class DriverModelLabeller:
             i for i, (a, b) in enumerate(zip(lines.lane_ids.tolist(), lines.to_lane_ids.tolist(), strict=True))
             if (self.town.lanes[a].edge_id, self.town.lanes[b].edge_id) in movements
         ]  # fmt: skip
-        return np.array(rows, int), (self._arcs(lines.segment_m[rows]) if rows else np.zeros(0))
+        return np.array(rows, int), (self._progress_of(lines.segment_m[rows]) if rows else np.zeros(0))
 
-    def _arcs(self, segments: np.ndarray) -> np.ndarray:
-        """Arc length (from the route start offset) of each stop line's middle."""
+    def _progress_of(self, segments: np.ndarray) -> np.ndarray:
+        """Progress along the route of each stop line's middle."""
         mids = segments.reshape(-1, 2, 2).mean(axis=1)
         arc, _, _ = project_onto_polyline(mids, self.path.polyline_m)
-        return arc - self.path.start_m
+        return self.path.progress_of_arc(arc)
 
     def _window(self, s_m: float) -> tuple[int, np.ndarray]:
         """(first vertex index, polyline) of the route from 5 m behind to LOOK_AHEAD_M ahead."""
-        lo = int(np.searchsorted(self.path.arc_m, self.path.start_m + s_m - 5.0))
-        hi = int(np.searchsorted(self.path.arc_m, self.path.start_m + s_m + LOOK_AHEAD_M)) + 1
+        lo = self.path.vertex_index(s_m - 5.0)
+        hi = self.path.vertex_index(s_m + LOOK_AHEAD_M) + 1
         lo, hi = max(0, lo - 1), min(len(self.path.arc_m), max(hi, lo + 2))
         return lo, self.path.polyline_m[lo:hi]
 
@@ -132,7 +132,7 @@ class DriverModelLabeller:
         of points projected onto the route window; and the window's segment indices."""
         lo, window = self._window(s_m)
         arc, lateral, seg = project_onto_polyline(points, window)
-        ahead = arc + self.path.arc_m[lo] - self.path.start_m - s_m
+        ahead = arc + self.path.vertex_progress_m[lo] - s_m
         direction = window[np.minimum(seg + 1, len(window) - 1)] - window[seg]
         direction /= np.maximum(np.hypot(direction[:, 0], direction[:, 1]), 1e-9)[:, None]
         return ahead, lateral, direction, seg
@@ -198,7 +198,7 @@ class DriverModelLabeller:
 
     def _junctions_ahead(self, s_front_m: float) -> list[tuple[float, float]]:
         """(entry, exit) distances from the front bumper of the junctions not yet entered."""
-        spans = [(a - self.path.start_m - s_front_m, b - self.path.start_m - s_front_m) for a, b in self.path.junctions]
+        spans = [(a - s_front_m, b - s_front_m) for a, b in self.path.junctions_progress]
         return [(a, b) for a, b in spans if a >= 0.0]
 
     def _hold_at_entry(self, s_front_m: float, stop_m: float) -> float:
@@ -269,16 +269,16 @@ class DriverModelLabeller:
         lines = self.town.signal_stop_lines
         states = {(t, int(k)): SignalState(int(v)) for t, k, v in zip(frame.signals.tls_ids.tolist(),
                   frame.signals.link_index.tolist(), frame.signals.state.tolist(), strict=True)}  # fmt: skip
-        for row, arc in zip(self._signal_rows.tolist(), self._signal_arc.tolist(), strict=True):
-            d = arc - s_front_m
+        for row, line_m in zip(self._signal_rows.tolist(), self._signal_progress_m.tolist(), strict=True):
+            d = line_m - s_front_m
             if not 0.0 <= d <= LOOK_AHEAD_M:
                 continue
             state = states.get((str(lines.tls_ids[row]), int(lines.link_index[row])), SignalState.UNKNOWN)
             can_stop = speed * speed / (2.0 * YELLOW_DECEL_MPS2) <= d
             if state in _RED or (state is SignalState.YELLOW and can_stop):
                 best = d if best is None else min(best, d)
-        for i, arc in enumerate(self._stop_arc.tolist()):
-            d = arc - s_front_m
+        for i, line_m in enumerate(self._stop_progress_m.tolist()):
+            d = line_m - s_front_m
             if d < -1.0 or d > LOOK_AHEAD_M:
                 self._stopped_at.pop(i, None)
                 continue
@@ -291,13 +291,13 @@ class DriverModelLabeller:
 
     def _limits_ahead(self, s_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(distance ahead m, speed limit m/s) of the route's vertices up to LOOK_AHEAD_M ahead."""
-        arc = self.path.arc_m - self.path.start_m - s_m
+        arc = self.path.vertex_progress_m - s_m
         keep = (arc >= 0.0) & (arc <= LOOK_AHEAD_M)
-        here = min(self.path.speed_limit_at(s_m), float(np.interp(s_m + self.path.start_m, self.path.arc_m,
-                                                                      self._curve_limit_mps)))  # fmt: skip
+        curve_here = float(np.interp(s_m, self.path.vertex_progress_m, self._curve_limit_mps))
+        here = min(self.path.speed_limit_at(s_m), curve_here)
         distance = np.concatenate([[0.0], arc[keep]])
         limit = np.concatenate([[here], np.minimum(self.path.speed_limit_mps, self._curve_limit_mps)[keep]])
-        turns = [(entry - self.path.start_m - s_m, d) for entry, d in self.path.turns]
+        turns = [(entry - s_m, d) for entry, d in self.path.turns_progress]
         yields = [
             (d, YIELD_APPROACH_MPS)
             for d, direction in turns
@@ -372,9 +372,8 @@ class DriverModelLabeller:
         times_a, speeds_a, dist_a = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
         target_speed = float(np.interp(TARGET_SPEED_AHEAD_S, times_a, speeds_a))
         at = np.interp(np.array(WAYPOINT_TIMES_S), times_a, dist_a)
-        arcs = self.path.start_m + s + at
-        centre = self.path.point_at(arcs)
-        ahead = self.path.point_at(arcs + 0.5)
+        centre = self.path.point_along(s, at)
+        ahead = self.path.point_along(s, at + 0.5)
         d = ahead - centre
         normals = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
         fade = 1.0 - smoothstep(np.array(WAYPOINT_TIMES_S) / RECOVERY_S)

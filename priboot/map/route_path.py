@@ -36,7 +36,31 @@ class RoutePath:
 
     # Two distances: `progress_m` is from the route's start (what a Frame's RouteProgress and
     # every driver use); `arc_m` is along the whole polyline (the start offset included), what
-    # `arc_m`, `turns` and `junctions` hold. progress_m + start_m = arc_m.
+    # `arc_m`, `turns` and `junctions` hold. progress_m + start_m = arc_m. Callers work in
+    # progress: the views below give the polyline's vertices, turns and junctions in it.
+
+    @cached_property
+    def vertex_progress_m(self) -> np.ndarray:
+        """(K,) progress of each polyline vertex (negative before the start offset)."""
+        return self.arc_m - self.start_m
+
+    @cached_property
+    def turns_progress(self) -> tuple[tuple[float, str], ...]:
+        """(progress where the route enters a junction, SUMO direction), in order."""
+        return tuple((entry - self.start_m, d) for entry, d in self.turns)
+
+    @cached_property
+    def junctions_progress(self) -> tuple[tuple[float, float], ...]:
+        """(progress of the entry, of the exit) of every junction crossed, in order."""
+        return tuple((a - self.start_m, b - self.start_m) for a, b in self.junctions)
+
+    def vertex_index(self, progress_m: float) -> int:
+        """The index of the first vertex at or beyond `progress_m` (len(polyline) past the end)."""
+        return int(np.searchsorted(self.vertex_progress_m, progress_m))
+
+    def progress_of_arc(self, arc_length_m: float | np.ndarray) -> float | np.ndarray:
+        """Progress of arc lengths along the whole polyline (what projecting onto it gives)."""
+        return arc_length_m - self.start_m
 
     def speed_limit_at(self, progress_m: float) -> float:
         """The speed limit `progress_m` from the route start (the lower of the two ends of the

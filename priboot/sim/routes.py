@@ -30,6 +30,7 @@ import numpy as np
 from logs.errors import PribootError
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
+from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
 from priboot.sim.traffic import DENSITIES
 
 MAX_ROUTE_ID_BYTES = 100
@@ -179,9 +180,9 @@ def load_routes(path: Path | str) -> list[Route]:
 def sample_routes(
     town: Town,
     count: int,
-    min_length_m: float = 400.0,
-    seed: int = 0,
-    density: str = "regular",
+    min_length_m: float = DEFAULT_MIN_ROUTE_LENGTH_M,
+    seed: int = DEFAULT_SAMPLING_SEED,
+    density: str = DEFAULT_DENSITY,
     min_turns: int = 1,
     max_tries: int = 2000,
 ) -> list[Route]:

@@ -6,13 +6,13 @@ import gzip
 from pathlib import Path
 
 from logs.errors import PribootError
+from priboot.route_defaults import DEFAULT_TOWN
 from priboot.towns.cache import cached_town_path, generated_town_path
 from priboot.towns.generated import is_generated, parse_generated
 from priboot.towns.recipe import load_recipe, recipe_names
 from priboot.towns.sumo_networks import is_sumo_network, sumo_network
 
 NETWORK_SUFFIXES = (".net.xml", ".net.xml.gz")
-DEFAULT_TOWN = "grid"
 
 __all__ = [
     "DEFAULT_TOWN",
