@@ -29,6 +29,9 @@ _MARGIN_M = 60.0
 TILE_PX = 512
 TILED_ABOVE_BYTES = 96 * 1024 * 1024  # a grid larger than this is drawn in tiles, on demand
 MAX_TILES = 48  # per town and config: 48 x 512 x 512 x 8 planes = 100 MB at most
+# Static layers per (network hash, config digest), for the process: immutable once built and keyed
+# by content, so renderers of one town and config share one copy instead of holding several
+# (an env, a policy and a datagen worker in one process draw the same town).
 _memory: dict[tuple[str, str], StaticLayers | TiledStaticLayers] = {}
 
 
