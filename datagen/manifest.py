@@ -146,7 +146,7 @@ def record_problems(directory: Path, record: RouteRecord) -> list[str]:
 
 def task_record(task: RouteTask, **outcome: Any) -> RouteRecord:
     """The record of a task, with what came of it (status, frames, score, ...)."""
-    return RouteRecord(task.index, task.id, task.route, task.source, task.length_m, **outcome)
+    return RouteRecord(task, **outcome)
 
 
 def write_record(directory: Path, record: RouteRecord) -> None:

@@ -11,8 +11,9 @@ from enum import StrEnum
 from typing import Any
 
 from datagen.shards import ShardDigest
+from datagen.tasks import RouteTask
 from logs.errors import PribootError
-from priboot.sim.routes import Route, route_from_dict, route_to_dict
+from priboot.sim.routes import Route, route_from_dict
 
 FORMAT = "priboot-dataset/1"
 
@@ -45,13 +46,9 @@ class RouteScore:
 
 @dataclass(frozen=True)
 class RouteRecord:
-    """One route of a job: what was asked (index, id, route), and what came of it."""
+    """One route of a job: what was asked (its task), and what came of it."""
 
-    index: int
-    id: str
-    route: Route
-    source: str  # "sampled" or the route file
-    length_m: float
+    task: RouteTask
     status: RouteStatus = RouteStatus.PENDING
     attempts: int = 0
     frames: int = 0  # stored frames (0 unless completed)
@@ -64,6 +61,18 @@ class RouteRecord:
     town: str = ""  # the town's short name (`Town.name`) once driven
 
     @property
+    def id(self) -> str:
+        return self.task.id
+
+    @property
+    def index(self) -> int:
+        return self.task.index
+
+    @property
+    def route(self) -> Route:
+        return self.task.route
+
+    @property
     def done(self) -> bool:
         return self.status in DONE
 
@@ -73,8 +82,7 @@ class RouteRecord:
 
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {
-            "index": self.index, "id": self.id, "route": route_to_dict(self.route), "source": self.source,
-            "length_m": self.length_m, "status": self.status.value, "attempts": self.attempts,
+            **self.task.to_dict(), "status": self.status.value, "attempts": self.attempts,
             "frames": self.frames, "shards": list(self.shards), "bytes": self.bytes,
             "seed": self.route.seed, "density": self.route.density,
         }  # fmt: skip
@@ -103,12 +111,12 @@ class RouteRecord:
                     end=str(data.get("end", "")), frames_driven=int(data.get("frames_driven", 0)),
                     duration_s=float(data.get("duration_s", 0.0)),
                 )  # fmt: skip
+            task = RouteTask(
+                int(data["index"]), str(data["id"]), route_from_dict(data["route"]), str(data["source"]),
+                float(data["length_m"]),
+            )
             return cls(
-                index=int(data["index"]),
-                id=str(data["id"]),
-                route=route_from_dict(data["route"]),
-                source=str(data["source"]),
-                length_m=float(data["length_m"]),
+                task=task,
                 status=RouteStatus(data["status"]),
                 attempts=int(data.get("attempts", 0)),
                 frames=int(data.get("frames", 0)),

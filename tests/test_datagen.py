@@ -554,13 +554,15 @@ def test_route_records_round_trip_and_a_damaged_manifest_names_its_file_and_key(
     from datagen.manifest import MANIFEST, read_manifest
     from datagen.records import Manifest, RouteRecord, RouteScore, RouteStatus
     from datagen.shards import ShardDigest
+    from datagen.tasks import RouteTask
 
     score = RouteScore(ds=71.5, rc=100.0, irs=64.0, km=0.52, infractions={"min_speed": 1}, end="completed",
                        frames_driven=400, duration_s=2.5)  # fmt: skip
-    kept = RouteRecord(0, "a", grid_routes[0], "sampled", 520.0, RouteStatus.COMPLETED, attempts=1, frames=40,
-                       shards=("a-000000.tar",), shard_digests=(ShardDigest("a-000000.tar", 10, "f" * 64),),
-                       bytes=10, score=score, town="grid")  # fmt: skip
-    failed = RouteRecord(1, "b", grid_routes[1], "sampled", 480.0, RouteStatus.FAILED, attempts=2, error="no world")
+    kept = RouteRecord(RouteTask(0, "a", grid_routes[0], "sampled", 520.0), RouteStatus.COMPLETED, attempts=1,
+                       frames=40, shards=("a-000000.tar",), bytes=10, score=score, town="grid",
+                       shard_digests=(ShardDigest("a-000000.tar", 10, "f" * 64),))  # fmt: skip
+    failed = RouteRecord(RouteTask(1, "b", grid_routes[1], "sampled", 480.0), RouteStatus.FAILED, attempts=2,
+                         error="no world")
     manifest = Manifest("x" * 16, "autopilot", ("frame",), (), 1, ("x",), (kept, failed))
     again = Manifest.from_dict(orjson.loads(orjson.dumps(manifest.to_dict())), "m")
     assert again == manifest and again.frames == 40 and again.shards == ("a-000000.tar",)
