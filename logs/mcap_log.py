@@ -117,6 +117,15 @@ class LogWriter:
         )
         self.frames += 1
 
+    def add_channel(self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str) -> int:
+        """A channel beside the frames (a viewer's scene, say); readers of the log skip it."""
+        schema_id = self._writer.register_schema(schema_name, schema_encoding, schema)
+        return self._writer.register_channel(topic, encoding, schema_id)
+
+    def write_message(self, channel: int, time_s: float, data: bytes) -> None:
+        t = _ns(time_s)
+        self._writer.add_message(channel, log_time=t, data=data, publish_time=t)
+
     def close(self) -> Path:
         # The frame count, at the end of the data section: the reader checks the summary against it.
         self._writer.add_metadata(END_METADATA_NAME, {"frames": str(self.frames)})

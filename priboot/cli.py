@@ -150,6 +150,20 @@ def _add_logs(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     record.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     record.add_argument("--out", type=Path, required=True, help="directory for the logs")
+    _add_scene_options(record, "also write Foxglove scene channels (map, route, actors, signals, tf, BEV) in each log")
+    fox = lsub.add_parser(
+        "foxglove",
+        help="a copy of a log with Foxglove scene channels, to open in Foxglove",
+        description="Write a copy of LOG with the channels Foxglove shows as a scene beside its frames: "
+        "/foxglove/map (lanes, sidewalks, junctions, stop signs), /foxglove/route, /foxglove/actors (boxes "
+        "coloured by class, the ego in green), /foxglove/signals (stop lines coloured by state), /foxglove/tf "
+        "(map -> ego) and /foxglove/bev (the BEV in colour). The copy is still a priboot log: it replays and "
+        "scores as the original. Open it in Foxglove (File > Open local file) and add a 3D and an Image panel.",
+    )  # fmt: skip
+    fox.add_argument("log", type=Path, help="a log (.mcap)")
+    fox.add_argument("--out", type=Path, required=True, help="the scene log to write (.mcap)")
+    fox.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    _add_scene_options(fox, None)
     fcd = lsub.add_parser("import-fcd", help="turn SUMO FCD output into a log, one vehicle as the ego")
     fcd.add_argument("fcd", type=Path, help="FCD file written by sumo --fcd-output")
     fcd.add_argument("--net", required=True, help="the network the FCD was recorded on (town name or path)")
@@ -157,6 +171,23 @@ def _add_logs(sub: argparse._SubParsersAction) -> None:
     fcd.add_argument("--out", type=Path, required=True, help="log file to write (.mcap)")
     info = lsub.add_parser("info", help="summarise a log, or every log in a directory")
     info.add_argument("path", type=Path)
+
+
+def _add_scene_options(parser: argparse.ArgumentParser, flag_help: str | None) -> None:
+    """--foxglove (where the scene is optional) and the BEV preset its image channel draws."""
+    if flag_help is not None:
+        parser.add_argument("--foxglove", action="store_true", help=flag_help)
+    parser.add_argument("--scene-bev", default="default", metavar="PRESET",
+                        help="BEV preset of /foxglove/bev (default, roach, priboot; 'none': no image)")  # fmt: skip
+
+
+def _scene_bev(name: str) -> str | None:
+    from priboot.bev.config import preset
+
+    if name == "none":
+        return None
+    preset(name)  # an unknown preset: one line, before any work
+    return name
 
 
 def _add_bev(sub: argparse._SubParsersAction) -> None:
@@ -476,6 +507,13 @@ def cmd_score(args: argparse.Namespace) -> None:
 def cmd_logs(args: argparse.Namespace) -> None:
     if args.logs_command == "record":
         _logs_record(args)
+    elif args.logs_command == "foxglove":
+        from priboot.bev.config import preset
+        from priboot.foxglove.convert import add_scene
+
+        bev = _scene_bev(args.scene_bev)
+        frames = add_scene(args.log, args.out, None if bev is None else preset(bev), args.overwrite)
+        print(f"wrote {args.out}: {frames} frames with Foxglove scene channels; open it in Foxglove")
     elif args.logs_command == "import-fcd":
         from logs.mcap_log import LogReader
         from priboot.sim.fcd_import import import_fcd
@@ -496,7 +534,7 @@ def _logs_record(args: argparse.Namespace) -> None:
     from priboot.map.town import Town
     from priboot.report.table import format_table
     from priboot.sim.agents import Autopilot
-    from priboot.sim.recorder import record_logs
+    from priboot.sim.recorder import SceneOptions, record_logs
     from priboot.sim.routes import load_routes, sample_routes
     from priboot.sim.traffic import DENSITIES
 
@@ -513,7 +551,8 @@ def _logs_record(args: argparse.Namespace) -> None:
         routes = [replace(r, density=args.density) for r in routes]
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
-    logs = record_logs(routes, args.out, args.seed, args.workers)
+    scene = SceneOptions(_scene_bev(args.scene_bev)) if args.foxglove else None
+    logs = record_logs(routes, args.out, args.seed, args.workers, scene)
     rules = rule_set(DEFAULT_RULES)
     scored = [
         score_outcome(log.result.outcome, rules, DEFAULT_IRS_LAMBDA, log.result.duration_system_s, log.path.name)

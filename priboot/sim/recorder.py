@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
@@ -14,6 +15,9 @@ from tqdm import tqdm
 from logs.frame import Frame
 from logs.mcap_log import LOG_SUFFIX, LogMetadata, LogWriter
 from priboot import __version__
+from priboot.bev.config import preset
+from priboot.foxglove.scene import SceneChannels
+from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.sim.agents import Agent, Autopilot
 from priboot.sim.drivers import DriverProfile, LateralWander, sample_profile
@@ -70,31 +74,56 @@ def record_drive(town: Town, route: Route, agent: Agent, path: Path, config: Wor
         return drive_route(town, route, agent, config, on_frame=writer.write)
 
 
+@dataclass(frozen=True)
+class SceneOptions:
+    """Foxglove scene channels in recorded logs (`priboot logs record --foxglove`)."""
+
+    bev_preset: str | None = "default"  # the BEV drawn into /foxglove/bev; None: no image channel
+
+
+def _frame_writer(writer: LogWriter, town: Town, route: Route, scene: SceneOptions | None) -> Callable[[Frame], None]:
+    """What writes each frame: the frame, and with `scene` the Foxglove channels beside it."""
+    if scene is None:
+        return writer.write
+    bev = None if scene.bev_preset is None else preset(scene.bev_preset)
+    channels = SceneChannels(writer, town, build_route_path(town, route.edges, route.start_offset_m), bev)
+
+    def write(frame: Frame) -> None:
+        writer.write(frame)
+        channels.write(frame)
+
+    return write
+
+
 def record_route(
-    town: Town, route: Route, profile: DriverProfile, path: Path, config: WorldConfig | None = None
-) -> RecordedLog:
+    town: Town, route: Route, profile: DriverProfile, path: Path, config: WorldConfig | None = None,
+    scene: SceneOptions | None = None,
+) -> RecordedLog:  # fmt: skip
     config = config or WorldConfig()
     metadata = drive_metadata(town, route, "autopilot", config, "recorded", profile)
     wander = LateralWander(profile, np.random.default_rng([route.seed, 1]), config.step_length_s)
     with LogWriter(path, metadata) as writer:
         result = drive_route(
-            town, route, Autopilot(), config, on_frame=writer.write, profile=profile,
+            town, route, Autopilot(), config, on_frame=_frame_writer(writer, town, route, scene), profile=profile,
             frame_view=lambda f: with_lateral_offset(f, wander.step(f.ego.speed_mps)),
         )  # fmt: skip
     return RecordedLog(path, writer.frames, result, profile)
 
 
-def _record_task(route: Route, profile: DriverProfile, path: Path) -> RecordedLog:
-    return record_route(worker_state().town(route.town), route, profile, path)
+def _record_task(route: Route, profile: DriverProfile, path: Path, scene: SceneOptions | None) -> RecordedLog:
+    return record_route(worker_state().town(route.town), route, profile, path, scene=scene)
 
 
-def record_logs(routes: list[Route], out_dir: Path, seed: int, workers: int = 1) -> list[RecordedLog]:
+def record_logs(
+    routes: list[Route], out_dir: Path, seed: int, workers: int = 1, scene: SceneOptions | None = None
+) -> list[RecordedLog]:
     """One log per route, `<route id>.mcap` in out_dir, in `workers` processes (libsumo allows one
     simulation per process). Profiles depend on (seed, route position) only, so the logs are the
     same whatever the number of workers."""
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [
-        (route, profile_for(seed, i), out_dir / route_file_name(route.id, LOG_SUFFIX)) for i, route in enumerate(routes)
+        (route, profile_for(seed, i), out_dir / route_file_name(route.id, LOG_SUFFIX), scene)
+        for i, route in enumerate(routes)
     ]
     results: list[RecordedLog] = []
     bar = tqdm(total=len(jobs), desc="recording", unit="log")
