@@ -42,6 +42,8 @@ class RouteScore:
     end: str  # why the drive ended
     frames_driven: int
     duration_s: float
+    # every infraction event of the drive (Infraction.to_dict, with "scored"), for reports
+    events: tuple[dict[str, Any], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,7 @@ class RouteRecord:
             data["shard_digests"] = [d.to_dict() for d in self.shard_digests]
         if self.score is not None:
             data.update({f.name: getattr(self.score, f.name) for f in fields(RouteScore)})
+            data["events"] = list(self.score.events)
         if self.error:
             data["error"] = self.error
         return data
@@ -110,6 +113,7 @@ class RouteRecord:
                     infractions={str(k): int(v) for k, v in data.get("infractions", {}).items()},
                     end=str(data.get("end", "")), frames_driven=int(data.get("frames_driven", 0)),
                     duration_s=float(data.get("duration_s", 0.0)),
+                    events=tuple(dict(e) for e in data.get("events", [])),
                 )  # fmt: skip
             task = RouteTask(
                 int(data["index"]), str(data["id"]), route_from_dict(data["route"]), str(data["source"]),

@@ -27,15 +27,20 @@ def _row(name: tuple[str, str], routes: Sequence[RouteRecord]) -> list[object]:
     return [*name, len(routes), *statuses, frames, f"{km:.2f}", mean(lambda s: s.ds), mean(lambda s: s.irs)]
 
 
-def dataset_table(manifest: Manifest) -> str:
-    """Routes by status, stored frames, km driven and mean DS / IRS of the scored routes."""
+def dataset_rows(manifest: Manifest) -> list[list[object]]:
+    """Per town and density (then all, if several): routes by status, stored frames, km driven
+    and mean DS / IRS of the scored routes; the columns are HEADERS."""
     groups: dict[tuple[str, str], list[RouteRecord]] = defaultdict(list)
     for r in manifest.routes:
         groups[(r.town or r.route.town, r.density)].append(r)
     rows = [_row(key, routes) for key, routes in groups.items()]
     if len(rows) > 1:
         rows.append(_row(("all", ""), manifest.routes))
-    return format_table(HEADERS, rows)
+    return rows
+
+
+def dataset_table(manifest: Manifest) -> str:
+    return format_table(HEADERS, dataset_rows(manifest))
 
 
 def score_distribution_picture(manifest: Manifest, size: tuple[int, int] = (900, 420)) -> np.ndarray:

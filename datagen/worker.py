@@ -123,7 +123,8 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
         labeller = state.agent("expert", job.checkpoint) if labelled else None
         storing = StoringAgent(task, job, agent, labeller, writer)
         result = drive_route(town, task.route, storing)
-        scored = score_outcome(result.outcome, rule_set(job.rules), DEFAULT_IRS_LAMBDA, result.duration_system_s)
+        rules = rule_set(job.rules)
+        scored = score_outcome(result.outcome, rules, DEFAULT_IRS_LAMBDA, result.duration_system_s)
         kept = scored.score.driving_score >= job.min_ds
         if kept:
             shards = writer.commit()
@@ -146,6 +147,7 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
             ds=s.driving_score, rc=s.route_completion_pct, irs=s.infraction_rate_score, km=s.km_driven,
             infractions=dict(sorted(Counter(e.kind.value for e in result.outcome.events).items())),
             end=result.end_reason, frames_driven=result.frames, duration_s=time.perf_counter() - started,
+            events=tuple({**e.to_dict(), "scored": e.kind in rules.scored} for e in result.outcome.events),
         ),  # fmt: skip
         town=town.name,
     )

@@ -12,6 +12,7 @@ from logs.errors import PribootError
 from priboot.cli_options import add_field_options, field_values
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
 from priboot.expert.train_args import TrainArgs
+from priboot.report.report_options import ReportOptions
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED, DEFAULT_TOWN
 
 if TYPE_CHECKING:  # the commands import their rooms lazily, so `priboot --help` stays fast
@@ -252,6 +253,26 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     bench.add_argument("--workers", type=int, default=2, help="worker processes, one SUMO world each (default 2)")
     bench.add_argument("--fresh-autopilot", action="store_true", help="drive the autopilot too, not its stored figures")
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bench.add_argument("--report", action="store_true",
+                       help="also keep each drive's log (<out>/logs/) and write the HTML report (<out>/report.html), "
+                       "its path printed at the end")  # fmt: skip
+
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    report = sub.add_parser(
+        "report", help="one self-contained HTML report of a dataset, a benchmark output or a results file",
+        description="Write one HTML file that opens offline (pictures and clips inline): score tables per town and "
+        "density, DS and IRS histograms, each town's map with the routes and their infractions (click a mark for "
+        "its event), the worst routes first with their events and a short BEV clip around each infraction "
+        "(rendered from the dataset's stored BEV or from the drives' logs), every route, and the job or suite "
+        "that produced it.",
+    )  # fmt: skip
+    report.add_argument("source", type=Path, help="a dataset directory (priboot generate), a benchmark --out "
+                        "directory or a results .json")  # fmt: skip
+    report.add_argument("--out", type=Path, default=None, help="HTML file (default: DIR/report.html, RESULTS.html)")
+    report.add_argument("--worst", type=int, default=ReportOptions.worst,
+                        help=f"routes shown in full, lowest DS first (default {ReportOptions.worst})")  # fmt: skip
+    report.add_argument("--no-clips", action="store_true", help="no BEV clips (a smaller, faster report)")
 
 
 def _add_generate(sub: argparse._SubParsersAction) -> None:
@@ -280,6 +301,8 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         "--address", default=None, help="with --backend ray: the cluster's address (default: start one)"
     )
     generate.add_argument("--no-progress", action="store_true", help="no progress bar (for logs of batch systems)")
+    generate.add_argument("--report", action="store_true",
+                          help="also write the dataset's HTML report (<out>/report.html), print its path")  # fmt: skip
 
 
 def _add_dataset(sub: argparse._SubParsersAction) -> None:
@@ -349,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_generate(sub)
     _add_benchmark(sub)
     _add_dataset(sub)
+    _add_report(sub)
     _add_serve(sub)
     return parser
 
@@ -697,6 +721,8 @@ def cmd_generate(args: argparse.Namespace) -> None:
     else:
         print(f"nothing to do: all {report.skipped} routes were already done")
     print(f"dataset: {report.out} ({report.manifest.frames} frames, {_disk_bytes(report.out) / 1e6:.1f} MB)")
+    if args.report:
+        _write_report(report.out, None, ReportOptions(), not args.no_progress)
     if report.failed:
         raise PribootError(f"{len(report.failed)} routes failed (see {report.out}/manifest.json); rerun to retry them")
 
@@ -758,10 +784,25 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
         raise PribootError(f"--checkpoint is for the expert agent, not {', '.join(agents)}")
     sensors = {name: tuple(make_agent(name, args.checkpoint if name == "expert" else None).sensors) for name in agents}
     report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
-                       sensors, not args.no_progress)  # fmt: skip
+                       sensors, not args.no_progress, keep_logs=args.report)  # fmt: skip
     print(report_table(report))
     where = args.out if len(agents) == 1 else args.out / "<agent>"
     print(f"wrote {where}/<condition>.json and {where}/summary.json")
+    if args.report:
+        _write_report(args.out, None, ReportOptions(), not args.no_progress)
+
+
+def cmd_report(args: argparse.Namespace) -> None:
+    if args.worst < 0:
+        raise PribootError(f"--worst must be >= 0, got {args.worst}")
+    _write_report(args.source, args.out, ReportOptions(worst=args.worst, clips=not args.no_clips), True)
+
+
+def _write_report(source: Path, out: Path | None, options: ReportOptions, progress: bool) -> None:
+    from priboot.report.html_report import write_report
+
+    path = write_report(source, out, options, progress)
+    print(f"report: {path.resolve()}")
 
 
 def cmd_serve(args: argparse.Namespace) -> None:
@@ -799,6 +840,7 @@ COMMANDS = {
     "generate": cmd_generate,
     "benchmark": cmd_benchmark,
     "dataset": cmd_dataset,
+    "report": cmd_report,
     "serve": cmd_serve,
 }
 

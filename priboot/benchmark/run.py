@@ -18,6 +18,7 @@ import orjson
 from tqdm import tqdm
 
 from logs.atomic import write_atomically
+from logs.mcap_log import LOG_SUFFIX
 from metrics.events import InfractionKind
 from metrics.results import ScoredRoute, score_outcome, write_results
 from metrics.rules import rule_set
@@ -25,7 +26,7 @@ from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.benchmark.suite import Condition, Suite
 from priboot.report.table import format_table
 from priboot.sim.processes import die_with_parent
-from priboot.sim.routes import Route, route_to_dict
+from priboot.sim.routes import Route, route_file_name, route_to_dict
 
 RULES = "lb2"
 
@@ -38,21 +39,22 @@ class BenchmarkReport:
     autopilot: dict[str, dict[str, Any] | None]  # condition -> the autopilot's (stored or fresh)
 
 
-def _drive(job: tuple[str, str, str, dict]) -> tuple[str, str, ScoredRoute]:
+def _drive(job: tuple[str, str, str, dict, str]) -> tuple[str, str, ScoredRoute]:
     import torch
 
+    from priboot.sim.recorder import record_drive
     from priboot.sim.runner import drive_route
     from priboot.sim.worker_state import worker_state
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
-    condition, agent_name, checkpoint, route_dict = job
+    condition, agent_name, checkpoint, route_dict, log = job
     route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
     state = worker_state()
     town = state.town(route.town)
     agent = state.agent(agent_name, checkpoint if agent_name == "expert" else "")  # the others take none
-    result = drive_route(town, route, agent)
+    result = record_drive(town, route, agent, Path(log)) if log else drive_route(town, route, agent)
     scored = score_outcome(result.outcome, rule_set(RULES), DEFAULT_IRS_LAMBDA, result.duration_system_s,
-                           agent=agent_name)  # fmt: skip
+                           Path(log).name if log else "", agent=agent_name)  # fmt: skip
     return condition, agent_name, scored
 
 
@@ -107,11 +109,19 @@ def drive_conditions(
     progress: bool,
     crashed: list[dict[str, str]] | None = None,
     drive: Callable[[tuple], tuple] | None = None,
+    log_dirs: dict[str, Path] | None = None,
 ) -> dict[tuple[str, str], list[ScoredRoute]]:
     """(condition, agent) -> scored routes, in the suite's route order. A route whose worker
     process dies (SUMO itself crashed) is driven again alone; if it crashes alone it is left out
-    and listed in `crashed`, and the run goes on."""
-    jobs = [(c.name, a, checkpoint, route_to_dict(r)) for c in conditions for r in c.routes for a in agents]
+    and listed in `crashed`, and the run goes on. `log_dirs`: per agent, where each drive's log
+    goes (`<route id>.mcap`); an agent not in it keeps none."""
+
+    def log_path(agent: str, route: Route) -> str:
+        where = (log_dirs or {}).get(agent)
+        return str(where / route_file_name(route.id, LOG_SUFFIX)) if where is not None else ""
+
+    jobs = [(c.name, a, checkpoint, route_to_dict(r), log_path(a, r)) for c in conditions for r in c.routes
+            for a in agents]  # fmt: skip
     scored: dict[int, ScoredRoute] = {}
     bar = tqdm(total=len(jobs), desc="benchmark", unit="route", disable=not progress)
     queue, suspects = list(range(len(jobs))), []
@@ -121,7 +131,7 @@ def drive_conditions(
             continue
         i = suspects.pop(0)  # after a crash, the routes that were in flight run one at a time
         if _drive_batch([i], 1, jobs, drive or _drive, scored, bar)[0]:
-            condition, agent, _, route = jobs[i]
+            condition, agent, _, route, _ = jobs[i]
             if crashed is not None:
                 crashed.append({"condition": condition, "agent": agent, "route": route["id"], "town": route["town"]})
             tqdm.write(f"priboot: route {route['id']} ({route['town']}, {agent}) crashed its worker process "
@@ -129,7 +139,7 @@ def drive_conditions(
             bar.update()
     bar.close()
     driven: dict[tuple[str, str], list[ScoredRoute]] = {(c.name, a): [] for c in conditions for a in agents}
-    for i, (condition, agent, _, _) in enumerate(jobs):
+    for i, (condition, agent, *_) in enumerate(jobs):
         if i in scored:
             driven[(condition, agent)].append(scored[i])
     return driven
@@ -137,18 +147,21 @@ def drive_conditions(
 
 def run_suite(
     suite: Suite, agents: tuple[str, ...], checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
-    sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True,
+    sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True, keep_logs: bool = False,
 ) -> BenchmarkReport:  # fmt: skip
     """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
     agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
     the same into `out/<agent>/` each. The autopilot's figures are the suite's stored ones unless
-    `fresh_autopilot` (or the suite has none): then it drives the same routes too."""
+    `fresh_autopilot` (or the suite has none): then it drives the same routes too. `keep_logs`:
+    each agent's drives are also written as logs, `<its out>/logs/<route id>.mcap` (what a
+    report's clips are rendered from)."""
     need_autopilot = "autopilot" not in agents and (
         fresh_autopilot or any(c.autopilot is None for c in suite.conditions)
     )
     driving = (*agents, "autopilot") if need_autopilot else agents
     crashed: list[dict[str, str]] = []
-    driven = drive_conditions(suite.conditions, driving, checkpoint, workers, progress, crashed)
+    log_dirs = {a: agent_out(out, agents, a) / "logs" for a in agents} if keep_logs else None
+    driven = drive_conditions(suite.conditions, driving, checkpoint, workers, progress, crashed, log_dirs=log_dirs)
     reference: dict[str, dict[str, Any] | None] = {}
     for condition in suite.conditions:
         if "autopilot" in driving:
@@ -157,11 +170,16 @@ def run_suite(
             reference[condition.name] = condition.autopilot
     results = {}
     for agent in agents:
-        where = out if len(agents) == 1 else out / agent
+        where = agent_out(out, agents, agent)
         agent_sensors = (sensors or {}).get(agent, ())
         results[agent] = _write_agent(suite, agent, checkpoint, where, driven, crashed, reference, need_autopilot,
                                       agent_sensors)  # fmt: skip
     return BenchmarkReport(suite, agents, results, reference)
+
+
+def agent_out(out: Path, agents: tuple[str, ...], agent: str) -> Path:
+    """Where an agent's files go: `out` for a lone agent, else `out/<agent>`."""
+    return out if len(agents) == 1 else out / agent
 
 
 def _write_agent(

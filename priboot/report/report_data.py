@@ -1,0 +1,227 @@
+"""What a report shows, read from any of the three things users produce: a dataset directory
+(`priboot generate`), a benchmark output (`priboot benchmark --out`) or a results file
+(`priboot drive`, `priboot score`). Each becomes the same list of `ReportRoute`s."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from datagen.manifest import MANIFEST, read_manifest
+from datagen.records import Manifest, RouteRecord
+from datagen.samples import decode_member
+from datagen.shards import SHARDS_DIR, iter_shard
+from logs.errors import PribootError
+from logs.mcap_log import LogReader
+from metrics.results import read_results
+from priboot.bev.config import BevConfig, preset
+from priboot.bev.render import BevRenderer
+from priboot.map.log_town import route_path_for_log, town_for_log
+from priboot.map.town import Town
+from priboot.sim.routes import route_from_dict
+
+# A clip: (time_s, (C, H, W) raster) pairs over a window of a route's drive, and the preset.
+ClipSource = Callable[[float, float], tuple[list[tuple[float, np.ndarray]], BevConfig]]
+
+
+@dataclass
+class ReportRoute:
+    id: str
+    group: str  # what it was driven in: the dataset, a benchmark condition and agent, a results file
+    town: str  # the town's short name
+    density: str
+    ds: float | None  # None: not driven (pending or failed)
+    rc: float | None
+    irs: float | None
+    km: float
+    status: str
+    events: list[dict[str, Any]]  # Infraction.to_dict with "scored"
+    town_source: str | None = None  # what Town.load takes, where known
+    edges: tuple[str, ...] = ()
+    start_offset_m: float = 0.0
+    clip: ClipSource | None = None
+    error: str = ""
+
+
+@dataclass
+class ReportData:
+    kind: str  # "dataset", "benchmark" or "results"
+    source: Path
+    routes: list[ReportRoute]
+    provenance_title: str  # "the job", "the suite", ...
+    provenance: str  # its text (job.toml, the suite's conditions)
+    tables: list[tuple[str, list[str], list[list[object]]]] = field(default_factory=list)  # title, headers, rows
+
+
+# ---- clips -------------------------------------------------------------------------------
+def log_clip(log: Path, towns: dict[str, Town], config: BevConfig) -> ClipSource:
+    """A clip from a log: its frames rendered in order (history and stops need the drive up to
+    the window), the window's kept."""
+
+    def clip(start_s: float, end_s: float) -> tuple[list[tuple[float, np.ndarray]], BevConfig]:
+        with LogReader(log) as reader:
+            town = town_for_log(reader.metadata, log, towns)
+            drive = BevRenderer(town, config).start_drive(route_path_for_log(town, reader.metadata, log))
+            shown = []
+            for frame in reader.frames(end_time_s=end_s):
+                drive.observe(frame)
+                if frame.time_s >= start_s:
+                    shown.append((frame.time_s, drive.render(frame)))
+        return shown, config
+
+    return clip
+
+
+def _stored_samples(root: Path, record: RouteRecord) -> Iterator[dict[str, bytes]]:
+    for shard in record.shards:
+        for _, members in iter_shard(root / SHARDS_DIR / shard):
+            yield members
+
+
+def dataset_clip(root: Path, record: RouteRecord, preset_name: str) -> ClipSource:
+    """A clip from a dataset's stored BEV of `preset_name` (the very rasters it stores)."""
+    member = f"bev_{preset_name}.npy.zst"
+    config = preset(preset_name)
+
+    def clip(start_s: float, end_s: float) -> tuple[list[tuple[float, np.ndarray]], BevConfig]:
+        shown = []
+        for members in _stored_samples(root, record):
+            time_s = float(decode_member("meta.json", members["meta.json"])["time_s"])
+            if start_s <= time_s < end_s and member in members:
+                shown.append((time_s, decode_member(member, members[member])))
+        return shown, config
+
+    return clip
+
+
+# ---- sources -----------------------------------------------------------------------------
+def _dataset(root: Path) -> ReportData:
+    from datagen.report import HEADERS, dataset_rows
+
+    manifest: Manifest = read_manifest(root)
+    bev = manifest.bev_presets[0] if manifest.bev_presets else None
+    routes = []
+    for r in manifest.routes:
+        s = r.score
+        routes.append(ReportRoute(
+            id=r.id, group="dataset", town=r.town or r.route.town, density=r.density,
+            ds=None if s is None else s.ds, rc=None if s is None else s.rc, irs=None if s is None else s.irs,
+            km=0.0 if s is None else s.km, status=r.status.value, events=[] if s is None else list(s.events),
+            town_source=r.route.town, edges=r.route.edges, start_offset_m=r.route.start_offset_m,
+            clip=dataset_clip(root, r, bev) if bev and r.frames else None, error=r.error,
+        ))  # fmt: skip
+    job = root / "job.toml"
+    provenance = job.read_text() if job.is_file() else "(no job.toml in the dataset directory)"
+    tables = [("routes by town and density", list(HEADERS), dataset_rows(manifest))]
+    return ReportData("dataset", root, routes, "the job (job.toml)", provenance, tables)
+
+
+def _results_routes(document: dict[str, Any], group: str, logs_dir: Path | None, towns: dict[str, Town],
+                    suite_routes: dict[str, Any]) -> list[ReportRoute]:  # fmt: skip
+    routes = []
+    for r in document["_checkpoint"]["records"]:
+        scores = r["scores"]
+        route_id = r.get("priboot_route_id") or r["route_id"]
+        planned = suite_routes.get(route_id)
+        log = None
+        if logs_dir is not None and r.get("save_name"):
+            candidate = logs_dir / r["save_name"]
+            log = candidate if candidate.is_file() else None
+        routes.append(ReportRoute(
+            id=route_id, group=group, town=r.get("town_name", ""),
+            density=planned.density if planned is not None else "", ds=scores["score_composed"],
+            rc=scores["score_route"], irs=r.get("irs"), km=r.get("km_driven", 0.0), status=r["status"],
+            events=list(r.get("events", [])), town_source=planned.town if planned is not None else None,
+            edges=planned.edges if planned is not None else (),
+            start_offset_m=planned.start_offset_m if planned is not None else 0.0,
+            clip=log_clip(log, towns, preset("default")) if log is not None else None,
+        ))  # fmt: skip
+    return routes
+
+
+def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
+    from priboot.benchmark.suite import load_suite
+
+    summaries = [root / "summary.json"] if (root / "summary.json").is_file() else sorted(root.glob("*/summary.json"))
+    first = json.loads(summaries[0].read_text())
+    suite = load_suite(first["suite"])
+    planned = {route.id: route for c in suite.conditions for route in c.routes}
+    routes: list[ReportRoute] = []
+    rows: list[list[object]] = []
+    for summary_path in summaries:
+        agent_dir = summary_path.parent
+        summary = json.loads(summary_path.read_text())
+        for condition, figures in summary["conditions"].items():
+            document = read_results(agent_dir / f"{condition}.json")
+            logs = agent_dir / "logs"
+            routes += _results_routes(document, f"{condition} / {summary['agent']}", logs if logs.is_dir() else None,
+                                      towns, planned)  # fmt: skip
+            rows.append([condition, summary["agent"], figures["routes"], figures["ds"], figures["rc"],
+                         figures["irs"], figures["km"], _per_km(figures["per_km"])])  # fmt: skip
+            auto = (summary.get("autopilot_conditions") or {}).get(condition)
+            if auto and agent_dir == summaries[-1].parent:
+                rows.append([condition, "autopilot", auto["routes"], auto["ds"], auto["rc"], auto["irs"], auto["km"],
+                             _per_km(auto["per_km"])])  # fmt: skip
+    provenance = "\n".join(
+        [f"suite {suite.name} v{suite.suite_version}: {suite.what}",
+         f"rules {first['rules']}, checkpoint {first.get('checkpoint', '')}"]
+        + [f"  {c.name}: {len(c.routes)} routes, {c.what}" for c in suite.conditions]
+    )
+    headers = ["condition", "driver", "routes", "DS", "RC", "IRS", "km", "infractions per km"]
+    tables = [("DS, RC and IRS by condition", headers, rows)]
+    return ReportData("benchmark", root, routes, "the suite", provenance, tables)
+
+
+def _per_km(per_km: dict[str, float]) -> str:
+    return ", ".join(f"{k} {v:.2f}" for k, v in per_km.items()) or "-"
+
+
+def _logs_near(path: Path, names: set[str]) -> dict[str, Path]:
+    """The logs a results file names, found beside it or below its directory."""
+    found: dict[str, Path] = {}
+    for log in sorted(path.parent.rglob("*.mcap")):
+        if log.name in names and log.name not in found:
+            found[log.name] = log
+    return found
+
+
+def _results(path: Path, towns: dict[str, Town]) -> ReportData:
+    document = read_results(path)
+    records = document["_checkpoint"]["records"]
+    logs = _logs_near(path, {r["save_name"] for r in records if r.get("save_name")})
+    planned: dict[str, Any] = {}
+    for r in records:  # a results file names its logs: each log holds its route
+        log = logs.get(r.get("save_name", ""))
+        if log is not None:
+            with LogReader(log) as reader:
+                meta = reader.metadata
+            planned[r.get("priboot_route_id") or r["route_id"]] = route_from_dict(meta.route)
+    routes = _results_routes(document, path.name, None, towns, planned)
+    for route, r in zip(routes, records, strict=True):
+        log = logs.get(r.get("save_name", ""))
+        if log is not None:
+            route.clip = log_clip(log, towns, preset("default"))
+    priboot = document.get("priboot", {})
+    provenance = json.dumps(priboot, indent=1) if priboot else "(the results file says nothing of how it was made)"
+    return ReportData("results", path, routes, "the run (results file)", provenance)
+
+
+def load_report_data(source: Path, towns: dict[str, Town] | None = None) -> ReportData:
+    """A dataset directory, a benchmark output directory or a results .json file."""
+    towns = towns if towns is not None else {}
+    if source.is_dir() and (source / MANIFEST).is_file():
+        return _dataset(source)
+    if source.is_dir() and ((source / "summary.json").is_file() or any(source.glob("*/summary.json"))):
+        return _benchmark(source, towns)
+    if source.is_file() and source.suffix == ".json":
+        return _results(source, towns)
+    if not source.exists():
+        raise PribootError(f"{source} does not exist")
+    raise PribootError(
+        f"{source}: not a dataset directory (no {MANIFEST}), a benchmark output (no */summary.json) or a results .json"
+    )
