@@ -17,15 +17,14 @@ import numpy as np
 import pytest
 
 from datagen.generate import run_job
-from datagen.job import JobSpec, RouteSpec
+from datagen.job import JobSpec
 from priboot.benchmark.run import run_suite
 from priboot.benchmark.suite import Condition, Suite
 from priboot.bev.config import preset
 from priboot.cli import main
 
 ARTEFACTS = Path(os.environ.get("PRIBOOT_TEST_ARTEFACTS", Path(__file__).parent.parent / "build" / "test-artefacts"))
-# Three routes that each meet an infraction (the expert's drives on grid at seed 0, as in the default job)
-JOB = JobSpec(workers=2, routes=RouteSpec(towns=("grid",), seeds=(0,), count=3, min_length_m=400.0))
+JOB = JobSpec()  # the default job of `priboot generate`: its report is the one a new user opens first
 
 
 @pytest.fixture(scope="module")
