@@ -181,6 +181,7 @@ def _session_processes(session_id: int) -> list[int]:
     return pids
 
 
+@pytest.mark.slow
 def test_kill_9_of_the_job_ends_its_workers_and_resume_gives_the_same_bytes(small_dataset, tmp_path):
     from datagen.dataset import GeneratedDataset
     from datagen.generate import run_job
@@ -295,6 +296,7 @@ def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):
     assert list((out / "shards").glob("*.part")) and not list(out.glob("routes/*.json"))
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_route_is_replaced_and_its_route_retried(small_dataset, tmp_path):
     import multiprocessing
 

@@ -195,6 +195,7 @@ def _copied_logs(tmp_path, logs):
     return folder
 
 
+@pytest.mark.slow
 def test_a_tiny_training_run_lowers_the_loss_and_the_checkpoint_round_trips(tmp_path, small_logs):
     from priboot.expert.checkpoint import load_checkpoint
     from priboot.expert.train import TrainArgs, train

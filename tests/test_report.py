@@ -44,6 +44,7 @@ def _no_outside_resource(text: str) -> bool:
     return not re.search(r'(src|href)="(https?:)?//', text) and "<link" not in text and "@import" not in text
 
 
+@pytest.mark.slow
 def test_a_dataset_report_shows_tables_histograms_the_map_and_clips_of_the_worst_routes(dataset, capsys):
     assert main(["report", str(dataset)]) == 0
     out = dataset / "report.html"
@@ -93,6 +94,7 @@ def test_a_benchmark_report_has_the_condition_table_and_clips_from_the_kept_logs
     assert "suite tiny v1" in text
 
 
+@pytest.mark.slow
 def test_a_results_file_report_finds_the_logs_it_names(tmp_path):
     assert main(["drive", "--agent", "blind", "--count", "1", "--min-length-m", "150",
                  "--log-dir", str(tmp_path / "logs"), "--out", str(tmp_path / "results.json")]) == 0  # fmt: skip
@@ -122,6 +124,7 @@ def _browser() -> str | None:
     return None
 
 
+@pytest.mark.slow
 def test_the_report_opens_offline_in_headless_chromium(dataset):
     browser = _browser()
     if browser is None:
