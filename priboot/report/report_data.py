@@ -152,7 +152,8 @@ def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
     suite = load_suite(first["suite"])
     planned = {route.id: route for c in suite.conditions for route in c.routes}
     routes: list[ReportRoute] = []
-    rows: list[list[object]] = []
+    by_condition: dict[str, list[list[object]]] = {c.name: [] for c in suite.conditions}
+    autopilot: dict[str, list[object]] = {}
     for summary_path in summaries:
         agent_dir = summary_path.parent
         summary = json.loads(summary_path.read_text())
@@ -161,12 +162,16 @@ def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
             logs = agent_dir / "logs"
             routes += _results_routes(document, f"{condition} / {summary['agent']}", logs if logs.is_dir() else None,
                                       towns, planned)  # fmt: skip
-            rows.append([condition, summary["agent"], figures["routes"], figures["ds"], figures["rc"],
-                         figures["irs"], figures["km"], _per_km(figures["per_km"])])  # fmt: skip
+            by_condition.setdefault(condition, []).append(
+                [condition, summary["agent"], figures["routes"], figures["ds"], figures["rc"], figures["irs"],
+                 figures["km"], _per_km(figures["per_km"])])  # fmt: skip
             auto = (summary.get("autopilot_conditions") or {}).get(condition)
-            if auto and agent_dir == summaries[-1].parent:
-                rows.append([condition, "autopilot", auto["routes"], auto["ds"], auto["rc"], auto["irs"], auto["km"],
-                             _per_km(auto["per_km"])])  # fmt: skip
+            if auto:  # the same reference in every agent's summary: one row, after the agents
+                autopilot[condition] = [condition, "autopilot", auto["routes"], auto["ds"], auto["rc"], auto["irs"],
+                                        auto["km"], _per_km(auto["per_km"])]  # fmt: skip
+    rows: list[list[object]] = []
+    for condition, agent_rows in by_condition.items():
+        rows += agent_rows + ([autopilot[condition]] if condition in autopilot else [])
     provenance = "\n".join(
         [f"suite {suite.name} v{suite.suite_version}: {suite.what}",
          f"rules {first['rules']}, checkpoint {first.get('checkpoint', '')}"]
