@@ -92,9 +92,6 @@ class FrameHistory:
             self._frames.popleft()
         return new_drive
 
-    def clear(self) -> None:
-        self._frames.clear()
-
     def at(self, time_s: float) -> Frame | None:
         """The first frame at or after time_s (the oldest one if the drive is younger than that)."""
         for frame in self._frames:
@@ -230,9 +227,7 @@ class BevRenderer:
         self.static: StaticLayers | TiledStaticLayers = static_layers(town, config, use_disk_cache)
         self._static_index = {k: i for i, k in enumerate(self.static.kinds)}
         lines = town.signal_stop_lines
-        self.light_rows: dict[tuple[str, int], list[int]] = {}  # a light's link -> its stop-line rows
-        for row, key in enumerate(zip(lines.tls_ids.tolist(), lines.link_index.tolist(), strict=True)):
-            self.light_rows.setdefault(key, []).append(row)
+        self.light_rows = town.signal_rows_by_link  # a light's link -> its stop-line rows
         self._tl_from_edge = np.array([town.lanes[ln].edge_id for ln in lines.lane_ids.tolist()], dtype=object)
         self._tl_to_edge = np.array([town.lanes[ln].edge_id for ln in lines.to_lane_ids.tolist()], dtype=object)
         self._stop_quads_m = _line_quads(lines.segment_m, config.stop_line_width_m)

@@ -178,11 +178,8 @@ class _SignalLines:
     """The town's signal stop lines by (light, link): each frame colours those its signals list."""
 
     def __init__(self, town: Town) -> None:
-        lines = town.signal_stop_lines
-        self.segments_m = lines.segment_m.reshape(-1, 2, 2)
-        self.rows: dict[tuple[str, int], list[int]] = {}
-        for row, key in enumerate(zip(lines.tls_ids.tolist(), lines.link_index.tolist(), strict=True)):
-            self.rows.setdefault(key, []).append(row)
+        self.segments_m = town.signal_stop_lines.segment_m.reshape(-1, 2, 2)
+        self.rows = town.signal_rows_by_link
 
     def update(self, frame: Frame) -> bytes:
         rows, colours = [], []

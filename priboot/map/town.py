@@ -302,6 +302,15 @@ class Town:
         )
 
     @cached_property
+    def signal_rows_by_link(self) -> dict[tuple[str, int], list[int]]:
+        """(light id, link index) -> the rows of `signal_stop_lines` that link governs."""
+        lines = self.signal_stop_lines
+        rows: dict[tuple[str, int], list[int]] = {}
+        for row, key in enumerate(zip(lines.tls_ids.tolist(), lines.link_index.tolist(), strict=True)):
+            rows.setdefault(key, []).append(row)
+        return rows
+
+    @cached_property
     def stop_sign_lines(self) -> StopLines:
         """Stop lines of stop-controlled approaches: two-way stop ('s') and all-way stop ('w')."""
         seen: dict[str, Connection] = {}

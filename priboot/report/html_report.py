@@ -20,10 +20,11 @@ from logs.atomic import write_atomically
 from logs.errors import PribootError
 from metrics.events import InfractionKind as K
 from priboot import __version__
+from priboot.bev.config import BevConfig
 from priboot.bev.visual import composite
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town, cached_town
-from priboot.report.report_data import ReportData, ReportRoute, load_report_data
+from priboot.report.report_data import Clip, ReportData, ReportRoute, load_report_data
 from priboot.report.report_options import ReportOptions
 from priboot.report.score_report import KIND_COLOURS, ROUTE_COLOURS
 from priboot.report.townmap import MapCanvas, draw_town
@@ -132,11 +133,9 @@ def _town_map(town: Town, routes: list[tuple[int, ReportRoute]]) -> str:
                       f"{_esc(k.value)}</span>" for k in K if k in kinds))  # fmt: skip
 
 
-def _clip_html(route: ReportRoute, event: dict, clip_id: str) -> tuple[str, str]:
+def _clip_html(event: dict, shown: Clip, config: BevConfig, clip_id: str) -> tuple[str, str]:
     """An <img> the script animates and the frames it cycles through (as a JSON script)."""
-    assert route.clip is not None
     t = float(event["time_s"])
-    shown, config = route.clip(t - CLIP_BEFORE_S, t + CLIP_AFTER_S)
     if not shown:
         return f'<p class="noclip">no stored frames around {t:.1f} s</p>', ""
     keep = np.unique(np.linspace(0, len(shown) - 1, min(CLIP_FRAMES, len(shown))).round().astype(int))
@@ -179,16 +178,14 @@ def _summary_rows(routes: Sequence[ReportRoute]) -> list[list[object]]:
     rows: list[list[object]] = []
     for (group, town, density), members in groups.items():
         driven = [r for r in members if r.ds is not None]
-
-        def mean(values: list[float]) -> object:
-            return sum(values) / len(values) if values else "-"
-
-        ds = mean([r.ds for r in driven if r.ds is not None])
-        rc = mean([r.rc for r in driven if r.rc is not None])
-        irs = mean([r.irs for r in driven if r.irs is not None])
-        rows.append([group, town, density or "-", len(members), len(driven), ds, rc, irs,
+        means = [_mean([v for r in driven if (v := getattr(r, key)) is not None]) for key in ("ds", "rc", "irs")]
+        rows.append([group, town, density or "-", len(members), len(driven), *means,
                      f"{sum(r.km for r in driven):.2f}"])  # fmt: skip
     return rows
+
+
+def _mean(values: list[float]) -> object:
+    return sum(values) / len(values) if values else "-"
 
 
 _STYLE = """
@@ -259,9 +256,12 @@ def render_report(data: ReportData, options: ReportOptions, towns: dict[str, Tow
                      f" RC {_cell(route.rc)}, IRS {_cell(route.irs)}, {_esc(route.status)}</h3>")  # fmt: skip
         parts.append(_events_table(i, route))
         if options.clips and route.clip is not None:
+            events = _clip_events(route, options.clips_per_route)
+            windows = [(float(e["time_s"]) - CLIP_BEFORE_S, float(e["time_s"]) + CLIP_AFTER_S) for e in events]
+            shown, config = route.clip(windows)
             clips = []
-            for n, event in enumerate(_clip_events(route, options.clips_per_route)):
-                img, script = _clip_html(route, event, f"clip-{i}-{n}")
+            for n, (event, frames) in enumerate(zip(events, shown, strict=True)):
+                img, script = _clip_html(event, frames, config, f"clip-{i}-{n}")
                 clips.append(img)
                 data_scripts.append(script)
             parts.append(f'<div class="clips">{"".join(clips)}</div>')

@@ -5,7 +5,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,16 +17,22 @@ from datagen.records import Manifest, RouteRecord
 from datagen.samples import decode_member
 from datagen.shards import SHARDS_DIR, iter_shard
 from logs.errors import PribootError
-from logs.mcap_log import LogReader
+from logs.mcap_log import LOG_SUFFIX, LogReader
 from metrics.results import read_results
 from priboot.bev.config import BevConfig, preset
 from priboot.bev.render import BevRenderer
 from priboot.map.log_town import route_path_for_log, town_for_log
 from priboot.map.town import Town
-from priboot.sim.routes import route_from_dict
+from priboot.sim.routes import Route, route_from_dict
 
-# A clip: (time_s, (C, H, W) raster) pairs over a window of a route's drive, and the preset.
-ClipSource = Callable[[float, float], tuple[list[tuple[float, np.ndarray]], BevConfig]]
+# Clips of a route's drive: for each (start_s, end_s) window asked, its (time_s, (C, H, W) raster)
+# pairs; and the preset. All windows in one call: the log or shards are read once.
+Clip = list[tuple[float, np.ndarray]]
+ClipSource = Callable[[Sequence[tuple[float, float]]], tuple[list[Clip], BevConfig]]
+
+
+def _windows_of(time_s: float, windows: Sequence[tuple[float, float]]) -> list[int]:
+    return [k for k, (start_s, end_s) in enumerate(windows) if start_s <= time_s < end_s]
 
 
 @dataclass
@@ -63,16 +69,19 @@ def log_clip(log: Path, towns: dict[str, Town], config: BevConfig) -> ClipSource
     """A clip from a log: its frames rendered in order (history and stops need the drive up to
     the window), the window's kept."""
 
-    def clip(start_s: float, end_s: float) -> tuple[list[tuple[float, np.ndarray]], BevConfig]:
+    def clip(windows: Sequence[tuple[float, float]]) -> tuple[list[Clip], BevConfig]:
+        clips: list[Clip] = [[] for _ in windows]
         with LogReader(log) as reader:
             town = town_for_log(reader.metadata, log, towns)
             drive = BevRenderer(town, config).start_drive(route_path_for_log(town, reader.metadata, log))
-            shown = []
-            for frame in reader.frames(end_time_s=end_s):
+            for frame in reader.frames(end_time_s=max((end for _, end in windows), default=0.0)):
                 drive.observe(frame)
-                if frame.time_s >= start_s:
-                    shown.append((frame.time_s, drive.render(frame)))
-        return shown, config
+                inside = _windows_of(frame.time_s, windows)
+                if inside:
+                    raster = drive.render(frame)
+                    for k in inside:
+                        clips[k].append((frame.time_s, raster))
+        return clips, config
 
     return clip
 
@@ -88,13 +97,16 @@ def dataset_clip(root: Path, record: RouteRecord, preset_name: str) -> ClipSourc
     member = f"bev_{preset_name}.npy.zst"
     config = preset(preset_name)
 
-    def clip(start_s: float, end_s: float) -> tuple[list[tuple[float, np.ndarray]], BevConfig]:
-        shown = []
+    def clip(windows: Sequence[tuple[float, float]]) -> tuple[list[Clip], BevConfig]:
+        clips: list[Clip] = [[] for _ in windows]
         for members in _stored_samples(root, record):
             time_s = float(decode_member("meta.json", members["meta.json"])["time_s"])
-            if start_s <= time_s < end_s and member in members:
-                shown.append((time_s, decode_member(member, members[member])))
-        return shown, config
+            inside = _windows_of(time_s, windows)
+            if inside and member in members:
+                raster = decode_member(member, members[member])
+                for k in inside:
+                    clips[k].append((time_s, raster))
+        return clips, config
 
     return clip
 
@@ -121,26 +133,31 @@ def _dataset(root: Path) -> ReportData:
     return ReportData("dataset", root, routes, "the job (job.toml)", provenance, tables)
 
 
-def _results_routes(document: dict[str, Any], group: str, logs_dir: Path | None, towns: dict[str, Town],
-                    suite_routes: dict[str, Any]) -> list[ReportRoute]:  # fmt: skip
+def _record_route_id(record: dict[str, Any]) -> str:
+    return record.get("priboot_route_id") or record["route_id"]
+
+
+def _results_routes(document: dict[str, Any], group: str, logs: dict[str, Path], towns: dict[str, Town],
+                    planned: dict[str, Route]) -> list[ReportRoute]:  # fmt: skip
+    """The routes of a results document; `logs` by file name (what a record's save_name says),
+    `planned` by route id: where known, the route's town and edges (for the map)."""
     routes = []
     for r in document["_checkpoint"]["records"]:
         scores = r["scores"]
-        route_id = r.get("priboot_route_id") or r["route_id"]
-        planned = suite_routes.get(route_id)
-        log = None
-        if logs_dir is not None and r.get("save_name"):
-            candidate = logs_dir / r["save_name"]
-            log = candidate if candidate.is_file() else None
-        routes.append(ReportRoute(
-            id=route_id, group=group, town=r.get("town_name", ""),
-            density=planned.density if planned is not None else "", ds=scores["score_composed"],
+        route_id = _record_route_id(r)
+        route = ReportRoute(
+            id=route_id, group=group, town=r.get("town_name", ""), density="", ds=scores["score_composed"],
             rc=scores["score_route"], irs=r.get("irs"), km=r.get("km_driven", 0.0), status=r["status"],
-            events=list(r.get("events", [])), town_source=planned.town if planned is not None else None,
-            edges=planned.edges if planned is not None else (),
-            start_offset_m=planned.start_offset_m if planned is not None else 0.0,
-            clip=log_clip(log, towns, preset("default")) if log is not None else None,
-        ))  # fmt: skip
+            events=list(r.get("events", [])),
+        )  # fmt: skip
+        known = planned.get(route_id)
+        if known is not None:
+            route.density, route.town_source = known.density, known.town
+            route.edges, route.start_offset_m = known.edges, known.start_offset_m
+        log = logs.get(r.get("save_name") or "")
+        if log is not None:
+            route.clip = log_clip(log, towns, preset("default"))
+        routes.append(route)
     return routes
 
 
@@ -159,9 +176,8 @@ def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
         summary = json.loads(summary_path.read_text())
         for condition, figures in summary["conditions"].items():
             document = read_results(agent_dir / f"{condition}.json")
-            logs = agent_dir / "logs"
-            routes += _results_routes(document, f"{condition} / {summary['agent']}", logs if logs.is_dir() else None,
-                                      towns, planned)  # fmt: skip
+            logs = {log.name: log for log in (agent_dir / "logs").glob(f"*{LOG_SUFFIX}")}
+            routes += _results_routes(document, f"{condition} / {summary['agent']}", logs, towns, planned)
             by_condition.setdefault(condition, []).append(
                 [condition, summary["agent"], figures["routes"], figures["ds"], figures["rc"], figures["irs"],
                  figures["km"], _per_km(figures["per_km"])])  # fmt: skip
@@ -199,18 +215,13 @@ def _results(path: Path, towns: dict[str, Town]) -> ReportData:
     document = read_results(path)
     records = document["_checkpoint"]["records"]
     logs = _logs_near(path, {r["save_name"] for r in records if r.get("save_name")})
-    planned: dict[str, Any] = {}
+    planned: dict[str, Route] = {}
     for r in records:  # a results file names its logs: each log holds its route
-        log = logs.get(r.get("save_name", ""))
+        log = logs.get(r.get("save_name") or "")
         if log is not None:
             with LogReader(log) as reader:
-                meta = reader.metadata
-            planned[r.get("priboot_route_id") or r["route_id"]] = route_from_dict(meta.route)
-    routes = _results_routes(document, path.name, None, towns, planned)
-    for route, r in zip(routes, records, strict=True):
-        log = logs.get(r.get("save_name", ""))
-        if log is not None:
-            route.clip = log_clip(log, towns, preset("default"))
+                planned[_record_route_id(r)] = route_from_dict(reader.metadata.route)
+    routes = _results_routes(document, path.name, logs, towns, planned)
     priboot = document.get("priboot", {})
     provenance = json.dumps(priboot, indent=1) if priboot else "(the results file says nothing of how it was made)"
     return ReportData("results", path, routes, "the run (results file)", provenance)
