@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from datagen.generate import run_job
-from datagen.job import JobSpec
+from datagen.job import JobSpec, RouteSpec
 from priboot.benchmark.run import run_suite
 from priboot.benchmark.suite import Condition, Suite
 from priboot.bev.config import preset
@@ -79,13 +79,6 @@ def test_a_dataset_report_shows_tables_histograms_the_map_and_clips_of_the_worst
 def test_a_benchmark_report_has_the_condition_table_and_clips_from_the_kept_logs(tmp_path, grid_routes, capsys):
     suite = Suite("tiny", 1, "two grid routes", (Condition("grid-regular", "the grid", tuple(grid_routes[:2])),))
     run_suite(suite, ("blind",), "", tmp_path, workers=2, fresh_autopilot=True, progress=False, keep_logs=True)
-    suite_file = tmp_path / "tiny.json"
-    from priboot.benchmark.suite import save_suite
-
-    save_suite(suite, suite_file)
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    summary["suite"] = str(suite_file)  # the report reads the suite's routes for its maps
-    (tmp_path / "summary.json").write_text(json.dumps(summary))
     assert len(list((tmp_path / "logs").glob("*.mcap"))) == 2
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "r.html")]) == 0
     text = (tmp_path / "r.html").read_text()
@@ -149,3 +142,21 @@ def test_the_report_opens_offline_in_headless_chromium(dataset):
     blue = np.all(np.abs(picture.astype(int) - (216, 125, 59)) <= 8, axis=2).sum()
     dark = np.all(picture <= 40, axis=2).sum()
     assert blue > 2000 and dark > 100_000, (blue, dark)
+
+
+def test_generate_and_benchmark_write_the_report_when_asked(tmp_path, grid_routes, capsys):
+    from datagen.job import job_toml
+    from priboot.benchmark.suite import save_suite
+
+    job = replace(JOB, out=str(tmp_path / "data"), routes=RouteSpec(count=1, min_length_m=150.0))
+    (tmp_path / "job.toml").write_text(job_toml(job))
+    assert main(["generate", str(tmp_path / "job.toml"), "--report", "--no-progress"]) == 0
+    assert f"report: {(tmp_path / 'data' / 'report.html').resolve()}" in capsys.readouterr().out
+    assert 'id="hist-ds"' in (tmp_path / "data" / "report.html").read_text()
+    suite = Suite("tiny", 1, "one grid route", (Condition("grid-regular", "the grid", tuple(grid_routes[:1])),))
+    save_suite(suite, tmp_path / "tiny.json")
+    assert main(["benchmark", "--suite", str(tmp_path / "tiny.json"), "--agent", "blind", "--fresh-autopilot",
+                 "--out", str(tmp_path / "bench"), "--report", "--no-progress"]) == 0  # fmt: skip
+    assert f"report: {(tmp_path / 'bench' / 'report.html').resolve()}" in capsys.readouterr().out
+    assert len(list((tmp_path / "bench" / "logs").glob("*.mcap"))) == 1
+    assert "DS, RC and IRS by condition" in (tmp_path / "bench" / "report.html").read_text()

@@ -23,12 +23,13 @@ from metrics.events import InfractionKind
 from metrics.results import ScoredRoute, score_outcome, write_results
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
-from priboot.benchmark.suite import Condition, Suite
+from priboot.benchmark.suite import Condition, Suite, save_suite
 from priboot.report.table import format_table
 from priboot.sim.processes import die_with_parent
 from priboot.sim.routes import Route, route_file_name, route_to_dict
 
 RULES = "lb2"
+SUITE_FILE = "suite.json"  # in a benchmark output: the suite it drove
 
 
 @dataclass(frozen=True)
@@ -151,8 +152,10 @@ def run_suite(
 ) -> BenchmarkReport:  # fmt: skip
     """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
     agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
-    the same into `out/<agent>/` each. The autopilot's figures are the suite's stored ones unless
-    `fresh_autopilot` (or the suite has none): then it drives the same routes too. `keep_logs`:
+    the same into `out/<agent>/` each, and `out/suite.json` is the suite driven (so the output
+    says its routes whatever later becomes of the suite's name or file). The autopilot's figures
+    are the suite's stored ones unless `fresh_autopilot` (or the suite has none): then it drives
+    the same routes too. `keep_logs`:
     each agent's drives are also written as logs, `<its out>/logs/<route id>.mcap` (what a
     report's clips are rendered from)."""
     need_autopilot = "autopilot" not in agents and (
@@ -168,6 +171,8 @@ def run_suite(
             reference[condition.name] = figures(driven[(condition.name, "autopilot")])
         else:
             reference[condition.name] = condition.autopilot
+    out.mkdir(parents=True, exist_ok=True)
+    save_suite(suite, out / SUITE_FILE)
     results = {}
     for agent in agents:
         where = agent_out(out, agents, agent)

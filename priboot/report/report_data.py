@@ -162,11 +162,13 @@ def _results_routes(document: dict[str, Any], group: str, logs: dict[str, Path],
 
 
 def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
+    from priboot.benchmark.run import SUITE_FILE
     from priboot.benchmark.suite import load_suite
 
     summaries = [root / "summary.json"] if (root / "summary.json").is_file() else sorted(root.glob("*/summary.json"))
     first = json.loads(summaries[0].read_text())
-    suite = load_suite(first["suite"])
+    # the suite the run drove, saved beside its results (outputs written before: the shipped suite by name)
+    suite = load_suite(str(root / SUITE_FILE) if (root / SUITE_FILE).is_file() else first["suite"])
     planned = {route.id: route for c in suite.conditions for route in c.routes}
     routes: list[ReportRoute] = []
     by_condition: dict[str, list[list[object]]] = {c.name: [] for c in suite.conditions}
