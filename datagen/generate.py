@@ -24,7 +24,7 @@ from datagen.manifest import (
     write_manifest,
 )
 from datagen.records import Manifest, RouteRecord
-from datagen.shards import SHARDS_DIR, remove_parts
+from datagen.shards import SHARDS_DIR, orphan_shards, remove_parts
 from datagen.tasks import RouteTask, plan_tasks
 
 # Rewriting the whole manifest per route grows with the job: ~0.2 s at 50k routes (BENCHMARKS.md).
@@ -49,7 +49,8 @@ class GenerateReport:
 def run_job(job: JobSpec, backend: str = "local", address: str | None = None, progress: bool = True) -> GenerateReport:
     job = job.with_absolute_paths()
     out = Path(job.out)
-    tasks = plan_tasks(job)  # first: a job with a bad town or route file leaves no directory behind
+    check_checkpoint(job)  # every input is checked before the first route is driven
+    tasks = plan_tasks(job, progress=progress)  # a bad town or route file leaves no directory behind
     fingerprint = job.fingerprint()
     with DatasetLock(out):
         check_writable([out])
@@ -58,6 +59,11 @@ def run_job(job: JobSpec, backend: str = "local", address: str | None = None, pr
         for directory in (out, out / SHARDS_DIR, out / RECORDS_DIR):  # what a killed run was writing
             remove_parts(directory)
         records = DatasetRecords(out, job, fingerprint, tasks)
+        # Shards no done route's record names (a job stopped between a route's shards and its
+        # record) would sit beside the route's redo: twice the space. They go first.
+        kept = {name for r in records.records.values() if r.done for name in r.shards}
+        for orphan in orphan_shards(out / SHARDS_DIR, kept):
+            orphan.unlink(missing_ok=True)
         # Longest routes first: the last routes to finish are short ones, so workers idle less.
         pending = deque(sorted((t for t in tasks if not records.is_done(t)), key=lambda t: -t.length_m))
         report = GenerateReport(out, records.manifest(), skipped=len(tasks) - len(pending))
@@ -65,6 +71,15 @@ def run_job(job: JobSpec, backend: str = "local", address: str | None = None, pr
         if pending:
             _run(job, records, pending, report, backend, address, progress)
         return report
+
+
+def check_checkpoint(job: JobSpec) -> None:
+    """The expert's checkpoint loads (when the job uses the expert): a junk file is one line
+    naming it now, not a retried failure on every route."""
+    if job.agent == "expert" or "expert" in job.store.fields:
+        from priboot.expert.checkpoint import load_checkpoint
+
+        load_checkpoint(job.checkpoint or None)
 
 
 def _run(

@@ -10,9 +10,10 @@ from dataclasses import dataclass, field, fields
 from enum import StrEnum
 from typing import Any
 
-from datagen.shards import ShardDigest
+from datagen.shards import SHARD_SUFFIX, ShardDigest
 from datagen.tasks import RouteTask
 from logs.errors import PribootError
+from logs.outputs import check_file_name
 from priboot.sim.routes import Route, route_from_dict
 
 FORMAT = "priboot-dataset/1"
@@ -28,6 +29,15 @@ class RouteStatus(StrEnum):
 
 
 DONE = (RouteStatus.COMPLETED, RouteStatus.FILTERED)
+
+
+def shard_name(name: object) -> str:
+    """A shard's name as a record gives it: a file name inside the dataset's shards directory,
+    never a path (`../../victim.tar` is refused, and nothing is opened)."""
+    name = check_file_name(name, "shard name")
+    if not name.endswith(SHARD_SUFFIX):
+        raise PribootError(f"shard name {name!r} is not a {SHARD_SUFFIX} file")
+    return name
 
 
 @dataclass(frozen=True)
@@ -124,10 +134,10 @@ class RouteRecord:
                 status=RouteStatus(data["status"]),
                 attempts=int(data.get("attempts", 0)),
                 frames=int(data.get("frames", 0)),
-                shards=tuple(str(s) for s in data.get("shards", [])),
+                shards=tuple(shard_name(s) for s in data.get("shards", [])),
                 shard_digests=None
                 if digests is None
-                else tuple(ShardDigest(str(d["name"]), int(d["bytes"]), str(d["sha256"])) for d in digests),
+                else tuple(ShardDigest(shard_name(d["name"]), int(d["bytes"]), str(d["sha256"])) for d in digests),
                 bytes=int(data.get("bytes", 0)),
                 score=score,
                 error=str(data.get("error", "")),

@@ -17,6 +17,7 @@ import hashlib
 import io
 import os
 import tarfile
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,14 +78,22 @@ class ShardDigest:
 
 def shard_problem(path: Path, expected: dict) -> str | None:
     """Why the shard at `path` is not the one a record describes (`ShardDigest.to_dict`), or None."""
+    problem = shard_size_problem(path, expected.get("bytes"))
+    if problem:
+        return problem
+    if file_sha256(path) != expected.get("sha256"):
+        return f"{path.name} does not have the sha256 its route wrote"
+    return None
+
+
+def shard_size_problem(path: Path, expected_bytes: int | None) -> str | None:
+    """What a stat alone tells of a shard: missing, or not the size its record says (None: unknown)."""
     try:
         size = path.stat().st_size
     except FileNotFoundError:
         return f"{path.name} is missing"
-    if size != expected.get("bytes"):
-        return f"{path.name} has {size} bytes, its route wrote {expected.get('bytes')}"
-    if file_sha256(path) != expected.get("sha256"):
-        return f"{path.name} does not have the sha256 its route wrote"
+    if expected_bytes is not None and size != expected_bytes:
+        return f"{path.name} has {size} bytes, its route wrote {expected_bytes}"
     return None
 
 
@@ -156,6 +165,7 @@ class RouteShardWriter:
         """Rename the route's shards into place; returns their names."""
         self._close_current()
         for name, index in zip(self.names, self._indexes, strict=True):
+            index["crc32"] = _index_crc(index)
             write_atomically(self.directory / f"{name}{INDEX_SUFFIX}", orjson.dumps(index))
             os.replace(self._part(name), self.directory / name)
         return list(self.names)
@@ -177,6 +187,16 @@ def remove_parts(directory: Path) -> int:
     return len(parts)
 
 
+def orphan_shards(directory: Path, kept: set[str]) -> list[Path]:
+    """The whole shards (and their indexes) in `directory` that no kept route's record names:
+    what a job stopped between a route's shards and its record (a full disk, a kill) leaves."""
+    if not directory.is_dir():
+        return []
+    return sorted(p for p in directory.iterdir()
+                  if p.name.endswith((SHARD_SUFFIX, SHARD_SUFFIX + INDEX_SUFFIX))
+                  and p.name.removesuffix(INDEX_SUFFIX) not in kept)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class SampleIndex:
     """Where one sample's members lie in its shard: member field -> (offset, size)."""
@@ -185,11 +205,20 @@ class SampleIndex:
     members: dict[str, tuple[int, int]]
 
 
+def _index_crc(index: dict) -> int:
+    """The CRC-32 an index carries of its own layouts and samples (indexes written before it
+    carry none and are read as they are)."""
+    return zlib.crc32(orjson.dumps([index["bytes"], index["layouts"], index["samples"]]))
+
+
 def _read_index(path: Path) -> list[SampleIndex] | None:
-    """The shard's sidecar index, or None when it is missing or does not match the tar."""
+    """The shard's sidecar index, or None when it is missing, damaged (its CRC-32) or does not
+    match the tar: the reader then scans the tar's headers instead."""
     try:
         index = orjson.loads((path.parent / f"{path.name}{INDEX_SUFFIX}").read_bytes())
         if index.get("format") != INDEX_FORMAT or index.get("bytes") != path.stat().st_size:
+            return None
+        if "crc32" in index and index["crc32"] != _index_crc(index):
             return None
         layouts = index["layouts"]
         samples = [SampleIndex(key, {m: (o, n) for m, o, n in zip(layouts[layout], offsets, sizes, strict=True)})

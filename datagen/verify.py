@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 from datagen.manifest import read_manifest, read_record, record_problems
 from datagen.records import RouteStatus
-from datagen.shards import PART_SUFFIX, SHARDS_DIR, index_shard, scan_shard
+from datagen.shards import PART_SUFFIX, SHARDS_DIR, index_shard, orphan_shards, scan_shard
 from logs.errors import PribootError
 
 
@@ -25,6 +25,15 @@ class VerifyReport:
     @property
     def ok(self) -> bool:
         return not self.problems
+
+
+def _recorded_shards(directory: Path, route_id: str) -> tuple[str, ...]:
+    """The shards a route's own record names (a record newer than the manifest counts too)."""
+    try:
+        record = read_record(directory, route_id)
+    except PribootError:
+        return ()
+    return record.shards if record.status == RouteStatus.COMPLETED else ()
 
 
 def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
@@ -65,6 +74,10 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
             report.problems.append(f"route {rid}: its shards hold {frames} frames, its record says {record.frames}")
     if report.frames != manifest.frames:
         report.problems.append(f"the manifest counts {manifest.frames} frames, the shards hold {report.frames}")
+    named = {name for r in manifest.routes for name in _recorded_shards(directory, r.id)}
+    for orphan in orphan_shards(directory / SHARDS_DIR, named):
+        report.problems.append(f"{orphan.relative_to(directory)}: no kept route's record names it (an orphan of a "
+                               "stopped job; the next run of the job deletes it)")  # fmt: skip
     for part in sorted(directory.rglob(f"*{PART_SUFFIX}")):
         report.problems.append(f"{part.relative_to(directory)}: a partly written file (the next run deletes it)")
     return report

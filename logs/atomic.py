@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 
@@ -34,3 +35,14 @@ def file_sha256(path: Path) -> str:
         while block := f.read(1 << 20):
             digest.update(block)
     return digest.hexdigest()
+
+
+def zip_damage(path: Path) -> str | None:
+    """Why a zip archive (a torch checkpoint, an .npz) fails its own CRC-32s, or None. torch and
+    numpy read members without checking them, so a flipped byte would load as other weights."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        return f"not a whole zip archive ({exc})"
+    return None if bad is None else f"its member {bad} fails its CRC-32"

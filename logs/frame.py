@@ -10,6 +10,7 @@ Conventions (all rooms share them):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from enum import IntEnum
 
@@ -181,3 +182,36 @@ class Frame:
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Frame) and _arrays_equal(self, other)
+
+
+MAX_COORDINATE_M = 1e7  # 10,000 km: any real network lies within it
+MAX_EXTENT_M = 30.0  # the longest road vehicle (an articulated bus or a long truck)
+MAX_SPEED_MPS = 100.0
+
+
+def frame_problem(frame: Frame) -> str | None:
+    """What makes a Frame physically impossible (a Frame from the wire or a file, where nothing
+    vouches for it), or None: non-finite or far-off poses, speeds and accelerations beyond any
+    road vehicle's, extents that are not positive or longer than any vehicle, a negative route."""
+    ego = frame.ego
+    values = [ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps, ego.accel_mps2, ego.yaw_rate_radps, ego.steer_rad]
+    if not all(math.isfinite(v) for v in values) or max(abs(ego.x_m), abs(ego.y_m)) > MAX_COORDINATE_M:
+        return "the ego's pose, speed, acceleration, yaw rate and steer must be finite, within 10,000 km of the origin"
+    if abs(ego.speed_mps) > MAX_SPEED_MPS or abs(ego.accel_mps2) > 50.0 or abs(ego.steer_rad) > math.pi / 2:
+        return (f"the ego's speed {ego.speed_mps:g} m/s, acceleration {ego.accel_mps2:g} m/s^2 or steer "
+                f"{ego.steer_rad:g} rad is beyond any road vehicle's")  # fmt: skip
+    if not (0.0 < ego.length_m <= MAX_EXTENT_M and 0.0 < ego.width_m <= MAX_EXTENT_M):
+        return f"the ego's length {ego.length_m:g} m and width {ego.width_m:g} m must be within (0, {MAX_EXTENT_M:g}]"
+    actors = frame.actors
+    if len(actors):
+        if not (np.isfinite(actors.pose).all() and np.isfinite(actors.velocity_mps).all()):
+            return "every actor's pose and velocity must be finite"
+        if np.abs(actors.pose[:, :2]).max() > MAX_COORDINATE_M or np.abs(actors.velocity_mps).max() > MAX_SPEED_MPS:
+            return "an actor lies beyond 10,000 km of the origin or moves faster than any road user"
+        if not ((actors.extent_m > 0.0) & (actors.extent_m <= MAX_EXTENT_M)).all():
+            return f"every actor's length and width must be within (0, {MAX_EXTENT_M:g}] m"
+    route = frame.route
+    if not (math.isfinite(route.distance_along_m) and math.isfinite(route.route_length_m)
+            and math.isfinite(route.lateral_offset_m)) or route.route_length_m < 0:  # fmt: skip
+        return "the route progress must be finite and the route length >= 0"
+    return None

@@ -29,12 +29,14 @@ from mcap.writer import CompressionType, Writer
 from logs.codec import COLUMNS_ENCODING, COLUMNS_LAYOUT, SCHEMA_NAME, SCHEMA_VERSION, decode_frame, encode_frame
 from logs.errors import PribootError
 from logs.frame import Frame
+from logs.outputs import OutputKind
 
 FRAME_TOPIC = "/priboot/frame"
 METADATA_NAME = "priboot.log"
 END_METADATA_NAME = "priboot.log.end"
 LOG_SUFFIX = ".mcap"
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
+_PROFILE = b"priboot"  # the MCAP header's profile of every priboot log
 _FOOTER_OPCODE = 0x02
 _FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, record length, summary start, summary offsets start, summary CRC
 _CHUNK_BYTES = 256 * 1024  # small enough that seeking decompresses little, big enough to compress well
@@ -103,7 +105,7 @@ class LogWriter:
         self._tmp = self.path.with_name(f".{self.path.name}.part")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
         self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD)
-        self._writer.start(profile="priboot", library=f"priboot {metadata.priboot_version}")
+        self._writer.start(profile=_PROFILE.decode(), library=f"priboot {metadata.priboot_version}")
         # Version 2 frames: binary columns (logs/codec.py); the schema record carries their layout as text.
         schema = self._writer.register_schema(SCHEMA_NAME, COLUMNS_ENCODING, COLUMNS_LAYOUT.encode())
         self._channel = self._writer.register_channel(FRAME_TOPIC, COLUMNS_ENCODING, schema)
@@ -133,7 +135,11 @@ class LogWriter:
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
-        os.replace(self._tmp, self.path)
+        try:
+            os.replace(self._tmp, self.path)
+        except OSError:
+            self._tmp.unlink(missing_ok=True)  # no partial file is left behind, whatever blocked the rename
+            raise
         return self.path
 
     def abort(self) -> None:
@@ -148,6 +154,26 @@ class LogWriter:
             self.close()
         else:
             self.abort()
+
+
+def is_priboot_log(path: Path) -> bool:
+    """Whether `path` is a file that begins as a priboot log does: MCAP's magic, then a header
+    record with the profile "priboot" (what `--overwrite` may replace)."""
+    expected = _MCAP_MAGIC + b"\x01"
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(expected) + 8 + 4 + len(_PROFILE))
+    except OSError:
+        return False
+    at = len(expected) + 8
+    return (
+        head.startswith(expected)
+        and int.from_bytes(head[at : at + 4], "little") == len(_PROFILE)
+        and head[at + 4 :] == _PROFILE
+    )
+
+
+LOG = OutputKind("a priboot log (.mcap)", is_priboot_log)
 
 
 def write_log(path: Path | str, metadata: LogMetadata, frames: list[Frame]) -> Path:

@@ -29,7 +29,7 @@ from typing import Any
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
-from logs.json_file import read_json
+from logs.json_file import json_kind, read_json
 from metrics.events import InfractionKind
 from metrics.monitor import RouteOutcome
 from metrics.rules import RuleSet
@@ -211,12 +211,20 @@ def write_results(
     return document
 
 
+def _is_results_document(document: Any) -> bool:
+    checkpoint = document.get("_checkpoint") if isinstance(document, dict) else None
+    return isinstance(checkpoint, dict) and isinstance(checkpoint.get("records"), list)
+
+
 def read_results(path: Path | str) -> dict[str, Any]:
     path = Path(path)
     document = read_json(path, "results file")
-    if not isinstance(document, dict) or not isinstance(document.get("_checkpoint", {}).get("records"), list):
+    if not _is_results_document(document):
         raise PribootError(f"results file {path} is not a leaderboard results file (no _checkpoint.records)")
     return document
+
+
+RESULTS = json_kind("a leaderboard results file (.json)", _is_results_document)
 
 
 def score_outcome(

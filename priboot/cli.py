@@ -25,6 +25,15 @@ priboot: a driving expert learned from privileged bird's-eye views and human-sty
 logs, on the Eclipse SUMO traffic simulator."""
 
 
+OVERWRITE_HELP = "replace outputs that exist, if they are what this command writes (never anything else)"
+
+
+def _add_overwrite(parser: argparse.ArgumentParser, what: str = "") -> None:
+    """--overwrite: the one overwrite policy (logs.outputs; README, Outputs)."""
+    parser.add_argument("--overwrite", action="store_true", help=f"replace {what} if it exists" if what
+                        else OVERWRITE_HELP)  # fmt: skip
+
+
 def _add_towns(sub: argparse._SubParsersAction) -> None:
     towns = sub.add_parser("towns", help="list, build, import (OpenStreetMap) and look at towns and networks")
     tsub = towns.add_subparsers(dest="towns_command", required=True, metavar="ACTION")
@@ -36,6 +45,7 @@ def _add_towns(sub: argparse._SubParsersAction) -> None:
     show = tsub.add_parser("show", help="draw a town's map with junction control and signals marked")
     show.add_argument("name", help="a built-in town name, sumo:<name> or a .net.xml(.gz) path")
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    _add_overwrite(show, "--out (a PNG)")
     osm = tsub.add_parser(
         "import-osm", help="an OpenStreetMap extract as a network priboot drives on (netconvert, deterministic)",
         description="Runs netconvert with what a driving user needs: sidewalks and crossings guessed where OSM "
@@ -45,6 +55,7 @@ def _add_towns(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     osm.add_argument("osm", type=Path, help="the .osm (.osm.xml, .osm.gz) file, e.g. an openstreetmap.org export")
     osm.add_argument("--out", type=Path, required=True, help="network to write: .net.xml or .net.xml.gz")
+    _add_overwrite(osm, "--out (a SUMO network)")
 
 
 def _add_sampling_options(
@@ -69,6 +80,7 @@ def _add_routes(sub: argparse._SubParsersAction) -> None:
     sample = rsub.add_parser("sample", help="sample connected routes with turns at junctions")
     _add_sampling_options(sample, count=10, count_help="number of routes")
     sample.add_argument("--out", type=Path, required=True, help="route-set JSON file to write")
+    _add_overwrite(sample, "--out (a route set)")
     check = rsub.add_parser("check", help="validate a route-set file against its towns")
     check.add_argument("file", type=Path)
 
@@ -101,6 +113,7 @@ def _add_scoring_options(parser: argparse.ArgumentParser) -> None:
         help="lambda of the Infraction Rate Score (default 1.0; larger punishes infraction rates harder)",
     )  # fmt: skip
     parser.add_argument("--plot", type=Path, default=None, help="PNG map of the routes with infractions marked")
+    _add_overwrite(parser)
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -114,6 +127,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     train.add_argument("--logs", type=Path, required=True, help="directory of logs (priboot logs record)")
     train.add_argument("--out", type=Path, required=True, help="checkpoint to write (.pt)")
+    _add_overwrite(train, "--out (a checkpoint) and its curves (.png); --resume implies it")
     add_field_options(train, TrainArgs)  # --preset, --epochs, --rounds, ...: TrainArgs' fields and defaults
     train.add_argument(
         "--resume", action="store_true",
@@ -151,6 +165,7 @@ def _add_logs(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     record.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     record.add_argument("--out", type=Path, required=True, help="directory for the logs")
+    _add_overwrite(record, "logs (and results.json) of the same names in --out")
     _add_scene_options(record, "also write Foxglove scene channels (map, route, actors, signals, tf, BEV) in each log")
     fox = lsub.add_parser(
         "foxglove",
@@ -163,13 +178,14 @@ def _add_logs(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     fox.add_argument("log", type=Path, help="a log (.mcap)")
     fox.add_argument("--out", type=Path, required=True, help="the scene log to write (.mcap)")
-    fox.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    _add_overwrite(fox, "--out (a priboot log)")
     _add_scene_options(fox, None)
     fcd = lsub.add_parser("import-fcd", help="turn SUMO FCD output into a log, one vehicle as the ego")
     fcd.add_argument("fcd", type=Path, help="FCD file written by sumo --fcd-output")
     fcd.add_argument("--net", required=True, help="the network the FCD was recorded on (town name or path)")
     fcd.add_argument("--ego", required=True, help="vehicle id to log as the ego")
     fcd.add_argument("--out", type=Path, required=True, help="log file to write (.mcap)")
+    _add_overwrite(fcd, "--out (a priboot log)")
     info = lsub.add_parser("info", help="summarise a log, or every log in a directory")
     info.add_argument("path", type=Path)
 
@@ -201,11 +217,13 @@ def _add_bev(sub: argparse._SubParsersAction) -> None:
     render.add_argument("--out", type=Path, default=None, help="video file to write (.mp4)")
     render.add_argument("--png", type=Path, default=None, help="directory for PNG frames")
     render.add_argument("--every", type=int, default=1, help="with --png: every Nth frame (default 1)")
+    _add_overwrite(render, "--out (a video) and --png (a directory of PNGs)")
     show = bsub.add_parser("show", help="one BEV picture of a town at a pose (no traffic)")
     show.add_argument("--town", default=None, help="town name or network path (default grid)")
     show.add_argument("--at", required=True, help="X,Y,YAW: metres, metres, degrees counter-clockwise from east")
     show.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    _add_overwrite(show, "--out (a PNG)")
 
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
@@ -231,7 +249,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     bag.add_argument("--preset", default="default", help="BEV preset of /bev/image (default, roach, priboot)")
     bag.add_argument("--no-bev", action="store_true", help="leave out the BEV images (much faster, smaller bags)")
     bag.add_argument("--bev-channels", action="store_true", help="also one mono8 image per BEV channel")
-    bag.add_argument("--overwrite", action="store_true", help="replace bags that already exist")
+    _add_overwrite(bag, "bags that already exist (only ROS bags: a directory holding anything else is refused)")
 
 
 def _add_benchmark(sub: argparse._SubParsersAction) -> None:
@@ -253,6 +271,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     bench.add_argument("--workers", type=int, default=2, help="worker processes, one SUMO world each (default 2)")
     bench.add_argument("--fresh-autopilot", action="store_true", help="drive the autopilot too, not its stored figures")
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_overwrite(bench, "the results, summaries, suite, logs and report of an earlier run in --out")
     bench.add_argument("--report", action="store_true",
                        help="also keep each drive's log (<out>/logs/) and write the HTML report (<out>/report.html), "
                        "its path printed at the end")  # fmt: skip
@@ -273,6 +292,7 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
     report.add_argument("--worst", type=int, default=ReportOptions.worst,
                         help=f"routes shown in full, lowest DS first (default {ReportOptions.worst})")  # fmt: skip
     report.add_argument("--no-clips", action="store_true", help="no BEV clips (a smaller, faster report)")
+    _add_overwrite(report, "--out (a priboot report)")
 
 
 def _add_generate(sub: argparse._SubParsersAction) -> None:
@@ -312,6 +332,7 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
     info.add_argument("dir", type=Path, help="a directory written by priboot generate")
     info.add_argument("--plot", type=Path, default=None, help="PNG of the routes' DS and IRS distribution")
     info.add_argument("--failed", action="store_true", help="also list the failed routes with their reasons")
+    _add_overwrite(info, "--plot (a PNG)")
     verify = dsub.add_parser(
         "verify", help="check a dataset end to end: records, shard sizes and sha256, tar headers, indexes, frames",
         description="Checks that every kept route's record agrees with the manifest and that its shards are the "
@@ -408,22 +429,19 @@ def cmd_towns(args: argparse.Namespace) -> None:
             built = build_generated_town(name, args.force) if is_generated(name) else build_town(name, args.force)
             print(f"{name}: {built}")
     elif args.towns_command == "show":
+        from logs.outputs import PNG, claim_output
         from priboot.map.town import Town
         from priboot.report.png import write_png
         from priboot.report.townmap import town_picture
 
+        claim_output(args.out, PNG, args.overwrite, inputs=[Path(args.name)])
         town = Town.load(args.name)
         write_png(args.out, town_picture(town))
         print(f"wrote {args.out}")
     elif args.towns_command == "import-osm":
-        from priboot.map.town import Town
         from priboot.towns.osm_import import import_osm
 
-        path = import_osm(args.osm, args.out)
-        town = Town.load(str(path))
-        if not town.vehicle_edges():
-            path.unlink()
-            raise PribootError(f"{args.osm} has no road a passenger car may use; nothing written")
+        path, town = import_osm(args.osm, args.out, overwrite=args.overwrite)
         print(f"wrote {path}: {town.total_road_length_m / 1000:.1f} km of road, {len(town.junctions)} junctions")
 
 
@@ -432,6 +450,10 @@ def cmd_routes(args: argparse.Namespace) -> None:
     from priboot.sim.routes import load_routes, sample_routes, save_routes, validate_route
 
     if args.routes_command == "sample":
+        from logs.outputs import claim_output
+        from priboot.sim.routes import ROUTE_SET
+
+        claim_output(args.out, ROUTE_SET, args.overwrite)
         town = Town.load(args.town or DEFAULT_TOWN)
         routes = sample_routes(town, args.count, args.min_length_m, args.seed, args.density)
         save_routes(routes, args.out)
@@ -457,6 +479,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
     from priboot.sim.runner import drive_route
 
     rules = _scoring_rules(args)
+    _claim_scoring_outputs(args, inputs=[] if args.routes is None else [args.routes])
     agent = make_agent(args.agent, args.checkpoint)
     towns: dict[str, Town] = {}
     if args.routes is not None:
@@ -465,6 +488,12 @@ def cmd_drive(args: argparse.Namespace) -> None:
         town = Town.load(args.town or DEFAULT_TOWN)
         towns[town.source] = town
         routes = sample_routes(town, args.count, args.min_length_m, args.seed, args.density)
+    if args.log_dir is not None:
+        from logs.mcap_log import LOG
+        from logs.outputs import claim_outputs
+
+        claim_outputs((args.log_dir / route_file_name(r.id, LOG_SUFFIX) for r in routes), LOG, args.overwrite,
+                      option="--log-dir")  # fmt: skip
     scored, teleports = [], 0
     for route in tqdm(routes, desc=f"driving ({agent.name})", unit="route", disable=len(routes) < 2):
         town = cached_town(towns, route.town)
@@ -479,6 +508,16 @@ def cmd_drive(args: argparse.Namespace) -> None:
     _report_scores(args, scored, rules, towns, run, agent.sensors)
     if teleports:
         print(f"warning: SUMO teleported the ego {teleports} times", file=sys.stderr)
+
+
+def _claim_scoring_outputs(args: argparse.Namespace, inputs: Sequence[Path]) -> None:
+    """--out (a results file) and --plot (a PNG) under the one overwrite policy, before any work."""
+    from logs.outputs import PNG, claim_output
+    from metrics.results import RESULTS
+
+    claim_output(args.out, RESULTS, args.overwrite, inputs)
+    if args.plot is not None:
+        claim_output(args.plot, PNG, args.overwrite, inputs, option="--plot")
 
 
 def _scoring_rules(args: argparse.Namespace) -> RuleSet:
@@ -500,7 +539,7 @@ def _report_scores(
     print(results_table(document))
     print(f"wrote {args.out}")
     if args.plot is not None:
-        for path in write_route_plots(args.plot, scored, towns):
+        for path in write_route_plots(args.plot, scored, towns, args.overwrite):
             print(f"wrote {path}")
 
 
@@ -513,6 +552,7 @@ def cmd_score(args: argparse.Namespace) -> None:
 
     rules = _scoring_rules(args)
     files = named_log_files(args.logs)
+    _claim_scoring_outputs(args, inputs=[path for path, _ in files])
     towns: dict[str, Town] = {}
     scored = []
     for path, named in tqdm(files, desc="scoring", unit="log", disable=len(files) < 2):
@@ -539,9 +579,11 @@ def cmd_logs(args: argparse.Namespace) -> None:
         frames = add_scene(args.log, args.out, None if bev is None else preset(bev), args.overwrite)
         print(f"wrote {args.out}: {frames} frames with Foxglove scene channels; open it in Foxglove")
     elif args.logs_command == "import-fcd":
-        from logs.mcap_log import LogReader
+        from logs.mcap_log import LOG, LogReader
+        from logs.outputs import claim_output
         from priboot.sim.fcd_import import import_fcd
 
+        claim_output(args.out, LOG, args.overwrite, inputs=[args.fcd])
         path = import_fcd(args.fcd, args.net, args.ego, args.out)
         with LogReader(path) as reader:
             print(f"wrote {path}: {reader.frame_count} frames, {reader.duration_s:.1f} s")
@@ -552,14 +594,16 @@ def cmd_logs(args: argparse.Namespace) -> None:
 def _logs_record(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
-    from metrics.results import score_outcome, write_results
+    from logs.mcap_log import LOG, LOG_SUFFIX
+    from logs.outputs import claim_output, claim_outputs
+    from metrics.results import RESULTS, score_outcome, write_results
     from metrics.rules import DEFAULT_RULES, rule_set
     from metrics.scores import DEFAULT_IRS_LAMBDA
     from priboot.map.town import Town
     from priboot.report.table import format_table
     from priboot.sim.agents import Autopilot
     from priboot.sim.recorder import SceneOptions, record_logs
-    from priboot.sim.routes import load_routes, sample_routes
+    from priboot.sim.routes import load_routes, route_file_name, sample_routes
     from priboot.sim.traffic import DENSITIES
 
     if args.density is not None and args.density not in DENSITIES:
@@ -575,6 +619,8 @@ def _logs_record(args: argparse.Namespace) -> None:
         routes = [replace(r, density=args.density) for r in routes]
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
+    claim_outputs((args.out / route_file_name(r.id, LOG_SUFFIX) for r in routes), LOG, args.overwrite)
+    claim_output(args.out / "results.json", RESULTS, args.overwrite)
     scene = SceneOptions(_scene_bev(args.scene_bev)) if args.foxglove else None
     logs = record_logs(routes, args.out, args.seed, args.workers, scene)
     rules = rule_set(DEFAULT_RULES)
@@ -646,29 +692,37 @@ def cmd_bev(args: argparse.Namespace) -> None:
     if args.bev_command == "render":
         from priboot.bev.video import render_log
 
-        count = render_log(args.log, config, args.out, args.png, args.every)
+        count = render_log(args.log, config, args.out, args.png, args.every, args.overwrite)
         written = [str(p) for p in (args.out, args.png) if p is not None]
         print(f"rendered {count} frames of {args.log} ({config.name}) to {' and '.join(written)}")
     else:
+        import math
+
+        from logs.outputs import PNG, claim_output
         from priboot.bev.video import pose_picture
         from priboot.map.town import Town
+        from priboot.report.png import write_png
 
         try:
             x, y, yaw_deg = (float(v) for v in args.at.split(","))
         except ValueError:
             raise PribootError(f"--at must be X,Y,YAW (three numbers), got {args.at!r}") from None
-        import math
-
+        if not all(math.isfinite(v) for v in (x, y, yaw_deg)):
+            raise PribootError(f"--at must be three finite numbers, got {args.at!r}")
+        claim_output(args.out, PNG, args.overwrite)
         town = Town.load(args.town or DEFAULT_TOWN)
-        from priboot.report.png import write_png
-
         write_png(args.out, pose_picture(town, config, x, y, math.radians(yaw_deg)))
         print(f"wrote {args.out}")
 
 
 def cmd_train(args: argparse.Namespace) -> None:
+    from logs.outputs import PNG, claim_output
+    from priboot.expert.checkpoint import CHECKPOINT
     from priboot.expert.train import train
 
+    replace = args.overwrite or args.resume  # a resumed run writes the checkpoint it set out to
+    claim_output(args.out, CHECKPOINT, replace, inputs=[args.logs])
+    claim_output(args.out.with_suffix(".png"), PNG, replace, inputs=[args.logs])
     metrics = train(TrainArgs(logs=args.logs, out=args.out, resume=args.resume, **field_values(args, TrainArgs)))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}: validation waypoint L1 "
           f"{metrics['val_waypoint_l1_m']:.2f} m, speed L1 {metrics['val_speed_l1_mps']:.2f} m/s, "
@@ -721,8 +775,8 @@ def cmd_generate(args: argparse.Namespace) -> None:
     else:
         print(f"nothing to do: all {report.skipped} routes were already done")
     print(f"dataset: {report.out} ({report.manifest.frames} frames, {_disk_bytes(report.out) / 1e6:.1f} MB)")
-    if args.report:
-        _write_report(report.out, None, ReportOptions(), not args.no_progress)
+    if args.report:  # the dataset's own report: rewritten whenever the job is (the directory is the job's)
+        _write_report(report.out, None, ReportOptions(), not args.no_progress, overwrite=True)
     if report.failed:
         raise PribootError(f"{len(report.failed)} routes failed (see {report.out}/manifest.json); rerun to retry them")
 
@@ -748,8 +802,10 @@ def cmd_dataset(args: argparse.Namespace) -> None:
             if r.status == RouteStatus.FAILED:
                 print(f"failed: {r.id}: {r.error or '?'}")
     if args.plot is not None:
+        from logs.outputs import PNG, claim_output
         from priboot.report.png import write_png
 
+        claim_output(args.plot, PNG, args.overwrite, option="--plot")
         write_png(args.plot, score_distribution_picture(manifest))
         print(f"wrote {args.plot}")
 
@@ -783,25 +839,31 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     if args.checkpoint is not None and "expert" not in agents:
         raise PribootError(f"--checkpoint is for the expert agent, not {', '.join(agents)}")
     sensors = {name: tuple(make_agent(name, args.checkpoint if name == "expert" else None).sensors) for name in agents}
+    if args.report:
+        from logs.outputs import claim_output
+        from priboot.report.html_report import REPORT, default_report_path
+
+        claim_output(default_report_path(args.out), REPORT, args.overwrite)
     report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
-                       sensors, not args.no_progress, keep_logs=args.report)  # fmt: skip
+                       sensors, not args.no_progress, keep_logs=args.report, overwrite=args.overwrite)  # fmt: skip
     print(report_table(report))
     where = args.out if len(agents) == 1 else args.out / "<agent>"
     print(f"wrote {where}/<condition>.json and {where}/summary.json")
     if args.report:
-        _write_report(args.out, None, ReportOptions(), not args.no_progress)
+        _write_report(args.out, None, ReportOptions(), not args.no_progress, overwrite=True)  # claimed above
 
 
 def cmd_report(args: argparse.Namespace) -> None:
     if args.worst < 0:
         raise PribootError(f"--worst must be >= 0, got {args.worst}")
-    _write_report(args.source, args.out, ReportOptions(worst=args.worst, clips=not args.no_clips), True)
+    _write_report(args.source, args.out, ReportOptions(worst=args.worst, clips=not args.no_clips), True,
+                  args.overwrite)  # fmt: skip
 
 
-def _write_report(source: Path, out: Path | None, options: ReportOptions, progress: bool) -> None:
+def _write_report(source: Path, out: Path | None, options: ReportOptions, progress: bool, overwrite: bool) -> None:
     from priboot.report.html_report import write_report
 
-    path = write_report(source, out, options, progress)
+    path = write_report(source, out, options, progress, overwrite)
     print(f"report: {path.resolve()}")
 
 
@@ -851,6 +913,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         COMMANDS[args.command](args)
     except PribootError as exc:
         print(f"priboot: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path the system refused (a read-only place, /proc, a full disk): one line
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"priboot: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("priboot: interrupted", file=sys.stderr)

@@ -107,7 +107,7 @@ def test_signal_lines_take_their_lights_colours(scene_log, grid_town):
 
 def test_bad_requests_get_one_line_and_touch_nothing(tmp_path, capsys):
     assert main(["logs", "foxglove", str(FIXTURE_LOG), "--out", str(FIXTURE_LOG)]) == 2
-    assert "is the log itself" in capsys.readouterr().err
+    assert "is this command's own input" in capsys.readouterr().err
     out = tmp_path / "v.mcap"
     out.write_bytes(b"mine")
     assert main(["logs", "foxglove", str(FIXTURE_LOG), "--out", str(out)]) == 2

@@ -84,9 +84,9 @@ def test_priboot_score_replays_logs_and_rejects_bad_ones(tmp_path, grid_town, gr
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     before = out.read_bytes()
-    assert main(["score", str(logs / "broken.mcap"), "--out", str(out)]) == 2
+    assert main(["score", str(logs / "broken.mcap"), "--out", str(out), "--overwrite"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("priboot: error:") and "broken.mcap" in err and "\n" not in err
     assert out.read_bytes() == before  # a failed run leaves the earlier results whole
-    assert main(["score", str(logs / "a.mcap"), "--rules", "lb7", "--out", str(out)]) == 2
+    assert main(["score", str(logs / "a.mcap"), "--rules", "lb7", "--out", str(out), "--overwrite"]) == 2
     assert "lb7" in capsys.readouterr().err

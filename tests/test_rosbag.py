@@ -171,7 +171,7 @@ def test_overwrite_replaces_only_bags(tmp_path, short_log, capsys):
     (mine / "notes.txt").write_text("keep me")
     assert main(["export", "rosbag", str(log), "--out", str(mine), "--no-bev", "--overwrite"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "is not a ROS bag; --overwrite replaces only bags" in err and str(mine) in err and "\n" not in err
+    assert "is not a ROS bag; --overwrite replaces only a ROS bag" in err and str(mine) in err and "\n" not in err
     assert (mine / "notes.txt").read_text() == "keep me"
     for fmt in ("rosbag2-mcap", "rosbag1"):  # a bag priboot wrote is replaced
         bag = tmp_path / f"bag-{fmt}"

@@ -51,18 +51,54 @@ def test_both_runtimes_give_the_same_commands(recorded, policies):
         assert a.steer == pytest.approx(b.steer, abs=1e-3)
 
 
-INT8_WAYPOINT_TOLERANCE_M = 0.6  # measured: 0.23 m at most here, 0.61 m on 256 observations outside a calibration set
-INT8_SPEED_TOLERANCE_MPS = 0.5
+# int8 is for serving the expert's commands fast; what it must keep is the driving: on the
+# standard suite it agreed with float within 1.8 DS (an Intel AMX machine, BENCHMARKS.md). How far
+# its outputs stray depends on the CPU's int8 kernels. Measured worst cases on these 32 inputs
+# (waypoints at most ~10 m ahead): Intel with AMX/VNNI 0.23 m; AMD EPYC with AVX2 only 0.85 m,
+# the same with oneDNN held to SSE4.1 (ONEDNN_MAX_CPU_ISA): never more than 6 % of the distance
+# ahead; steering 0.012 rad, target speed 0.49 m/s. The bounds leave room above the worst.
+INT8_WAYPOINT_RELATIVE = 0.10  # of the waypoint's distance ahead
+INT8_WAYPOINT_FLOOR_M = 0.15
+INT8_STEER_TOLERANCE_RAD = 0.05
+INT8_SPEED_TOLERANCE_MPS = 0.75
+
+_INT8_AGREEMENT = """
+import json, sys
+import numpy as np
+from priboot.expert.policy import ExpertPolicy
+data = np.load(sys.argv[1])
+bev, meas = data["bev_u8"], data["measurements"]
+ref, int8 = ExpertPolicy.load(runtime="onnxruntime"), ExpertPolicy.load(runtime="openvino-int8")
+ref_wp, ref_speed = ref.predict(bev, meas)
+wp, speed = int8.predict(bev, meas)
+ahead = np.linalg.norm(ref_wp, axis=-1)
+error = np.linalg.norm(wp - ref_wp, axis=-1)
+steer = max(abs(a.command.steer - b.command.steer) for a, b in zip(ref.act(bev, meas), int8.act(bev, meas)))
+print(json.dumps({"max_error_m": float(error.max()), "worst_excess": float((error - ahead * RELATIVE).max()),
+                  "steer": float(steer), "speed": float(np.abs(speed - ref_speed).max())}))
+""".replace("RELATIVE", repr(INT8_WAYPOINT_RELATIVE))
 
 
-def test_int8_stays_near_float_on_recorded_inputs(recorded, policies):
+@pytest.mark.parametrize("isa", [None, pytest.param("SSE41", marks=pytest.mark.slow)])
+def test_int8_stays_near_float_on_recorded_inputs_on_any_instruction_set(isa):
+    """`isa`: oneDNN's kernels held to an older instruction set (ONEDNN_MAX_CPU_ISA), standing in
+    for a CPU without this one's int8 instructions."""
+    import json
+    import os
+    import subprocess
+    import sys
+
     pytest.importorskip("openvino", reason="the openvino-int8 runtime is an extra: pip install 'priboot[openvino]'")
-    bev, meas = recorded
-    int8 = ExpertPolicy.load(runtime="openvino-int8")
-    ref_wp, ref_speed = policies["onnxruntime"].predict(bev, meas)
-    wp, speed = int8.predict(bev, meas)
-    assert 0 < np.abs(wp - ref_wp).max() < INT8_WAYPOINT_TOLERANCE_M  # quantized (not the float graph) yet close
-    np.testing.assert_allclose(speed, ref_speed, atol=INT8_SPEED_TOLERANCE_MPS)
+    env = dict(os.environ)
+    if isa is not None:
+        env["ONEDNN_MAX_CPU_ISA"] = isa
+    done = subprocess.run([sys.executable, "-c", _INT8_AGREEMENT, str(FIXTURE)], env=env, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got["max_error_m"] > 0  # quantized: not the float graph
+    assert got["worst_excess"] < INT8_WAYPOINT_FLOOR_M, got
+    assert got["steer"] < INT8_STEER_TOLERANCE_RAD and got["speed"] < INT8_SPEED_TOLERANCE_MPS, got
 
 
 def test_int8_of_another_checkpoint_needs_its_own_calibration(tmp_path):

@@ -81,7 +81,7 @@ def test_frames_rasterised_by_the_server_give_the_experts_own_actions(server, gr
             assert reply.steer == action.command.steer
         client.end_session("episode-1")
         far = replace(frames[-1], ego=replace(frames[-1].ego, x_m=1e308))  # finite, but no place on earth
-        with pytest.raises(PribootError, match="ego pose and speed must be finite"):
+        with pytest.raises(PribootError, match="ego.s pose, speed, acceleration, yaw rate and steer must be finite"):
             client.act_frame("episode-2", "grid", list(route.edges), route.start_offset_m, far)
 
 
@@ -148,7 +148,7 @@ def test_malformed_requests_get_errors_and_the_server_goes_on(server):
                     "route": {"edges": ["nowhere"], "start_offset_m": 0.0},
                 }
             ),
-            "route edge 'nowhere'",
+            "edge 'nowhere' is not in town 'grid'",
         ),  # fmt: skip
     ]
     with ExpertClient(server.address) as client:
@@ -186,15 +186,11 @@ def test_hostile_requests_get_short_errors_the_served_towns_only_and_never_nan(s
             assert reply["ok"] is False and "is not served here" in reply["error"]
             answers.add(reply["error"].split(" is not served")[1])
         assert len(answers) == 1 and set(client.info()["towns"]) <= set(recipe_names())
-        # finite inputs far out of range: an error, never NaN
+        # finite inputs far out of range: refused by their physical ranges, never answered (nor NaN)
         for value in (3e38, -3e38):
             huge = np.full(MEASUREMENT_SIZE, value, np.float32)
             reply = client.request(pack(_request(**{**good, "measurements": huge.tobytes()})))
-            if reply["ok"]:
-                values = [reply["target_speed_mps"], *reply["command"].values()]
-                assert np.all(np.isfinite(values)) and np.all(np.isfinite(np.frombuffer(reply["waypoints_m"], "<f4")))
-            else:
-                assert "not finite" in reply["error"]
+            assert reply["ok"] is False and "beyond any road vehicle's" in reply["error"]
         with pytest.raises(PribootError, match="over the server's limit"):  # ZeroMQ would drop it unanswered
             client.request(pack(_request(**{**good, "bev": b"\0" * (17 << 20)})))
         assert client.act(bev, meas).waypoints_m.shape == (4, 2)  # still serving

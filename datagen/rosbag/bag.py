@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import shutil
+from collections.abc import Sequence
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
 from datagen.rosbag.types import typestore
 from logs.errors import PribootError
+from logs.outputs import OutputKind, claim_outputs, starts_with
 
 ROSBAG2_VERSION = 9  # rosbag2 metadata version (ROS 2 Jazzy and later read it; Humble reads 8)
 
@@ -55,40 +57,51 @@ def _remove(path: Path) -> None:
 
 
 _ROS1_MAGIC = b"#ROSBAG V2.0\n"
-_ROSBAG2_FILES = (".mcap", ".db3", ".yaml", ".zstd")
+_METADATA = "metadata.yaml"
+
+
+def _rosbag2_files(directory: Path) -> set[str] | None:
+    """The storage files a rosbag2 directory's metadata.yaml lists, or None if that file is not
+    rosbag2 metadata (read with rosbags' own YAML library, safely)."""
+    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
+
+    try:
+        info = YAML(typ="safe").load((directory / _METADATA).read_text())["rosbag2_bagfile_information"]
+        files = info["relative_file_paths"]
+        if not isinstance(info["version"], int) or not isinstance(info["storage_identifier"], str):
+            return None
+    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError):
+        return None
+    if not isinstance(files, list) or not all(isinstance(f, str) and "/" not in f for f in files):
+        return None
+    return set(files)
 
 
 def is_bag(path: Path) -> bool:
-    """A ROS 1 bag file, or a rosbag2 directory (metadata.yaml beside storage files only)."""
+    """A ROS 1 bag file, or a rosbag2 directory: its metadata.yaml reads as rosbag2 metadata, and
+    the directory holds that file and the storage files it lists, nothing else (what
+    `--overwrite` may replace)."""
     if path.is_symlink():
         return False
     if path.is_file():
-        with open(path, "rb") as f:
-            return f.read(len(_ROS1_MAGIC)) == _ROS1_MAGIC
+        return starts_with(path, _ROS1_MAGIC)
     if path.is_dir():
+        listed = _rosbag2_files(path)
         entries = list(path.iterdir())
-        return (path / "metadata.yaml").is_file() and all(
-            e.is_file() and not e.is_symlink() and e.name.endswith(_ROSBAG2_FILES) for e in entries
+        return listed is not None and all(
+            e.is_file() and not e.is_symlink() and e.name in listed | {_METADATA} for e in entries
         )
     return False
 
 
-def check_replaceable(path: Path) -> None:
-    """--overwrite replaces bags, never anything else a path may name (a directory of the
-    user's, a file, a link)."""
-    if not is_bag(path):
-        raise PribootError(
-            f"{path} exists and is not a ROS bag; --overwrite replaces only bags: move or remove it yourself"
-        )
+BAG = OutputKind("a ROS bag", is_bag, directory=None)
 
 
-def check_bag_paths(paths: list[Path], overwrite: bool) -> None:
-    """Before the first bag is written: none exists, or (with --overwrite) each that exists is a bag."""
-    for path in paths:
-        if path.exists() or path.is_symlink():
-            if not overwrite:
-                raise PribootError(f"{path} already exists; pass --overwrite to replace it")
-            check_replaceable(path)
+def check_bag_paths(paths: list[Path], overwrite: bool, inputs: Sequence[Path] = ()) -> None:
+    """Before the first bag is written: none exists, or (with --overwrite) each that exists is a
+    bag (`logs.outputs`, the one overwrite policy); none is an input."""
+    claim_outputs(paths, BAG, overwrite, inputs)
 
 
 class BagWriter:

@@ -79,7 +79,7 @@ def export_dataset(root: Path, out: Path, options: ExportOptions) -> list[Export
     if not records:
         raise PribootError(f"{root}: the dataset has no completed route to export")
     plan = [(r, out / options.fmt.bag_name(route_file_name(r.id))) for r in records]
-    check_bag_paths([bag for _, bag in plan], options.overwrite)
+    check_bag_paths([bag for _, bag in plan], options.overwrite, inputs=[root])
     out.mkdir(parents=True, exist_ok=True)
     towns: dict[str, Town] = {}
     vehicle, config = VehicleParams(), WorldConfig()

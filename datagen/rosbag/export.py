@@ -197,7 +197,7 @@ def plan_export(inputs: Sequence[Path], out: Path, fmt: BagFormat) -> list[tuple
 def export_logs(inputs: Sequence[Path], out: Path, options: ExportOptions) -> list[ExportSummary]:
     """Export every log; a bad log inside a directory is reported and skipped."""
     plan = plan_export(inputs, out, options.fmt)
-    check_bag_paths([bag_path for _, bag_path, _ in plan], options.overwrite)
+    check_bag_paths([bag_path for _, bag_path, _ in plan], options.overwrite, inputs=[log for log, _, _ in plan])
     towns: dict[str, Town] = {}
     done = []
     for log, bag_path, named in tqdm(plan, desc="exporting", unit="log", disable=len(plan) < 2):

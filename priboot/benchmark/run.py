@@ -18,18 +18,23 @@ import orjson
 from tqdm import tqdm
 
 from logs.atomic import write_atomically
-from logs.mcap_log import LOG_SUFFIX
+from logs.json_file import json_kind
+from logs.mcap_log import LOG, LOG_SUFFIX
+from logs.outputs import claim_output, claim_outputs
 from metrics.events import InfractionKind
-from metrics.results import ScoredRoute, score_outcome, write_results
+from metrics.results import RESULTS, ScoredRoute, score_outcome, write_results
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
-from priboot.benchmark.suite import Condition, Suite, save_suite
+from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suite
 from priboot.report.table import format_table
 from priboot.sim.processes import die_with_parent
 from priboot.sim.routes import Route, route_file_name, route_to_dict
 
 RULES = "lb2"
 SUITE_FILE = "suite.json"  # in a benchmark output: the suite it drove
+SUMMARY_FILE = "summary.json"  # in each agent's output: its figures per condition
+SUMMARY = json_kind("a benchmark summary (summary.json)",
+                    lambda data: isinstance(data, dict) and {"suite", "agent", "conditions"} <= set(data))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -146,9 +151,25 @@ def drive_conditions(
     return driven
 
 
+def claim_benchmark_outputs(
+    suite: Suite, agents: tuple[str, ...], out: Path, keep_logs: bool, overwrite: bool
+) -> None:  # fmt: skip
+    """Every file a run writes into `out` is new, or (with `overwrite`) one of a benchmark's own
+    (`logs.outputs`): checked before the first route is driven."""
+    claim_output(out / SUITE_FILE, SUITE_FILE_KIND, overwrite)
+    for agent in agents:
+        where = agent_out(out, agents, agent)
+        claim_output(where / SUMMARY_FILE, SUMMARY, overwrite)
+        claim_outputs((where / f"{c.name}.json" for c in suite.conditions), RESULTS, overwrite)
+        if keep_logs:
+            routes = (r for c in suite.conditions for r in c.routes)
+            claim_outputs((where / "logs" / route_file_name(r.id, LOG_SUFFIX) for r in routes), LOG, overwrite)
+
+
 def run_suite(
     suite: Suite, agents: tuple[str, ...], checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
     sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True, keep_logs: bool = False,
+    overwrite: bool = False,
 ) -> BenchmarkReport:  # fmt: skip
     """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
     agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
@@ -157,7 +178,9 @@ def run_suite(
     are the suite's stored ones unless `fresh_autopilot` (or the suite has none): then it drives
     the same routes too. `keep_logs`:
     each agent's drives are also written as logs, `<its out>/logs/<route id>.mcap` (what a
-    report's clips are rendered from)."""
+    report's clips are rendered from). Existing outputs are refused unless `overwrite`, and then
+    only a benchmark's own files are replaced (`claim_benchmark_outputs`)."""
+    claim_benchmark_outputs(suite, agents, out, keep_logs, overwrite)
     need_autopilot = "autopilot" not in agents and (
         fresh_autopilot or any(c.autopilot is None for c in suite.conditions)
     )
@@ -210,7 +233,7 @@ def _write_agent(
                "autopilot": "fresh" if fresh_autopilot or agent == "autopilot" else "stored", "conditions": results,
                "autopilot_conditions": reference,
                "crashed": [c for c in crashed if c["agent"] == agent]}  # fmt: skip
-    write_atomically(out / "summary.json", orjson.dumps(summary, option=orjson.OPT_INDENT_2))
+    write_atomically(out / SUMMARY_FILE, orjson.dumps(summary, option=orjson.OPT_INDENT_2))
     return results
 
 

@@ -14,14 +14,17 @@ them), so a run compares against them without driving the autopilot again.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
-from logs.json_file import read_json
-from priboot.sim.routes import Route, route_to_dict
+from logs.json_file import json_kind, read_json
+from logs.outputs import check_file_name
+from metrics.events import InfractionKind
+from priboot.sim.routes import Route, route_from_dict, route_to_dict
 
 SUITE_DIR = Path(__file__).parent / "suites"
 FORMAT, VERSION = "priboot-suite", 1
@@ -33,6 +36,40 @@ class Condition:
     what: str
     routes: tuple[Route, ...]
     autopilot: dict[str, Any] | None = None  # stored figures: ds, rc, irs, km, per_km
+
+    def __post_init__(self) -> None:
+        check_file_name(self.name, "condition name")  # it names the condition's results file
+        if self.autopilot is not None:
+            check_autopilot_figures(self.autopilot, len(self.routes), f"condition {self.name!r}")
+
+
+_PERCENT_FIGURES = ("ds", "rc", "irs")
+
+
+def check_autopilot_figures(figures: object, routes: int | None, where: str) -> None:
+    """Figures as `priboot.benchmark.run.figures` writes them (a suite's stored autopilot's, a
+    summary's), for exactly `routes` routes (None: any count): percentages in 0-100, km and
+    per-km rates finite and >= 0, per-km keys infraction kinds."""
+
+    def number(value: object) -> bool:
+        return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+    if not isinstance(figures, dict):
+        raise PribootError(f"{where}: autopilot figures must be an object (routes, ds, rc, irs, km, per_km), "
+                           f"got {figures!r}")  # fmt: skip
+    count = figures.get("routes")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 0 or routes not in (None, count):
+        raise PribootError(f"{where}: the autopilot's figures are for {figures.get('routes')!r} routes, "
+                           f"the condition holds {routes}")  # fmt: skip
+    for key in _PERCENT_FIGURES:
+        if not number(figures.get(key)) or not 0 <= figures[key] <= 100:
+            raise PribootError(f"{where}: autopilot {key} must be a number within 0-100, got {figures.get(key)!r}")
+    if not number(figures.get("km")) or figures["km"] < 0:
+        raise PribootError(f"{where}: autopilot km must be a number >= 0, got {figures.get('km')!r}")
+    per_km = figures.get("per_km", {})
+    kinds = {k.value for k in InfractionKind}
+    if not isinstance(per_km, dict) or not all(k in kinds and number(v) and v >= 0 for k, v in per_km.items()):
+        raise PribootError(f"{where}: autopilot per_km must map infraction kinds to rates >= 0, got {per_km!r}")
 
 
 @dataclass(frozen=True)
@@ -49,6 +86,11 @@ class Suite:
             "conditions": [{"name": c.name, "what": c.what, "routes": [route_to_dict(r) for r in c.routes],
                             "autopilot": c.autopilot} for c in self.conditions],
         }  # fmt: skip
+
+
+SUITE_FILE_KIND = json_kind(
+    "a priboot benchmark suite (.json)", lambda data: isinstance(data, dict) and data.get("format") == FORMAT
+)
 
 
 def suite_names() -> list[str]:
@@ -68,8 +110,7 @@ def load_suite(name_or_path: str) -> Suite:
     try:
         conditions = tuple(
             Condition(
-                str(c["name"]), str(c.get("what", "")),
-                tuple(Route(**{**r, "edges": tuple(r["edges"])}) for r in c["routes"]), c.get("autopilot"),
+                c["name"], str(c.get("what", "")), tuple(route_from_dict(r) for r in c["routes"]), c.get("autopilot"),
             )
             for c in data["conditions"]
         )  # fmt: skip

@@ -8,6 +8,7 @@ content hash and the static part of the config (resolution and kinds).
 from __future__ import annotations
 
 import io
+import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -263,7 +264,7 @@ def static_layers(
                 layers = StaticLayers(
                     data["image"], tuple(data["kinds"].tolist()), data["origin_m"], float(data["pixels_per_m"])
                 )
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # numpy checks the members' CRC-32s
             layers = None  # a damaged cache file is rebuilt below
     if layers is None:
         layers = StaticLayers.render(town, config)

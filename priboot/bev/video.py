@@ -10,6 +10,7 @@ from tqdm import tqdm
 
 from logs.errors import PribootError
 from logs.mcap_log import LogReader
+from logs.outputs import PNG, OutputKind, claim_output, starts_with
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevDrive, BevRenderer
 from priboot.bev.visual import colourise
@@ -24,14 +25,27 @@ def drive_for_log(reader: LogReader, config: BevConfig, towns: dict[str, Town] |
     return BevRenderer(town, config).start_drive(route_path_for_log(town, reader.metadata, reader.path))
 
 
+VIDEO = OutputKind("a video (.mp4)", lambda p: p.is_file() and starts_with(p, b"ftyp", offset=4))
+PNG_FRAMES = OutputKind(
+    "a directory of PNG frames", lambda p: all(PNG.recognise(f) for f in p.iterdir()), directory=True
+)
+
+
 def render_log(
-    log: Path, config: BevConfig, video: Path | None = None, png_dir: Path | None = None, every: int = 1
-) -> int:
-    """Write a colour video and/or every Nth frame as PNG; returns the number of frames rendered."""
+    log: Path, config: BevConfig, video: Path | None = None, png_dir: Path | None = None, every: int = 1,
+    overwrite: bool = False,
+) -> int:  # fmt: skip
+    """Write a colour video and/or every Nth frame as PNG; returns the number of frames rendered.
+    Existing outputs are replaced only with `overwrite`, and only if they are a video and a
+    directory of PNGs (`logs.outputs`)."""
     if video is None and png_dir is None:
         raise PribootError("give --out VIDEO.mp4 and/or --png DIR")
     if every < 1:
         raise PribootError(f"--every must be >= 1, got {every}")
+    if video is not None:
+        claim_output(video, VIDEO, overwrite, inputs=[log])
+    if png_dir is not None:
+        claim_output(png_dir, PNG_FRAMES, overwrite, inputs=[log], option="--png")
     with LogReader(log) as reader:
         drive = drive_for_log(reader, config)
         fps = 1.0 / reader.metadata.step_length_s
@@ -41,7 +55,7 @@ def render_log(
             tmp = video.with_name(f".{video.stem}.part{video.suffix}")
         if png_dir is not None:
             png_dir.mkdir(parents=True, exist_ok=True)
-        count = 0
+        count, finished = 0, False
         try:
             for frame in tqdm(reader, total=reader.frame_count, desc=f"rendering {log.name}", unit="frame"):
                 picture = colourise(drive.push(frame), config)
@@ -55,9 +69,12 @@ def render_log(
                 if png_dir is not None and count % every == 0:
                     write_png(png_dir / f"{log.stem}-{frame.step:06d}.png", picture)
                 count += 1
+            finished = True
         finally:
             if writer is not None:
                 writer.release()
+            if tmp is not None and not finished:  # no partial video is left behind
+                tmp.unlink(missing_ok=True)
         if tmp is not None and video is not None:
             if count == 0:
                 raise PribootError(f"log {log} has no frames")

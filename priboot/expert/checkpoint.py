@@ -9,15 +9,15 @@ from __future__ import annotations
 
 import hashlib
 import io
-import pickle
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from logs.atomic import write_atomically
+from logs.atomic import write_atomically, zip_damage
 from logs.errors import PribootError
+from logs.outputs import OutputKind, starts_with
 from priboot import __version__
 from priboot.bev.config import BevConfig
 from priboot.expert.model import ExpertNet, ModelConfig
@@ -74,19 +74,44 @@ def _major_minor(version: str) -> tuple[int, int]:
         return (999, 999)
 
 
-def load_checkpoint(path: Path | str | None = None) -> tuple[ExpertNet, BevConfig, dict[str, Any]]:
-    """(model in eval mode, its BEV config, the whole checkpoint record). None: the shipped one."""
-    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+_ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive
+
+
+def _read_record(path: Path) -> dict[str, Any]:
+    """The checkpoint's record (plain values and tensors, no code run), or a one-line error."""
     if not path.is_file():
         hint = " (the shipped checkpoint is missing: reinstall priboot)" if path == DEFAULT_CHECKPOINT else ""
         raise PribootError(f"checkpoint {path} does not exist{hint}")
+    if not starts_with(path, _ZIP_MAGIC):
+        raise PribootError(f"checkpoint {path} is not a torch checkpoint (a zip archive written by torch.save)")
+    damage = zip_damage(path)
+    if damage is not None:
+        raise PribootError(f"checkpoint {path} is damaged: {damage}")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as exc:
+    except Exception as exc:  # noqa: BLE001 - a damaged archive raises anything from KeyError to RuntimeError
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise PribootError(f"checkpoint {path} cannot be read: {reason}") from None
+        raise PribootError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {reason})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise PribootError(f"{path} is not a priboot expert checkpoint")
+    return data
+
+
+def _is_checkpoint(path: Path) -> bool:
+    try:
+        _read_record(path)
+    except PribootError:
+        return False
+    return True
+
+
+CHECKPOINT = OutputKind("a priboot expert checkpoint (.pt)", _is_checkpoint)
+
+
+def load_checkpoint(path: Path | str | None = None) -> tuple[ExpertNet, BevConfig, dict[str, Any]]:
+    """(model in eval mode, its BEV config, the whole checkpoint record). None: the shipped one."""
+    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    data = _read_record(path)
     if data.get("format_version") != FORMAT_VERSION:
         raise PribootError(
             f"checkpoint {path} has format version {data.get('format_version')}; this priboot reads {FORMAT_VERSION}"

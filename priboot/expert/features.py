@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from logs.frame import Frame
+from logs.frame import MAX_SPEED_MPS, Frame
 from priboot.map.route_path import RoutePath
 
 NEAR_TARGET_M = 10.0
@@ -27,6 +27,7 @@ COMMAND_RANGE_M = 25.0
 COMMANDS = ("follow", "left", "right", "straight")
 _DIRECTION_COMMAND = {"l": 1, "L": 1, "t": 1, "r": 2, "R": 2, "s": 3}
 JUNCTION_LENGTH_M = 25.0  # a command lasts this far past the junction entry at most
+ROUTE_POINT_RANGE_M = 1000.0  # a route ends long before its points are this far (a 30 m deviation ends it)
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,26 @@ class MeasurementLayout:
 
     def speed_mps(self, measurement: np.ndarray) -> float:
         return float(measurement[0]) * self.speed_scale_mps
+
+    def range_problem(self, measurement: np.ndarray) -> str | None:
+        """Why a measurement vector (from the wire, say) cannot come from a road vehicle, or None:
+        |speed| <= MAX_SPEED_MPS, |front-wheel angle| <= pi/2 rad, |acceleration| <= 50 m/s^2,
+        route points within ROUTE_POINT_RANGE_M of the ego, the command's slots within 0-1 (protocol.md)."""
+        m = np.asarray(measurement, np.float64)
+        if m.shape != (self.size,) or not np.isfinite(m).all():
+            return f"measurements must be {self.size} finite numbers"
+        speed, steer, accel = m[0] * self.speed_scale_mps, m[1] * self.steer_scale_rad, m[2] * self.accel_scale_mps2
+        if abs(speed) > MAX_SPEED_MPS or abs(steer) > math.pi / 2 or abs(accel) > 50.0:
+            return (f"measurements: speed {speed:.3g} m/s, steer {steer:.3g} rad or acceleration {accel:.3g} "
+                    f"m/s^2 is beyond any road vehicle's (|speed| <= {MAX_SPEED_MPS:g}, |steer| <= pi/2, "
+                    "|accel| <= 50)")  # fmt: skip
+        points = np.concatenate([m[3:5] * self.near_scale_m, m[5:7] * self.far_scale_m])
+        if np.abs(points).max() > ROUTE_POINT_RANGE_M:
+            return f"measurements: a route point lies beyond {ROUTE_POINT_RANGE_M:g} m of the ego"
+        command = m[7 : self.size]
+        if not ((command >= 0.0) & (command <= 1.0)).all():
+            return "measurements: the navigation command's slots (7-10) must be within 0-1 (one-hot)"
+        return None
 
 
 LAYOUT = MeasurementLayout()

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from logs.atomic import write_atomically
+from logs.atomic import write_atomically, zip_damage
 from logs.errors import PribootError
 from priboot.expert.samples import Samples
 
@@ -110,6 +110,9 @@ class TrainingState:
         path = self.dir / "progress.pt"
         if not path.is_file():
             raise PribootError(f"--resume: no training state at {path} (a run writes it after its first epoch)")
+        damage = zip_damage(path)
+        if damage is not None:
+            raise PribootError(f"training state {path} is damaged: {damage}; train without --resume to start afresh")
         try:
             # the state holds numpy's random state (arrays, tuples): it is this run's own file
             data = torch.load(path, map_location="cpu", weights_only=False)

@@ -7,7 +7,8 @@
   calibrated by ONNX Runtime's post-training quantizer on recorded observations; the dense
   layers stay float) and run by OpenVINO, which pays at batch sizes a server reaches (about 4x
   ONNX Runtime's float at batch 32 on an AMX/VNNI CPU). Outputs differ from float by up to
-  ~0.6 m at the farthest waypoint (BENCHMARKS.md). Needs the `openvino` extra.
+  0.23 m at the farthest waypoint on an AMX/VNNI CPU and 0.85 m on one with AVX2 only (int16
+  pair sums), at most 6 % of the distance ahead (README). Needs the `openvino` extra.
 - `torch`: eager torch, the reference.
 
 The runtime takes its thread count from `torch.get_num_threads()` when it is built, so the one
@@ -25,6 +26,7 @@ import os
 import sys
 import tempfile
 import warnings
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
@@ -91,15 +93,19 @@ def _is_graph(data: bytes) -> bool:
 
 
 def _cached_graph(name: str, build: Callable[[], bytes]) -> bytes:
-    """A graph from the disk cache, else built and stored there (a damaged file is rebuilt)."""
+    """A graph from the disk cache, else built and stored there. A cached graph is used only if
+    its bytes have the SHA-256 written beside it (a flipped byte in a weight still loads as a
+    graph: only a checksum tells) and it loads; otherwise it is rebuilt."""
     path = cache_dir() / "onnx" / f"{name}.onnx"
-    with contextlib.suppress(OSError):
+    digest_path = path.with_name(f"{path.name}.sha256")
+    with contextlib.suppress(OSError, UnicodeDecodeError):
         data = path.read_bytes()
-        if _is_graph(data):
+        if digest_path.read_text().strip() == hashlib.sha256(data).hexdigest() and _is_graph(data):
             return data
     graph = build()
     with contextlib.suppress(OSError):  # a read-only cache only costs the next process a rebuild
         write_atomically(path, graph)
+        write_atomically(digest_path, hashlib.sha256(graph).hexdigest().encode())
     return graph
 
 
@@ -158,12 +164,16 @@ def load_calibration(path: Path | str | None, config: ModelConfig) -> tuple[np.n
                 np.ascontiguousarray(data["bev_u8"], np.uint8),
                 np.ascontiguousarray(data["measurements"], np.float32),
             )
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # missing, cut short, not an npz
         raise PribootError(f"calibration {path}: not an .npz of bev_u8 and measurements ({exc})") from None
     try:
         check_inputs(config, bev.shape, meas.shape)
     except PribootError as exc:
         raise PribootError(f"calibration {path}: {exc}") from None
+    if len(bev) < 1:
+        raise PribootError(f"calibration {path}: holds no observations; the int8 calibration needs at least one")
+    if not np.isfinite(meas).all():
+        raise PribootError(f"calibration {path}: its measurements hold NaN or infinite values")
     return bev, meas
 
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from logs.errors import PribootError
-from logs.mcap_log import LogReader, LogWriter
+from logs.mcap_log import LOG, LogReader, LogWriter
+from logs.outputs import claim_output
 from priboot.bev.config import BevConfig
 from priboot.foxglove.scene import SceneChannels
 from priboot.map.log_town import route_path_for_log, town_for_log
@@ -15,11 +15,9 @@ from priboot.map.log_town import route_path_for_log, town_for_log
 
 def add_scene(log: Path, out: Path, bev: BevConfig | None, overwrite: bool = False, progress: bool = True) -> int:
     """Write `out`: the log at `log` with scene channels beside its frames (the BEV of `bev`).
-    Returns the number of frames. The input is only read; `out` appears once complete."""
-    if out.resolve() == log.resolve():
-        raise PribootError(f"--out {out} is the log itself; write the scene log to another file")
-    if out.exists() and not overwrite:
-        raise PribootError(f"{out} already exists; give another --out or --overwrite")
+    Returns the number of frames. The input is only read; `out` appears once complete, and an
+    existing `out` is replaced only with `overwrite`, and only if it is a priboot log."""
+    claim_output(out, LOG, overwrite, inputs=[log])
     with LogReader(log) as reader:
         meta = reader.metadata
         town = town_for_log(meta, log)

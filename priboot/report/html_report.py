@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
+from logs.outputs import OutputKind, claim_output, head_text
 from metrics.events import InfractionKind as K
 from priboot import __version__
 from priboot.bev.config import BevConfig
@@ -38,6 +39,10 @@ MAP_SIDE_PX = 900
 CLIP_KINDS = (K.COLLISION_PEDESTRIAN, K.COLLISION_VEHICLE, K.COLLISION_LAYOUT, K.RED_LIGHT, K.STOP_SIGN,
               K.YIELD_EMERGENCY_VEHICLE, K.ROUTE_DEVIATION, K.VEHICLE_BLOCKED, K.OUTSIDE_ROUTE_LANES,
               K.SCENARIO_TIMEOUT, K.ROUTE_TIMEOUT)  # fmt: skip
+
+
+_REPORT_HEAD = "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>priboot report: "
+REPORT = OutputKind("a priboot HTML report", lambda p: p.is_file() and head_text(p, 512).startswith(_REPORT_HEAD))
 
 
 def _esc(value: object) -> str:
@@ -276,8 +281,7 @@ def render_report(data: ReportData, options: ReportOptions, towns: dict[str, Tow
                         rows, "routes", [f"row-{i}" for i, _ in every]))  # fmt: skip
     parts += [f"<h2>What produced it: {_esc(data.provenance_title)}</h2>", f"<pre>{_esc(data.provenance)}</pre>"]
     body = "\n".join(parts + data_scripts)
-    return (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>priboot report: "
-            f"{_esc(data.source.name)}</title><style>{_STYLE}</style></head><body>{body}"
+    return (f"{_REPORT_HEAD}{_esc(data.source.name)}</title><style>{_STYLE}</style></head><body>{body}"
             f"<script>{_SCRIPT}</script></body></html>")  # fmt: skip
 
 
@@ -286,12 +290,13 @@ def default_report_path(source: Path) -> Path:
 
 
 def write_report(source: Path, out: Path | None = None, options: ReportOptions | None = None,
-                 progress: bool = True) -> Path:  # fmt: skip
-    """Write the report of `source` to `out` (default: DIR/report.html, or RESULTS.html)."""
+                 progress: bool = True, overwrite: bool = False) -> Path:  # fmt: skip
+    """Write the report of `source` to `out` (default: DIR/report.html, or RESULTS.html). An
+    existing `out` is replaced only with `overwrite`, and only if it is a priboot report."""
+    out = claim_output(out or default_report_path(source), REPORT, overwrite, inputs=[source])
     towns: dict[str, Town] = {}
     data = load_report_data(source, towns)
     text = render_report(data, options or ReportOptions(), towns, progress)
-    out = out or default_report_path(source)
     try:
         write_atomically(out, text.encode())
     except OSError as exc:

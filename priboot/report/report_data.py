@@ -15,10 +15,14 @@ import numpy as np
 from datagen.manifest import MANIFEST, read_manifest
 from datagen.records import Manifest, RouteRecord
 from datagen.samples import decode_member
-from datagen.shards import SHARDS_DIR, iter_shard
+from datagen.shards import SHARDS_DIR, iter_shard, shard_size_problem
 from logs.errors import PribootError
+from logs.json_file import read_json
 from logs.mcap_log import LOG_SUFFIX, LogReader
+from logs.outputs import check_file_name
+from metrics.events import InfractionKind
 from metrics.results import read_results
+from priboot.benchmark.suite import check_autopilot_figures
 from priboot.bev.config import BevConfig, preset
 from priboot.bev.render import BevRenderer
 from priboot.map.log_town import route_path_for_log, town_for_log
@@ -116,6 +120,12 @@ def _dataset(root: Path) -> ReportData:
     from datagen.report import HEADERS, dataset_rows
 
     manifest: Manifest = read_manifest(root)
+    for record in manifest.kept:  # a report never meets a missing or cut shard half-way through its clips
+        sizes = {d.name: d.bytes for d in record.shard_digests or ()}
+        for name in record.shards:
+            problem = shard_size_problem(root / SHARDS_DIR / name, sizes.get(name))
+            if problem:
+                raise PribootError(f"{root}: route {record.id}: {problem}; run priboot dataset verify {root}")
     bev = manifest.bev_presets[0] if manifest.bev_presets else None
     routes = []
     for r in manifest.routes:
@@ -137,12 +147,64 @@ def _record_route_id(record: dict[str, Any]) -> str:
     return record.get("priboot_route_id") or record["route_id"]
 
 
-def _results_routes(document: dict[str, Any], group: str, logs: dict[str, Path], towns: dict[str, Town],
+def _checked_records(document: dict[str, Any], where: str) -> list[dict[str, Any]]:
+    """The results document's records, each checked for what a report shows: one line naming the
+    file, the record and the value otherwise (a NaN or 1e308 score is refused, not shown)."""
+    records = document["_checkpoint"]["records"]
+    for i, record in enumerate(records):
+        at = f"{where}: record #{i}"
+        if not isinstance(record, dict):
+            raise PribootError(f"{at} is not an object, got {record!r:.60}")
+        scores = record.get("scores")
+        if not isinstance(scores, dict):
+            raise PribootError(f"{at} has no scores")
+        for key in ("score_composed", "score_route"):
+            _check_number(scores.get(key), f"{at}: scores.{key}", 0.0, 100.0)
+        if record.get("irs") is not None:
+            _check_number(record["irs"], f"{at}: irs", 0.0, 100.0)
+        _check_number(record.get("km_driven", 0.0), f"{at}: km_driven", 0.0, 1e6)
+        route_id = record.get("priboot_route_id") or record.get("route_id")
+        for key, value in (("route id", route_id), ("status", record.get("status"))):
+            if not isinstance(value, str):
+                raise PribootError(f"{at}: its {key} must be a string, got {value!r:.60}")
+        for key in ("town_name", "save_name"):
+            if not isinstance(record.get(key, ""), str):
+                raise PribootError(f"{at}: {key} must be a string, got {record[key]!r:.60}")
+        events = record.get("events", [])
+        if not isinstance(events, list):
+            raise PribootError(f"{at}: events must be a list")
+        for j, event in enumerate(events):
+            _check_event(event, f"{at}: event #{j}")
+    return records
+
+
+_KINDS = {kind.value for kind in InfractionKind}
+
+
+def _check_event(event: object, at: str) -> None:
+    if not isinstance(event, dict):
+        raise PribootError(f"{at} is not an object")
+    if event.get("kind") not in _KINDS:
+        raise PribootError(f"{at}: unknown event kind {event.get('kind')!r:.60}; known: {', '.join(sorted(_KINDS))}")
+    _check_number(event.get("time_s"), f"{at}: time_s", 0.0, 1e9)
+    for key in ("x_m", "y_m"):
+        if event.get(key) is not None:
+            _check_number(event[key], f"{at}: {key}", -1e9, 1e9)
+    if not isinstance(event.get("description"), str) or not isinstance(event.get("scored", True), bool):
+        raise PribootError(f"{at}: description must be a string and scored true or false")
+
+
+def _check_number(value: object, at: str, low: float, high: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+        raise PribootError(f"{at} must be a number within {low:g}-{high:g}, got {value!r:.60}")
+
+
+def _results_routes(records: list[dict[str, Any]], group: str, logs: dict[str, Path], towns: dict[str, Town],
                     planned: dict[str, Route]) -> list[ReportRoute]:  # fmt: skip
-    """The routes of a results document; `logs` by file name (what a record's save_name says),
-    `planned` by route id: where known, the route's town and edges (for the map)."""
+    """The routes of a results document's records (`_checked_records`); `logs` by file name (what
+    a record's save_name says), `planned` by route id: where known, the route's town and edges."""
     routes = []
-    for r in document["_checkpoint"]["records"]:
+    for r in records:
         scores = r["scores"]
         route_id = _record_route_id(r)
         route = ReportRoute(
@@ -166,7 +228,7 @@ def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
     from priboot.benchmark.suite import load_suite
 
     summaries = [root / "summary.json"] if (root / "summary.json").is_file() else sorted(root.glob("*/summary.json"))
-    first = json.loads(summaries[0].read_text())
+    first = _summary(summaries[0])
     # the suite the run drove, saved beside its results (outputs written before: the shipped suite by name)
     suite = load_suite(str(root / SUITE_FILE) if (root / SUITE_FILE).is_file() else first["suite"])
     planned = {route.id: route for c in suite.conditions for route in c.routes}
@@ -175,16 +237,21 @@ def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
     autopilot: dict[str, list[object]] = {}
     for summary_path in summaries:
         agent_dir = summary_path.parent
-        summary = json.loads(summary_path.read_text())
+        summary = _summary(summary_path)
+        agent = str(summary["agent"])
         for condition, figures in summary["conditions"].items():
-            document = read_results(agent_dir / f"{condition}.json")
+            check_file_name(condition, f"{summary_path}: condition name")  # it names a file beside the summary
+            check_autopilot_figures(figures, None, f"{summary_path}: condition {condition!r}")
+            results = agent_dir / f"{condition}.json"
+            records = _checked_records(read_results(results), str(results))
             logs = {log.name: log for log in (agent_dir / "logs").glob(f"*{LOG_SUFFIX}")}
-            routes += _results_routes(document, f"{condition} / {summary['agent']}", logs, towns, planned)
+            routes += _results_routes(records, f"{condition} / {agent}", logs, towns, planned)
             by_condition.setdefault(condition, []).append(
-                [condition, summary["agent"], figures["routes"], figures["ds"], figures["rc"], figures["irs"],
+                [condition, agent, figures["routes"], figures["ds"], figures["rc"], figures["irs"],
                  figures["km"], _per_km(figures["per_km"])])  # fmt: skip
             auto = (summary.get("autopilot_conditions") or {}).get(condition)
             if auto:  # the same reference in every agent's summary: one row, after the agents
+                check_autopilot_figures(auto, None, f"{summary_path}: the autopilot's condition {condition!r}")
                 autopilot[condition] = [condition, "autopilot", auto["routes"], auto["ds"], auto["rc"], auto["irs"],
                                         auto["km"], _per_km(auto["per_km"])]  # fmt: skip
     rows: list[list[object]] = []
@@ -198,6 +265,14 @@ def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
     headers = ["condition", "driver", "routes", "DS", "RC", "IRS", "km", "infractions per km"]
     tables = [("DS, RC and IRS by condition", headers, rows)]
     return ReportData("benchmark", root, routes, "the suite", provenance, tables)
+
+
+def _summary(path: Path) -> dict[str, Any]:
+    summary = read_json(path, "benchmark summary")
+    if not isinstance(summary, dict) or not isinstance(summary.get("conditions"), dict) \
+            or not isinstance(summary.get("agent"), str) or not isinstance(summary.get("rules", ""), str):
+        raise PribootError(f"benchmark summary {path} is not one (an object with agent, rules and conditions)")
+    return summary
 
 
 def _per_km(per_km: dict[str, float]) -> str:
@@ -215,7 +290,7 @@ def _logs_near(path: Path, names: set[str]) -> dict[str, Path]:
 
 def _results(path: Path, towns: dict[str, Town]) -> ReportData:
     document = read_results(path)
-    records = document["_checkpoint"]["records"]
+    records = _checked_records(document, str(path))
     logs = _logs_near(path, {r["save_name"] for r in records if r.get("save_name")})
     planned: dict[str, Route] = {}
     for r in records:  # a results file names its logs: each log holds its route
@@ -223,7 +298,7 @@ def _results(path: Path, towns: dict[str, Town]) -> ReportData:
         if log is not None:
             with LogReader(log) as reader:
                 planned[_record_route_id(r)] = route_from_dict(reader.metadata.route)
-    routes = _results_routes(document, path.name, logs, towns, planned)
+    routes = _results_routes(records, path.name, logs, towns, planned)
     priboot = document.get("priboot", {})
     provenance = json.dumps(priboot, indent=1) if priboot else "(the results file says nothing of how it was made)"
     return ReportData("results", path, routes, "the run (results file)", provenance)

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from logs.errors import PribootError
+from logs.outputs import PNG, claim_output
 from metrics.events import InfractionKind as K
 from metrics.results import ScoredRoute
 from priboot.map.town import Town
@@ -114,8 +115,11 @@ def draw_scored_routes(town: Town, scored: Sequence[tuple[str, ScoredRoute]]) ->
     return with_legend_panel(image, legends)
 
 
-def write_route_plots(path: Path, scored: Sequence[ScoredRoute], towns: dict[str, Town]) -> list[Path]:
-    """One PNG per town: `path` itself for a single town, else `<stem>-<town><suffix>`."""
+def write_route_plots(
+    path: Path, scored: Sequence[ScoredRoute], towns: dict[str, Town], overwrite: bool = False
+) -> list[Path]:
+    """One PNG per town: `path` itself for a single town, else `<stem>-<town><suffix>`; each
+    under the one overwrite policy (`logs.outputs`)."""
     by_town: dict[str, list[tuple[str, ScoredRoute]]] = {}
     for i, item in enumerate(scored):
         by_town.setdefault(item.outcome.town, []).append((str(i), item))
@@ -125,6 +129,7 @@ def write_route_plots(path: Path, scored: Sequence[ScoredRoute], towns: dict[str
         if town is None:
             raise PribootError(f"no map loaded for town {name!r}")
         target = path if len(by_town) == 1 else path.with_name(f"{path.stem}-{name}{path.suffix or '.png'}")
+        claim_output(target, PNG, overwrite, option="--plot")
         write_png(target, draw_scored_routes(town, items))
         written.append(target)
     return written

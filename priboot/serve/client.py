@@ -32,6 +32,21 @@ class ExpertReply:
     batch_size: int
 
 
+def _as_bev_u8(bev: np.ndarray) -> np.ndarray:
+    """The BEV as the wire carries it: uint8 as it is, or an array of another type whose every
+    value is 0 or 255 (a float mask); anything else would be wrapped modulo 256 or cut, so it is
+    refused with one line."""
+    array = np.asarray(bev)
+    if array.dtype != np.uint8:
+        if array.dtype.kind not in "biuf" or not np.isin(array, (0, 255)).all():
+            raise PribootError(
+                f"the BEV must be uint8 (0-255), or of another type holding only 0 and 255; got {array.dtype} "
+                "with other values: scale and convert it yourself (np.uint8), nothing was sent"
+            )
+        array = array.astype(np.uint8)
+    return np.ascontiguousarray(array)
+
+
 class ExpertClient:
     """Requests time out after `timeout_s`; the socket is then replaced (a fresh connection)
     and the request is sent again up to `retries` times before a PribootError."""
@@ -70,6 +85,8 @@ class ExpertClient:
                 reply = wire.unpack(self._socket.recv(), 1 << 30)
                 if request_id is None or reply.get("id") == request_id:  # a late answer to an old request is dropped
                     return reply
+                if reply.get("id") is None and reply.get("ok") is False:
+                    return reply  # the server could not read this request's id: its error is this request's
             self._connect()  # the server may have restarted: a fresh connection for the next try
         raise PribootError(f"the expert server at {self.address} did not answer within {self.timeout_s:g} s")
 
@@ -84,7 +101,7 @@ class ExpertClient:
 
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> ExpertReply:
         request_id = next(self._ids)
-        bev_u8 = np.ascontiguousarray(bev_u8, np.uint8)
+        bev_u8 = _as_bev_u8(bev_u8)
         return self._parse(self._checked({
             "v": wire.SCHEMA_VERSION, "id": request_id, "op": "act", "bev": bev_u8.tobytes(),
             "bev_shape": list(bev_u8.shape), "measurements": np.ascontiguousarray(measurement, "<f4").tobytes(),

@@ -54,6 +54,24 @@ def unpack(data: bytes, max_bytes: int = MAX_REQUEST_BYTES) -> dict[str, Any]:
     return message
 
 
+def peek_id(data: bytes, max_keys: int = 16) -> int | None:
+    """The request's `id`, read from the first keys of a msgpack map without unpacking the rest:
+    what an error reply to a request too large, or with a field too long, to unpack still
+    carries, so that its client can match it. None where even that cannot be read."""
+    unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(data), 1), max_str_len=len(data),
+                                max_bin_len=len(data), strict_map_key=False)  # fmt: skip
+    try:
+        unpacker.feed(data)
+        for _ in range(min(unpacker.read_map_header(), max_keys)):
+            if unpacker.unpack() == "id":
+                value = unpacker.unpack()
+                return value if isinstance(value, int) and not isinstance(value, bool) else None
+            unpacker.skip()
+    except Exception:  # noqa: BLE001 - whatever the bytes are, the answer is "no id"
+        return None
+    return None
+
+
 def field(message: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
     value = message.get(key)
     if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:

@@ -20,16 +20,18 @@ import zmq
 
 from logs.codec import decode_frame
 from logs.errors import PribootError
+from logs.frame import frame_problem
 from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.checkpoint import checkpoint_sha256
-from priboot.expert.features import MEASUREMENT_SIZE, measurements
+from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, measurements
 from priboot.expert.policy import ExpertPolicy
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.serve import protocol as wire
 from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
+from priboot.sim.routes import Route, validate_route
 from priboot.towns import recipe_names
-from priboot.towns.cache import cached_town_path
+from priboot.towns.cache import cached_town_path, is_intact
 
 MAX_SESSIONS = 256
 ACTIVE_S = 1.0  # a client that sent within this long counts as active
@@ -138,13 +140,18 @@ class ExpertServer:
     def _handle(self, identity: bytes, payload: bytes) -> None:
         request_id = None
         try:
-            message = wire.unpack(payload, self.max_request_bytes)
+            try:
+                message = wire.unpack(payload, self.max_request_bytes)
+            except ProtocolError:  # too large or a field too long: the id may still be read
+                request_id = wire.peek_id(payload)
+                raise
             request_id = message.get("id") if isinstance(message.get("id"), int) else None
             request_id, op = wire.check_header(message)
             if op == "info":
                 self._reply(identity, {"v": SCHEMA_VERSION, "id": request_id, "ok": True, **self.info()})
             elif op == "act":
                 bev, meas = wire.observation(message, self.bev_shape, MEASUREMENT_SIZE)
+                _check_measurements(meas)
                 self._pending.append(_Pending(identity, request_id, bev, meas, time.perf_counter()))
             elif op == "act_frame":
                 bev, meas = self._rasterise(message)
@@ -171,9 +178,10 @@ class ExpertServer:
         entry = self._sessions.get(session)
         if entry is None or entry[0] != key:
             town = self._town(town_name)
-            unknown = next((e for e in edges if e not in town.edge_lanes), None)
-            if unknown is not None:
-                raise ProtocolError(f"route edge {wire.shown(unknown)} is not in town {town_name!r}")
+            try:  # the rules of a route file's routes: known, connected edges, a start on the first
+                validate_route(town, Route("act_frame", town_name, edges, start_m))
+            except PribootError as exc:
+                raise ProtocolError(str(exc).replace("route 'act_frame': ", "route: ")) from None
             path = build_route_path(town, edges, start_m)
             renderer = self._renderers.get(town_name)
             if renderer is None:
@@ -191,13 +199,11 @@ class ExpertServer:
             raise
         except Exception as exc:
             raise ProtocolError(f"frame cannot be decoded ({type(exc).__name__})") from None
-        ego = frame.ego
-        pose = np.array([ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps])
-        if not np.all(np.isfinite(pose)) or max(abs(ego.x_m), abs(ego.y_m)) > 1e7:
-            raise ProtocolError("the frame's ego pose and speed must be finite and within 10,000 km of the origin")
+        problem = frame_problem(frame)
+        if problem is not None:
+            raise ProtocolError(f"frame: {problem}")
         meas = measurements(frame, path)
-        if not np.all(np.isfinite(meas)):
-            raise ProtocolError("the frame gives non-finite measurements")
+        _check_measurements(meas)
         return drive.push(frame), meas
 
     def _town(self, name: str) -> Town:
@@ -211,7 +217,7 @@ class ExpertServer:
             served = ", ".join(sorted({*self._towns, *recipe_names()}))
             raise ProtocolError(f"town {wire.shown(name)} is not served here; served: {served} "
                                 "(start priboot serve with --towns to serve others)")  # fmt: skip
-        if not cached_town_path(name).is_file():
+        if not is_intact(cached_town_path(name)):  # missing or damaged: loading it would start a build
             raise ProtocolError(f"town {name!r} is not built on the server; start priboot serve with --towns {name}")
         town = self._towns[name] = Town.load(name)
         return town
@@ -260,6 +266,14 @@ class ExpertServer:
             "max_batch": self.max_batch, "max_wait_ms": self.max_wait_s * 1000.0, "stats": self.stats.to_dict(),
             "towns": sorted(self._towns),
         }  # fmt: skip
+
+
+def _check_measurements(measurement: np.ndarray) -> None:
+    """Measurements within what a road vehicle can give (protocol.md): the network's answer to
+    1e30 m/s is 1e30 m, which no trainer should receive as an expert's."""
+    problem = LAYOUT.range_problem(measurement)
+    if problem is not None:
+        raise ProtocolError(problem)
 
 
 def make_server(

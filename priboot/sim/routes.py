@@ -28,14 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from logs.errors import PribootError
+from logs.json_file import json_kind
+from logs.outputs import check_file_name
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
 from priboot.sim.traffic import DENSITIES
 
-MAX_ROUTE_ID_BYTES = 100
 MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit int
-_ID_FORBIDDEN = frozenset("/\\\0") | frozenset(chr(c) for c in range(32)) | {chr(127)}
 
 FORMAT = "priboot-routes"
 VERSION = 1
@@ -64,19 +64,11 @@ class Route:
 
 
 def check_route_id(route_id: object) -> str:
-    """A route id names files (logs, records, bags, shards), so it must be a safe file name: a
-    non-empty string of at most 100 bytes, without path separators or control characters, not
-    starting with a dot (".." or a hidden file). Raises PribootError naming the id."""
+    """A route id names files (logs, records, bags, shards), so it must be a safe file name
+    (`logs.outputs.check_file_name`). Raises PribootError naming the id."""
     if not isinstance(route_id, str) or not route_id:
         raise PribootError(f"a route needs a non-empty string id, got {route_id!r}")
-    shown = route_id if len(route_id) <= 40 else f"{route_id[:40]}..."
-    if len(route_id.encode()) > MAX_ROUTE_ID_BYTES:
-        raise PribootError(f"route id {shown!r} is longer than {MAX_ROUTE_ID_BYTES} bytes")
-    if route_id.startswith(".") or any(c in _ID_FORBIDDEN for c in route_id):
-        raise PribootError(
-            f"route id {shown!r} cannot name a file: no path separators, control characters or leading dot"
-        )
-    return route_id
+    return check_file_name(route_id, "route id")
 
 
 def route_file_name(route_id: object, suffix: str = "") -> str:
@@ -106,10 +98,17 @@ ROUTE_KEYS = {"id", "town", "edges", "start_offset_m", "density", "seed"}
 
 def route_from_dict(item: dict) -> Route:
     """A route as `route_to_dict` writes it. Raises KeyError, TypeError, ValueError or
-    PribootError (a bad id, edge list or density); callers name the file."""
+    PribootError (a bad id, edge list or density, an unknown key); callers name the file."""
+    if not isinstance(item, dict):
+        raise TypeError(f"a route must be an object, got {type(item).__name__}")
+    unknown = set(item) - ROUTE_KEYS
+    if unknown:
+        raise ValueError(f"unknown key(s) {sorted(unknown)}")
+    if not isinstance(item["town"], str) or not isinstance(item["edges"], list):
+        raise TypeError("town must be a string and edges a list of edge ids")
     return Route(
         id=item["id"],
-        town=str(item["town"]),
+        town=item["town"],
         edges=tuple(str(e) for e in item["edges"]),
         start_offset_m=_number(item.get("start_offset_m", 5.0), "start_offset_m"),
         density=str(item.get("density", "regular")),
@@ -119,6 +118,11 @@ def route_from_dict(item: dict) -> Route:
 
 def route_to_dict(route: Route) -> dict:
     return {**asdict(route), "edges": list(route.edges)}
+
+
+ROUTE_SET = json_kind(
+    "a priboot route set (.json)", lambda data: isinstance(data, dict) and data.get("format") == FORMAT
+)
 
 
 def save_routes(routes: list[Route], path: Path) -> None:
@@ -155,11 +159,6 @@ def load_routes(path: Path | str) -> list[Route]:
     if not isinstance(items, list):
         raise PribootError(f'route file {path}: "routes" must be a list of route objects, got {type(items).__name__}')
     for i, item in enumerate(items):
-        if not isinstance(item, dict):
-            raise PribootError(f"route file {path}: route #{i} is not an object")
-        unknown = set(item) - ROUTE_KEYS
-        if unknown:
-            raise PribootError(f"route file {path}: route #{i} has unknown key(s) {sorted(unknown)}")
         try:
             routes.append(route_from_dict(item))
         except KeyError as exc:

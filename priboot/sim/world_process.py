@@ -3,16 +3,24 @@
 libsumo runs one simulation per process, but a trainer makes more than one environment in a
 process (an evaluation env beside the training env, Gymnasium's own env checker). `open_world`
 gives the process's first World in the process itself (the fast path) and every other one
-in a spawned child that hosts it, behind the same calls the environment makes: `path`,
-`route`, `step`, `frame`, `ego_arrived`, `close`. One round trip a step: the child steps and
-sends the new Frame back (pickled over a pipe to its own parent; never over a network).
+in a child that hosts it, behind the same calls the environment makes: `path`, `route`,
+`step`, `frame`, `ego_arrived`, `close`. One round trip a step: the child steps and sends the
+new Frame back (pickled over a socket pair to its own parent; never over a network).
+
+The child is a fresh interpreter running this module (`python -m priboot.sim.world_process`),
+not a multiprocessing spawn: it never re-imports the user's script, so a script that makes two
+environments needs no `if __name__ == "__main__":` guard, and `python -` works. Its stderr goes
+to a file, so when it dies its own last words reach the user in the error.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-from multiprocessing import get_context
+import socket
+import subprocess
+import sys
+import tempfile
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -26,6 +34,7 @@ from priboot.sim.vehicle import Command
 from priboot.sim.world import EgoDriver, World, WorldConfig, world_is_open
 
 _CLOSE_TIMEOUT_S = 10.0
+CHILD_MODULE = __name__  # what the child runs (`python -m`)
 
 
 def open_world(town: Town, route: Route, driver: EgoDriver, config: WorldConfig | None = None) -> World | WorldProcess:
@@ -36,31 +45,47 @@ def open_world(town: Town, route: Route, driver: EgoDriver, config: WorldConfig 
 
 
 class WorldProcess:
-    """A World hosted by a spawned child process; dies with this process."""
+    """A World hosted by a child process; dies with this process."""
 
     def __init__(self, town: Town, route: Route, driver: EgoDriver, config: WorldConfig | None = None) -> None:
         validate_route(town, route)  # bad input fails here, not in the child
         self.town, self.route, self.driver = town, route, driver
         self.path: RoutePath = build_route_path(town, route.edges, route.start_offset_m)
         self.ego_arrived = False
-        context = get_context("spawn")
-        self._conn, child = context.Pipe()
-        self._process = context.Process(
-            target=_host_world, args=(child, town.source, route, driver, config, os.getpid()), daemon=True,
-            name=f"priboot-world-{route.id}",
-        )  # fmt: skip
-        self._process.start()
-        child.close()
+        ours, theirs = socket.socketpair()
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - closed in close()
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # what this process imports
+        with theirs:
+            command = [sys.executable, "-m", CHILD_MODULE, str(theirs.fileno()), str(os.getpid())]
+            self._process = subprocess.Popen(
+                command, pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stderr=self._stderr, env=env
+            )
+        self._conn = Connection(ours.detach())
+        self._send((town.source, route, driver, config))
         self._frame: Frame | None = self._receive()
+
+    def _died(self) -> PribootError:
+        """The child is gone: its exit code and its own last words, in one line."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self._process.wait(1.0)
+        self._stderr.seek(0)
+        lines = [line.strip() for line in self._stderr.read().decode(errors="replace").splitlines() if line.strip()]
+        said = f": {lines[-1]}" if lines else ""
+        return PribootError(
+            f"the world process of route {self.route.id!r} died (exit code {self._process.returncode}){said}"
+        )
+
+    def _send(self, message: Any) -> None:
+        try:
+            self._conn.send(message)
+        except OSError:  # a broken pipe: the child was killed
+            raise self._died() from None
 
     def _receive(self) -> Any:
         try:
             status, value = self._conn.recv()
         except (EOFError, OSError):
-            self._process.join(1.0)
-            raise PribootError(
-                f"the world process of route {self.route.id!r} died (exit code {self._process.exitcode})"
-            ) from None
+            raise self._died() from None
         if status == "error":
             raise PribootError(value)
         return value
@@ -68,7 +93,7 @@ class WorldProcess:
     def step(self, command: Command | None = None) -> None:
         if self.ego_arrived:
             raise PribootError("the ego has already arrived at the end of its route")
-        self._conn.send(("step", command))
+        self._send(("step", command))
         self.ego_arrived, self._frame = self._receive()
 
     def frame(self) -> Frame:
@@ -77,14 +102,16 @@ class WorldProcess:
         return self._frame
 
     def close(self) -> None:
-        if self._process.is_alive():
+        if self._process.poll() is None:
             with contextlib.suppress(OSError):  # the child is gone already
                 self._conn.send(("close", None))
-            self._process.join(_CLOSE_TIMEOUT_S)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join()
+            try:
+                self._process.wait(_CLOSE_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait()
         self._conn.close()
+        self._stderr.close()
 
     def __enter__(self) -> WorldProcess:
         return self
@@ -93,11 +120,12 @@ class WorldProcess:
         self.close()
 
 
-def _host_world(
-    conn: Connection, town_source: str, route: Route, driver: EgoDriver, config: WorldConfig | None, parent_pid: int
-) -> None:
+def _host_world(conn: Connection) -> None:
     """The child: one World, stepped on request until told to close (or the parent dies)."""
-    die_with_parent(parent_pid)
+    try:
+        town_source, route, driver, config = conn.recv()
+    except (EOFError, OSError):
+        return
     try:
         world = World(Town.load(town_source), route, driver, config)
     except PribootError as exc:
@@ -118,3 +146,8 @@ def _host_world(
         return
     finally:
         world.close()
+
+
+if __name__ == "__main__":  # the child: python -m priboot.sim.world_process FD PARENT_PID
+    die_with_parent(int(sys.argv[2]))
+    _host_world(Connection(int(sys.argv[1])))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from logs.errors import PribootError
 from priboot.route_defaults import DEFAULT_TOWN
-from priboot.towns.cache import cached_town_path, generated_town_path
+from priboot.towns.cache import cached_town_path, generated_town_path, is_intact
 from priboot.towns.generated import is_generated, parse_generated
 from priboot.towns.recipe import load_recipe, recipe_names
 from priboot.towns.sumo_networks import is_sumo_network, sumo_network
@@ -72,7 +72,7 @@ def network_path(town: str) -> Path:
         _check_sumo_network(path)
         return path
     path = generated_town_path(town) if is_generated(town) else cached_town_path(town)
-    if path.is_file():
+    if path.is_file() and is_intact(path):  # a damaged cached network is built again
         return path
     # Built on first use only: loading a town that is already built imports no build pipeline.
     from priboot.towns.build import build_generated_town, build_town

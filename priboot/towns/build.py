@@ -16,9 +16,8 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from logs.atomic import write_atomically
 from logs.errors import PribootError
-from priboot.towns.cache import recipe_network_path, sumo_env, sumo_tool
+from priboot.towns.cache import is_intact, recipe_network_path, sumo_env, sumo_tool, write_built_network
 from priboot.towns.generated import StreetGeometry, generated_recipe
 from priboot.towns.recipe import CONTROLLED_TYPES, TownRecipe, load_recipe
 
@@ -299,10 +298,11 @@ def build_generated_town(town: str, force: bool = False) -> Path:
 def _build_cached(recipe: TownRecipe, geometry: StreetGeometry | None, force: bool) -> Path:
     name = recipe.name
     path = recipe_network_path(recipe)
-    if path.is_file() and not force:
+    if path.is_file() and not force and is_intact(path):
         return path
-    write_atomically(path, build_network_text(recipe, geometry).encode())
+    write_built_network(path, build_network_text(recipe, geometry).encode())
     for stale in path.parent.glob(f"{name}-*.net.xml"):
         if stale != path:
             stale.unlink(missing_ok=True)
+            stale.with_name(f"{stale.name}.sha256").unlink(missing_ok=True)
     return path

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import sumo
 
+from logs.atomic import write_atomically
 from priboot.paths import cache_dir
 from priboot.towns.generated import generated_recipe
 from priboot.towns.recipe import TownRecipe, load_recipe
@@ -57,3 +58,29 @@ def generated_town_path(town: str) -> Path:
 
 def recipe_network_path(recipe: TownRecipe) -> Path:
     return town_cache_dir() / f"{recipe.name}-{recipe_key(recipe)}.net.xml"
+
+
+def _digest_path(network: Path) -> Path:
+    return network.with_name(f"{network.name}.sha256")
+
+
+def write_built_network(path: Path, data: bytes) -> None:
+    """A built network into the cache, with its SHA-256 beside it (what `is_intact` checks)."""
+    write_atomically(path, data)
+    write_atomically(_digest_path(path), hashlib.sha256(data).hexdigest().encode())
+
+
+def is_intact(network: Path) -> bool:
+    """A cached network whose bytes still have the SHA-256 written beside them when it was built
+    (a network cached before digests were kept, with none beside it, counts as intact)."""
+    digest = _digest_path(network)
+    try:
+        expected = digest.read_text().strip()
+    except FileNotFoundError:
+        return network.is_file()
+    except OSError:
+        return False
+    try:
+        return hashlib.sha256(network.read_bytes()).hexdigest() == expected
+    except OSError:
+        return False
