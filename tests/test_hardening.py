@@ -567,3 +567,17 @@ def test_a_shard_index_that_fails_its_crc_is_not_trusted(tiny_dataset, tmp_path)
     index["samples"][1][2][0] += 512  # one member's offset moved by a block: the headers checked still agree
     Path(f"{shard}.idx").write_bytes(orjson.dumps(index))
     assert index_shard(shard) == scan_shard(shard)
+
+
+@pytest.mark.parametrize("command, message", [
+    (["serve", "--threads", "0", "--port", "0"], "--threads must be >= 1"),
+    (["serve", "--max-wait-ms", "nan", "--port", "0"], "max_wait_ms >= 0"),
+    (["routes", "sample", "--min-length-m", "-5", "--out", "r.json"], "a positive number of metres"),
+    (["bev", "show", "--at", "nan,0,0", "--out", "b.png"], "three finite numbers"),
+])  # fmt: skip
+def test_numbers_on_the_command_line_that_no_run_can_use_are_one_line(command, message, tmp_path, monkeypatch,
+                                                                        capsys):  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+    assert main(command) == 2
+    assert message in one_line_error(capsys)
+    assert not list(tmp_path.iterdir())

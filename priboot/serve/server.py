@@ -9,6 +9,7 @@ reply and nobody else notices.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
@@ -66,7 +67,7 @@ class ExpertServer:
         max_wait_ms: float = wire.DEFAULT_MAX_WAIT_MS,
         max_request_bytes: int = wire.MAX_REQUEST_BYTES, model_hash: str = "",
     ) -> None:  # fmt: skip
-        if max_batch < 1 or max_wait_ms < 0:
+        if max_batch < 1 or not 0 <= max_wait_ms < math.inf:
             raise PribootError(f"max_batch must be >= 1 and max_wait_ms >= 0, got {max_batch}, {max_wait_ms}")
         self.policy, self.max_batch, self.max_wait_s = policy, max_batch, max_wait_ms / 1000.0
         self.max_request_bytes = max_request_bytes
@@ -286,6 +287,8 @@ def make_server(
 
     if not 0 <= port <= 65535:
         raise PribootError(f"--port must be within 0-65535 (0: any free port), got {port}")
+    if threads < 1:
+        raise PribootError(f"--threads must be >= 1, got {threads}")
     torch.set_num_threads(threads)
     policy = ExpertPolicy.load(checkpoint, runtime=runtime, calibration=calibration)
     loaded = {name: Town.load(name) for name in towns}

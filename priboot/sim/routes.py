@@ -189,6 +189,8 @@ def sample_routes(
     left or right turns at junctions, at least `min_length_m` long."""
     if count < 1:
         raise PribootError(f"route count must be >= 1, got {count}")
+    if not 0 < min_length_m < math.inf:
+        raise PribootError(f"the minimum route length must be a positive number of metres, got {min_length_m}")
     if density not in DENSITIES:
         raise PribootError(f"unknown density {density!r}; known: {', '.join(DENSITIES)}")
     rng = np.random.default_rng(seed)
