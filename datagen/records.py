@@ -31,6 +31,13 @@ class RouteStatus(StrEnum):
 DONE = (RouteStatus.COMPLETED, RouteStatus.FILTERED)
 
 
+def _percent(value: object, key: str, high: float = 100.0) -> float:
+    """A score read back: a number within 0-`high` (NaN or 1e308 is a damaged record, never "DS nan")."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= high:
+        raise ValueError(f"{key} must be a number within 0-{high:g}, got {value!r}")
+    return float(value)
+
+
 def shard_name(name: object) -> str:
     """A shard's name as a record gives it: a file name inside the dataset's shards directory,
     never a path (`../../victim.tar` is refused, and nothing is opened)."""
@@ -119,7 +126,8 @@ class RouteRecord:
             score = None
             if "ds" in data:
                 score = RouteScore(
-                    ds=float(data["ds"]), rc=float(data["rc"]), irs=float(data["irs"]), km=float(data["km"]),
+                    ds=_percent(data["ds"], "ds"), rc=_percent(data["rc"], "rc"), irs=_percent(data["irs"], "irs"),
+                    km=_percent(data["km"], "km", 1e6),
                     infractions={str(k): int(v) for k, v in data.get("infractions", {}).items()},
                     end=str(data.get("end", "")), frames_driven=int(data.get("frames_driven", 0)),
                     duration_s=float(data.get("duration_s", 0.0)),

@@ -581,3 +581,16 @@ def test_numbers_on_the_command_line_that_no_run_can_use_are_one_line(command, m
     assert main(command) == 2
     assert message in one_line_error(capsys)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_dataset_record_with_a_nan_or_huge_score_is_refused_not_shown(tiny_dataset, tmp_path, capsys):
+    source, _ = tiny_dataset
+    for value, message in ((float("nan"), "not valid JSON"), (1e308, "ds must be a number within 0-100")):
+        data = tmp_path / f"data-{value}"
+        shutil.copytree(source, data)
+        manifest = json.loads((data / "manifest.json").read_text())
+        manifest["routes"][0]["ds"] = value
+        (data / "manifest.json").write_text(json.dumps(manifest))
+        assert main(["report", str(data), "--no-clips"]) == 2
+        assert message in one_line_error(capsys)
+        assert not (data / "report.html").exists()
