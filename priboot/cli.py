@@ -92,7 +92,9 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
         description="Drive an agent over routes in the live SUMO world. Without --routes, samples "
         "--count routes on --town with --seed.",
     )
-    drive.add_argument("--agent", default="autopilot", help="autopilot (default), expert, labeller, blind or idle")
+    drive.add_argument("--agent", default="autopilot", help="autopilot (default), expert, labeller, blind or idle; "
+                       "or a split driver speed=A+path=B (A's target speed, B's steering; A, B: expert, labeller, "
+                       "blind)")  # fmt: skip
     drive.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     drive.add_argument("--log-dir", type=Path, default=None, help="also write a log (.mcap) of each drive here")
     drive.add_argument("--routes", type=Path, default=None, help="route-set JSON file")
@@ -262,9 +264,10 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
         "routes and traffic (its figures are stored in the suite; --fresh-autopilot drives it again).",
     )  # fmt: skip
     bench.add_argument("--agent", action="append", default=None, metavar="AGENT",
-                       help="expert (default), labeller, autopilot, blind or idle; several (repeated or "
-                       "comma-separated, e.g. expert,labeller) drive the same routes in one run, each agent's "
-                       "files in --out/<agent>/")  # fmt: skip
+                       help="expert (default), labeller, autopilot, blind or idle, or a split driver "
+                       "speed=A+path=B (A's target speed, B's steering: which half loses the points); several "
+                       "(repeated or comma-separated, e.g. expert,labeller,speed=expert+path=labeller) drive the "
+                       "same routes in one run, each agent's files in --out/<agent>/")  # fmt: skip
     bench.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     bench.add_argument("--suite", default="small", help="a shipped suite name (small, standard) or a suite .json")
     bench.add_argument("--out", type=Path, required=True, help="directory for the results files and summary.json")
@@ -473,7 +476,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
     from logs.mcap_log import LOG_SUFFIX
     from metrics.results import score_outcome
     from priboot.map.town import Town, cached_town
-    from priboot.sim.agents import make_agent
+    from priboot.sim.agents import make_agent, takes_checkpoint
     from priboot.sim.recorder import record_drive
     from priboot.sim.routes import load_routes, route_file_name, sample_routes
     from priboot.sim.runner import drive_route
@@ -503,7 +506,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
         save_name = log.name if log is not None else ""
         scored.append(score_outcome(result.outcome, rules, args.irs_lambda, result.duration_system_s, save_name))
     run = {"agent": agent.name, "safety_overrides": False}  # priboot's agents have no hand-written overrides
-    if agent.name == "expert":
+    if takes_checkpoint(agent.name):
         run["checkpoint"] = str(args.checkpoint or "shipped")
     _report_scores(args, scored, rules, towns, run, agent.sensors)
     if teleports:
@@ -826,7 +829,7 @@ def _verify_dataset(directory: Path, progress: bool) -> None:
 def cmd_benchmark(args: argparse.Namespace) -> None:
     from priboot.benchmark.run import report_table, run_suite
     from priboot.benchmark.suite import load_suite
-    from priboot.sim.agents import make_agent
+    from priboot.sim.agents import make_agent, takes_checkpoint
 
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
@@ -836,9 +839,10 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     if not agents:
         raise PribootError("--agent names no agent")
     # each agent is made once here: its name and checkpoint are checked before any driving
-    if args.checkpoint is not None and "expert" not in agents:
+    if args.checkpoint is not None and not any(takes_checkpoint(a) for a in agents):
         raise PribootError(f"--checkpoint is for the expert agent, not {', '.join(agents)}")
-    sensors = {name: tuple(make_agent(name, args.checkpoint if name == "expert" else None).sensors) for name in agents}
+    sensors = {name: tuple(make_agent(name, args.checkpoint if takes_checkpoint(name) else None).sensors)
+               for name in agents}  # fmt: skip
     if args.report:
         from logs.outputs import claim_output
         from priboot.report.html_report import REPORT, default_report_path

@@ -27,6 +27,7 @@ from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suite
 from priboot.report.table import format_table
+from priboot.sim.agents import takes_checkpoint
 from priboot.sim.processes import die_with_parent
 from priboot.sim.routes import Route, route_file_name, route_to_dict
 
@@ -57,7 +58,7 @@ def _drive(job: tuple[str, str, str, dict, str]) -> tuple[str, str, ScoredRoute]
     route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
     state = worker_state()
     town = state.town(route.town)
-    agent = state.agent(agent_name, checkpoint if agent_name == "expert" else "")  # the others take none
+    agent = state.agent(agent_name, checkpoint if takes_checkpoint(agent_name) else "")  # the others take none
     result = record_drive(town, route, agent, Path(log)) if log else drive_route(town, route, agent)
     scored = score_outcome(result.outcome, rule_set(RULES), DEFAULT_IRS_LAMBDA, result.duration_system_s,
                            Path(log).name if log else "", agent=agent_name)  # fmt: skip
@@ -222,14 +223,14 @@ def _write_agent(
         scored = driven[(condition.name, agent)]
         run = {"agent": agent, "safety_overrides": False, "suite": suite.name, "suite_version": suite.suite_version,
                "condition": condition.name}  # fmt: skip
-        if agent == "expert":
+        if takes_checkpoint(agent):
             run["checkpoint"] = checkpoint or "shipped"
         write_results(out / f"{condition.name}.json", scored, rule_set(RULES), DEFAULT_IRS_LAMBDA, run, sensors)
         results[condition.name] = figures(scored)
         results[condition.name]["crashed"] = sum(c["condition"] == condition.name and c["agent"] == agent
                                                  for c in crashed)  # fmt: skip
     summary = {"suite": suite.name, "suite_version": suite.suite_version, "agent": agent,
-               "checkpoint": checkpoint or ("shipped" if agent == "expert" else ""), "rules": RULES,
+               "checkpoint": checkpoint or ("shipped" if takes_checkpoint(agent) else ""), "rules": RULES,
                "autopilot": "fresh" if fresh_autopilot or agent == "autopilot" else "stored", "conditions": results,
                "autopilot_conditions": reference,
                "crashed": [c for c in crashed if c["agent"] == agent]}  # fmt: skip

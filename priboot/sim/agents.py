@@ -10,6 +10,7 @@ from logs.frame import Frame
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.sensors import EXPERT_SENSORS, PRIVILEGED_SENSORS
+from priboot.sim.split_agent import SplitAgent, split_halves
 from priboot.sim.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 
@@ -27,8 +28,6 @@ class Agent(Protocol):
     def reset(self, town: Town, path: RoutePath) -> None: ...
 
     def act(self, frame: Frame) -> Command | None: ...
-
-
 
 
 class Autopilot:
@@ -111,8 +110,18 @@ def agent_sensors(name: str) -> tuple[str, ...]:
     return AGENTS[name].sensors if name in AGENTS else (f"priboot.log.{name}",)
 
 
+def takes_checkpoint(name: str) -> bool:
+    """Whether agent `name` drives with the expert's network (the expert, or a split with it)."""
+    return name == "expert" or "expert" in (split_halves(name) or ())
+
+
 def make_agent(name: str, checkpoint: str | None = None) -> Agent:
-    """An agent by name; `checkpoint` is the expert's (default: the shipped one)."""
+    """An agent by name (a split driver `speed=A+path=B` too, priboot.sim.split_agent);
+    `checkpoint` is the expert's (default: the shipped one)."""
+    halves = split_halves(name)
+    if halves is not None:
+        speed, path = (make_agent(half, checkpoint if half == "expert" else None) for half in halves)
+        return SplitAgent(speed, path)
     if name == "expert":
         from priboot.expert.policy import ExpertAgent
 
