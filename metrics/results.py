@@ -205,9 +205,30 @@ def write_results(
     irs_lambda: float,
     run: dict[str, Any] | None = None,
     sensors: Sequence[str] = (),
+    keep_from: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """Write the results of `scored`; `keep_from` (an earlier document of the same rules) adds
+    its records whose logs (save_name) these do not score again, first: a directory's results
+    file then covers every log recorded into it (`priboot logs record`, run once per town)."""
     document = results_document(scored, rules, irs_lambda, run, sensors)
+    if keep_from is not None:
+        document = _with_earlier_records(document, keep_from)
     write_atomically(Path(path), (json.dumps(document, indent=2) + "\n").encode())
+    return document
+
+
+def _with_earlier_records(document: dict[str, Any], earlier: dict[str, Any]) -> dict[str, Any]:
+    new = document["_checkpoint"]["records"]
+    names = {r.get("save_name") for r in new}
+    kept = [r for r in earlier["_checkpoint"]["records"] if r.get("save_name") not in names]
+    records = [dict(r) for r in (*kept, *new)]
+    ids = route_scenario_ids([r.get("priboot_route_id") or r["route_id"] for r in records])
+    for i, record in enumerate(records):
+        record["index"], record["route_id"] = i, ids[i]
+    overall = global_record(records)
+    document["_checkpoint"] = {"global_record": overall, "progress": [len(records), len(records)], "records": records}
+    document["values"] = [str(overall["scores_mean"][k]) for k in ("score_composed", "score_route", "score_penalty")]
+    document["values"] += [str(overall["infractions"][kind.value]) for _, kind in LABELS if kind is not None]
     return document
 
 

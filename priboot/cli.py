@@ -599,7 +599,7 @@ def _logs_record(args: argparse.Namespace) -> None:
 
     from logs.mcap_log import LOG, LOG_SUFFIX
     from logs.outputs import claim_output, claim_outputs
-    from metrics.results import RESULTS, score_outcome, write_results
+    from metrics.results import RESULTS, read_results, score_outcome, write_results
     from metrics.rules import DEFAULT_RULES, rule_set
     from metrics.scores import DEFAULT_IRS_LAMBDA
     from priboot.map.town import Town
@@ -623,7 +623,12 @@ def _logs_record(args: argparse.Namespace) -> None:
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
     claim_outputs((args.out / route_file_name(r.id, LOG_SUFFIX) for r in routes), LOG, args.overwrite)
-    claim_output(args.out / "results.json", RESULTS, args.overwrite)
+    # The directory's results.json covers every log recorded into it: a later recording adds its
+    # logs' records to an earlier one's (a file there that is not a results file is refused).
+    results_path = args.out / "results.json"
+    earlier = read_results(results_path) if results_path.is_file() and RESULTS.recognise(results_path) else None
+    if earlier is None:
+        claim_output(results_path, RESULTS, args.overwrite)
     scene = SceneOptions(_scene_bev(args.scene_bev)) if args.foxglove else None
     logs = record_logs(routes, args.out, args.seed, args.workers, scene)
     rules = rule_set(DEFAULT_RULES)
@@ -639,7 +644,7 @@ def _logs_record(args: argparse.Namespace) -> None:
     ]  # fmt: skip
     headers = ["log", "frames", "time_s", "done", "DS", "end", "sigma", "speed_factor", "reaction_s"]
     print(format_table(headers, rows))
-    write_results(args.out / "results.json", scored, rules, DEFAULT_IRS_LAMBDA, sensors=Autopilot.sensors)
+    write_results(results_path, scored, rules, DEFAULT_IRS_LAMBDA, sensors=Autopilot.sensors, keep_from=earlier)
     print(f"wrote {len(logs)} logs and their scores (results.json) to {args.out}")
 
 
@@ -727,8 +732,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     claim_output(args.out, CHECKPOINT, replace, inputs=[args.logs])
     claim_output(args.out.with_suffix(".png"), PNG, replace, inputs=[args.logs])
     metrics = train(TrainArgs(logs=args.logs, out=args.out, resume=args.resume, **field_values(args, TrainArgs)))
-    print(f"wrote {args.out} and {args.out.with_suffix('.png')}: validation waypoint L1 "
-          f"{metrics['val_waypoint_l1_m']:.2f} m, speed L1 {metrics['val_speed_l1_mps']:.2f} m/s, "
+    print(f"wrote {args.out} and {args.out.with_suffix('.png')}: validation path L1 "
+          f"{metrics['val_path_l1_m']:.2f} m, speed L1 {metrics['val_speed_l1_mps']:.2f} m/s, "
           f"{metrics['train_time_s'] / 60:.1f} min")  # fmt: skip
 
 

@@ -12,16 +12,11 @@ from logs.errors import PribootError
 from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks, SignalState
 from logs.mcap_log import read_log
 from priboot.bev.config import preset
-from priboot.expert.features import MEASUREMENT_SIZE, navigation_command, to_ego_frame, to_world_frame
+from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, navigation_command, to_ego_frame, to_world_frame
 from priboot.expert.model import ExpertNet, ModelConfig
-from priboot.expert.policy import steer_to_waypoints
-from priboot.expert.samples import (
-    WAYPOINT_TIMES_S,
-    SampleConfig,
-    decompress_raster,
-    path_curvatures,
-    samples_from_log,
-)
+from priboot.expert.path import PATH_DISTANCES_M, PATH_POINTS, compose_path, recovery_m, recovery_offsets
+from priboot.expert.policy import steer_along_path
+from priboot.expert.samples import SampleConfig, decompress_raster, samples_from_log
 from priboot.sim.vehicle import VehicleParams
 
 BEV = preset("default")
@@ -36,59 +31,69 @@ def small_logs(tmp_path_factory, grid_town, grid_routes):
             for i, route in enumerate(grid_routes[:2])]  # fmt: skip
 
 
-def test_samples_have_the_shapes_and_the_logged_future_as_labels(small_logs):
+def test_samples_have_the_shapes_the_centre_line_path_and_the_logged_speed_as_labels(small_logs):
     config = SampleConfig(perturb_fraction=0.0)
     samples = samples_from_log(small_logs[0], BEV, config)
     meta, frames = read_log(small_logs[0])
-    assert len(samples) == len(range(0, len(frames) - 20, 2))
+    assert len(samples) == len(range(0, len(frames) - 10, 2))
     raster = decompress_raster(samples.rasters[0], BEV)
     assert raster.shape == (len(BEV.channels), *BEV.size_px) and raster.dtype == np.uint8
     assert samples.measurements.shape == (len(samples), MEASUREMENT_SIZE)
-    assert samples.waypoints.shape == (len(samples), len(WAYPOINT_TIMES_S), 2)
+    assert samples.path_offsets.shape == (len(samples), PATH_POINTS)
     k = 100  # sample k is frame 2k
     frame = frames[2 * k]
-    future = np.array([[frames[2 * k + s].ego.x_m, frames[2 * k + s].ego.y_m] for s in (5, 10, 15, 20)])
-    expected = to_ego_frame(future, frame.ego.x_m, frame.ego.y_m, frame.ego.yaw_rad)
-    assert np.allclose(samples.waypoints[k], expected, atol=1e-4)
-    assert samples.target_speed[k] == pytest.approx(frames[2 * k + 10].ego.speed_mps)
+    # the path label is the ego's offset from the centre line, faded out (the labeller's own)
+    expected = recovery_offsets(frame.route.lateral_offset_m, frame.ego.speed_mps)
+    np.testing.assert_allclose(samples.path_offsets[k], expected, atol=1e-6)
+    assert samples.target_speed[k] == pytest.approx(frames[2 * k + 10].ego.speed_mps)  # the logs' speed
     assert samples.measurements[k, 0] == pytest.approx(frame.ego.speed_mps / 10.0)
-    assert samples.measurements[k, 7:].sum() == 1.0  # one navigation command
+    assert samples.measurements[k, LAYOUT.command_start :].sum() == 1.0  # one navigation command
+    # the route points the measurements carry are the route's centre line ahead, in the ego frame
+    route = LAYOUT.route_points(samples.measurements[k])
+    assert route[0, 1] == pytest.approx(-frame.route.lateral_offset_m, abs=0.05)  # the ego's projection
+    gaps = np.linalg.norm(np.diff(route, axis=0), axis=1)
+    np.testing.assert_allclose(gaps, 1.5, atol=0.05)  # 1.5 m apart along the line
 
 
-def test_perturbed_copies_rejoin_the_logged_path_and_stay_feasible(small_logs):
+def test_perturbed_copies_are_labelled_from_their_own_offset_to_the_centre_line(small_logs):
     config = SampleConfig(perturb_fraction=1.0, lateral_m=1.0, heading_deg=12.0)
     samples = samples_from_log(small_logs[0], BEV, config)
     meta, frames = read_log(small_logs[0])
     plain = samples_from_log(small_logs[0], BEV, SampleConfig(perturb_fraction=0.0))
     assert samples.perturbed.sum() > 50 and np.all(samples.weight[samples.perturbed] == config.perturbed_weight)
-    perturbed_rows = np.flatnonzero(samples.perturbed)
-    for row in perturbed_rows[:40]:
-        assert path_curvatures(samples.waypoints[row]).max() <= config.max_curvature_per_m + 1e-6
-    # a copy follows the plain sample of its frame; its waypoints, taken back to the world from the
-    # perturbed pose, start beside the logged path and end on it at recovery_s (the 2 s waypoint)
     plain_rows = np.flatnonzero(~samples.perturbed)
-    for row in perturbed_rows[:40]:
+    for row in np.flatnonzero(samples.perturbed)[:40]:
         k = int(np.searchsorted(plain_rows, row)) - 1
         frame = frames[2 * k]
         offset, dyaw = samples.perturbation[row]
         yaw = frame.ego.yaw_rad
         pose = (frame.ego.x_m - offset * math.sin(yaw), frame.ego.y_m + offset * math.cos(yaw), yaw + dyaw)
-        world = to_world_frame(samples.waypoints[row], *pose)
-        logged = [frames[2 * k + s] for s in (5, 10, 15, 20)]
-        assert np.allclose(world[-1], [logged[-1].ego.x_m, logged[-1].ego.y_m], atol=1e-3)
-        first_gap = math.hypot(world[0][0] - logged[0].ego.x_m, world[0][1] - logged[0].ego.y_m)
-        assert first_gap == pytest.approx(abs(offset) * (1 - (0.25**2) * (3 - 2 * 0.25)), abs=1e-3)
+        # the composed path, back in the world from the perturbed pose, starts beside the ego and
+        # ends on the route's centre line once the offset has faded
+        path = to_world_frame(compose_path(LAYOUT.route_points(samples.measurements[row]), samples.path_offsets[row]),
+                              *pose)  # fmt: skip
+        start = frame.route.lateral_offset_m + offset
+        assert samples.path_offsets[row, 0] == pytest.approx(start, abs=0.15)
+        if recovery_m(frame.ego.speed_mps) <= PATH_DISTANCES_M[-1]:
+            assert abs(samples.path_offsets[row, -1]) < 1e-6
+        assert np.all(np.isfinite(path))
     assert len(plain) == (~samples.perturbed).sum()
 
 
-def test_recovery_reaches_the_logged_point_at_the_recovery_time():
-    from priboot.expert.samples import recovery_waypoints
+def test_recovery_offsets_fade_smoothly_over_two_seconds_at_the_egos_speed():
+    assert recovery_m(0.0) == 6.0 and recovery_m(5.0) == 10.0 and recovery_m(40.0) == 30.0
+    offsets = recovery_offsets(1.0, 5.0)  # fades over 10 m: gone from the 7th point (10.5 m) on
+    assert 0.9 < offsets[0] < 1.0 and np.all(np.diff(offsets) <= 0) and np.all(offsets[6:] == 0.0)
+    np.testing.assert_array_equal(recovery_offsets(0.0, 5.0), 0.0)
 
-    logged = np.array([[5.0, 0.0], [10.0, 0.0], [15.0, 0.0], [20.0, 0.0]])
-    normals = np.tile([0.0, 1.0], (4, 1))
-    shifted = recovery_waypoints(logged, normals, 1.0, 2.0)
-    assert np.allclose(shifted[-1], logged[-1]) and 0.0 < shifted[0, 1] < 1.0
-    assert np.all(np.diff(shifted[:, 1]) < 0)  # the offset fades monotonically
+
+def test_a_zero_offset_path_is_the_route_centre_line_itself():
+    """The network cannot cut a corner by mistake: no offset is the centre line, whatever the bend."""
+    angles = np.linspace(0.0, math.pi / 2, 11)  # a quarter circle of radius 10 m, 1.57 m apart
+    route = np.stack([10.0 * np.sin(angles), 10.0 - 10.0 * np.cos(angles)], axis=1)
+    np.testing.assert_allclose(compose_path(route, np.zeros(10)), route[1:], atol=1e-6)
+    left = compose_path(route, np.full(10, 1.0))  # 1 m to the left is 1 m nearer the bend's centre
+    np.testing.assert_allclose(np.hypot(left[:, 0], left[:, 1] - 10.0), 9.0, atol=0.02)
 
 
 def test_navigation_commands_come_from_the_route_turns(grid_town, grid_routes):
@@ -101,14 +106,14 @@ def test_navigation_commands_come_from_the_route_turns(grid_town, grid_routes):
     assert navigation_command(path, entry - path.start_m - 60.0) == 0
 
 
-def test_pure_pursuit_steers_towards_the_waypoints():
+def test_pure_pursuit_steers_along_the_path():
     v = VehicleParams()
-    straight = np.array([[5.0, 0.0], [10.0, 0.0], [15.0, 0.0], [20.0, 0.0]])
-    assert steer_to_waypoints(straight, 10.0, v) == pytest.approx(0.0)
-    left = np.array([[5.0, 0.5], [10.0, 2.0], [14.0, 4.5], [18.0, 8.0]])
-    assert steer_to_waypoints(left, 10.0, v) > 0.05
-    assert steer_to_waypoints(left * [1, -1], 10.0, v) < -0.05
-    assert steer_to_waypoints(np.zeros((4, 2)), 0.0, v) == 0.0  # standing: wheels straight
+    straight = np.array([[1.5 * k, 0.0] for k in range(1, 11)])
+    assert steer_along_path(straight, 10.0, v) == pytest.approx(0.0)
+    left = np.array([[1.5 * k, 0.05 * (1.5 * k) ** 2] for k in range(1, 11)])
+    assert steer_along_path(left, 10.0, v) > 0.05
+    assert steer_along_path(left * [1, -1], 10.0, v) < -0.05
+    assert steer_along_path(np.zeros((4, 2)), 0.0, v) == 0.0  # no path: wheels straight
 
 
 def _frame_on_route(frame: Frame, path, s_m: float, speed: float, actors=None, signals=None) -> Frame:
@@ -162,10 +167,10 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
             return v
 
         gap = 15.0
-        waypoints, target = labeller.label(with_leader(gap))
+        offsets, target = labeller.label(with_leader(gap))
         assert target == pytest.approx(rolled(lambda v, d: world.follow_speed_mps(v, gap - MIN_GAP_M - d, 0.0, 4.5)))
         assert target < 8.0 < free
-        assert waypoints[-1, 0] < gap + 2.3  # it does not reach the car within 2 s
+        np.testing.assert_array_equal(offsets, 0.0)  # on the centre line: the path stays on it
         assert labeller.label(with_leader(2.0))[1] == pytest.approx(0.0, abs=0.3)  # too close: stop
 
         # a red light on the route's movement: the driver model's stop speed for the line
@@ -175,10 +180,9 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
         signals = SignalLinks(lines.tls_ids[[row]], lines.link_index[[row]].astype(np.int32),
                               np.array([SignalState.RED], np.uint8))  # fmt: skip
         s = arc - 2.3 - 12.0  # front bumper 12 m before the line
-        waypoints, target = labeller.label(_frame_on_route(base, path, s, 8.0, signals=signals))
+        _, target = labeller.label(_frame_on_route(base, path, s, 8.0, signals=signals))
         assert target == pytest.approx(rolled(lambda v, d: world.stop_speed_mps(v, 12.0 - STOP_LINE_MARGIN_M - d)))
         assert target < 8.0
-        assert waypoints[-1, 0] < 12.0 + 2.3  # it stops before the line
         green = SignalLinks(signals.tls_ids, signals.link_index, np.array([SignalState.GREEN_PRIORITY], np.uint8))
         on_green = labeller.label(_frame_on_route(base, path, s, 8.0, signals=green))[1]
         unsignalled = labeller.label(_frame_on_route(base, path, s, 8.0))[1]
@@ -347,7 +351,9 @@ def test_the_measurement_layout_decodes_what_it_encodes(grid_town, grid_routes):
     assert m.shape == (MEASUREMENT_SIZE,) == (LAYOUT.size,)
     assert LAYOUT.speed_mps(m) == pytest.approx(7.25, rel=1e-6)
     assert m[1] * LAYOUT.steer_scale_rad == pytest.approx(0.1) and m[2] * LAYOUT.accel_scale_mps2 == pytest.approx(1.2)
-    assert m[7:].sum() == 1.0  # one navigation command
+    assert m[LAYOUT.command_start :].sum() == 1.0  # one navigation command
+    expected = to_ego_frame(path.point_along(3.0, np.array([0.0, *PATH_DISTANCES_M])), 0.0, 0.0, 0.0)
+    np.testing.assert_allclose(LAYOUT.route_points(m), expected, atol=1e-4)  # what the path is composed on
 
 
 def test_route_progress_and_polyline_arc_meet_at_the_start_offset(grid_town, grid_routes):

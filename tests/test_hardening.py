@@ -594,3 +594,18 @@ def test_a_dataset_record_with_a_nan_or_huge_score_is_refused_not_shown(tiny_dat
         assert main(["report", str(data), "--no-clips"]) == 2
         assert message in one_line_error(capsys)
         assert not (data / "report.html").exists()
+
+
+def test_recording_twice_into_one_directory_adds_to_its_results_and_never_replaces_a_log(tmp_path, capsys):
+    out = tmp_path / "logs"
+    args = ["logs", "record", "--count", "1", "--min-length-m", "120", "--out", str(out)]
+    assert main([*args, "--seed", "1"]) == 0
+    assert main([*args, "--seed", "2"]) == 0  # another route: its log and its record join the directory's
+    records = json.loads((out / "results.json").read_text())["_checkpoint"]["records"]
+    logs = sorted(p.name for p in out.glob("*.mcap"))
+    assert len(logs) == 2 and sorted(r["save_name"] for r in records) == logs
+    assert [r["route_id"] for r in records] == ["RouteScenario_0_rep0", "RouteScenario_1_rep0"]
+    before = (out / logs[0]).read_bytes()
+    assert main([*args, "--seed", "1"]) == 2  # the same route again: its log exists
+    assert "already exists; pass --overwrite" in one_line_error(capsys)
+    assert (out / logs[0]).read_bytes() == before

@@ -3,7 +3,7 @@
 One rollout drives a route in the live world with the current expert (the ego externally
 driven), scores it with the route monitor as any drive is scored, and turns every
 `SampleConfig.every`-th Frame into a sample: the BEV the expert saw, its measurements, and
-the driver model's waypoints and target speed for that state (priboot.expert.labels).
+the driver model's path offsets and target speed for that state (priboot.expert.labels).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import numpy as np
 
 from metrics.monitor import RouteMonitor, RouteOutcome
 from priboot.expert.labels import DriverModelLabeller
+from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import ExpertAgent
 from priboot.expert.samples import Samples, compress_raster
 from priboot.map.town import Town
@@ -28,7 +29,7 @@ class Rollout:
 
 
 def rollout(town: Town, route: Route, agent: ExpertAgent, every: int = 2, config: WorldConfig | None = None) -> Rollout:
-    rasters, meas, wps, speeds = [], [], [], []
+    rasters, meas, offsets, speeds = [], [], [], []
     with World(town, route, agent.driver, config) as world:
         agent.reset(town, world.path)
         labeller = DriverModelLabeller(world, town, world.path)
@@ -41,11 +42,11 @@ def rollout(town: Town, route: Route, agent: ExpertAgent, every: int = 2, config
                 break
             command = agent.act(frame)
             if step % every == 0 and agent.last is not None:
-                waypoints, target_speed = labeller.label(frame)
+                path_offsets, target_speed = labeller.label(frame)
                 raster, measurement, _ = agent.last
                 rasters.append(compress_raster(raster))
                 meas.append(measurement)
-                wps.append(waypoints)
+                offsets.append(path_offsets)
                 speeds.append(target_speed)
             world.step(command)
             step += 1
@@ -55,7 +56,7 @@ def rollout(town: Town, route: Route, agent: ExpertAgent, every: int = 2, config
     samples = Samples(
         rasters,
         np.array(meas, np.float32).reshape(n, -1),
-        np.array(wps, np.float32).reshape(n, -1, 2),
+        np.array(offsets, np.float32).reshape(n, PATH_POINTS),
         np.array(speeds, np.float32),
         np.ones(n, np.float32),
         np.zeros(n, bool),

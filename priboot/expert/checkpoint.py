@@ -23,7 +23,7 @@ from priboot.bev.config import BevConfig
 from priboot.expert.model import ExpertNet, ModelConfig
 
 FORMAT = "priboot-expert"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the path as lateral offsets from the route (priboot.expert.path), measurements v2
 DEFAULT_CHECKPOINT = Path(__file__).with_name("default.pt")
 
 
@@ -113,9 +113,10 @@ def load_checkpoint(path: Path | str | None = None) -> tuple[ExpertNet, BevConfi
     path = Path(path) if path is not None else DEFAULT_CHECKPOINT
     data = _read_record(path)
     if data.get("format_version") != FORMAT_VERSION:
-        raise PribootError(
-            f"checkpoint {path} has format version {data.get('format_version')}; this priboot reads {FORMAT_VERSION}"
-        )
+        older = " (a network of time-indexed waypoints: retrain it with priboot train)" if data.get(
+            "format_version") == 1 else ""  # fmt: skip
+        raise PribootError(f"checkpoint {path} has format version {data.get('format_version')}; this priboot reads "
+                           f"{FORMAT_VERSION}{older}")  # fmt: skip
     if _major_minor(str(data.get("priboot_version", ""))) > _major_minor(__version__):
         raise PribootError(
             f"checkpoint {path} was written by priboot {data.get('priboot_version')}, newer than this {__version__}"

@@ -1,14 +1,16 @@
 """What the expert is told besides its BEV, from a Frame and its route: the measurements.
 
 measurements (MEASUREMENT_SIZE,) float32, laid out and scaled by `LAYOUT` (MeasurementLayout):
-  0   speed / 10 m/s
-  1   front-wheel angle / 0.6 rad            (the previous command's steering, as the car holds it)
-  2   longitudinal acceleration / 3 m/s^2     (the previous command's throttle or brake)
-  3-4 route point NEAR_TARGET_M ahead, ego frame (x forward, y left) / 20 m
-  5-6 route point FAR_TARGET_M ahead, ego frame / 40 m
-  7-10 navigation command one-hot: follow lane, turn left, turn right, go straight (through the
-       next junction, from COMMAND_RANGE_M before it until the route leaves it)
-Whatever reads a quantity back (the policy reads the speed) decodes it through `LAYOUT` too.
+  0     speed / 10 m/s
+  1     front-wheel angle / 0.6 rad            (the previous command's steering, as the car holds it)
+  2     longitudinal acceleration / 3 m/s^2     (the previous command's throttle or brake)
+  3-24  the route's centre line at ROUTE_DISTANCES_M (0, 1.5, ... 15 m) from the ego's progress,
+        ego frame (x forward, y left) / 20 m: what the path is composed on (priboot.expert.path)
+  25-26 route point FAR_TARGET_M ahead, ego frame / 40 m
+  27-30 navigation command one-hot: follow lane, turn left, turn right, go straight (through the
+        next junction, from COMMAND_RANGE_M before it until the route leaves it)
+Whatever reads a quantity back (the policy reads the speed and the route points) decodes it
+through `LAYOUT` too. LAYOUT_VERSION names the layout in checkpoints.
 """
 
 from __future__ import annotations
@@ -19,15 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from logs.frame import MAX_SPEED_MPS, Frame
+from priboot.expert.path import ROUTE_DISTANCES_M, route_points_ego
+from priboot.map.geometry import to_ego_frame, to_world_frame  # noqa: F401 - re-exported: the expert's frames
 from priboot.map.route_path import RoutePath
 
-NEAR_TARGET_M = 10.0
+LAYOUT_VERSION = 2  # 1: route points at 10 and 25 m only (11 values), time-indexed waypoints
 FAR_TARGET_M = 25.0
 COMMAND_RANGE_M = 25.0
 COMMANDS = ("follow", "left", "right", "straight")
 _DIRECTION_COMMAND = {"l": 1, "L": 1, "t": 1, "r": 2, "R": 2, "s": 3}
 JUNCTION_LENGTH_M = 25.0  # a command lasts this far past the junction entry at most
 ROUTE_POINT_RANGE_M = 1000.0  # a route ends long before its points are this far (a 30 m deviation ends it)
+_ROUTE_SLOTS = 2 * len(ROUTE_DISTANCES_M)
 
 
 @dataclass(frozen=True)
@@ -38,23 +43,32 @@ class MeasurementLayout:
     speed_scale_mps: float = 10.0
     steer_scale_rad: float = 0.6
     accel_scale_mps2: float = 3.0
-    near_scale_m: float = 20.0
+    route_scale_m: float = 20.0
     far_scale_m: float = 40.0
-    size: int = 11
+    route_start: int = 3
+    far_start: int = 3 + _ROUTE_SLOTS
+    command_start: int = 5 + _ROUTE_SLOTS
+    size: int = 9 + _ROUTE_SLOTS
 
-    def encode(self, speed_mps: float, steer_rad: float, accel_mps2: float, near_ego_m: np.ndarray,
+    def encode(self, speed_mps: float, steer_rad: float, accel_mps2: float, route_ego_m: np.ndarray,
                far_ego_m: np.ndarray, command: int) -> np.ndarray:  # fmt: skip
         out = np.zeros(self.size, np.float32)
         out[0] = speed_mps / self.speed_scale_mps
         out[1] = steer_rad / self.steer_scale_rad
         out[2] = accel_mps2 / self.accel_scale_mps2
-        out[3:5] = near_ego_m / self.near_scale_m
-        out[5:7] = far_ego_m / self.far_scale_m
-        out[7 + command] = 1.0
+        out[self.route_start : self.far_start] = np.asarray(route_ego_m).reshape(-1) / self.route_scale_m
+        out[self.far_start : self.command_start] = far_ego_m / self.far_scale_m
+        out[self.command_start + command] = 1.0
         return out
 
     def speed_mps(self, measurement: np.ndarray) -> float:
         return float(measurement[0]) * self.speed_scale_mps
+
+    def route_points(self, measurement: np.ndarray) -> np.ndarray:
+        """(..., len(ROUTE_DISTANCES_M), 2) the route's centre-line points (ego frame, m) of
+        measurement vectors (..., size)."""
+        m = np.asarray(measurement, np.float64)
+        return m[..., self.route_start : self.far_start].reshape(*m.shape[:-1], -1, 2) * self.route_scale_m
 
     def range_problem(self, measurement: np.ndarray) -> str | None:
         """Why a measurement vector (from the wire, say) cannot come from a road vehicle, or None:
@@ -68,30 +82,19 @@ class MeasurementLayout:
             return (f"measurements: speed {speed:.3g} m/s, steer {steer:.3g} rad or acceleration {accel:.3g} "
                     f"m/s^2 is beyond any road vehicle's (|speed| <= {MAX_SPEED_MPS:g}, |steer| <= pi/2, "
                     "|accel| <= 50)")  # fmt: skip
-        points = np.concatenate([m[3:5] * self.near_scale_m, m[5:7] * self.far_scale_m])
+        points = np.concatenate([self.route_points(m).reshape(-1), m[self.far_start : self.command_start]
+                                 * self.far_scale_m])  # fmt: skip
         if np.abs(points).max() > ROUTE_POINT_RANGE_M:
             return f"measurements: a route point lies beyond {ROUTE_POINT_RANGE_M:g} m of the ego"
-        command = m[7 : self.size]
+        command = m[self.command_start : self.size]
         if not ((command >= 0.0) & (command <= 1.0)).all():
-            return "measurements: the navigation command's slots (7-10) must be within 0-1 (one-hot)"
+            return (f"measurements: the navigation command's slots ({self.command_start}-{self.size - 1}) "
+                    "must be within 0-1 (one-hot)")  # fmt: skip
         return None
 
 
 LAYOUT = MeasurementLayout()
 MEASUREMENT_SIZE = LAYOUT.size
-
-
-def to_ego_frame(points_m: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
-    """(..., 2) world points -> the frame of a pose (x forward, y left)."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    d = np.asarray(points_m, float) - (x_m, y_m)
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
-
-
-def to_world_frame(points_ego: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    p = np.asarray(points_ego, float)
-    return np.stack([x_m + c * p[..., 0] - s * p[..., 1], y_m + s * p[..., 0] + c * p[..., 1]], axis=-1)
 
 
 def navigation_command(path: RoutePath, progress_m: float) -> int:
@@ -113,5 +116,6 @@ def measurements(
     ego = frame.ego
     x, y, yaw = pose if pose is not None else (ego.x_m, ego.y_m, ego.yaw_rad)
     s = frame.route.distance_along_m if progress_m is None else progress_m
-    near, far = to_ego_frame(path.point_along(s, np.array([NEAR_TARGET_M, FAR_TARGET_M])), x, y, yaw)
-    return LAYOUT.encode(ego.speed_mps, ego.steer_rad, ego.accel_mps2, near, far, navigation_command(path, s))
+    route = route_points_ego(path, s, x, y, yaw)
+    far = to_ego_frame(path.point_along(s, FAR_TARGET_M), x, y, yaw)
+    return LAYOUT.encode(ego.speed_mps, ego.steer_rad, ego.accel_mps2, route, far, navigation_command(path, s))

@@ -1,4 +1,4 @@
-"""One fit of the expert's network: epochs of AdamW on a weighted L1 loss (waypoints in metres
+"""One fit of the expert's network: epochs of AdamW on a weighted L1 loss (path offsets in metres
 + target speed in m/s) with early stopping on the validation loss, its progress saved for
 resuming. Behaviour cloning (priboot.expert.train) and each bootstrapping round
 (priboot.expert.rounds) run it.
@@ -29,7 +29,7 @@ class TrainingBatch(NamedTuple):
 
     bev_u8: torch.Tensor  # (B, C, H, W) uint8
     measurements: torch.Tensor  # (B, M)
-    waypoints_m: torch.Tensor  # (B, K, 2), ego frame
+    path_offsets_m: torch.Tensor  # (B, K) lateral offsets from the route's centre line
     target_speed_mps: torch.Tensor  # (B,)
     weight: torch.Tensor  # (B,) the sample's weight in the loss
 
@@ -47,24 +47,24 @@ class SampleDataset(Dataset):
         s = self.samples
         raster = decompress_raster(s.rasters[i], self.bev).copy()
         return TrainingBatch(torch.from_numpy(raster), torch.from_numpy(s.measurements[i]),
-                             torch.from_numpy(s.waypoints[i]), torch.tensor(s.target_speed[i]),
+                             torch.from_numpy(s.path_offsets[i]), torch.tensor(s.target_speed[i]),
                              torch.tensor(s.weight[i]))  # fmt: skip
 
 
 def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
     weight = batch.weight
-    pred_wp, pred_speed = model(batch.bev_u8, batch.measurements)
-    wp_err = (pred_wp - batch.waypoints_m).abs().mean(dim=(1, 2))
+    pred_path, pred_speed = model(batch.bev_u8, batch.measurements)
+    path_err = (pred_path - batch.path_offsets_m).abs().mean(dim=1)
     speed_err = (pred_speed - batch.target_speed_mps).abs()
-    total = ((wp_err + speed_weight * speed_err) * weight).sum() / weight.sum()
-    return total, (wp_err * weight).sum() / weight.sum(), (speed_err * weight).sum() / weight.sum()
+    total = ((path_err + speed_weight * speed_err) * weight).sum() / weight.sum()
+    return total, (path_err * weight).sum() / weight.sum(), (speed_err * weight).sum() / weight.sum()
 
 
 @dataclass
 class History:
     train: list[float] = field(default_factory=list)
     val: list[float] = field(default_factory=list)
-    val_waypoint_m: list[float] = field(default_factory=list)
+    val_path_m: list[float] = field(default_factory=list)
     val_speed_mps: list[float] = field(default_factory=list)
     markers: list[tuple[int, str]] = field(default_factory=list)
     rounds: list[dict] = field(default_factory=list)
@@ -131,14 +131,14 @@ def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig
             count += len(batch.weight)
             bar.set_postfix(loss=f"{total / count:.3f}")
         history.samples_per_s.append(count / (time.perf_counter() - started))
-        val, val_wp, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
+        val, val_path, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
         history.train.append(total / max(count, 1))
         history.val.append(val)
-        history.val_waypoint_m.append(val_wp)
+        history.val_path_m.append(val_path)
         history.val_speed_mps.append(val_speed)
         tqdm.write(
-            f"{label} epoch {epoch + 1}: train {total / max(count, 1):.3f}, val {val:.3f} (waypoints "
-            f"{val_wp:.2f} m, speed {val_speed:.2f} m/s), {history.samples_per_s[-1]:.0f} samples/s"
+            f"{label} epoch {epoch + 1}: train {total / max(count, 1):.3f}, val {val:.3f} (path "
+            f"{val_path:.2f} m, speed {val_speed:.2f} m/s), {history.samples_per_s[-1]:.0f} samples/s"
         )
         if val < best_val - 1e-4:
             best_val, stale, best_state = val, 0, copy.deepcopy(model.state_dict())

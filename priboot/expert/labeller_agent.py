@@ -3,7 +3,8 @@
 The privileged labeller of the bootstrapping rounds (priboot.expert.labels: what SUMO's driver
 model would do, from privileged state, never from the scorer) follows its own labels through
 the expert's own controllers: its target speed into the car's speed loop (floored as the
-expert's), its waypoints into pure pursuit. A teacher is worth imitating only as far as it
+expert's), its path (its lateral offsets on the route's centre line, priboot.expert.path) into
+the expert's pure pursuit at the expert's lookahead. A teacher is worth imitating only as far as it
 drives well itself; this is how that is measured, on the same routes as the expert.
 """
 
@@ -14,17 +15,13 @@ from typing import ClassVar
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.expert.labels import DriverModelLabeller
-from priboot.expert.policy import STOP_BELOW_MPS, steer_to_waypoints
+from priboot.expert.path import compose_path, route_points_ego
+from priboot.expert.policy import LOOKAHEAD_S, STOP_BELOW_MPS, steer_along_path
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.sensors import PRIVILEGED_SENSORS
 from priboot.sim.vehicle import SpeedSteer, VehicleParams
 from priboot.sim.world import EgoDriver, World
-
-# Pure pursuit cuts corners by an amount that grows with the lookahead: on 8 grid routes the
-# labeller's exact centre-line waypoints gave 1.77 layout collisions per km at 0.9 s (the
-# expert's) and 0.25 at 0.45 s (FIELD-NOTES).
-LOOKAHEAD_S = 0.45
 
 
 class LabellerAgent:
@@ -50,6 +47,10 @@ class LabellerAgent:
     def act(self, frame: Frame) -> SpeedSteer:
         if self.labeller is None:
             raise PribootError("the labeller agent drives only in a live world (priboot drive, generate, benchmark)")
-        waypoints, target = self.labeller.label(frame)
+        offsets, target = self.labeller.label(frame)
+        ego = frame.ego
+        assert self.path is not None  # reset before attach_world
+        route = route_points_ego(self.path, frame.route.distance_along_m, ego.x_m, ego.y_m, ego.yaw_rad)
         speed = max(0.0, target) if target >= STOP_BELOW_MPS else 0.0
-        return SpeedSteer(speed, steer_to_waypoints(waypoints, frame.ego.speed_mps, self.vehicle, self.lookahead_s))
+        steer = steer_along_path(compose_path(route, offsets), ego.speed_mps, self.vehicle, self.lookahead_s)
+        return SpeedSteer(speed, steer)

@@ -23,10 +23,9 @@ Computed from privileged state, never from the scorer:
 - stop signs: the stop line of a stop-controlled approach ahead, until the ego has stood at it
   for STOP_SIGN_WAIT_S (then the junction's right of way decides when it goes).
 The speed is rolled forward LABEL_HORIZON_S at the world's step with those functions (the
-obstacle moving at its speed), which gives the target speed (the speed 1 s ahead) and the
-distance driven at each waypoint time. Waypoints lie on the route centre line at those
-distances, shifted by the ego's lateral offset faded out as in the perturbed samples, so the
-label steers back to the route.
+obstacle moving at its speed), which gives the target speed (the speed 1 s ahead). The path
+label is the one the logs' samples get (priboot.expert.path): the ego's lateral offset from the
+route's centre line faded out, so the label steers back to the route.
 """
 
 from __future__ import annotations
@@ -36,8 +35,8 @@ import math
 import numpy as np
 
 from logs.frame import ActorClass, Frame, SignalState
-from priboot.expert.features import to_ego_frame
-from priboot.expert.samples import TARGET_SPEED_AHEAD_S, WAYPOINT_TIMES_S, smoothstep
+from priboot.expert.path import recovery_offsets
+from priboot.expert.samples import TARGET_SPEED_AHEAD_S
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.town import StopLines, Town
@@ -82,7 +81,6 @@ LEADER_DECEL_MPS2 = 4.5
 YELLOW_DECEL_MPS2 = 4.5  # stop on yellow when this deceleration suffices
 STOP_SIGN_WAIT_S = 0.2  # SUMO's drivers halt for about a step
 STOP_LINE_MARGIN_M = 0.3
-RECOVERY_S = 2.0
 # SUMO's drivers approach a movement that must yield (left turns here: permissive green or a
 # minor link) slowly enough to stop for foes; the label enters such junctions at this speed.
 YIELD_DIRECTIONS = frozenset({"l", "L"})
@@ -349,7 +347,7 @@ class DriverModelLabeller:
         return np.array(times), np.array(speeds), np.array(distances)
 
     def label(self, frame: Frame) -> tuple[np.ndarray, float]:
-        """(waypoints (K, 2) in the ego frame, target speed m/s) for the state in `frame`."""
+        """(the path's lateral offsets (PATH_POINTS,) m, target speed m/s) for the state in `frame`."""
         ego = frame.ego
         s = frame.route.distance_along_m
         front = s + 0.5 * ego.length_m
@@ -369,16 +367,9 @@ class DriverModelLabeller:
             else:
                 obstacles.append((gap, speed))
         stop_d = min(stops) if stops else None
-        times_a, speeds_a, dist_a = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
+        times_a, speeds_a, _ = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
         target_speed = float(np.interp(TARGET_SPEED_AHEAD_S, times_a, speeds_a))
-        at = np.interp(np.array(WAYPOINT_TIMES_S), times_a, dist_a)
-        centre = self.path.point_along(s, at)
-        ahead = self.path.point_along(s, at + 0.5)
-        d = ahead - centre
-        normals = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-        fade = 1.0 - smoothstep(np.array(WAYPOINT_TIMES_S) / RECOVERY_S)
-        points = centre + normals * (frame.route.lateral_offset_m * fade)[:, None]
-        return to_ego_frame(points, ego.x_m, ego.y_m, ego.yaw_rad).astype(np.float32), target_speed
+        return recovery_offsets(frame.route.lateral_offset_m, v0), target_speed
 
 
 def _time_to_reach(plan: tuple[np.ndarray, np.ndarray], distance_m: float) -> float:

@@ -1,10 +1,15 @@
-"""The expert network: a compact CNN on the BEV plus a measurement encoder, predicting
-waypoints and a target speed.
+"""The expert network: a compact CNN on the BEV plus a measurement encoder, predicting the
+path's lateral offsets from the route's centre line and a target speed.
 
     BEV (C, H, W) /255 -> 4x4 stride-4 stem (patchify) -> three 3x3 stride-2 conv blocks
       (BatchNorm, ReLU) -> flatten -> 256
-    measurements (11,) -> 64
-    concat -> 256 -> waypoints (K, 2) in metres (ego frame) and target speed (m/s)
+    measurements (31,) -> 64
+    concat -> 256 -> path offsets (K,) in metres (+ left of the centre line, at
+      priboot.expert.path's PATH_DISTANCES_M) and target speed (m/s)
+
+The policy composes the offsets with the route's centre line (carried in the measurements)
+into the path it steers along (priboot.expert.path), so the network cannot cut a corner by
+mistake: a zero offset is the centre line itself.
 
 With the `default` preset (16 x 144 x 144) it has about 1.0 M parameters, costs about 30 M
 multiply-adds a sample, and trains at about 290 samples/s on 2 CPU cores (BENCHMARKS.md).
@@ -20,7 +25,7 @@ from torch import nn
 
 from logs.errors import PribootError
 
-WAYPOINT_SCALE_M = 10.0  # outputs are learned in these units
+OFFSET_SCALE_M = 1.0  # outputs are learned in these units
 SPEED_SCALE_MPS = 10.0
 
 
@@ -30,13 +35,13 @@ class ModelConfig:
     height_px: int
     width_px: int
     measurement_size: int
-    waypoints: int
+    path_points: int
     widths: tuple[int, ...] = (32, 64, 96, 128)
     hidden: int = 256
     measurement_hidden: int = 64
 
     def __post_init__(self) -> None:
-        if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.waypoints) < 1:
+        if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.path_points) < 1:
             raise PribootError(f"model config sizes must be positive: {self}")
         if len(self.widths) < 2:
             raise PribootError("model config needs at least two conv widths")
@@ -87,19 +92,19 @@ class ExpertNet(nn.Module):
         self.fuse = nn.Sequential(
             nn.Linear(config.hidden + config.measurement_hidden, config.hidden), nn.ReLU(inplace=True)
         )
-        self.waypoint_head = nn.Linear(config.hidden, 2 * config.waypoints)
+        self.path_head = nn.Linear(config.hidden, config.path_points)
         self.speed_head = nn.Linear(config.hidden, 1)
 
     def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns waypoints (B, K, 2) m
-        and target speed (B,) m/s."""
+        """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns the path's lateral
+        offsets (B, K) m and the target speed (B,) m/s."""
         c = self.config
         check_inputs(c, tuple(bev_u8.shape), tuple(measurements.shape))
         x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
         h = self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
-        waypoints = self.waypoint_head(h).view(-1, c.waypoints, 2) * WAYPOINT_SCALE_M
+        offsets = self.path_head(h) * OFFSET_SCALE_M
         speed = self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS
-        return waypoints, speed
+        return offsets, speed
 
 
 def for_inference(model: ExpertNet) -> ExpertNet:

@@ -1,12 +1,12 @@
-"""The expert policy: the network's waypoints and target speed turned into commands.
+"""The expert policy: the network's path and target speed turned into commands.
 
 Controllers (no privileged state, no rules about lights or traffic: the network drives):
 - Longitudinal: the predicted target speed, floored at 0; below STOP_BELOW_MPS it is 0, so a
   predicted crawl becomes a stop. The car's speed loop (SpeedSteer) closes the gap at 1.5 /s.
-- Lateral: pure pursuit from the rear axle to the point `lookahead` along the predicted
-  waypoint polyline (from the ego's centre), lookahead = clip(LOOKAHEAD_S x speed,
-  MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M), or its end if shorter; wheels straight when the polyline
-  is shorter than MIN_PATH_M (the car stands).
+- Lateral: the network's lateral offsets composed with the route's centre line (from the
+  measurements; priboot.expert.path) into the path, and pure pursuit from the rear axle to the
+  point `lookahead` along it (from the ego's centre), lookahead = clip(LOOKAHEAD_S x speed,
+  MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M). The labeller drives through the same controller.
 """
 
 from __future__ import annotations
@@ -24,13 +24,18 @@ from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.checkpoint import load_checkpoint
 from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
+from priboot.expert.path import compose_path
 from priboot.expert.runtime import default_runtime_name, load_calibration, make_runtime
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 STOP_BELOW_MPS = 0.5
-LOOKAHEAD_S = 0.9
+# Pure pursuit cuts corners by an amount that grows with the lookahead: the network alone on the
+# standard suite's training towns at regular scored DS 46.4 at 0.9 s and 63.6 at 0.45 s (the
+# expert issue), and the labeller's centre-line path left the road 1.77 times per km at 0.9 s
+# against 0.25 at 0.45 s on 8 grid routes (FIELD-NOTES).
+LOOKAHEAD_S = 0.45
 MIN_LOOKAHEAD_M = 3.0
 MAX_LOOKAHEAD_M = 12.0
 MIN_PATH_M = 0.5
@@ -50,11 +55,11 @@ def point_along(polyline: np.ndarray, distance_m: float) -> tuple[np.ndarray, fl
     return polyline[i] + t * seg[i], total
 
 
-def steer_to_waypoints(
-    waypoints_m: np.ndarray, speed_mps: float, vehicle: VehicleParams, lookahead_s: float = LOOKAHEAD_S
+def steer_along_path(
+    path_m: np.ndarray, speed_mps: float, vehicle: VehicleParams, lookahead_s: float = LOOKAHEAD_S
 ) -> float:
-    """Steer in [-1, 1] that pure pursuit gives for ego-frame waypoints (K, 2)."""
-    polyline = np.vstack([np.zeros((1, 2)), waypoints_m])
+    """Steer in [-1, 1] that pure pursuit gives for an ego-frame path (K, 2) from the ego's centre."""
+    polyline = np.vstack([np.zeros((1, 2)), path_m])
     lookahead = min(MAX_LOOKAHEAD_M, max(MIN_LOOKAHEAD_M, lookahead_s * abs(speed_mps)))
     aim, length = point_along(polyline, lookahead)
     if length < MIN_PATH_M:
@@ -65,7 +70,7 @@ def steer_to_waypoints(
 @dataclass(frozen=True)
 class ExpertAction:
     command: SpeedSteer
-    waypoints_m: np.ndarray  # (K, 2) ego frame
+    waypoints_m: np.ndarray  # (K, 2) the path, ego frame: its points at priboot.expert.path's PATH_DISTANCES_M
     target_speed_mps: float  # the network's, before the stop floor
 
 
@@ -99,11 +104,13 @@ class ExpertPolicy:
         return cls(model, bev, record, vehicle, runtime, observations)
 
     def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Batched network outputs: waypoints (B, K, 2) m, target speed (B,) m/s."""
+        """Batched: the path (B, K, 2) m in the ego frame (the network's offsets on the route's
+        centre line the measurements carry) and the target speed (B,) m/s."""
         bev_u8 = np.ascontiguousarray(bev_u8, np.uint8)
         measurement = np.ascontiguousarray(measurement, np.float32)
         check_inputs(self.model.config, bev_u8.shape, measurement.shape)
-        return self.runtime(bev_u8, measurement)
+        offsets, speed = self.runtime(bev_u8, measurement)
+        return compose_path(LAYOUT.route_points(measurement), offsets), speed
 
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAction]:
         """bev_u8: (B, C, H, W) uint8 rasters of the checkpoint's BEV config; measurement: (B, M)."""
@@ -117,7 +124,7 @@ class ExpertPolicy:
             target_speed = min(max(0.0, float(target)), self.vehicle.max_speed_mps)  # the car cannot go faster
             if target_speed < self.stop_below_mps:
                 target_speed = 0.0
-            command = SpeedSteer(target_speed, steer_to_waypoints(wp, speed_now, self.vehicle, self.lookahead_s))
+            command = SpeedSteer(target_speed, steer_along_path(wp, speed_now, self.vehicle, self.lookahead_s))
             actions.append(ExpertAction(command, wp, float(target)))
         return actions
 

@@ -41,14 +41,14 @@ from priboot.expert.model import ExpertNet, ModelConfig, check_inputs
 from priboot.paths import cache_dir
 
 RUNTIME_ENV = "PRIBOOT_EXPERT_RUNTIME"
-EXPORT_VERSION = 1  # bump when the export changes (names, opset): cached graphs are keyed by it
+EXPORT_VERSION = 2  # bump when the export changes (names, opset): cached graphs are keyed by it
 
 
 class NetworkRuntime(Protocol):
     name: str
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B, C, H, W) uint8 and (B, M) float32 -> waypoints (B, K, 2) m and target speed (B,) m/s."""
+        """(B, C, H, W) uint8 and (B, M) float32 -> path offsets (B, K) m and target speed (B,) m/s."""
         ...
 
 
@@ -60,8 +60,8 @@ class TorchRuntime:
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
-            waypoints, speed = self.model(torch.from_numpy(bev_u8), torch.from_numpy(measurement))
-        return waypoints.numpy(), speed.numpy()
+            offsets, speed = self.model(torch.from_numpy(bev_u8), torch.from_numpy(measurement))
+        return offsets.numpy(), speed.numpy()
 
 
 def _graph_key(model: ExpertNet, *inputs: bytes) -> str:
@@ -124,8 +124,9 @@ def _export(model: ExpertNet) -> bytes:
     with warnings.catch_warnings():  # the tracer notes that the shape checks are constant in the graph
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            model, example, buffer, input_names=["bev_u8", "measurements"], output_names=["waypoints_m", "speed_mps"],
-            dynamic_axes={"bev_u8": batch, "measurements": batch, "waypoints_m": batch, "speed_mps": batch},
+            model, example, buffer, input_names=["bev_u8", "measurements"],
+            output_names=["path_offsets_m", "speed_mps"],
+            dynamic_axes={"bev_u8": batch, "measurements": batch, "path_offsets_m": batch, "speed_mps": batch},
             opset_version=17, dynamo=False,
         )  # fmt: skip
     return buffer.getvalue()
@@ -146,8 +147,8 @@ class OnnxRuntime:
         self.session = ort.InferenceSession(onnx_bytes(model), options, providers=["CPUExecutionProvider"])
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        waypoints, speed = self.session.run(None, {"bev_u8": bev_u8, "measurements": measurement})
-        return waypoints, speed
+        offsets, speed = self.session.run(None, {"bev_u8": bev_u8, "measurements": measurement})
+        return offsets, speed
 
 
 CALIBRATION_BATCH = 8

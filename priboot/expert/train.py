@@ -1,7 +1,7 @@
 """Training the expert: behaviour cloning on log samples, then bootstrapping rounds.
 
 Read top to bottom: samples from the logs (train/validation split by log), epochs of AdamW on
-a weighted L1 loss (waypoints in metres + target speed in m/s) with early stopping on the
+a weighted L1 loss (path offsets in metres + target speed in m/s) with early stopping on the
 validation loss, then `rounds` bootstrapping rounds (the current expert drives new routes in
 the live world, the driver model labels what it saw, the samples join the training set, a few
 more epochs). The best weights by validation loss are saved with everything needed to
@@ -29,18 +29,14 @@ from priboot.expert.curves import curves_picture
 from priboot.expert.features import MEASUREMENT_SIZE
 from priboot.expert.fit import FitRun, History, SampleDataset, evaluate, fit
 from priboot.expert.model import ExpertNet, ModelConfig, multiply_adds_per_sample, parameter_count
+from priboot.expert.path import PATH_POINTS
 from priboot.expert.resume import (
     TrainingState,
     fingerprint,
     restore_random_states,
 )
 from priboot.expert.rounds import bootstrap_rounds
-from priboot.expert.samples import (
-    WAYPOINT_TIMES_S,
-    Samples,
-    log_hash,
-    samples_from_log,
-)
+from priboot.expert.samples import Samples, log_hash, samples_from_log
 from priboot.expert.train_args import SampleConfig, TrainArgs  # TrainArgs re-exported: train(TrainArgs(...))
 from priboot.map.log_town import log_town_source
 from priboot.report.png import write_png
@@ -93,7 +89,7 @@ def train(args: TrainArgs) -> dict:
     val_samples = build_samples(val_logs, bev, args.sample, args.render_workers, "rendering validation logs")
     if not len(train_samples) or not len(val_samples):
         raise PribootError(f"the logs in {args.logs} gave no samples (too short? at least 2.5 s each)")
-    config = ModelConfig(len(bev.channels), *bev.size_px, MEASUREMENT_SIZE, len(WAYPOINT_TIMES_S))
+    config = ModelConfig(len(bev.channels), *bev.size_px, MEASUREMENT_SIZE, PATH_POINTS)
     model = ExpertNet(config)
     tqdm.write(f"model: {parameter_count(model) / 1e6:.2f} M parameters, {multiply_adds_per_sample(model) / 1e6:.1f} M "
                f"multiply-adds per sample; {len(train_samples)} training and {len(val_samples)} validation samples "
@@ -121,9 +117,9 @@ def train(args: TrainArgs) -> dict:
         train_samples = bootstrap_rounds(model, bev, train_samples, val_loader, towns, args, history, generator,
                                          state, progress)  # fmt: skip
     elapsed = time.perf_counter() - started
-    val, val_wp, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
+    val, val_path, val_speed = evaluate(model, val_loader, args.speed_loss_weight)
     metrics = {
-        "val_loss": val, "val_waypoint_l1_m": val_wp, "val_speed_l1_mps": val_speed,
+        "val_loss": val, "val_path_l1_m": val_path, "val_speed_l1_mps": val_speed,
         "train_samples": len(train_samples), "val_samples": len(val_samples), "train_time_s": elapsed,
         "parameters": parameter_count(model), "multiply_adds_per_sample": multiply_adds_per_sample(model),
         "train_samples_per_s": float(np.mean(history.samples_per_s)) if history.samples_per_s else 0.0,
@@ -132,10 +128,10 @@ def train(args: TrainArgs) -> dict:
     train_args = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
     save_checkpoint(args.out, model, bev, {
         "training_data": data, "towns": towns, "metrics": metrics, "train_args": train_args,
-        "curves": {"train": history.train, "val": history.val, "val_waypoint_l1_m": history.val_waypoint_m,
+        "curves": {"train": history.train, "val": history.val, "val_path_l1_m": history.val_path_m,
                    "val_speed_l1_mps": history.val_speed_mps}, "rounds": history.rounds,
     })  # fmt: skip
     picture = curves_picture({"train loss": history.train, "validation loss": history.val},
-                             f"{args.out.name}: weighted L1 (waypoints m + speed m/s)", history.markers)  # fmt: skip
+                             f"{args.out.name}: weighted L1 (path offsets m + speed m/s)", history.markers)  # fmt: skip
     write_png(args.out.with_suffix(".png"), picture)
     return metrics

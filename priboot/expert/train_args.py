@@ -23,10 +23,8 @@ class SampleConfig:
     perturb_fraction: float = 0.5  # share of moving frames that also get a perturbed copy
     lateral_m: float = 1.0
     heading_deg: float = 12.0
-    recovery_s: float = 2.0
     perturbed_weight: float = 0.5
     min_speed_to_perturb_mps: float = 1.0
-    max_curvature_per_m: float = 0.2  # 5 m radius; the car can do 0.25 (tan(35 deg) / 2.8 m)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -34,8 +32,8 @@ class SampleConfig:
             raise PribootError(f"sample every must be >= 1, got {self.every}")
         if not 0.0 <= self.perturb_fraction <= 1.0:
             raise PribootError(f"perturb_fraction must lie in [0, 1], got {self.perturb_fraction}")
-        if self.lateral_m < 0 or self.heading_deg < 0 or self.recovery_s <= 0:
-            raise PribootError("perturbation ranges must be >= 0 and recovery_s > 0")
+        if self.lateral_m < 0 or self.heading_deg < 0:
+            raise PribootError("perturbation ranges must be >= 0")
 
 
 @dataclass(frozen=True)

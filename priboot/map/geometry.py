@@ -7,6 +7,8 @@ yaw in radians counter-clockwise from +x. All functions accept scalars or numpy 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 ArrayLike = float | np.ndarray
@@ -108,3 +110,17 @@ def boxes_penetration_m(pose: np.ndarray, extent_m: np.ndarray, poses: np.ndarra
     proj_b = np.einsum("nak,nck->nac", axis_xy, corners_b)
     overlap = np.minimum(proj_a.max(axis=2), proj_b.max(axis=2)) - np.maximum(proj_a.min(axis=2), proj_b.min(axis=2))
     return overlap.min(axis=1)
+
+
+def to_ego_frame(points_m: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+    """(..., 2) world points -> the frame of a pose (x forward, y left)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    d = np.asarray(points_m, float) - (x_m, y_m)
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def to_world_frame(points_ego: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+    """(..., 2) points in the frame of a pose -> world points."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    p = np.asarray(points_ego, float)
+    return np.stack([x_m + c * p[..., 0] - s * p[..., 1], y_m + s * p[..., 0] + c * p[..., 1]], axis=-1)
