@@ -22,15 +22,14 @@ import time
 
 import numpy as np
 
+from priboot.expert.features import straight_road_measurement
 from priboot.serve.client import ExpertClient
 
 
 def _observation(seed: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     bev = (rng.random((16, 144, 144)) < 0.05).astype(np.uint8) * 255
-    meas = np.zeros(11, np.float32)
-    meas[0], meas[3], meas[5], meas[7] = 0.5, 0.5, 0.6, 1.0
-    return bev, meas
+    return bev, straight_road_measurement(5.0)
 
 
 def load(address: str, clients: int, seconds: float) -> tuple[float, float, float, float]:
@@ -84,11 +83,13 @@ def env_steps(expert: str | None, steps: int) -> float:
 
 _TRANSPORT_ONLY_SERVER = """
 import numpy as np
+from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import ExpertAction, ExpertPolicy
 from priboot.serve.server import ExpertServer
 from priboot.sim.vehicle import SpeedSteer
 policy = ExpertPolicy.load(runtime="torch")
-policy.act = lambda bev, meas: [ExpertAction(SpeedSteer(1.0, 0.0), np.zeros((4, 2), np.float32), 1.0) for _ in bev]
+constant = ExpertAction(SpeedSteer(1.0, 0.0), np.zeros((PATH_POINTS, 2), np.float32), 1.0)
+policy.act = lambda bev, meas: [constant for _ in bev]
 server = ExpertServer(policy, "tcp://127.0.0.1:0", max_batch=MAX_BATCH)
 print(f"serving a constant action on {server.address}; no network", flush=True)
 server.serve_forever()

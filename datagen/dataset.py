@@ -7,7 +7,7 @@
     loader = DataLoader(data, batch_size=64, shuffle=True, num_workers=4, collate_fn=collate_samples)
 
 A sample is a dict: "key", "meta" (route, step, time_s, command), then per stored member
-"bev_<preset>" (C, H, W) uint8, "measurements" (11,) float32, "expert" (waypoints_m (K, 2),
+"bev_<preset>" (C, H, W) uint8, "measurements" (31,) float32, "expert" (waypoints_m (10, 2): the path,
 target_speed_mps, command), "boxes" (N, 9) float32 (manifest.box_columns), "signals",
 "frame" (a logs.frame.Frame). Only the routes the manifest lists as completed are read, so a
 dataset being written or left by a killed job reads as the routes finished so far. The shards

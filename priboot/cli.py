@@ -373,8 +373,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     serve.add_argument(
         "--calibration", default=None,
-        help="int8 calibration observations, an .npz of bev_u8 and measurements (default: those shipped "
-        "with the shipped checkpoint; another checkpoint needs its own)",
+        help="int8 calibration observations, an .npz of bev_u8 and measurements (default: CHECKPOINT's "
+        "NAME.calibration.npz beside it, which priboot train writes; the shipped checkpoint has its own)",
     )  # fmt: skip
     serve.add_argument(
         "--towns", default="", help="towns to load at start for act_frame, comma-separated (otherwise on first use)"
@@ -726,11 +726,13 @@ def cmd_bev(args: argparse.Namespace) -> None:
 def cmd_train(args: argparse.Namespace) -> None:
     from logs.outputs import PNG, claim_output
     from priboot.expert.checkpoint import CHECKPOINT
+    from priboot.expert.runtime import CALIBRATION, calibration_path
     from priboot.expert.train import train
 
     replace = args.overwrite or args.resume  # a resumed run writes the checkpoint it set out to
     claim_output(args.out, CHECKPOINT, replace, inputs=[args.logs])
     claim_output(args.out.with_suffix(".png"), PNG, replace, inputs=[args.logs])
+    claim_output(calibration_path(args.out), CALIBRATION, replace, inputs=[args.logs])
     metrics = train(TrainArgs(logs=args.logs, out=args.out, resume=args.resume, **field_values(args, TrainArgs)))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}: validation path L1 "
           f"{metrics['val_path_l1_m']:.2f} m, speed L1 {metrics['val_speed_l1_mps']:.2f} m/s, "

@@ -130,6 +130,8 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
     from datagen.shards import iter_shard
     from priboot.bev.config import preset
     from priboot.bev.render import BevRenderer
+    from priboot.expert.features import MEASUREMENT_SIZE
+    from priboot.expert.path import PATH_POINTS
     from priboot.map.route_path import build_route_path
 
     out, _ = small_dataset
@@ -142,7 +144,8 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
     for batch in loader:
         keys += batch["key"]
         bevs.append(batch["bev_default"].numpy())
-        assert batch["measurements"].shape[1:] == (11,) and batch["waypoints_m"].shape[2] == 2
+        assert batch["measurements"].shape[1:] == (MEASUREMENT_SIZE,)
+        assert batch["waypoints_m"].shape[1:] == (PATH_POINTS, 2)
     assert keys == [k for k, _ in written] and len(set(keys)) == len(keys)
     bev = np.concatenate(bevs)
     for i in (0, len(written) // 2, len(written) - 1):  # every member decodes to what was written

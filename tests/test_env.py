@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 import priboot.env  # noqa: F401 (registers priboot/UrbanDrive-v0)
 from logs.errors import PribootError
+from priboot.expert.features import MEASUREMENT_SIZE
 
 SHORT = {"route_length_m": 120.0, "density": "regular"}
 
@@ -97,7 +98,7 @@ def test_a_vector_env_of_two_processes_steps_and_resets():
         assert not np.array_equal(obs["bev"][0], obs["bev"][1])  # different routes
         for _ in range(5):
             obs, rewards, terminated, truncated, _ = envs.step(np.array([[5.0, 0.0], [5.0, 0.0]], np.float32))
-        assert rewards.shape == (2,) and obs["measurements"].shape == (2, 11)
+        assert rewards.shape == (2,) and obs["measurements"].shape == (2, MEASUREMENT_SIZE)
     finally:
         envs.close()
 

@@ -332,9 +332,9 @@ def test_the_shipped_checkpoint_completes_a_short_route_at_empty_density_obeying
     route = sample_routes(grid_town, 1, min_length_m=300.0, seed=11, density="empty")[0]
     result = drive_route(grid_town, route, make_agent("expert"))
     assert result.finished, result.end_reason
-    # Layout collisions are not asserted away: the shipped network still cuts tight right turns
-    # (about 3 per km, BENCHMARKS.md); lights, stop signs, lanes and progress are.
-    tolerated = {InfractionKind.MIN_SPEED, InfractionKind.COLLISION_LAYOUT}
+    # The path is the route's centre line plus the network's offsets: no layout contact either
+    # (the time-indexed waypoints before it cut tight right turns, about 3 per km).
+    tolerated = {InfractionKind.MIN_SPEED}
     assert [e.description for e in result.outcome.events if e.kind not in tolerated] == []
     assert result.outcome.completed and result.outcome.completion_pct == 100.0
 

@@ -17,6 +17,7 @@ import pytest
 
 from logs.errors import PribootError
 from priboot.cli import main
+from priboot.expert.features import LAYOUT
 
 FIXTURES = Path(__file__).parent / "fixtures"
 FIXTURE_LOG = FIXTURES / "bev_drive.mcap"
@@ -337,16 +338,17 @@ def test_foxglove_out_a_directory_or_under_a_file_is_one_line_and_leaves_no_part
 
 def test_int8_calibration_without_observations_or_cut_short_is_one_line(tmp_path):
     pytest.importorskip("openvino", reason="the openvino-int8 runtime is an extra: pip install 'priboot[openvino]'")
-    from priboot.expert.checkpoint import load_checkpoint
-    from priboot.expert.runtime import DEFAULT_CALIBRATION, load_calibration
+    from priboot.expert.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+    from priboot.expert.runtime import calibration_path, load_calibration
 
     model, _, _ = load_checkpoint()
     empty = tmp_path / "empty.npz"
-    np.savez(empty, bev_u8=np.zeros((0, 16, 144, 144), np.uint8), measurements=np.zeros((0, 11), np.float32))
+    size = model.config.measurement_size
+    np.savez(empty, bev_u8=np.zeros((0, 16, 144, 144), np.uint8), measurements=np.zeros((0, size), np.float32))
     with pytest.raises(PribootError, match=f"calibration {empty}: holds no observations"):
         load_calibration(empty, model.config)
     cut = tmp_path / "cut.npz"
-    cut.write_bytes(DEFAULT_CALIBRATION.read_bytes()[:20000])
+    cut.write_bytes(calibration_path(DEFAULT_CHECKPOINT).read_bytes()[:20000])
     with pytest.raises(PribootError, match=f"calibration {cut}: not an .npz"):
         load_calibration(cut, model.config)
 
@@ -419,8 +421,8 @@ def _good_observation():
 @pytest.mark.parametrize("slot, value, message", [
     (0, 1e29, "beyond any road vehicle's"),  # a speed of 1e30 m/s
     (2, -40.0, "beyond any road vehicle's"),  # -120 m/s^2
-    (3, 100.0, "route point lies beyond"),
-    (8, 3.0, "navigation command"),
+    (3, 100.0, "route point lies beyond"),  # 2 km to the side
+    (LAYOUT.command_start + 1, 3.0, "navigation command"),
 ])  # fmt: skip
 def test_the_server_refuses_measurements_outside_their_physical_ranges(server, slot, value, message):
     from priboot.serve.client import ExpertClient

@@ -29,13 +29,14 @@ def test_reading_datasets_and_serving_import_no_libsumo(module):
 def test_the_expert_server_starts_and_answers_without_libsumo():
     code = (
         "import numpy as np\n"
+        "from priboot.expert.features import straight_road_measurement\n"
         "from priboot.serve.client import ExpertClient\n"
         "from priboot.serve.server import make_server\n"
         "import threading\n"
         "server = make_server(None, '127.0.0.1', 0, 32, 2.0, 1)\n"
         "threading.Thread(target=server.serve_forever, daemon=True).start()\n"
         "with ExpertClient(server.address, timeout_s=30) as client:\n"
-        "    reply = client.act(np.zeros((16, 144, 144), np.uint8), np.zeros(11, np.float32))\n"
+        "    reply = client.act(np.zeros((16, 144, 144), np.uint8), straight_road_measurement(5.0))\n"
         "server.stop()\n"
         "print('steer', reply.steer, 'libsumo' in sys.modules and sys.modules['libsumo'] is not None)\n"
     )

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from logs.errors import PribootError
-from priboot.expert.features import MEASUREMENT_SIZE
+from priboot.expert.features import MEASUREMENT_SIZE, straight_road_measurement
+from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import ExpertAgent, ExpertPolicy
 from priboot.serve.client import ExpertClient
 from priboot.serve.protocol import SCHEMA_VERSION, pack
@@ -41,9 +42,7 @@ def policy():
 def observation(seed: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     bev = (rng.random((16, 144, 144)) < 0.05).astype(np.uint8) * 255
-    meas = np.zeros(MEASUREMENT_SIZE, np.float32)
-    meas[0], meas[3], meas[5], meas[7] = rng.random(), 0.5, 0.6, 1.0
-    return bev, meas
+    return bev, straight_road_measurement(10.0 * rng.random())
 
 
 def test_a_round_trip_returns_exactly_what_the_local_policy_returns(server, policy):
@@ -124,7 +123,7 @@ def test_malformed_requests_get_errors_and_the_server_goes_on(server):
         (pack(_request(**{**good, "bev_shape": [3, 64, 64]})), "bev_shape"),
         (pack(_request(**{**good, "bev": b"\x00" * 100})), "bev has 100 bytes"),
         (pack(_request(**{**good, "measurements": np.zeros(3, np.float32).tobytes()})), "measurements has 12 bytes"),
-        (pack(_request(**{**good, "measurements": np.full(11, np.nan, np.float32).tobytes()})), "finite"),
+        (pack(_request(**{**good, "measurements": np.full(MEASUREMENT_SIZE, np.nan, np.float32).tobytes()})), "finite"),
         (pack(_request(**{**good, "bev": b"\x00" * (5 << 20)})), "over the limit"),
         (
             pack(
@@ -164,7 +163,7 @@ def test_malformed_requests_get_errors_and_the_server_goes_on(server):
             assert "ok" in reply
         assert client.info()["stats"]["errors"] >= errors_before + len(bad)
         reply = client.act(bev, meas)  # still serving
-        assert reply.waypoints_m.shape == (4, 2)
+        assert reply.waypoints_m.shape == (PATH_POINTS, 2)
 
 
 def test_hostile_requests_get_short_errors_the_served_towns_only_and_never_nan(server, tmp_path):
@@ -193,7 +192,7 @@ def test_hostile_requests_get_short_errors_the_served_towns_only_and_never_nan(s
             assert reply["ok"] is False and "beyond any road vehicle's" in reply["error"]
         with pytest.raises(PribootError, match="over the server's limit"):  # ZeroMQ would drop it unanswered
             client.request(pack(_request(**{**good, "bev": b"\0" * (17 << 20)})))
-        assert client.act(bev, meas).waypoints_m.shape == (4, 2)  # still serving
+        assert client.act(bev, meas).waypoints_m.shape == (PATH_POINTS, 2)  # still serving
 
 
 def test_a_client_times_out_then_reconnects():
@@ -236,6 +235,6 @@ def test_the_environment_takes_a_remote_expert(server, policy):
         local = policy.act(obs["bev"][None], obs["measurements"][None])[0]
         np.testing.assert_array_equal(info["expert"]["waypoints_m"], local.waypoints_m)
         _, _, _, _, info = env.step(info["expert"]["command"])
-        assert info["expert"]["waypoints_m"].shape == (4, 2)
+        assert info["expert"]["waypoints_m"].shape == (PATH_POINTS, 2)
     finally:
         env.close()

@@ -97,6 +97,13 @@ LAYOUT = MeasurementLayout()
 MEASUREMENT_SIZE = LAYOUT.size
 
 
+def straight_road_measurement(speed_mps: float, command: int = 0) -> np.ndarray:
+    """The measurements of an ego on a straight route's centre line, wheels straight: a
+    well-formed observation for examples, benchmarks and tests without a town."""
+    route = np.stack([np.asarray(ROUTE_DISTANCES_M), np.zeros(len(ROUTE_DISTANCES_M))], axis=1)
+    return LAYOUT.encode(speed_mps, 0.0, 0.0, route, np.array([FAR_TARGET_M, 0.0]), command)
+
+
 def navigation_command(path: RoutePath, progress_m: float) -> int:
     """Index into COMMANDS for the ego `progress_m` along its route."""
     s = progress_m

@@ -21,11 +21,11 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevDrive, BevRenderer
-from priboot.expert.checkpoint import load_checkpoint
+from priboot.expert.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
 from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.path import compose_path
-from priboot.expert.runtime import default_runtime_name, load_calibration, make_runtime
+from priboot.expert.runtime import calibration_path, default_runtime_name, load_calibration, make_runtime
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
@@ -94,12 +94,15 @@ class ExpertPolicy:
         calibration: Path | str | None = None,
     ) -> ExpertPolicy:  # fmt: skip
         """The policy of a checkpoint (None: the shipped one) on a runtime (None: the default).
-        int8 calibrates on `calibration` (an .npz of `bev_u8` and `measurements`; for the shipped
-        checkpoint, the observations shipped beside it)."""
+        int8 calibrates on `calibration` (an .npz of `bev_u8` and `measurements`), by default the
+        observations `priboot train` wrote beside the checkpoint (`NAME.calibration.npz`)."""
         model, bev, record = load_checkpoint(checkpoint)
         runtime = runtime or default_runtime_name()
         observations = None
-        if calibration is not None or (checkpoint is None and runtime == "openvino-int8"):
+        beside = calibration_path(Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT)
+        if calibration is None and runtime == "openvino-int8" and beside.is_file():
+            calibration = beside
+        if calibration is not None:
             observations = load_calibration(calibration, model.config)
         return cls(model, bev, record, vehicle, runtime, observations)
 

@@ -36,6 +36,7 @@ import torch
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
+from logs.outputs import OutputKind
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
 from priboot.expert.model import ExpertNet, ModelConfig, check_inputs
 from priboot.paths import cache_dir
@@ -152,13 +153,37 @@ class OnnxRuntime:
 
 
 CALIBRATION_BATCH = 8
-DEFAULT_CALIBRATION = Path(__file__).with_name("default_calibration.npz")  # for the shipped checkpoint
+CALIBRATION_OBSERVATIONS = 128  # what `priboot train` writes beside a checkpoint
 
 
-def load_calibration(path: Path | str | None, config: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Calibration observations (bev_u8, measurements) from an .npz (None: the shipped ones),
-    checked against the network's input shapes."""
-    path = Path(path) if path is not None else DEFAULT_CALIBRATION
+def calibration_path(checkpoint: Path) -> Path:
+    """Where a checkpoint's calibration observations lie: `NAME.calibration.npz` beside `NAME.pt`
+    (`priboot train` writes them; the shipped checkpoint ships with its own)."""
+    return checkpoint.with_suffix(".calibration.npz")
+
+
+def _is_calibration(path: Path) -> bool:
+    try:
+        with np.load(path) as data:
+            return {"bev_u8", "measurements"} <= set(data.files)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return False
+
+
+CALIBRATION = OutputKind("int8 calibration observations (.npz)", _is_calibration)
+
+
+def save_calibration(path: Path, bev_u8: np.ndarray, measurements: np.ndarray) -> None:
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, bev_u8=np.ascontiguousarray(bev_u8, np.uint8),
+                        measurements=np.ascontiguousarray(measurements, np.float32))  # fmt: skip
+    write_atomically(path, buffer.getvalue())
+
+
+def load_calibration(path: Path | str, config: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Calibration observations (bev_u8, measurements) from an .npz, checked against the
+    network's input shapes."""
+    path = Path(path)
     try:
         with np.load(path) as data:
             bev, meas = (

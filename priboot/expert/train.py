@@ -36,7 +36,8 @@ from priboot.expert.resume import (
     restore_random_states,
 )
 from priboot.expert.rounds import bootstrap_rounds
-from priboot.expert.samples import Samples, log_hash, samples_from_log
+from priboot.expert.runtime import CALIBRATION_OBSERVATIONS, calibration_path, save_calibration
+from priboot.expert.samples import Samples, decompress_raster, log_hash, samples_from_log
 from priboot.expert.train_args import SampleConfig, TrainArgs  # TrainArgs re-exported: train(TrainArgs(...))
 from priboot.map.log_town import log_town_source
 from priboot.report.png import write_png
@@ -62,6 +63,14 @@ def build_samples(logs: list[Path], bev: BevConfig, config: SampleConfig, worker
                 bar.update()
     bar.close()
     return Samples.concat(parts) if parts else Samples.empty(MEASUREMENT_SIZE)
+
+
+def _save_calibration(checkpoint: Path, samples: Samples, bev: BevConfig) -> None:
+    """CALIBRATION_OBSERVATIONS evenly spread over the training set (the logs' and the rounds'),
+    beside the checkpoint: what its int8 runtime calibrates on."""
+    rows = np.linspace(0, len(samples) - 1, min(CALIBRATION_OBSERVATIONS, len(samples))).round().astype(int)
+    rasters = np.stack([decompress_raster(samples.rasters[i], bev) for i in rows])
+    save_calibration(calibration_path(checkpoint), rasters, samples.measurements[rows])
 
 
 def split_logs(logs: list[Path], val_fraction: float, seed: int) -> tuple[list[Path], list[Path]]:
@@ -131,6 +140,7 @@ def train(args: TrainArgs) -> dict:
         "curves": {"train": history.train, "val": history.val, "val_path_l1_m": history.val_path_m,
                    "val_speed_l1_mps": history.val_speed_mps}, "rounds": history.rounds,
     })  # fmt: skip
+    _save_calibration(args.out, train_samples, bev)
     picture = curves_picture({"train loss": history.train, "validation loss": history.val},
                              f"{args.out.name}: weighted L1 (path offsets m + speed m/s)", history.markers)  # fmt: skip
     write_png(args.out.with_suffix(".png"), picture)
