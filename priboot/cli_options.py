@@ -19,7 +19,8 @@ def add_field_options(parser: argparse.ArgumentParser, config: type) -> None:
             continue
         flag = "--" + f.name.replace("_", "-")
         if isinstance(f.default, bool):
-            parser.add_argument(flag, action="store_true", help=f.metadata["help"])
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
+                                help=f"{f.metadata['help']} (default {'on' if f.default else 'off'})")  # fmt: skip
         else:
             parser.add_argument(flag, type=type(f.default), default=f.default,
                                 help=f"{f.metadata['help']} (default {_shown(f.default)})")  # fmt: skip

@@ -35,7 +35,7 @@ def test_samples_have_the_shapes_the_centre_line_path_and_the_logged_speed_as_la
     config = SampleConfig(perturb_fraction=0.0)
     samples = samples_from_log(small_logs[0], BEV, config)
     meta, frames = read_log(small_logs[0])
-    assert len(samples) == len(range(0, len(frames) - 10, 2))
+    assert len(samples) == len(range(0, len(frames) - 20, 2))  # every 2nd frame with 2 s logged after it
     raster = decompress_raster(samples.rasters[0], BEV)
     assert raster.shape == (len(BEV.channels), *BEV.size_px) and raster.dtype == np.uint8
     assert samples.measurements.shape == (len(samples), MEASUREMENT_SIZE)
@@ -45,7 +45,10 @@ def test_samples_have_the_shapes_the_centre_line_path_and_the_logged_speed_as_la
     # the path label is the ego's offset from the centre line, faded out (the labeller's own)
     expected = recovery_offsets(frame.route.lateral_offset_m, frame.ego.speed_mps)
     np.testing.assert_allclose(samples.path_offsets[k], expected, atol=1e-6)
-    assert samples.target_speed[k] == pytest.approx(frames[2 * k + 10].ego.speed_mps)  # the logs' speed
+    assert samples.target_speed[k] == pytest.approx(frames[2 * k + 10].ego.speed_mps)  # the logs' speed 1 s on
+    # the speed profile: the logged speeds 0.5, 1, 1.5 and 2 s on
+    expected_profile = [frames[2 * k + n].ego.speed_mps for n in (5, 10, 15, 20)]
+    np.testing.assert_allclose(samples.speed_profile[k], expected_profile, rtol=1e-6)
     assert samples.measurements[k, 0] == pytest.approx(frame.ego.speed_mps / 10.0)
     assert samples.measurements[k, LAYOUT.command_start :].sum() == 1.0  # one navigation command
     # the route points the measurements carry are the route's centre line ahead, in the ego frame
@@ -138,15 +141,20 @@ def test_round_routes_reach_every_town_in_turn_when_towns_outnumber_them():
 
 def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(grid_town, grid_routes):
     from priboot.expert.labels import MIN_GAP_M, STOP_LINE_MARGIN_M, DriverModelLabeller
+    from priboot.expert.samples import TARGET_SPEED_INDEX
     from priboot.sim.routes import Route
     from priboot.sim.world import EgoDriver, World
 
     route = Route(**{**grid_routes[0].__dict__, "density": "empty"})
     with World(grid_town, route, EgoDriver.EXTERNAL) as world:
         labeller = DriverModelLabeller(world, grid_town, world.path)
+
+        def speed_1s(frame):  # the label's target speed: its profile's speed 1 s ahead
+            return float(labeller.label(frame)[1][TARGET_SPEED_INDEX])
+
         base = world.frame()
         path = world.path
-        free = labeller.label(_frame_on_route(base, path, 20.0, 8.0))[1]
+        free = speed_1s(_frame_on_route(base, path, 20.0, 8.0))
         assert free > 8.0  # the open road: speed up towards the limit
 
         def with_leader(gap_m):  # a standing car gap_m ahead, bumper to bumper, in the lane's direction
@@ -167,11 +175,13 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
             return v
 
         gap = 15.0
-        offsets, target = labeller.label(with_leader(gap))
+        offsets, profile = labeller.label(with_leader(gap))
+        target = float(profile[TARGET_SPEED_INDEX])
+        assert profile[0] > target > profile[-1]  # slowing down all the way for the standing car
         assert target == pytest.approx(rolled(lambda v, d: world.follow_speed_mps(v, gap - MIN_GAP_M - d, 0.0, 4.5)))
         assert target < 8.0 < free
         np.testing.assert_array_equal(offsets, 0.0)  # on the centre line: the path stays on it
-        assert labeller.label(with_leader(2.0))[1] == pytest.approx(0.0, abs=0.3)  # too close: stop
+        assert speed_1s(with_leader(2.0)) == pytest.approx(0.0, abs=0.3)  # too close: stop
 
         # a red light on the route's movement: the driver model's stop speed for the line
         lines = grid_town.signal_stop_lines
@@ -180,12 +190,12 @@ def test_bootstrapping_labels_follow_the_driver_model_for_gaps_and_stop_lines(gr
         signals = SignalLinks(lines.tls_ids[[row]], lines.link_index[[row]].astype(np.int32),
                               np.array([SignalState.RED], np.uint8))  # fmt: skip
         s = arc - 2.3 - 12.0  # front bumper 12 m before the line
-        _, target = labeller.label(_frame_on_route(base, path, s, 8.0, signals=signals))
+        target = speed_1s(_frame_on_route(base, path, s, 8.0, signals=signals))
         assert target == pytest.approx(rolled(lambda v, d: world.stop_speed_mps(v, 12.0 - STOP_LINE_MARGIN_M - d)))
         assert target < 8.0
         green = SignalLinks(signals.tls_ids, signals.link_index, np.array([SignalState.GREEN_PRIORITY], np.uint8))
-        on_green = labeller.label(_frame_on_route(base, path, s, 8.0, signals=green))[1]
-        unsignalled = labeller.label(_frame_on_route(base, path, s, 8.0))[1]
+        on_green = speed_1s(_frame_on_route(base, path, s, 8.0, signals=green))
+        unsignalled = speed_1s(_frame_on_route(base, path, s, 8.0))
         assert on_green == pytest.approx(unsignalled)  # green: only the road ahead (its bends) sets the speed
         assert on_green > target + 2.0
 
@@ -274,7 +284,7 @@ def test_a_run_cut_in_a_bootstrapping_round_resumes_without_driving_it_again(tmp
 
     logs = _copied_logs(tmp_path, small_logs)
     args = TrainArgs(logs=logs, out=tmp_path / "cut.pt", epochs=1, rounds=1, round_routes=1, round_epochs=2,
-                     patience=3, val_fraction=0.5, render_workers=1, threads=1,
+                     patience=3, val_fraction=0.5, render_workers=1, threads=1, speed_profile=True,
                      sample=SampleConfig(every=4, perturb_fraction=0.3))  # fmt: skip
     save, saves = resume.TrainingState.save, []
 
@@ -299,6 +309,8 @@ def test_a_run_cut_in_a_bootstrapping_round_resumes_without_driving_it_again(tmp
     _, _, record = load_checkpoint(args.out)
     assert [r["round"] for r in record["rounds"]] == [1]
     assert len(record["curves"]["train"]) == 1 + 2  # behaviour cloning's epoch, the round's two
+    round_samples = resume.TrainingState(args.out, {}).load_round(1)  # the labeller's profiles, kept
+    assert round_samples.speed_profile.shape == (len(round_samples), 4) and round_samples.speed_profile.max() > 0
 
 
 def test_bad_checkpoints_get_clear_errors(tmp_path):
@@ -321,6 +333,42 @@ def test_bad_checkpoints_get_clear_errors(tmp_path):
         load_checkpoint(future)
     with pytest.raises(PribootError, match=r"BEV batch must be \(B, 16, 144, 144\)"):
         model(torch.zeros(1, 3, 144, 144, dtype=torch.uint8), torch.zeros(1, MEASUREMENT_SIZE))
+
+
+def test_the_speed_profile_head_learns_in_training_and_leaves_what_drives_unchanged(tmp_path):
+    from priboot.expert.checkpoint import load_checkpoint, save_checkpoint
+    from priboot.expert.fit import TrainingBatch, loss_terms
+    from priboot.expert.model import for_inference
+    from priboot.expert.samples import SPEED_PROFILE_TIMES_S, TARGET_SPEED_INDEX
+
+    torch.manual_seed(0)
+    plain_config = ModelConfig(len(BEV.channels), *BEV.size_px, MEASUREMENT_SIZE, PATH_POINTS)
+    config = ModelConfig(**{**plain_config.__dict__, "speed_profile_points": len(SPEED_PROFILE_TIMES_S)})
+    model = ExpertNet(config)
+    bev = torch.randint(0, 255, (3, len(BEV.channels), *BEV.size_px), dtype=torch.uint8)
+    meas = torch.rand(3, MEASUREMENT_SIZE)
+    profile = torch.tensor([[4.0, 3.0, 2.0, 1.0]] * 3)
+    batch = TrainingBatch(bev, meas, torch.zeros(3, PATH_POINTS), profile, torch.ones(3))
+    total, path_l1, speed_l1 = loss_terms(model, batch, 1.0)
+    offsets, speed, predicted_profile = model.forward_training(bev, meas)
+    aux = (predicted_profile - profile).abs().mean()
+    assert float(speed_l1) == pytest.approx(float((speed - profile[:, TARGET_SPEED_INDEX]).abs().mean()), rel=1e-5)
+    assert float(total) == pytest.approx(float(path_l1 + speed_l1 + aux), rel=1e-5)  # the profile is in the loss
+    total.backward()
+    assert model.speed_profile_head.weight.grad.abs().sum() > 0
+    model.eval()
+    with torch.no_grad():  # what drives (forward, and so every runtime's export) is the same two heads
+        assert torch.equal(model(bev, meas)[1], model.forward_training(bev, meas)[1])
+        assert for_inference(model)(bev, meas)[1].shape == (3,)
+    saved = tmp_path / "profile.pt"
+    save_checkpoint(saved, model, BEV, {})
+    again, _, _ = load_checkpoint(saved)
+    assert again.config.speed_profile_points == len(SPEED_PROFILE_TIMES_S)
+    # a checkpoint from before the head (no such field in its model config) loads without it
+    older = {k: v for k, v in config.to_dict().items() if k != "speed_profile_points"}
+    assert not hasattr(ExpertNet(ModelConfig.from_dict(older)), "speed_profile_head")
+    with pytest.raises(PribootError, match="speed_profile_points"):
+        ModelConfig(**{**plain_config.__dict__, "speed_profile_points": -1})
 
 
 def test_the_shipped_checkpoint_completes_a_short_route_at_empty_density_obeying_lights_and_stops(grid_town):

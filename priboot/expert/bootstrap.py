@@ -16,7 +16,7 @@ from metrics.monitor import RouteMonitor, RouteOutcome
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import ExpertAgent
-from priboot.expert.samples import Samples, compress_raster
+from priboot.expert.samples import SPEED_PROFILE_TIMES_S, Samples, compress_raster
 from priboot.map.town import Town
 from priboot.sim.routes import Route
 from priboot.sim.world import World, WorldConfig
@@ -42,12 +42,12 @@ def rollout(town: Town, route: Route, agent: ExpertAgent, every: int = 2, config
                 break
             command = agent.act(frame)
             if step % every == 0 and agent.last is not None:
-                path_offsets, target_speed = labeller.label(frame)
+                path_offsets, speed_profile = labeller.label(frame)
                 raster, measurement, _ = agent.last
                 rasters.append(compress_raster(raster))
                 meas.append(measurement)
                 offsets.append(path_offsets)
-                speeds.append(target_speed)
+                speeds.append(speed_profile)
             world.step(command)
             step += 1
             if world.ego_arrived:
@@ -57,7 +57,7 @@ def rollout(town: Town, route: Route, agent: ExpertAgent, every: int = 2, config
         rasters,
         np.array(meas, np.float32).reshape(n, -1),
         np.array(offsets, np.float32).reshape(n, PATH_POINTS),
-        np.array(speeds, np.float32),
+        np.array(speeds, np.float32).reshape(n, len(SPEED_PROFILE_TIMES_S)),
         np.ones(n, np.float32),
         np.zeros(n, bool),
         np.zeros((n, 2), np.float32),

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from priboot.bev.config import BevConfig
 from priboot.expert.model import ExpertNet
 from priboot.expert.resume import FitProgress, Progress, TrainingState, history_dict, random_states
-from priboot.expert.samples import Samples, decompress_raster
+from priboot.expert.samples import TARGET_SPEED_INDEX, Samples, decompress_raster
 from priboot.expert.train_args import TrainArgs
 
 
@@ -30,7 +30,7 @@ class TrainingBatch(NamedTuple):
     bev_u8: torch.Tensor  # (B, C, H, W) uint8
     measurements: torch.Tensor  # (B, M)
     path_offsets_m: torch.Tensor  # (B, K) lateral offsets from the route's centre line
-    target_speed_mps: torch.Tensor  # (B,)
+    speed_profile_mps: torch.Tensor  # (B, P) speeds at SPEED_PROFILE_TIMES_S ahead
     weight: torch.Tensor  # (B,) the sample's weight in the loss
 
 
@@ -47,16 +47,19 @@ class SampleDataset(Dataset):
         s = self.samples
         raster = decompress_raster(s.rasters[i], self.bev).copy()
         return TrainingBatch(torch.from_numpy(raster), torch.from_numpy(s.measurements[i]),
-                             torch.from_numpy(s.path_offsets[i]), torch.tensor(s.target_speed[i]),
+                             torch.from_numpy(s.path_offsets[i]), torch.from_numpy(s.speed_profile[i]),
                              torch.tensor(s.weight[i]))  # fmt: skip
 
 
 def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
     weight = batch.weight
-    pred_path, pred_speed = model(batch.bev_u8, batch.measurements)
+    pred_path, pred_speed, pred_profile = model.forward_training(batch.bev_u8, batch.measurements)
     path_err = (pred_path - batch.path_offsets_m).abs().mean(dim=1)
-    speed_err = (pred_speed - batch.target_speed_mps).abs()
-    total = ((path_err + speed_weight * speed_err) * weight).sum() / weight.sum()
+    speed_err = (pred_speed - batch.speed_profile_mps[:, TARGET_SPEED_INDEX]).abs()
+    per_sample = path_err + speed_weight * speed_err
+    if pred_profile is not None:  # the auxiliary head: the whole profile, weighed as the target speed
+        per_sample = per_sample + speed_weight * (pred_profile - batch.speed_profile_mps).abs().mean(dim=1)
+    total = (per_sample * weight).sum() / weight.sum()
     return total, (path_err * weight).sum() / weight.sum(), (speed_err * weight).sum() / weight.sum()
 
 

@@ -17,6 +17,7 @@ from logs.frame import Frame
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.path import compose_path, route_points_ego
 from priboot.expert.policy import LOOKAHEAD_S, STOP_BELOW_MPS, steer_along_path
+from priboot.expert.samples import TARGET_SPEED_INDEX
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.sensors import PRIVILEGED_SENSORS
@@ -47,7 +48,8 @@ class LabellerAgent:
     def act(self, frame: Frame) -> SpeedSteer:
         if self.labeller is None:
             raise PribootError("the labeller agent drives only in a live world (priboot drive, generate, benchmark)")
-        offsets, target = self.labeller.label(frame)
+        offsets, profile = self.labeller.label(frame)
+        target = float(profile[TARGET_SPEED_INDEX])
         ego = frame.ego
         assert self.path is not None  # reset before attach_world
         route = route_points_ego(self.path, frame.route.distance_along_m, ego.x_m, ego.y_m, ego.yaw_rad)

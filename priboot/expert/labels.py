@@ -23,7 +23,8 @@ Computed from privileged state, never from the scorer:
 - stop signs: the stop line of a stop-controlled approach ahead, until the ego has stood at it
   for STOP_SIGN_WAIT_S (then the junction's right of way decides when it goes).
 The speed is rolled forward LABEL_HORIZON_S at the world's step with those functions (the
-obstacle moving at its speed), which gives the target speed (the speed 1 s ahead). The path
+obstacle moving at its speed), which gives the speed profile (the speeds at SPEED_PROFILE_TIMES_S
+ahead; the target speed is the one 1 s ahead), as the logs' samples record it. The path
 label is the one the logs' samples get (priboot.expert.path): the ego's lateral offset from the
 route's centre line faded out, so the label steers back to the route.
 """
@@ -36,7 +37,7 @@ import numpy as np
 
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.expert.path import recovery_offsets
-from priboot.expert.samples import TARGET_SPEED_AHEAD_S
+from priboot.expert.samples import SPEED_PROFILE_TIMES_S
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.town import StopLines, Town
@@ -346,8 +347,9 @@ class DriverModelLabeller:
             distances.append(travelled)
         return np.array(times), np.array(speeds), np.array(distances)
 
-    def label(self, frame: Frame) -> tuple[np.ndarray, float]:
-        """(the path's lateral offsets (PATH_POINTS,) m, target speed m/s) for the state in `frame`."""
+    def label(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """(the path's lateral offsets (PATH_POINTS,) m, the speed profile m/s at
+        SPEED_PROFILE_TIMES_S) for the state in `frame`."""
         ego = frame.ego
         s = frame.route.distance_along_m
         front = s + 0.5 * ego.length_m
@@ -368,8 +370,8 @@ class DriverModelLabeller:
                 obstacles.append((gap, speed))
         stop_d = min(stops) if stops else None
         times_a, speeds_a, _ = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
-        target_speed = float(np.interp(TARGET_SPEED_AHEAD_S, times_a, speeds_a))
-        return recovery_offsets(frame.route.lateral_offset_m, v0), target_speed
+        profile = np.interp(np.array(SPEED_PROFILE_TIMES_S), times_a, speeds_a).astype(np.float32)
+        return recovery_offsets(frame.route.lateral_offset_m, v0), profile
 
 
 def _time_to_reach(plan: tuple[np.ndarray, np.ndarray], distance_m: float) -> float:

@@ -6,6 +6,7 @@ path's lateral offsets from the route's centre line and a target speed.
     measurements (31,) -> 64
     concat -> 256 -> path offsets (K,) in metres (+ left of the centre line, at
       priboot.expert.path's PATH_DISTANCES_M) and target speed (m/s)
+            [-> speed profile (P,) m/s: training only, an auxiliary head (speed_profile_points)]
 
 The policy composes the offsets with the route's centre line (carried in the measurements)
 into the path it steers along (priboot.expert.path), so the network cannot cut a corner by
@@ -39,10 +40,15 @@ class ModelConfig:
     widths: tuple[int, ...] = (32, 64, 96, 128)
     hidden: int = 256
     measurement_hidden: int = 64
+    # > 0: an auxiliary head learns the speeds at priboot.expert.samples' SPEED_PROFILE_TIMES_S
+    # (training only; what drives is the target-speed head). 0 in checkpoints from before it.
+    speed_profile_points: int = 0
 
     def __post_init__(self) -> None:
         if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.path_points) < 1:
             raise PribootError(f"model config sizes must be positive: {self}")
+        if self.speed_profile_points < 0:
+            raise PribootError(f"model config speed_profile_points must be >= 0, got {self.speed_profile_points}")
         if len(self.widths) < 2:
             raise PribootError("model config needs at least two conv widths")
 
@@ -94,17 +100,27 @@ class ExpertNet(nn.Module):
         )
         self.path_head = nn.Linear(config.hidden, config.path_points)
         self.speed_head = nn.Linear(config.hidden, 1)
+        if config.speed_profile_points:
+            self.speed_profile_head = nn.Linear(config.hidden, config.speed_profile_points)
+
+    def _features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
+        check_inputs(self.config, tuple(bev_u8.shape), tuple(measurements.shape))
+        x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
+        return self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
 
     def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns the path's lateral
         offsets (B, K) m and the target speed (B,) m/s."""
-        c = self.config
-        check_inputs(c, tuple(bev_u8.shape), tuple(measurements.shape))
-        x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
-        h = self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
-        offsets = self.path_head(h) * OFFSET_SCALE_M
-        speed = self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS
-        return offsets, speed
+        h = self._features(bev_u8, measurements)
+        return self.path_head(h) * OFFSET_SCALE_M, self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS
+
+    def forward_training(
+        self, bev_u8: torch.Tensor, measurements: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """`forward`'s outputs and the auxiliary speed profile (B, P) m/s (None without its head)."""
+        h = self._features(bev_u8, measurements)
+        profile = self.speed_profile_head(h) * SPEED_SCALE_MPS if self.config.speed_profile_points else None
+        return self.path_head(h) * OFFSET_SCALE_M, self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS, profile
 
 
 def for_inference(model: ExpertNet) -> ExpertNet:

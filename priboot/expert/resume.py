@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from priboot.expert.fit import History
     from priboot.expert.train_args import TrainArgs
 
-STATE_VERSION = 2  # 2: path offsets (priboot.expert.path) instead of waypoints
+STATE_VERSION = 3  # 2: path offsets (priboot.expert.path) instead of waypoints; 3: speed profiles
 _NOT_FINGERPRINTED = ("out", "threads", "render_workers", "rounds", "resume")
 
 
@@ -141,7 +141,7 @@ class TrainingState:
         buffer = io.BytesIO()
         np.savez(
             buffer, rasters=np.frombuffer(b"".join(samples.rasters), np.uint8), raster_lengths=lengths,
-            measurements=samples.measurements, path_offsets=samples.path_offsets, target_speed=samples.target_speed,
+            measurements=samples.measurements, path_offsets=samples.path_offsets, speed_profile=samples.speed_profile,
             weight=samples.weight, perturbed=samples.perturbed, perturbation=samples.perturbation,
         )  # fmt: skip
         write_atomically(self.round_path(r), buffer.getvalue())
@@ -155,7 +155,7 @@ class TrainingState:
                 blob, lengths = data["rasters"].tobytes(), data["raster_lengths"]
                 ends = np.cumsum(lengths)
                 rasters = [blob[e - n : e] for e, n in zip(ends.tolist(), lengths.tolist(), strict=True)]
-                return Samples(rasters, data["measurements"], data["path_offsets"], data["target_speed"],
+                return Samples(rasters, data["measurements"], data["path_offsets"], data["speed_profile"],
                                data["weight"], data["perturbed"], data["perturbation"])  # fmt: skip
         except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
             raise PribootError(

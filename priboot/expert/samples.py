@@ -6,7 +6,9 @@ Targets, per sampled Frame:
   at its speed. The logs' own lateral line is not the target (SUMO's centre strays up to half a
   metre either side of the lane centre in bends, path.py); the path teacher is one.
 - the target speed: the logged speed TARGET_SPEED_AHEAD_S (1 s) later (the speed controller
-  closes that gap in about a second, as the driver did): the logs' human style.
+  closes that gap in about a second, as the driver did): the logs' human style. Samples keep the
+  logged speed at every SPEED_PROFILE_TIMES_S (0.5-2 s); the target is one of them, and a
+  network with a speed-profile head learns them all (ModelConfig.speed_profile_points).
 
 Off-distribution examples (ChauffeurNet-style): a share of the moving Frames also gets a copy
 seen from a perturbed pose (lateral offset uniform in +-lateral_m, heading uniform in
@@ -37,6 +39,10 @@ from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 
 TARGET_SPEED_AHEAD_S = 1.0
+# The speeds a sample records ahead: the target speed and, for a network that learns it, the
+# whole profile (the longitudinal supervision the time-indexed waypoints of layout v1 gave).
+SPEED_PROFILE_TIMES_S = (0.5, 1.0, 1.5, 2.0)
+TARGET_SPEED_INDEX = SPEED_PROFILE_TIMES_S.index(TARGET_SPEED_AHEAD_S)
 
 
 @dataclass
@@ -46,7 +52,7 @@ class Samples:
     rasters: list[bytes]
     measurements: np.ndarray  # (N, MEASUREMENT_SIZE) float32
     path_offsets: np.ndarray  # (N, PATH_POINTS) float32: lateral offsets from the centre line, m (+ left)
-    target_speed: np.ndarray  # (N,) float32
+    speed_profile: np.ndarray  # (N, len(SPEED_PROFILE_TIMES_S)) float32: speed m/s at those times ahead
     weight: np.ndarray  # (N,) float32
     perturbed: np.ndarray  # (N,) bool
     perturbation: np.ndarray  # (N, 2) float32: lateral offset m (+ left), heading offset rad; 0 if not perturbed
@@ -54,11 +60,16 @@ class Samples:
     def __len__(self) -> int:
         return len(self.rasters)
 
+    @property
+    def target_speed(self) -> np.ndarray:
+        """(N,) the speed TARGET_SPEED_AHEAD_S ahead: what the speed head learns."""
+        return self.speed_profile[:, TARGET_SPEED_INDEX]
+
     @staticmethod
     def empty(measurement_size: int) -> Samples:
         return Samples([], np.zeros((0, measurement_size), np.float32), np.zeros((0, PATH_POINTS), np.float32),
-                       np.zeros(0, np.float32), np.zeros(0, np.float32), np.zeros(0, bool),
-                       np.zeros((0, 2), np.float32))  # fmt: skip
+                       np.zeros((0, len(SPEED_PROFILE_TIMES_S)), np.float32), np.zeros(0, np.float32),
+                       np.zeros(0, bool), np.zeros((0, 2), np.float32))  # fmt: skip
 
     @staticmethod
     def concat(parts: list[Samples]) -> Samples:
@@ -66,7 +77,7 @@ class Samples:
             [r for p in parts for r in p.rasters],
             np.concatenate([p.measurements for p in parts]),
             np.concatenate([p.path_offsets for p in parts]),
-            np.concatenate([p.target_speed for p in parts]),
+            np.concatenate([p.speed_profile for p in parts]),
             np.concatenate([p.weight for p in parts]),
             np.concatenate([p.perturbed for p in parts]),
             np.concatenate([p.perturbation for p in parts]),
@@ -93,21 +104,21 @@ def samples_from_frames(
     step_length_s: float,
 ) -> Samples:  # fmt: skip
     """Samples of one drive, its frames fed in order to `drive` (a fresh one: history channels)."""
-    speed_step = int(round(TARGET_SPEED_AHEAD_S / step_length_s))
+    speed_steps = [int(round(t / step_length_s)) for t in SPEED_PROFILE_TIMES_S]
     rasters, meas, offsets, speeds, weights, perturbed, perturbation = [], [], [], [], [], [], []
     for i, frame in enumerate(frames):
         raster = drive.push(frame)  # every frame, so history channels are right
         if i % config.every:
             continue
-        future = _future(frames, i, [speed_step])
+        future = _future(frames, i, speed_steps)
         if future is None:
             continue
         ego = frame.ego
-        target_speed = future[-1].ego.speed_mps
+        profile = [f.ego.speed_mps for f in future]
         rasters.append(compress_raster(raster))
         meas.append(measurements(frame, route))
         offsets.append(recovery_offsets(frame.route.lateral_offset_m, ego.speed_mps))
-        speeds.append(target_speed)
+        speeds.append(profile)
         weights.append(1.0)
         perturbed.append(False)
         perturbation.append((0.0, 0.0))
@@ -121,13 +132,14 @@ def samples_from_frames(
         rasters.append(compress_raster(drive.render(frame, pose=pose)))
         meas.append(measurements(frame, route, pose=pose, progress_m=progress))
         offsets.append(recovery_offsets(lateral_m, ego.speed_mps))
-        speeds.append(target_speed)
+        speeds.append(profile)
         weights.append(config.perturbed_weight)
         perturbed.append(True)
         perturbation.append((offset, dyaw))
     if not rasters:
         return Samples.empty(MEASUREMENT_SIZE)
-    return Samples(rasters, np.array(meas, np.float32), np.array(offsets, np.float32), np.array(speeds, np.float32),
+    return Samples(rasters, np.array(meas, np.float32), np.array(offsets, np.float32),
+                   np.array(speeds, np.float32).reshape(-1, len(SPEED_PROFILE_TIMES_S)),
                    np.array(weights, np.float32), np.array(perturbed, bool),
                    np.array(perturbation, np.float32).reshape(-1, 2))  # fmt: skip
 

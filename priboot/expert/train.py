@@ -37,7 +37,7 @@ from priboot.expert.resume import (
 )
 from priboot.expert.rounds import bootstrap_rounds
 from priboot.expert.runtime import CALIBRATION_OBSERVATIONS, calibration_path, save_calibration
-from priboot.expert.samples import Samples, decompress_raster, log_hash, samples_from_log
+from priboot.expert.samples import SPEED_PROFILE_TIMES_S, Samples, decompress_raster, log_hash, samples_from_log
 from priboot.expert.train_args import SampleConfig, TrainArgs  # TrainArgs re-exported: train(TrainArgs(...))
 from priboot.map.log_town import log_town_source
 from priboot.report.png import write_png
@@ -98,7 +98,9 @@ def train(args: TrainArgs) -> dict:
     val_samples = build_samples(val_logs, bev, args.sample, args.render_workers, "rendering validation logs")
     if not len(train_samples) or not len(val_samples):
         raise PribootError(f"the logs in {args.logs} gave no samples (too short? at least 2.5 s each)")
-    config = ModelConfig(len(bev.channels), *bev.size_px, MEASUREMENT_SIZE, PATH_POINTS)
+    profile_points = len(SPEED_PROFILE_TIMES_S) if args.speed_profile else 0
+    config = ModelConfig(len(bev.channels), *bev.size_px, MEASUREMENT_SIZE, PATH_POINTS,
+                         speed_profile_points=profile_points)  # fmt: skip
     model = ExpertNet(config)
     tqdm.write(f"model: {parameter_count(model) / 1e6:.2f} M parameters, {multiply_adds_per_sample(model) / 1e6:.1f} M "
                f"multiply-adds per sample; {len(train_samples)} training and {len(val_samples)} validation samples "

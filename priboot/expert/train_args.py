@@ -50,6 +50,7 @@ class TrainArgs:
     patience: int = 2  # epochs without a better validation loss before stopping
     val_fraction: float = 0.15  # share of logs held out (at least one)
     speed_loss_weight: float = 1.0
+    speed_profile: bool = _option(False, "an auxiliary head learns the speeds 0.5-2 s ahead (training only)")
     round_routes: int = _option(12, "routes the expert drives per bootstrapping round")
     round_epochs: int = _option(3, "epochs per round")
     round_density: str = "regular"
