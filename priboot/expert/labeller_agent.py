@@ -16,13 +16,16 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.path import compose_path, route_points_ego
-from priboot.expert.policy import LOOKAHEAD_S, STOP_BELOW_MPS, steer_along_path
+from priboot.expert.policy import LOOKAHEAD_S, steer_along_path
 from priboot.expert.samples import TARGET_SPEED_INDEX
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.sensors import PRIVILEGED_SENSORS
 from priboot.sim.vehicle import SpeedSteer, VehicleParams
 from priboot.sim.world import EgoDriver, World
+
+# The driver model's own target reaches 0 at its stop lines; a crawl below this is a stop.
+LABEL_STOP_BELOW_MPS = 0.5
 
 
 class LabellerAgent:
@@ -53,6 +56,6 @@ class LabellerAgent:
         ego = frame.ego
         assert self.path is not None  # reset before attach_world
         route = route_points_ego(self.path, frame.route.distance_along_m, ego.x_m, ego.y_m, ego.yaw_rad)
-        speed = max(0.0, target) if target >= STOP_BELOW_MPS else 0.0
+        speed = max(0.0, target) if target >= LABEL_STOP_BELOW_MPS else 0.0
         steer = steer_along_path(compose_path(route, offsets), ego.speed_mps, self.vehicle, self.lookahead_s)
         return SpeedSteer(speed, steer)

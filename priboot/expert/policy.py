@@ -30,7 +30,11 @@ from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
-STOP_BELOW_MPS = 0.5
+# A network's target speed below this is a stop. The network creeps over stop and signal lines
+# at 0.1-2.5 m/s where its teacher halts (the expert issue); the standard suite with the network
+# alone scored DS 73.4 / 63.8 / 66.1 / 76.5 / 65.0 at 0.5 m/s and 78.0 / 65.4 / 69.5 / 77.9 / 63.6
+# at 1.0 (regular / dense / random / generated / real; stop signs 0.68 -> 0.39 per km at regular).
+STOP_BELOW_MPS = 1.0
 # Pure pursuit cuts corners by an amount that grows with the lookahead: the network alone on the
 # standard suite's training towns at regular scored DS 46.4 at 0.9 s and 63.6 at 0.45 s (the
 # expert issue), and the labeller's centre-line path left the road 1.77 times per km at 0.9 s
