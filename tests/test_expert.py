@@ -371,6 +371,13 @@ def test_the_speed_profile_head_learns_in_training_and_leaves_what_drives_unchan
         ModelConfig(**{**plain_config.__dict__, "speed_profile_points": -1})
 
 
+def test_the_expert_names_the_route_centre_line_among_its_sensors():
+    from priboot.expert.policy import ExpertAgent
+
+    # the measurements carry the route's centre line ahead: results files must say so
+    assert ExpertAgent().sensors == ("priboot.bev.default", "priboot.measurements", "priboot.route_centre_line")
+
+
 def test_the_shipped_checkpoint_completes_a_short_route_at_empty_density_obeying_lights_and_stops(grid_town):
     from metrics.events import InfractionKind
     from priboot.sim.agents import make_agent

@@ -28,6 +28,7 @@ from priboot.expert.path import compose_path
 from priboot.expert.runtime import calibration_path, default_runtime_name, load_calibration, make_runtime
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
+from priboot.sim.sensors import EXPERT_SENSORS
 from priboot.sim.vehicle import EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
 
 # A network's target speed below this is a stop. The network creeps over stop and signal lines
@@ -144,7 +145,7 @@ class ExpertAgent:
 
     def __init__(self, checkpoint: Path | str | None = None, policy: ExpertPolicy | None = None) -> None:
         self.policy = policy or ExpertPolicy.load(checkpoint)
-        self.sensors = (f"priboot.bev.{self.policy.bev_config.name}", "priboot.measurements")
+        self.sensors = (f"priboot.bev.{self.policy.bev_config.name}", *EXPERT_SENSORS[1:])
         self._renderers: dict[str, BevRenderer] = {}
         self.drive: BevDrive | None = None
         self.path: RoutePath | None = None
