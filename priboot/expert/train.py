@@ -143,7 +143,8 @@ def train(args: TrainArgs) -> dict:
                    "val_speed_l1_mps": history.val_speed_mps}, "rounds": history.rounds,
     })  # fmt: skip
     _save_calibration(args.out, train_samples, bev)
+    terms = "path offsets m + speed m/s" + (" + speed profile m/s" if args.speed_profile else "")
     picture = curves_picture({"train loss": history.train, "validation loss": history.val},
-                             f"{args.out.name}: weighted L1 (path offsets m + speed m/s)", history.markers)  # fmt: skip
+                             f"{args.out.name}: weighted L1 ({terms})", history.markers)  # fmt: skip
     write_png(args.out.with_suffix(".png"), picture)
     return metrics
