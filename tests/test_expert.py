@@ -35,7 +35,7 @@ def test_samples_have_the_shapes_the_centre_line_path_and_the_logged_speed_as_la
     config = SampleConfig(perturb_fraction=0.0)
     samples = samples_from_log(small_logs[0], BEV, config)
     meta, frames = read_log(small_logs[0])
-    assert len(samples) == len(range(0, len(frames) - 20, 2))  # every 2nd frame with 2 s logged after it
+    assert len(samples) == len(range(0, len(frames) - 10, 2))  # every 2nd frame with 1 s logged after it
     raster = decompress_raster(samples.rasters[0], BEV)
     assert raster.shape == (len(BEV.channels), *BEV.size_px) and raster.dtype == np.uint8
     assert samples.measurements.shape == (len(samples), MEASUREMENT_SIZE)
@@ -49,6 +49,8 @@ def test_samples_have_the_shapes_the_centre_line_path_and_the_logged_speed_as_la
     # the speed profile: the logged speeds 0.5, 1, 1.5 and 2 s on
     expected_profile = [frames[2 * k + n].ego.speed_mps for n in (5, 10, 15, 20)]
     np.testing.assert_allclose(samples.speed_profile[k], expected_profile, rtol=1e-6)
+    # past the log's end, the profile holds the last logged speed
+    np.testing.assert_allclose(samples.speed_profile[-1, -1], frames[-1].ego.speed_mps, rtol=1e-6)
     assert samples.measurements[k, 0] == pytest.approx(frame.ego.speed_mps / 10.0)
     assert samples.measurements[k, LAYOUT.command_start :].sum() == 1.0  # one navigation command
     # the route points the measurements carry are the route's centre line ahead, in the ego frame

@@ -24,6 +24,11 @@ from priboot.sim.routes import sample_routes
 
 ROUND_ROUTE_LENGTH_M = 400.0
 
+# The stop floor the rounds' expert drives with: the one the shipped checkpoint was trained with
+# (the deployed floor, policy.STOP_BELOW_MPS, was raised to 1.0 after that training, measured on
+# it), so the README's commands still reproduce the checkpoint; a retrain may move both together.
+ROUND_STOP_BELOW_MPS = 0.5
+
 
 def round_route_counts(n_towns: int, routes: int, round_number: int) -> list[int]:
     """Routes per town in round `round_number` (1-based): an even share, and the towns that get
@@ -63,7 +68,9 @@ def bootstrap_rounds(
                 f"round {r}", FitRun(state, r, start))  # fmt: skip
             continue
         model.eval()
-        agent = ExpertAgent(policy=ExpertPolicy(model, bev))
+        policy = ExpertPolicy(model, bev)
+        policy.stop_below_mps = ROUND_STOP_BELOW_MPS
+        agent = ExpertAgent(policy=policy)
         parts, scores, kinds = [], [], Counter()
         routes = []
         for town, count in zip(towns.values(), round_route_counts(len(towns), args.round_routes, r), strict=True):

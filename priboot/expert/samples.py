@@ -93,10 +93,12 @@ def decompress_raster(data: bytes, config: BevConfig) -> np.ndarray:
     return np.frombuffer(zlib.decompress(data), np.uint8).reshape(len(config.channels), h, w)
 
 
-def _future(frames: list[Frame], i: int, steps: list[int]) -> list[Frame] | None:
-    if i + max(steps) >= len(frames):
+def _speed_profile(frames: list[Frame], i: int, steps: list[int], target_step: int) -> list[float] | None:
+    """The logged speeds `steps` after frame i; None without a frame `target_step` after it (the
+    target speed's). Times past the log's end take its last speed: the route ended there."""
+    if i + target_step >= len(frames):
         return None
-    return [frames[i + k] for k in steps]
+    return [frames[min(i + k, len(frames) - 1)].ego.speed_mps for k in steps]
 
 
 def samples_from_frames(
@@ -110,11 +112,10 @@ def samples_from_frames(
         raster = drive.push(frame)  # every frame, so history channels are right
         if i % config.every:
             continue
-        future = _future(frames, i, speed_steps)
-        if future is None:
+        profile = _speed_profile(frames, i, speed_steps, speed_steps[TARGET_SPEED_INDEX])
+        if profile is None:
             continue
         ego = frame.ego
-        profile = [f.ego.speed_mps for f in future]
         rasters.append(compress_raster(raster))
         meas.append(measurements(frame, route))
         offsets.append(recovery_offsets(frame.route.lateral_offset_m, ego.speed_mps))
