@@ -21,12 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from priboot.expert.checkpoint import load_checkpoint
+from priboot.expert.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
 from priboot.expert.model import for_inference
 from priboot.expert.runtime import (
     OnnxRuntime,
     OpenVinoInt8Runtime,
     TorchRuntime,
+    calibration_path,
     int8_graph,
     load_calibration,
     onnx_bytes,
@@ -82,7 +83,7 @@ def main() -> None:
     fast = for_inference(model)
     data = np.load(FIXTURE)
     bev, meas = data["bev_u8"], data["measurements"]
-    calibration = load_calibration(None, model.config)
+    calibration = load_calibration(calibration_path(DEFAULT_CHECKPOINT), model.config)
     reference = TorchRuntime(fast)(bev, meas)[0]
     with tempfile.TemporaryDirectory() as tmp:
         graph = Path(tmp) / "expert.onnx"

@@ -115,6 +115,7 @@ def test_towns_list_and_build(capsys):
     assert main(["towns", "build"]) == 2
 
 
+@pytest.mark.slow
 def test_logs_record_in_two_workers_then_info_skips_a_bad_file(tmp_path, capsys):
     out = tmp_path / "logs"
     args = ["logs", "record", "--town", "grid", "--count", "2", "--min-length-m", "200", "--density", "empty"]

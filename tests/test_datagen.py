@@ -164,6 +164,7 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
         np.testing.assert_array_equal(drive.push(data[i]["frame"]), bev[i])
 
 
+@pytest.mark.slow
 def test_same_shards_whatever_the_worker_count_and_a_rerun_skips_done_routes(small_dataset, tmp_path):
     from datagen.generate import run_job
 
@@ -225,6 +226,7 @@ def test_kill_9_of_the_job_ends_its_workers_and_resume_gives_the_same_bytes(smal
     assert shard_bytes(out) == shard_bytes(reference)
 
 
+@pytest.mark.slow
 def test_a_damaged_shard_is_found_by_verify_and_its_route_redone_on_resume(small_dataset, tmp_path, capsys):
     from datagen.generate import run_job
     from priboot.cli import main
@@ -273,6 +275,7 @@ def test_an_unwritable_output_directory_fails_at_once_in_one_line(tmp_path, caps
     assert "cannot write the dataset there" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_job_and_its_workers_at_once(tmp_path):
     out = tmp_path / "data"
     job_file = write_job(tmp_path / "job.toml", small_job(out))
@@ -539,6 +542,7 @@ def test_a_route_submitted_after_a_worker_died_goes_to_a_fresh_pool(tmp_path):
         backend.close()
 
 
+@pytest.mark.slow
 def test_the_manifest_is_written_after_the_first_route_then_at_most_every_interval_and_at_the_end(
     tmp_path, monkeypatch
 ):

@@ -292,6 +292,7 @@ def test_monitor_completes_at_99_percent_within_10_m_and_ends_on_route_end_event
 
 
 # ---- real drives -----------------------------------------------------------------------
+@pytest.mark.slow
 def test_baselines_behave_idle_blocks_blind_breaks_rules_autopilot_drives_well(grid_town):
     from metrics.results import score_outcome
     from priboot.sim.agents import make_agent

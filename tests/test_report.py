@@ -76,6 +76,7 @@ def test_a_dataset_report_shows_tables_histograms_the_map_and_clips_of_the_worst
     assert "[routes]" in text and "min_length_m = 400.0" in text  # the job that produced it
 
 
+@pytest.mark.slow
 def test_a_benchmark_report_has_the_condition_table_and_clips_from_the_kept_logs(tmp_path, grid_routes, capsys):
     suite = Suite("tiny", 1, "two grid routes", (Condition("grid-regular", "the grid", tuple(grid_routes[:2])),))
     run_suite(suite, ("blind",), "", tmp_path, workers=2, fresh_autopilot=True, progress=False, keep_logs=True)
@@ -144,6 +145,7 @@ def test_the_report_opens_offline_in_headless_chromium(dataset):
     assert blue > 2000 and dark > 100_000, (blue, dark)
 
 
+@pytest.mark.slow
 def test_generate_and_benchmark_write_the_report_when_asked(tmp_path, grid_routes, capsys):
     from datagen.job import job_toml
     from priboot.benchmark.suite import save_suite
