@@ -229,3 +229,6 @@ def test_train_options_are_train_args_fields_with_their_defaults():
     assert values == offered and {"epochs", "rounds", "seed", "lr", "preset", "threads"} <= set(values)
     args = build_parser().parse_args(["train", "--logs", "L", "--out", "o.pt", "--round-routes", "5", "--lr", "0.01"])
     assert field_values(args, TrainArgs)["round_routes"] == 5 and field_values(args, TrainArgs)["lr"] == 0.01
+    assert values["speed_profile"] is False  # a switch: --speed-profile, and --no-speed-profile
+    assert field_values(build_parser().parse_args(["train", "--logs", "L", "--out", "o.pt", "--speed-profile"]),
+                        TrainArgs)["speed_profile"] is True  # fmt: skip

@@ -111,7 +111,9 @@ class ExpertNet(nn.Module):
     def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns the path's lateral
         offsets (B, K) m and the target speed (B,) m/s."""
-        h = self._features(bev_u8, measurements)
+        return self._driving_heads(self._features(bev_u8, measurements))
+
+    def _driving_heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.path_head(h) * OFFSET_SCALE_M, self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS
 
     def forward_training(
@@ -120,7 +122,7 @@ class ExpertNet(nn.Module):
         """`forward`'s outputs and the auxiliary speed profile (B, P) m/s (None without its head)."""
         h = self._features(bev_u8, measurements)
         profile = self.speed_profile_head(h) * SPEED_SCALE_MPS if self.config.speed_profile_points else None
-        return self.path_head(h) * OFFSET_SCALE_M, self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS, profile
+        return *self._driving_heads(h), profile
 
 
 def for_inference(model: ExpertNet) -> ExpertNet:
