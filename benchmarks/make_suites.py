@@ -1,10 +1,13 @@
 """Build the shipped benchmark suites (priboot/benchmark/suites/*.json): sample each
 condition's routes with fixed seeds, drive them with SUMO's driver and store its figures.
 
-    python benchmarks/make_suites.py [--suites small,standard] [--workers 2]
+    python benchmarks/make_suites.py [--suites small,standard] [--workers 2] [--refigure]
 
-Run it only to change a suite, and bump that suite's version: results of different versions do
-not compare. Route seeds (7000+) are not among the ones the README's training commands use
+Run it only to change a suite, and bump SUITE_VERSION: results of different versions do not
+compare. `--refigure` keeps each suite's routes as shipped and drives the autopilot again (a
+change of how routes are scored, such as suite version 2's minimum-speed rule).
+
+Route seeds (7000+) are not among the ones the README's training commands use
 (100-105 for the logs, the trainer's rounds draw from the training seed), generated towns are
 seeds 1000+ (training draws below 1000), and the real networks are the two held out.
 """
@@ -16,12 +19,14 @@ from dataclasses import replace
 from pathlib import Path
 
 from priboot.benchmark.run import drive_conditions, figures
-from priboot.benchmark.suite import SUITE_DIR, Condition, Suite, save_suite
+from priboot.benchmark.suite import SUITE_DIR, Condition, Suite, load_suite, save_suite
 from priboot.map.town import Town
 from priboot.sim.routes import Route, sample_routes
 from priboot.towns.generated import FAMILIES
 from priboot.towns.sumo_networks import HELD_OUT
 
+# 2: lb2's minimum speed as the leaderboard computes it (every vehicle around the ego, metrics.traffic_speed)
+SUITE_VERSION = 2
 TRAINING_TOWNS = ("grid", "arterial", "spider")
 SIZES = {  # routes per training town, unseen town, generated towns per family, per held-out network
     "small": (2, 3, 1, 1),
@@ -54,9 +59,14 @@ def build(name: str, workers: int) -> Suite:
         Condition("held-out-real-networks", f"real networks kept out of training: {', '.join(HELD_OUT)}",
                   tuple(r for k, n in enumerate(HELD_OUT) for r in _routes(f"sumo:{n}", per_network, 7200 + k))),
     ]  # fmt: skip
-    driven = drive_conditions(tuple(conditions), ("autopilot",), "", workers, progress=True)
-    stored = tuple(replace(c, autopilot=figures(driven[(c.name, "autopilot")])) for c in conditions)
-    return Suite(name, 1, WHAT[name], stored)
+    return with_autopilot(Suite(name, SUITE_VERSION, WHAT[name], tuple(conditions)), workers)
+
+
+def with_autopilot(suite: Suite, workers: int) -> Suite:
+    """The suite with the autopilot's figures, driven now, stored in every condition."""
+    driven = drive_conditions(suite.conditions, ("autopilot",), "", workers, progress=True)
+    stored = tuple(replace(c, autopilot=figures(driven[(c.name, "autopilot")])) for c in suite.conditions)
+    return replace(suite, suite_version=SUITE_VERSION, conditions=stored)
 
 
 def main() -> None:
@@ -64,9 +74,10 @@ def main() -> None:
     parser.add_argument("--suites", default="small,standard")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=SUITE_DIR)
+    parser.add_argument("--refigure", action="store_true", help="keep the shipped routes, drive the autopilot again")
     args = parser.parse_args()
     for name in args.suites.split(","):
-        suite = build(name, args.workers)
+        suite = with_autopilot(load_suite(name), args.workers) if args.refigure else build(name, args.workers)
         save_suite(suite, args.out / f"{name}.json")
         print(f"wrote {args.out / f'{name}.json'}: {sum(len(c.routes) for c in suite.conditions)} routes")
 

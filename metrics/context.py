@@ -7,6 +7,7 @@ from functools import cached_property
 
 import numpy as np
 
+from logs.errors import PribootError
 from logs.frame import EgoState, Frame
 from metrics.events import Infraction
 from priboot.map.route_path import RoutePath
@@ -15,6 +16,8 @@ from priboot.map.town import Town
 # The time a route may take: a 2 m/s average (lights, queues, stop signs) plus a minute.
 BUDGET_S_PER_M = 0.5
 BUDGET_EXTRA_S = 60.0
+# Whose speed the minimum-speed rule compares the ego with (metrics.traffic_speed).
+MIN_SPEED_REFERENCES = ("leaderboard", "flow")
 
 
 def route_budget_s(route_length_m: float) -> float:
@@ -28,6 +31,14 @@ class RouteContext:
     town: Town
     edges: tuple[str, ...]
     path: RoutePath
+    min_speed_reference: str = "leaderboard"  # metrics.traffic_speed: "leaderboard" or "flow"
+
+    def __post_init__(self) -> None:
+        if self.min_speed_reference not in MIN_SPEED_REFERENCES:
+            raise PribootError(
+                f"unknown minimum-speed reference {self.min_speed_reference!r}; "
+                f"known: {', '.join(MIN_SPEED_REFERENCES)}"
+            )
 
     @property
     def route_length_m(self) -> float:

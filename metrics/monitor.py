@@ -68,8 +68,15 @@ class RouteOutcome:
 
 
 class RouteMonitor:
-    def __init__(self, town: Town, path: RoutePath, route_id: str, edges: tuple[str, ...] | list[str]) -> None:
-        self.context = RouteContext(route_id, town, tuple(edges), path)
+    def __init__(
+        self,
+        town: Town,
+        path: RoutePath,
+        route_id: str,
+        edges: tuple[str, ...] | list[str],
+        min_speed_reference: str = "leaderboard",
+    ) -> None:
+        self.context = RouteContext(route_id, town, tuple(edges), path, min_speed_reference)
         self._detectors = [d(self.context) for d in DETECTORS]
         self.events: list[Infraction] = []
         self.completed = False

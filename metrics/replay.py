@@ -23,7 +23,11 @@ def score_log(path: Path | str, rules: RuleSet, irs_lambda: float, towns: dict[s
         town = town_for_log(meta, path, towns)
         edges, start_m = route_edges(meta, path)
         monitor = RouteMonitor(
-            town, build_route_path(town, edges, start_m), str(meta.route.get("id", path.stem)), edges
+            town,
+            build_route_path(town, edges, start_m),
+            str(meta.route.get("id", path.stem)),
+            edges,
+            rules.min_speed_reference,
         )
         for frame in reader.frames():
             monitor.update(frame)

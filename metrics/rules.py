@@ -12,6 +12,9 @@ every factor.
   values pedestrian 1.0, vehicle 0.7, layout 0.6, red light 0.4, stop 0.25, scenario timeout
   0.4, emergency vehicle 0.4, and 0.4 x (1 - pct / 100) per minimum-speed event.
 - `bench2drive`: Leaderboard 2.0 without the minimum-speed term.
+- `lb2-flow`: lb2 with priboot's earlier minimum-speed reference, the vehicles heading within
+  45 deg of the ego rather than all of them (metrics.traffic_speed); it is chosen before the
+  drive is monitored, so it applies to `drive` and `score`, where the rule set is known then.
 
 Route deviation, blocked and route timeout end the route in every rule set and carry no factor.
 """
@@ -23,6 +26,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from logs.errors import PribootError
+from metrics.context import MIN_SPEED_REFERENCES
 from metrics.events import InfractionKind as K
 
 LB2_FACTORS: Mapping[K, float] = MappingProxyType(
@@ -66,8 +70,11 @@ class RuleSet:
     combine: str = "product"
     values: Mapping[K, float] = field(default_factory=dict)
     min_speed_weight: float = 0.3
+    min_speed_reference: str = "leaderboard"  # whose speed the minimum-speed rule compares with
 
     def __post_init__(self) -> None:
+        if self.min_speed_reference not in MIN_SPEED_REFERENCES:
+            raise PribootError(f"rule set {self.name}: unknown minimum-speed reference {self.min_speed_reference!r}")
         if self.combine not in ("product", "sum"):
             raise PribootError(f"rule set {self.name}: combine must be 'product' or 'sum', got {self.combine!r}")
         for kind, p in self.factors.items():
@@ -81,6 +88,12 @@ RULE_SETS: dict[str, RuleSet] = {
     r.name: r
     for r in (
         RuleSet("lb2", "CARLA Leaderboard 2.0: product of factors, outside-lanes and minimum-speed terms", ALL_KINDS),
+        RuleSet(
+            "lb2-flow",
+            "lb2, the minimum speed against traffic heading the ego's way (priboot's before suite version 2)",
+            ALL_KINDS,
+            min_speed_reference="flow",
+        ),
         RuleSet("lb1", "CARLA Leaderboard 1.0: five factors and outside lanes, no min speed or yielding", LB1_KINDS),
         RuleSet(
             "lb21",

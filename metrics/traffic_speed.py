@@ -1,13 +1,19 @@
 """Keeping up with traffic and making way: minimum speed and yielding to emergency vehicles.
 
-- Minimum speed (Leaderboard 2.0): the route is cut into MIN_SPEED_CHECKPOINTS (4) equal
-  stretches; over each, the ego's mean speed is compared with the mean speed of the traffic
-  around it, over the Frames that have any. Below 100 % it is an event carrying that
-  percentage. Surrounding traffic is every vehicle in the Frame (bicycles included) heading
-  within FLOW_HEADING_DEG of the ego: the flow the ego drives in. (The leaderboard averages
-  every background vehicle of the town; counting cross traffic that has green while the ego
-  waits at a red light would fine a driver for obeying it.) The last stretch is judged at the end if
-  the ego got past 95 % of the route.
+- Minimum speed, as CARLA Leaderboard 2.0's `MinimumSpeedRouteTest` computes it: the route is
+  cut into MIN_SPEED_CHECKPOINTS (4) equal stretches by distance. On every Frame that holds a
+  background vehicle, the mean speed of *all* of them (standing ones included, whatever their
+  heading) is taken beside the ego's speed; over a stretch, the ego's mean speed below 100 % of
+  traffic's mean is an event carrying that percentage, round(ego / traffic x 100, 2). A stretch
+  whose traffic never moved is passed, as the leaderboard's. The last stretch is judged at the
+  end if the ego got past 95 % of the route. Background vehicles are the Frame's motor vehicles
+  (cars, trucks, buses, motorcycles, emergency vehicles: within the Frame's radius of the ego,
+  standing in for LB2.0's background activity, which keeps traffic only around the ego);
+  bicycles and pedestrians are left out, as that activity spawns neither.
+- The `flow` reference (priboot's before suite version 2, rule set `lb2-flow`): the same, with
+  surrounding traffic every vehicle in the Frame (bicycles included) heading within
+  FLOW_HEADING_DEG of the ego, the flow the ego drives in. It does not count cross traffic that
+  has green while the ego waits at a red light, so it is higher than the leaderboard's.
 - Yield to an emergency vehicle: an emergency vehicle with its blue light on is behind the
   ego in its lane (up to EV_BEHIND_M back, within EV_LATERAL_M of the ego's axis, heading within
   EV_HEADING_DEG of the ego's) for EV_WAIT_S (15 s, the leaderboard's waiting threshold) without
@@ -33,9 +39,21 @@ EV_HEADING_DEG = 45.0
 EV_WAIT_S = 15.0
 
 
+def background_speeds_mps(frame: Frame, reference: str) -> np.ndarray:
+    """The speeds of the vehicles the minimum-speed rule compares the ego with."""
+    actors = frame.actors
+    if reference == "flow":
+        heading = np.abs(np.degrees(np.remainder(actors.pose[:, 2] - frame.ego.yaw_rad + np.pi, 2 * np.pi) - np.pi))
+        chosen = (actors.actor_class != ActorClass.PEDESTRIAN) & (heading <= FLOW_HEADING_DEG)
+    else:
+        chosen = (actors.actor_class != ActorClass.PEDESTRIAN) & (actors.actor_class != ActorClass.BICYCLE)
+    return np.linalg.norm(actors.velocity_mps[chosen], axis=1)
+
+
 class MinimumSpeed(Detector):
     def __init__(self, context: RouteContext) -> None:
         super().__init__(context)
+        self._reference = context.min_speed_reference
         self._route_length_m = context.route_length_m
         self._stretch_m = context.route_length_m / MIN_SPEED_CHECKPOINTS
         self._stretch_start_m = 0.0
@@ -64,11 +82,9 @@ class MinimumSpeed(Detector):
         if progress - self._stretch_start_m > self._stretch_m:
             events = self._judge(frame)
             self._stretch_start_m = progress
-        actors = frame.actors
-        heading = np.abs(np.degrees(np.remainder(actors.pose[:, 2] - frame.ego.yaw_rad + np.pi, 2 * np.pi) - np.pi))
-        vehicles = (actors.actor_class != ActorClass.PEDESTRIAN) & (heading <= FLOW_HEADING_DEG)
-        if vehicles.any():
-            self._traffic_sum += float(np.linalg.norm(frame.actors.velocity_mps[vehicles], axis=1).mean())
+        speeds = background_speeds_mps(frame, self._reference)
+        if len(speeds):
+            self._traffic_sum += float(speeds.mean())
             self._ego_sum += abs(frame.ego.speed_mps)
             self._samples += 1
         return events

@@ -63,6 +63,7 @@ def _add_sampling_options(
     density_help: str = "background traffic: empty, regular, dense", seed_help: str = "sampling seed",
 ) -> None:  # fmt: skip
     """--town, --count, --min-length-m, --density and --seed, for the commands that sample routes."""
+
     def shown(text: str, default: object) -> str:
         return text if default is None or "default" in text else f"{text} (default {default})"
 
@@ -108,7 +109,10 @@ def _add_scoring_options(parser: argparse.ArgumentParser) -> None:
         help="results file in the CARLA Leaderboard 2.0 format, plus IRS and events (default results.json)",
     )  # fmt: skip
     parser.add_argument(
-        "--rules", default="lb2", help="scoring rule set: lb2 (default), lb1, lb21, bench2drive (see the README)"
+        "--rules",
+        default="lb2",
+        help="scoring rule set: lb2 (default), lb2-flow (lb2, minimum speed against the ego's flow only), "
+        "lb1, lb21, bench2drive (see the README)",
     )
     parser.add_argument(
         "--lambda", dest="irs_lambda", type=float, default=1.0,
@@ -501,7 +505,12 @@ def cmd_drive(args: argparse.Namespace) -> None:
     for route in tqdm(routes, desc=f"driving ({agent.name})", unit="route", disable=len(routes) < 2):
         town = cached_town(towns, route.town)
         log = None if args.log_dir is None else args.log_dir / route_file_name(route.id, LOG_SUFFIX)
-        result = record_drive(town, route, agent, log) if log is not None else drive_route(town, route, agent)
+        reference = rules.min_speed_reference
+        result = (
+            record_drive(town, route, agent, log, min_speed_reference=reference)
+            if log is not None
+            else drive_route(town, route, agent, min_speed_reference=reference)
+        )
         teleports += result.teleports
         save_name = log.name if log is not None else ""
         scored.append(score_outcome(result.outcome, rules, args.irs_lambda, result.duration_system_s, save_name))

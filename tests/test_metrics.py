@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from logs.errors import PribootError
 from logs.frame import ActorClass, Actors, EgoState, Frame, RouteProgress, SignalLinks, SignalState
 from metrics.collisions import ActorCollisions, LayoutCollisions
 from metrics.context import RouteContext, route_budget_s
@@ -55,6 +57,9 @@ def test_other_rule_sets_differ_as_documented():
     assert penalty(events, rule_set("lb21")) == pytest.approx(0.9 / (1 + 1.0 + 0.4 + 0.4 * 0.5 + 0.4))
     assert penalty(events, rule_set("bench2drive")) == pytest.approx(0.5 * 0.7 * 0.9 * 0.7)
     assert penalty(events, rule_set("lb1")) == pytest.approx(0.5 * 0.7 * 0.9)
+    flow = rule_set("lb2-flow")  # lb2's factors; only the minimum-speed reference differs
+    assert penalty(events, flow) == penalty(events, rule_set("lb2"))
+    assert (flow.min_speed_reference, rule_set("lb2").min_speed_reference) == ("flow", "leaderboard")
     with pytest.raises(Exception, match="unknown rule set 'lb9'"):
         rule_set("lb9")
 
@@ -244,15 +249,84 @@ def test_much_slower_than_traffic_is_a_minimum_speed_infraction(grid_context):
     frames = []
     for i in range(200):
         s = length * i / 199
-        same_way = make_actors(
-            ["v1", "v2"], [ActorClass.CAR, ActorClass.CAR], [[10, 0, 0.1], [-10, 3, 3.0]], speeds=[10.0, 30.0]
-        )  # fmt: skip  (v2 drives the other way: not the ego's flow)
-        frames.append(make_frame(i * 1.0, 0, 0, 0, speed=5.0, progress=s, actors=same_way, length=length))
+        traffic = make_actors(
+            ["v1", "v2", "b1"],
+            [ActorClass.CAR, ActorClass.CAR, ActorClass.BICYCLE],
+            [[10, 0, 0.1], [-10, 3, 3.0], [5, 2, 0.0]],
+            speeds=[10.0, 30.0, 4.0],
+        )  # fmt: skip  (v2 drives the other way; b1 is a bicycle)
+        frames.append(make_frame(i * 1.0, 0, 0, 0, speed=5.0, progress=s, actors=traffic, length=length))
     events = run(MinimumSpeed(grid_context), frames)
     assert [e.kind for e in events] == [K.MIN_SPEED] * 4
-    assert all(e.percentage == pytest.approx(50.0) for e in events)
-    as_fast = [Frame(**{**f.__dict__, "ego": EgoState(**{**f.ego.__dict__, "speed_mps": 10.0})}) for f in frames]
+    assert all(e.percentage == pytest.approx(25.0) for e in events)  # every motor vehicle, whatever its heading
+    flow = dataclasses.replace(grid_context, min_speed_reference="flow")
+    flow_pcts = [e.percentage for e in run(MinimumSpeed(flow), frames)]
+    assert flow_pcts == pytest.approx([100 * 5 / 7] * 4, abs=0.01)  # v1 and b1
+    as_fast = [Frame(**{**f.__dict__, "ego": EgoState(**{**f.ego.__dict__, "speed_mps": 20.0})}) for f in frames]
     assert run(MinimumSpeed(grid_context), as_fast) == []
+    with pytest.raises(PribootError, match="minimum-speed reference 'crowd'"):
+        dataclasses.replace(grid_context, min_speed_reference="crowd")
+
+
+def leaderboard_min_speed_pcts(route_xy, ego_xy, ego_speed, traffic_speeds, checkpoints=4):
+    """The leaderboard's minimum-speed checkpoints, written from LB2.0's MinimumSpeedRouteTest as
+    an independent referee: the route as 1 m waypoints, progress as the furthest waypoint passed
+    (a dot product with its forward vector, looking 2 waypoints ahead), per tick the mean of every
+    background vehicle's speed; a checkpoint whose traffic never moved scores 100."""
+    forward = np.diff(route_xy, axis=0)
+    forward = np.vstack([forward, forward[-1:]])
+    accum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route_xy, axis=0), axis=1))])
+    step_m = accum[-1] / checkpoints
+    index, start_m, sums, pcts = 0, 0.0, [0.0, 0.0, 0], []
+
+    def close():
+        mean = sums[0] / sums[2] if sums[2] else 0.0
+        pcts.append(round(sums[1] / sums[2] / mean * 100, 2) if sums[2] and mean else 100.0)
+
+    for xy, speed, others in zip(ego_xy, ego_speed, traffic_speeds, strict=True):
+        for i in range(index, min(index + 3, len(route_xy))):
+            if np.dot(xy - route_xy[i], forward[i]) > 0:
+                index = i
+        if accum[index] - start_m > step_m:
+            close()
+            start_m, sums = accum[index], [0.0, 0.0, 0]
+        if len(others):
+            sums[0] += float(np.mean(others))
+            sums[1] += speed
+            sums[2] += 1
+    if accum[index] / accum[-1] > 0.95:
+        close()
+    return pcts
+
+
+def test_minimum_speed_agrees_with_the_leaderboards_rule_on_a_constructed_drive(grid_context):
+    path = grid_context.path
+    length = path.length_m
+    route_xy = np.array([path.point_at(path.start_m + s) for s in np.arange(0.0, length, 1.0)] +
+                        [path.point_at(path.start_m + length)])  # fmt: skip
+    rng = np.random.default_rng(3)
+    frames, ego_xy, ego_speed, traffic = [], [], [], []
+    s, t = 0.0, 0.0
+    while s < 0.97 * length:
+        # cruise, a 40 s wait at the first third (the cross traffic still moves), then a crawl
+        waiting = 0.33 * length <= s and 60.0 <= t < 100.0
+        speed = 0.0 if waiting else (2.0 if s > 0.6 * length else 8.0)
+        n = int(rng.integers(0, 5))  # sometimes no vehicle in view
+        headings = rng.uniform(-math.pi, math.pi, n)
+        speeds = np.where(rng.random(n) < 0.3, 0.0, rng.uniform(2.0, 12.0, n))  # some standing
+        classes = [ActorClass.CAR] * n
+        x, y = path.point_at(path.start_m + s)
+        poses = np.stack([np.full(n, x + 15.0), np.full(n, y), headings], axis=1)
+        frames.append(make_frame(t, float(x), float(y), 0.0, speed=speed, progress=s, length=length,
+                                 actors=make_actors([f"v{i}" for i in range(n)], classes, poses, speeds)))  # fmt: skip
+        ego_xy.append(np.array([x, y]))
+        ego_speed.append(speed)
+        traffic.append(speeds)
+        s, t = s + speed * 0.1, t + 0.1  # priboot's 10 Hz; under 2 waypoints a tick, as the leaderboard's 20 Hz
+    ours = [e.percentage for e in run(MinimumSpeed(grid_context), frames)]
+    theirs = [p for p in leaderboard_min_speed_pcts(route_xy, ego_xy, ego_speed, traffic) if p < 100.0]
+    assert len(ours) == len(theirs) >= 2
+    assert ours == pytest.approx(theirs, abs=1.0)  # the checkpoints' ends differ by under a waypoint
 
 
 def test_holding_an_emergency_vehicle_behind_for_15_s_fails_to_yield(grid_context):

@@ -67,11 +67,18 @@ def drive_metadata(
     )
 
 
-def record_drive(town: Town, route: Route, agent: Agent, path: Path, config: WorldConfig | None = None) -> DriveResult:
+def record_drive(
+    town: Town,
+    route: Route,
+    agent: Agent,
+    path: Path,
+    config: WorldConfig | None = None,
+    min_speed_reference: str = "leaderboard",
+) -> DriveResult:
     """Drive a route with any agent and write the drive as a closed-loop log."""
     config = config or WorldConfig()
     with LogWriter(path, drive_metadata(town, route, agent.name, config, "closed-loop")) as writer:
-        return drive_route(town, route, agent, config, on_frame=writer.write)
+        return drive_route(town, route, agent, config, on_frame=writer.write, min_speed_reference=min_speed_reference)
 
 
 @dataclass(frozen=True)

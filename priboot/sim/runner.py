@@ -65,16 +65,18 @@ def drive_route(
     on_frame: Callable[[Frame], None] | None = None,
     profile: DriverProfile | None = None,
     frame_view: Callable[[Frame], Frame] | None = None,
+    min_speed_reference: str = "leaderboard",
 ) -> DriveResult:
     """Drive one route. `frame_view` maps each world Frame to the Frame that the agent, the
-    monitor and `on_frame` see (the recorder's human-style lateral wander)."""
+    monitor and `on_frame` see (the recorder's human-style lateral wander);
+    `min_speed_reference` is the scoring rule set's (metrics.rules)."""
     started = time.perf_counter()
     with World(town, route, agent.driver, config, profile) as world:
         agent.reset(town, world.path)
         attach = getattr(agent, "attach_world", None)  # privileged agents (the labeller) read the world itself
         if attach is not None:
             attach(world)
-        monitor = RouteMonitor(town, world.path, route.id, route.edges)
+        monitor = RouteMonitor(town, world.path, route.id, route.edges, min_speed_reference)
         while True:
             frame = world.frame()
             if frame_view is not None:
