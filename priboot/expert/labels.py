@@ -36,6 +36,7 @@ import math
 import numpy as np
 
 from logs.frame import ActorClass, Frame, SignalState
+from priboot.expert.foe_forecast import first_meeting_s, forecast_times_s
 from priboot.expert.path import recovery_offsets
 from priboot.expert.samples import SPEED_PROFILE_TIMES_S
 from priboot.map.geometry import project_onto_polyline
@@ -55,6 +56,10 @@ FORECAST_STEP_S = 0.25
 YIELD_LOOK_AHEAD_M = 50.0
 YIELD_MARGIN_S = 1.5
 YIELD_STOP_BACK_M = 1.0  # where the ego waits, short of a conflict inside a junction
+# At a closed link the ego creeps into the junction up to short of the conflict with the foe it
+# waits for (SUMO's drivers wait at the junction's internal stop, a left turner mid-junction), no
+# more than this past the entry.
+CREEP_MAX_M = 12.0
 FOE_DECEL_MPS2 = 4.5  # a foe that cannot stop before the conflict at this deceleration will not
 PLAN_HORIZON_S = 5.0
 # Through bends at most LATERAL_ACCEL_MPS2: the curvature at a vertex is the route's heading
@@ -91,8 +96,11 @@ _RED = {SignalState.RED, SignalState.RED_YELLOW}
 
 
 class DriverModelLabeller:
-    def __init__(self, world: World, town: Town, path: RoutePath) -> None:
+    def __init__(
+        self, world: World, town: Town, path: RoutePath, creep: bool = True, forecast_foes: bool = True
+    ) -> None:
         self.world, self.town, self.path = world, town, path
+        self.creep, self.forecast_foes = creep, forecast_foes  # switches to measure each alone
         self.dt = world.config.step_length_s
         self.accel = world.profile.accel_mps2
         self.decel = world.profile.decel_mps2
@@ -222,16 +230,22 @@ class DriverModelLabeller:
         speed = max(0.0, frame.ego.speed_mps)
         if speed * speed / (2.0 * self.decel) > entry + 1.0:
             return None  # too late to stop before it: go through
-        if speed < 0.1 and entry < 3.0 and self._gate_closed_since is None:
+        if speed < 0.1 and entry < 3.0 + CREEP_MAX_M and self._gate_closed_since is None:
             self._gate_closed_since = frame.time_s
         if self._gate_closed_since is not None and frame.time_s - self._gate_closed_since > GATE_PATIENCE_S:
             return None
-        return max(0.0, entry - STOP_LINE_MARGIN_M)
+        if not self.creep:
+            return max(0.0, entry - STOP_LINE_MARGIN_M)
+        exit_ = ahead[0][1]
+        conflicts = [f.ego_distance_m for f in self.world.junction_foes(YIELD_LOOK_AHEAD_M)
+                     if f.ego_must_yield and entry <= f.ego_distance_m <= exit_]  # fmt: skip
+        return creep_wait_m(entry, conflicts)
 
-    def _yield_distance(self, s_front_m: float, plan: tuple[np.ndarray, np.ndarray]) -> float | None:
+    def _yield_distance(self, frame: Frame, s_front_m: float, plan: tuple[np.ndarray, np.ndarray]) -> float | None:
         """Distance from the front bumper to where the ego waits for a junction foe, if any."""
         best: float | None = None
         length = self.world.config.vehicle.length_m
+        forecast: tuple[np.ndarray, np.ndarray] | None = None
         for foe in self.world.junction_foes(YIELD_LOOK_AHEAD_M):
             if foe.ego_distance_m < 0.0:  # the ego is already in the conflict area: clear it
                 continue
@@ -246,14 +260,42 @@ class DriverModelLabeller:
             cannot_stop = foe.foe_speed_mps**2 / (2.0 * FOE_DECEL_MPS2) > foe.foe_distance_m - 1.0
             if not (foe.ego_must_yield or occupying or cannot_stop):
                 continue
-            ego_arrives = _time_to_reach(plan, foe.ego_distance_m)
-            ego_clears = _time_to_reach(plan, foe.ego_exit_m + length)
-            if foe_arrives >= ego_clears + YIELD_MARGIN_S or foe_leaves <= ego_arrives:
-                continue  # the ego is through first, or the foe is gone before the ego gets there
-            entry = self._junction_entry(s_front_m, foe.ego_distance_m)
-            wait = entry if entry is not None else foe.ego_distance_m - YIELD_STOP_BACK_M
-            best = max(0.0, wait) if best is None else min(best, max(0.0, wait))
+            foe_path = self.world.lanes_ahead_m(foe.foe_id) if self.forecast_foes else None
+            if foe_path is not None:
+                if forecast is None:
+                    forecast = self._ego_forecast(s_front_m - 0.5 * length, plan)
+                extent = (foe.foe_length_m, _width_of(frame, foe.foe_id))
+                ego_extent = (length, self.world.config.vehicle.width_m)
+                times = forecast_times_s()
+                if first_meeting_s(*forecast, ego_extent, foe_path, foe.foe_speed_mps, extent, times) is None:
+                    continue  # its footprint along its own lanes keeps clear of the ego's plan
+            else:
+                ego_arrives = _time_to_reach(plan, foe.ego_distance_m)
+                ego_clears = _time_to_reach(plan, foe.ego_exit_m + length)
+                if foe_arrives >= ego_clears + YIELD_MARGIN_S or foe_leaves <= ego_arrives:
+                    continue  # the ego is through first, or the foe is gone before the ego gets there
+            wait = self._wait_short_of(s_front_m, foe.ego_distance_m)
+            best = wait if best is None else min(best, wait)
         return best
+
+    def _wait_short_of(self, s_front_m: float, conflict_m: float) -> float:
+        """Where the ego waits for a foe whose conflict is `conflict_m` ahead: creeping up to
+        short of the conflict (SUMO's drivers wait there), else at the junction's entry."""
+        entry = self._junction_entry(s_front_m, conflict_m)
+        if entry is None:
+            return max(0.0, conflict_m - YIELD_STOP_BACK_M)
+        return creep_wait_m(entry, [conflict_m] if self.creep else [])
+
+    def _ego_forecast(self, s_m: float, plan: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The ego's centre and heading along the route at forecast_times_s(), driving its plan."""
+        times, distances = plan
+        travelled = np.interp(forecast_times_s(), np.concatenate([[0.0], times]), np.concatenate([[0.0], distances]))
+        progress = s_m + travelled
+        here = self.path.point_along(0.0, progress)
+        ahead = self.path.point_along(0.0, progress + 0.5)
+        behind = self.path.point_along(0.0, progress - 0.5)
+        d = ahead - behind
+        return here, np.arctan2(d[:, 1], d[:, 0])
 
     def _junction_entry(self, s_front_m: float, conflict_m: float) -> float | None:
         """Distance from the front bumper to the entry of the junction that holds a conflict
@@ -358,7 +400,7 @@ class DriverModelLabeller:
         stop_d = self._stop_distance(frame, front)
         free_t, _, free_d = self._roll(v0, limits, stop_d, [], PLAN_HORIZON_S)
         plan = (free_t, free_d)
-        stops = [stop_d, self._yield_distance(front, plan), self._gate_distance(frame, front)]
+        stops = [stop_d, self._yield_distance(frame, front, plan), self._gate_distance(frame, front)]
         stops = [d for d in stops if d is not None]
         leader = self._leader(frame, s)
         obstacles = []
@@ -372,6 +414,23 @@ class DriverModelLabeller:
         times_a, speeds_a, _ = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
         profile = np.interp(np.array(SPEED_PROFILE_TIMES_S), times_a, speeds_a).astype(np.float32)
         return recovery_offsets(frame.route.lateral_offset_m, v0), profile
+
+
+def creep_wait_m(entry_m: float, conflicts_m: list[float]) -> float:
+    """Where to wait at a closed junction link `entry_m` ahead: short of the nearest conflict
+    with a foe that has the right of way (YIELD_STOP_BACK_M before it, at most CREEP_MAX_M past
+    the entry), else at the entry's stop line."""
+    at_entry = max(0.0, entry_m - STOP_LINE_MARGIN_M)
+    if not conflicts_m:
+        return at_entry
+    creep = min(min(conflicts_m) - YIELD_STOP_BACK_M, entry_m + CREEP_MAX_M)
+    return max(at_entry, creep)
+
+
+def _width_of(frame: Frame, actor_id: str, default_m: float = 2.0) -> float:
+    """An actor's width from the Frame (a foe beyond its radius gets a wide car's)."""
+    hits = np.flatnonzero(frame.actors.ids == actor_id) if len(frame.actors) else []
+    return float(frame.actors.extent_m[hits[0], 1]) if len(hits) else default_m
 
 
 def _time_to_reach(plan: tuple[np.ndarray, np.ndarray], distance_m: float) -> float:

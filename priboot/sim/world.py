@@ -441,6 +441,32 @@ class World:
             foes.append(JunctionFoe(foe_id, ego_d, ego_exit, foe_d, foe_exit, ego_yields, foe_yields, speed, length))
         return foes
 
+    def lanes_ahead_m(self, vehicle_id: str) -> np.ndarray | None:
+        """(K, 2) where a background vehicle's lanes take it, from its front bumper: the rest of
+        its lane, the junction lanes of its next link and the lane after. Privileged: for the
+        labeller's forecasts. None when it has left or its lanes are not the town's."""
+        try:
+            lane_id, position = libsumo.vehicle.getLaneID(vehicle_id), libsumo.vehicle.getLanePosition(vehicle_id)
+            links = libsumo.vehicle.getNextLinks(vehicle_id)
+        except libsumo.TraCIException:
+            return None
+        lanes = self.town.lanes
+        if lane_id not in lanes:
+            return None
+        shape = lanes[lane_id].shape_m
+        sequence = [_polyline_from(shape, position)]
+        if links:
+            to_lane, via = links[0][0], links[0][4]
+            vias = next((c.via_lanes for c in self.town.connections_from(lanes[lane_id].edge_id)
+                         if c.from_lane == lane_id and c.to_lane == to_lane), (via,) if via else ())  # fmt: skip
+            sequence += [lanes[v].shape_m for v in vias if v in lanes and v != lane_id]
+            if to_lane in lanes:
+                sequence.append(lanes[to_lane].shape_m)
+        points = np.vstack(sequence)
+        keep = np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 1e-3])
+        points = points[keep]
+        return points if len(points) >= 2 else None
+
     def next_link(self) -> NextLink | None:
         """The first link ahead of the ego on its route by SUMO's right of way, if any."""
         links = libsumo.vehicle.getNextLinks(EGO_ID)
@@ -535,3 +561,13 @@ class World:
             signals=self._signals(np.array([ego.x_m, ego.y_m])),
             route=RouteProgress(self._progress_m, self.path.length_m, self._offset_m),
         )
+
+
+def _polyline_from(shape_m: np.ndarray, distance_m: float) -> np.ndarray:
+    """The part of a polyline from `distance_m` along it to its end."""
+    seg = np.diff(shape_m, axis=0)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+    d = min(max(distance_m, 0.0), float(cum[-1]))
+    i = min(int(np.searchsorted(cum, d, side="right")) - 1, len(seg) - 1)
+    t = (d - cum[i]) / max(float(cum[i + 1] - cum[i]), 1e-9)
+    return np.vstack([shape_m[i] + t * seg[i], shape_m[i + 1 :]])
