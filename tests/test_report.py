@@ -18,6 +18,7 @@ import pytest
 
 from datagen.generate import run_job
 from datagen.job import JobSpec, RouteSpec
+from logs.mcap_log import LogReader
 from priboot.benchmark.run import run_suite
 from priboot.benchmark.suite import Condition, Suite
 from priboot.bev.config import preset
@@ -155,10 +156,18 @@ def test_generate_and_benchmark_write_the_report_when_asked(tmp_path, grid_route
     assert main(["generate", str(tmp_path / "job.toml"), "--report", "--no-progress"]) == 0
     assert f"report: {(tmp_path / 'data' / 'report.html').resolve()}" in capsys.readouterr().out
     assert 'id="hist-ds"' in (tmp_path / "data" / "report.html").read_text()
-    suite = Suite("tiny", 1, "one grid route", (Condition("grid-regular", "the grid", tuple(grid_routes[:1])),))
+    route = grid_routes[0]
+    suite = Suite("tiny", 1, "one grid route at two densities", (
+        Condition("grid-regular", "the grid", (route,)),
+        Condition("grid-dense", "the same route at dense", (replace(route, density="dense"),)),
+    ))  # fmt: skip
     save_suite(suite, tmp_path / "tiny.json")
     assert main(["benchmark", "--suite", str(tmp_path / "tiny.json"), "--agent", "blind", "--fresh-autopilot",
                  "--out", str(tmp_path / "bench"), "--report", "--no-progress"]) == 0  # fmt: skip
     assert f"report: {(tmp_path / 'bench' / 'report.html').resolve()}" in capsys.readouterr().out
-    assert len(list((tmp_path / "bench" / "logs").glob("*.mcap"))) == 1
+    # one log per condition although they share the route's id: the dense drive does not replace the regular one
+    logs = {c: list((tmp_path / "bench" / "logs" / c).glob("*.mcap")) for c in ("grid-regular", "grid-dense")}
+    assert all(len(found) == 1 for found in logs.values()), logs
+    with LogReader(logs["grid-dense"][0]) as reader:
+        assert reader.metadata.route["density"] == "dense"
     assert "DS, RC and IRS by condition" in (tmp_path / "bench" / "report.html").read_text()

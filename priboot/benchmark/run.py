@@ -20,7 +20,7 @@ from tqdm import tqdm
 from logs.atomic import write_atomically
 from logs.json_file import json_kind
 from logs.mcap_log import LOG, LOG_SUFFIX
-from logs.outputs import claim_output, claim_outputs
+from logs.outputs import check_file_name, claim_output, claim_outputs
 from metrics.events import InfractionKind
 from metrics.results import RESULTS, ScoredRoute, score_outcome, write_results
 from metrics.rules import rule_set
@@ -123,11 +123,11 @@ def drive_conditions(
     and listed in `crashed`, and the run goes on. `log_dirs`: per agent, where each drive's log
     goes (`<route id>.mcap`); an agent not in it keeps none."""
 
-    def log_path(agent: str, route: Route) -> str:
+    def log_path(agent: str, condition: str, route: Route) -> str:
         where = (log_dirs or {}).get(agent)
-        return str(where / route_file_name(route.id, LOG_SUFFIX)) if where is not None else ""
+        return str(condition_log(where, condition, route)) if where is not None else ""
 
-    jobs = [(c.name, a, checkpoint, route_to_dict(r), log_path(a, r)) for c in conditions for r in c.routes
+    jobs = [(c.name, a, checkpoint, route_to_dict(r), log_path(a, c.name, r)) for c in conditions for r in c.routes
             for a in agents]  # fmt: skip
     scored: dict[int, ScoredRoute] = {}
     bar = tqdm(total=len(jobs), desc="benchmark", unit="route", disable=not progress)
@@ -163,8 +163,14 @@ def claim_benchmark_outputs(
         claim_output(where / SUMMARY_FILE, SUMMARY, overwrite)
         claim_outputs((where / f"{c.name}.json" for c in suite.conditions), RESULTS, overwrite)
         if keep_logs:
-            routes = (r for c in suite.conditions for r in c.routes)
-            claim_outputs((where / "logs" / route_file_name(r.id, LOG_SUFFIX) for r in routes), LOG, overwrite)
+            logs = (condition_log(where / "logs", c.name, r) for c in suite.conditions for r in c.routes)
+            claim_outputs(logs, LOG, overwrite)
+
+
+def condition_log(logs_dir: Path, condition: str, route: Route) -> Path:
+    """A drive's log in a benchmark: `<logs>/<condition>/<route id>.mcap`; conditions share route
+    ids (the same routes at regular and at dense)."""
+    return logs_dir / check_file_name(condition, "condition name") / route_file_name(route.id, LOG_SUFFIX)
 
 
 def run_suite(
@@ -178,7 +184,7 @@ def run_suite(
     says its routes whatever later becomes of the suite's name or file). The autopilot's figures
     are the suite's stored ones unless `fresh_autopilot` (or the suite has none): then it drives
     the same routes too. `keep_logs`:
-    each agent's drives are also written as logs, `<its out>/logs/<route id>.mcap` (what a
+    each agent's drives are also written as logs, `<its out>/logs/<condition>/<route id>.mcap` (what a
     report's clips are rendered from). Existing outputs are refused unless `overwrite`, and then
     only a benchmark's own files are replaced (`claim_benchmark_outputs`)."""
     claim_benchmark_outputs(suite, agents, out, keep_logs, overwrite)

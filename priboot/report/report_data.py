@@ -280,9 +280,11 @@ def _per_km(per_km: dict[str, float]) -> str:
 
 
 def _logs_near(path: Path, names: set[str]) -> dict[str, Path]:
-    """The logs a results file names, found beside it or below its directory."""
+    """The logs a results file names: a benchmark's for its condition first
+    (`logs/<condition>/`, conditions share route ids), else beside it or below its directory."""
     found: dict[str, Path] = {}
-    for log in sorted(path.parent.rglob("*.mcap")):
+    own = path.parent / "logs" / path.stem
+    for log in [*sorted(own.glob("*.mcap")), *sorted(path.parent.rglob("*.mcap"))]:
         if log.name in names and log.name not in found:
             found[log.name] = log
     return found
