@@ -3,7 +3,8 @@
     python benchmarks/label_cost.py [--suite small] [--condition train-towns-dense] [--routes 6]
 
 Drives the labeller (priboot.expert.labeller_agent) over the first `--routes` routes of a suite
-condition in this process and times every `label` call (junction foes, footprint forecasts,
+condition in this process and times every `label` call (`--no-creep`, `--no-forecast`: without
+those parts, to compare in one run) (junction foes, footprint forecasts,
 the driver model rolled forward). Bootstrapping pays it once per labelled frame; the target is
 <= 2 ms. Prints the median, 95th percentile, mean and max per condition.
 """
@@ -17,19 +18,20 @@ import numpy as np
 
 from priboot.benchmark.suite import load_suite
 from priboot.expert.labeller_agent import LabellerAgent
+from priboot.expert.labels import DriverModelLabeller
 from priboot.map.town import Town, cached_town
 from priboot.sim.runner import drive_route
 
 
 class TimedLabeller(LabellerAgent):
-    def __init__(self) -> None:
+    def __init__(self, creep: bool, forecast_foes: bool) -> None:
         super().__init__()
+        self.switches = {"creep": creep, "forecast_foes": forecast_foes}
         self.costs_s: list[float] = []
 
     def attach_world(self, world) -> None:  # noqa: ANN001 (the runner's World)
-        super().attach_world(world)
-        labeller = self.labeller
-        assert labeller is not None
+        assert self.town is not None and self.path is not None
+        self.labeller = labeller = DriverModelLabeller(world, self.town, self.path, **self.switches)
         untimed = labeller.label
 
         def timed(frame):  # noqa: ANN001, ANN202
@@ -46,6 +48,9 @@ def main() -> None:
     parser.add_argument("--suite", default="small")
     parser.add_argument("--condition", action="append", default=None, help="condition name(s); default: all")
     parser.add_argument("--routes", type=int, default=6, help="routes per condition")
+    parser.add_argument("--creep", action=argparse.BooleanOptionalAction, default=True)
+    parser.add_argument("--forecast", action=argparse.BooleanOptionalAction, default=True,
+                        help="footprint forecasts of junction foes (--no-forecast: the fixed yield margin)")
     args = parser.parse_args()
     suite = load_suite(args.suite)
     towns: dict[str, Town] = {}
@@ -53,7 +58,7 @@ def main() -> None:
     for condition in suite.conditions:
         if args.condition and condition.name not in args.condition:
             continue
-        agent = TimedLabeller()
+        agent = TimedLabeller(args.creep, args.forecast)
         for route in condition.routes[: args.routes]:
             drive_route(cached_town(towns, route.town), route, agent)
         ms = np.array(agent.costs_s) * 1000.0
