@@ -155,3 +155,22 @@ def test_curvature_feed_forward_steers_an_arcs_own_curvature_and_still_corrects_
     assert tight == pytest.approx(math.atan(vehicle.wheelbase_m / 10.0) / vehicle.max_steer_rad, rel=0.01)
     offset = _circle_path(1e6) + np.array([0.0, 1.0])  # a straight path 1 m to the left
     assert steer_along_path(offset, 8.0, vehicle, feed_forward=True) > 0.0  # steers back onto it
+
+
+def test_fillet_curve_limits_keep_a_coarse_bends_radius_and_slow_for_a_sharp_kink():
+    from types import SimpleNamespace
+
+    from priboot.expert.labels import LATERAL_ACCEL_MPS2, curve_speed_limits
+
+    def path_of(points):
+        points = np.asarray(points, float)
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+        return SimpleNamespace(polyline_m=points, arc_m=arc)
+
+    a = np.radians(np.arange(0.0, 91.0, 15.0))  # a 40 m radius quarter circle in 10.5 m chords
+    coarse = path_of(np.stack([40.0 * np.sin(a), 40.0 * (1 - np.cos(a))], axis=1))
+    wide = curve_speed_limits(coarse, fillet=True)[1:-1]
+    assert np.allclose(wide, math.sqrt(LATERAL_ACCEL_MPS2 * 40.0), rtol=0.05)  # its own radius
+    assert curve_speed_limits(coarse, fillet=False)[1:-1].max() < 0.8 * wide.min()  # the window's is tighter
+    kink = path_of([[0.0, 0.0], [50.0, 0.0], [50.0 + 50.0 * math.cos(1.0), 50.0 * math.sin(1.0)]])  # 57 deg
+    assert curve_speed_limits(kink, fillet=True)[1] < 6.0  # as tight as a 1 m cut inside the corner allows

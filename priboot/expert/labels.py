@@ -68,6 +68,8 @@ PLAN_HORIZON_S = 5.0
 # (on the arterial town a 56-degree kink at 12.7 m/s threw the car over the kerb).
 LATERAL_ACCEL_MPS2 = 4.0
 CURVE_WINDOW_M = 4.0
+CURVE_FILLET = False  # the fillet curvature (curve_speed_limits), measured on the standard suite
+CORNER_CUT_M = 1.0  # how far inside a corner's vertex a car may pass (a 3.2 m lane, a 1.9 m car, the junction)
 # SUMO's gate: at the next junction, a link its junction model does not open for the ego (foes
 # approaching with the right of way) holds the ego at the entry, within GATE_LOOK_AHEAD_M and
 # when it can still stop there; after GATE_PATIENCE_S standing at a closed gate the ego goes
@@ -453,19 +455,43 @@ def _internal_lanes(town: Town, movements: set[tuple[str, str]]) -> frozenset[st
     return frozenset(lanes)
 
 
-def curve_speed_limits(path: RoutePath) -> np.ndarray:
+def curve_speed_limits(path: RoutePath, fillet: bool | None = None) -> np.ndarray:
     """(K,) the speed at each route vertex that keeps the lateral acceleration within
-    LATERAL_ACCEL_MPS2 over the curvature there."""
+    LATERAL_ACCEL_MPS2 over the curvature there.
+
+    The curvature is the heading change over CURVE_WINDOW_M about the vertex; with `fillet`, the
+    higher of that speed and the one for the widest arc that rounds the vertex's corner tangent
+    to both its segments, passing within CORNER_CUT_M of the vertex and using at most half of
+    each segment: a coarse polyline of a wide bend (a junction lane of a few vertices) keeps
+    its own radius, a sharp kink is taken as tightly as the lane lets a car cut it, and a
+    cluster of short segments is still one bend over the window."""
     points, arc = path.polyline_m, path.arc_m
     if len(points) < 3:
         return np.full(len(points), np.inf)
     d = np.diff(points, axis=0)
     heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    windowed = _windowed_curve_limits(arc, heading)
+    if CURVE_FILLET if fillet is None else fillet:
+        lengths = np.hypot(d[:, 0], d[:, 1])
+        turn = np.abs(np.diff(heading))  # at the inner vertices
+        half = 0.5 * turn
+        with np.errstate(divide="ignore", invalid="ignore"):
+            by_cut = CORNER_CUT_M / (1.0 / np.cos(half) - 1.0)
+            by_segments = 0.5 * np.minimum(lengths[:-1], lengths[1:]) / np.tan(half)
+            radius = np.minimum(by_cut, by_segments)
+            inner = np.sqrt(LATERAL_ACCEL_MPS2 * radius)
+        inner = np.where(turn > 1e-4, inner, np.inf)
+        return np.maximum(windowed, np.concatenate([[np.inf], inner, [np.inf]]))
+    return windowed
+
+
+def _windowed_curve_limits(arc: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """The speed at each vertex for the heading change over CURVE_WINDOW_M about it."""
     # heading as a function of arc length: each segment's heading holds over it, turning at vertices
     at = np.concatenate([arc[:1], np.repeat(arc[1:-1], 2), arc[-1:]])
     value = np.repeat(heading, 2)
-    half = 0.5 * CURVE_WINDOW_M
-    change = np.abs(np.interp(arc + half, at, value) - np.interp(arc - half, at, value))
+    half_window = 0.5 * CURVE_WINDOW_M
+    change = np.abs(np.interp(arc + half_window, at, value) - np.interp(arc - half_window, at, value))
     curvature = change / CURVE_WINDOW_M
     with np.errstate(divide="ignore"):
         return np.sqrt(LATERAL_ACCEL_MPS2 / curvature)
