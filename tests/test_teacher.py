@@ -174,3 +174,31 @@ def test_fillet_curve_limits_keep_a_coarse_bends_radius_and_slow_for_a_sharp_kin
     assert curve_speed_limits(coarse, fillet=False)[1:-1].max() < 0.8 * wide.min()  # the window's is tighter
     kink = path_of([[0.0, 0.0], [50.0, 0.0], [50.0 + 50.0 * math.cos(1.0), 50.0 * math.sin(1.0)]])  # 57 deg
     assert curve_speed_limits(kink, fillet=True)[1] < 6.0  # as tight as a 1 m cut inside the corner allows
+
+
+def test_a_vehicle_turning_into_the_road_ahead_is_forecast_though_sumo_lists_no_foe(grid_world, grid_town):
+    from logs.frame import ActorClass, Actors
+    from priboot.expert.labels import MEETING_BACK_M, PLAN_HORIZON_S, DriverModelLabeller
+
+    world, path = grid_world, grid_world.path
+    s, front = 20.0, 22.3
+    lane, to_conflict_m = _curving_onto(path, front + 20.0, side_m=8.0)
+    lane, to_conflict_m = lane[1:], to_conflict_m - 20.0  # in the junction already, on its bend
+    speed = to_conflict_m / 2.3
+    heading = (lane[1] - lane[0]) / np.hypot(*(lane[1] - lane[0]))
+    car = Actors(np.array(["v"]), np.array([ActorClass.CAR], np.uint8),
+                 np.array([[*(lane[0] - 2.3 * heading), math.atan2(heading[1], heading[0])]]),
+                 np.array([speed * heading]), np.array([[4.6, 1.8]]), np.array([False]))  # fmt: skip
+    frame = replace(_on_route(world.frame(), path, s, 8.0), actors=car)
+    world.junction_foes = lambda distance_m: []  # already on its junction lane: no longer SUMO's foe
+    world.lanes_ahead_m = lambda vehicle_id: lane
+
+    def stop_m(**switches):
+        labeller = DriverModelLabeller(world, grid_town, path, **switches)
+        times, _, distances = labeller._roll(8.0, labeller._limits_ahead(s), None, [], PLAN_HORIZON_S)
+        return labeller._traffic_meeting(frame, front, (times, distances))
+
+    stop = stop_m(forecast_traffic=True)
+    assert stop is not None and 0.0 < stop < 20.0 - MEETING_BACK_M + 3.0  # short of where they would meet
+    world.lanes_ahead_m = lambda vehicle_id: np.array([lane[0], lane[0] + 60.0 * heading])
+    assert stop_m(forecast_traffic=True) is None  # driving straight on, it never reaches the ego's road

@@ -60,6 +60,11 @@ YIELD_STOP_BACK_M = 1.0  # where the ego waits, short of a conflict inside a jun
 # waits for (SUMO's drivers wait at the junction's internal stop, a left turner mid-junction), no
 # more than this past the entry.
 CREEP_MAX_M = 12.0
+# Every moving vehicle within this radius (not only SUMO's junction foes) is forecast along its
+# own lanes; where it would meet the ego's plan, the ego stops MEETING_BACK_M short of it.
+FORECAST_TRAFFIC = False
+TRAFFIC_FORECAST_RADIUS_M = 35.0
+MEETING_BACK_M = 2.0
 FOE_DECEL_MPS2 = 4.5  # a foe that cannot stop before the conflict at this deceleration will not
 PLAN_HORIZON_S = 5.0
 # Through bends at most LATERAL_ACCEL_MPS2: the curvature at a vertex is the route's heading
@@ -99,10 +104,17 @@ _RED = {SignalState.RED, SignalState.RED_YELLOW}
 
 class DriverModelLabeller:
     def __init__(
-        self, world: World, town: Town, path: RoutePath, creep: bool = True, forecast_foes: bool = True
+        self,
+        world: World,
+        town: Town,
+        path: RoutePath,
+        creep: bool = True,
+        forecast_foes: bool = True,
+        forecast_traffic: bool = FORECAST_TRAFFIC,
     ) -> None:
         self.world, self.town, self.path = world, town, path
-        self.creep, self.forecast_foes = creep, forecast_foes  # switches to measure each alone
+        # switches, to measure each alone
+        self.creep, self.forecast_foes, self.forecast_traffic = creep, forecast_foes, forecast_traffic
         self.dt = world.config.step_length_s
         self.accel = world.profile.accel_mps2
         self.decel = world.profile.decel_mps2
@@ -280,6 +292,50 @@ class DriverModelLabeller:
             best = wait if best is None else min(best, wait)
         return best
 
+    def _traffic_meeting(self, frame: Frame, s_front_m: float, plan: tuple[np.ndarray, np.ndarray]) -> float | None:
+        """Distance from the front bumper to stop at, short of where a nearby vehicle driving its
+        own lanes would meet the ego's plan (PDM-Lite's forecast of every vehicle): one already
+        turning across or into the ego's road, which SUMO no longer lists as a junction foe.
+        Vehicles in the ego's lane (its leader, followers), behind it, standing, or junction foes
+        that must give way and can still stop (SUMO stops them) are left to the other rules."""
+        actors, ego = frame.actors, frame.ego
+        if not len(actors):
+            return None
+        rel = actors.pose[:, :2] - np.array([ego.x_m, ego.y_m])
+        c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
+        along, across = rel @ np.array([c, s]), rel @ np.array([-s, c])
+        speed = np.hypot(actors.velocity_mps[:, 0], actors.velocity_mps[:, 1])
+        heading = np.abs(np.remainder(actors.pose[:, 2] - ego.yaw_rad + np.pi, 2 * np.pi) - np.pi)
+        same_lane = (heading < math.radians(30.0)) & (np.abs(across) < 2.0)
+        near = (along > -2.0) & (np.hypot(along, across) < TRAFFIC_FORECAST_RADIUS_M)
+        candidates = (actors.actor_class != ActorClass.PEDESTRIAN) & (speed > 0.5) & near & ~same_lane
+        if not candidates.any():
+            return None
+        stoppable = {
+            f.foe_id for f in self.world.junction_foes(YIELD_LOOK_AHEAD_M)
+            if f.foe_must_yield and f.foe_speed_mps**2 / (2.0 * FOE_DECEL_MPS2) <= f.foe_distance_m - 1.0
+        }  # fmt: skip
+        length = self.world.config.vehicle.length_m
+        ego_extent = (length, self.world.config.vehicle.width_m)
+        centres, headings = self._ego_forecast(s_front_m - 0.5 * length, plan)
+        times = forecast_times_s()
+        best: float | None = None
+        for i in np.flatnonzero(candidates).tolist():
+            vehicle_id = str(actors.ids[i])
+            if vehicle_id in stoppable:
+                continue
+            lanes = self.world.lanes_ahead_m(vehicle_id)
+            if lanes is None:
+                continue
+            extent = (float(actors.extent_m[i, 0]), float(actors.extent_m[i, 1]))
+            meet = first_meeting_s(centres, headings, ego_extent, lanes, float(speed[i]), extent, times)
+            if meet is None:
+                continue
+            travelled = float(np.interp(meet, np.concatenate([[0.0], plan[0]]), np.concatenate([[0.0], plan[1]])))
+            stop = max(0.0, travelled - MEETING_BACK_M)
+            best = stop if best is None else min(best, stop)
+        return best
+
     def _wait_short_of(self, s_front_m: float, conflict_m: float) -> float:
         """Where the ego waits for a foe whose conflict is `conflict_m` ahead: creeping up to
         short of the conflict (SUMO's drivers wait there), else at the junction's entry."""
@@ -403,6 +459,8 @@ class DriverModelLabeller:
         free_t, _, free_d = self._roll(v0, limits, stop_d, [], PLAN_HORIZON_S)
         plan = (free_t, free_d)
         stops = [stop_d, self._yield_distance(frame, front, plan), self._gate_distance(frame, front)]
+        if self.forecast_traffic:
+            stops.append(self._traffic_meeting(frame, front, plan))
         stops = [d for d in stops if d is not None]
         leader = self._leader(frame, s)
         obstacles = []
