@@ -15,6 +15,7 @@ from metrics.context import RouteContext, route_budget_s
 from metrics.events import Infraction
 from metrics.events import InfractionKind as K
 from metrics.lanes import OutsideRouteLanes
+from metrics.leaderboard_reference import leaderboard_min_speed_pcts
 from metrics.monitor import RouteMonitor
 from metrics.route_end import Blocked, RouteDeviation, RouteTimeout
 from metrics.rules import rule_set
@@ -266,37 +267,6 @@ def test_much_slower_than_traffic_is_a_minimum_speed_infraction(grid_context):
     assert run(MinimumSpeed(grid_context), as_fast) == []
     with pytest.raises(PribootError, match="minimum-speed reference 'crowd'"):
         dataclasses.replace(grid_context, min_speed_reference="crowd")
-
-
-def leaderboard_min_speed_pcts(route_xy, ego_xy, ego_speed, traffic_speeds, checkpoints=4):
-    """The leaderboard's minimum-speed checkpoints, written from LB2.0's MinimumSpeedRouteTest as
-    an independent referee: the route as 1 m waypoints, progress as the furthest waypoint passed
-    (a dot product with its forward vector, looking 2 waypoints ahead), per tick the mean of every
-    background vehicle's speed; a checkpoint whose traffic never moved scores 100."""
-    forward = np.diff(route_xy, axis=0)
-    forward = np.vstack([forward, forward[-1:]])
-    accum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route_xy, axis=0), axis=1))])
-    step_m = accum[-1] / checkpoints
-    index, start_m, sums, pcts = 0, 0.0, [0.0, 0.0, 0], []
-
-    def close():
-        mean = sums[0] / sums[2] if sums[2] else 0.0
-        pcts.append(round(sums[1] / sums[2] / mean * 100, 2) if sums[2] and mean else 100.0)
-
-    for xy, speed, others in zip(ego_xy, ego_speed, traffic_speeds, strict=True):
-        for i in range(index, min(index + 3, len(route_xy))):
-            if np.dot(xy - route_xy[i], forward[i]) > 0:
-                index = i
-        if accum[index] - start_m > step_m:
-            close()
-            start_m, sums = accum[index], [0.0, 0.0, 0]
-        if len(others):
-            sums[0] += float(np.mean(others))
-            sums[1] += speed
-            sums[2] += 1
-    if accum[index] / accum[-1] > 0.95:
-        close()
-    return pcts
 
 
 def test_minimum_speed_agrees_with_the_leaderboards_rule_on_a_constructed_drive(grid_context):
