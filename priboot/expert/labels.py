@@ -4,16 +4,23 @@ driver of the logs) would do in a state the expert reached.
 Computed from privileged state, never from the scorer:
 - the desired speed: the route's speed limit there;
 - the free plan: that speed profile rolled forward PLAN_HORIZON_S (accelerating, slowing for
-  lower limits and turns, stopping at stop lines), which says when the ego would reach a point;
+  lower limits and bends, stopping at stop lines), which says when the ego would reach a point;
+  a bend's speed keeps the lateral acceleration within LATERAL_ACCEL_MPS2 over the radius of
+  the widest arc that rounds each route vertex (curve_speed_limits);
 - vehicles: the nearest vehicle whose footprint reaches into the route's corridor ahead (within
   CORRIDOR_M + half its width of the route centre line, or of the line the ego drives now),
   followed with SUMO's follow speed for the gap (bumper to bumper minus MIN_GAP_M) and its speed
   along the route;
 - junctions: SUMO's own right of way (the junction model's link foes with their approaching
-  vehicles). The ego yields to a foe it must give way to unless it would have cleared the
-  conflict area YIELD_MARGIN_S before the foe gets there; it stops at the junction's entry (or
-  short of the conflict if already inside). A foe that must give way but can no longer stop
-  before the conflict is yielded to as well;
+  vehicles). The ego yields to a foe it must give way to where the foe's footprint, forecast
+  along its own lanes through the junction (priboot.expert.foe_forecast, PDM-Lite's way), would
+  meet the ego's on its free plan (YIELD_MARGIN_S ahead of the foe's arrival where its lanes
+  are unknown); it waits creeping up to short of the conflict (at most CREEP_MAX_M into the
+  junction), as at a minor link SUMO's junction model holds closed. A foe that must give way
+  but can no longer stop before the conflict is yielded to as well;
+- every other moving vehicle within TRAFFIC_FORECAST_RADIUS_M, off the ego's lane, is forecast
+  along its own lanes too: where it would meet the ego's plan (a car already turning into the
+  road, no longer SUMO's junction foe), the ego stops MEETING_BACK_M short of the meeting;
 - pedestrians: forecast at their velocity PEDESTRIAN_FORECAST_S ahead; one in the ego's lane
   (within PEDESTRIAN_CORRIDOR_M of the centre line) is an obstacle; one about to step into it is
   an obstacle at that point unless the free plan passes it PEDESTRIAN_PASS_MARGIN_S earlier.
@@ -62,7 +69,7 @@ YIELD_STOP_BACK_M = 1.0  # where the ego waits, short of a conflict inside a jun
 CREEP_MAX_M = 12.0
 # Every moving vehicle within this radius (not only SUMO's junction foes) is forecast along its
 # own lanes; where it would meet the ego's plan, the ego stops MEETING_BACK_M short of it.
-FORECAST_TRAFFIC = False
+FORECAST_TRAFFIC = True
 TRAFFIC_FORECAST_RADIUS_M = 35.0
 MEETING_BACK_M = 2.0
 FOE_DECEL_MPS2 = 4.5  # a foe that cannot stop before the conflict at this deceleration will not
@@ -73,7 +80,7 @@ PLAN_HORIZON_S = 5.0
 # (on the arterial town a 56-degree kink at 12.7 m/s threw the car over the kerb).
 LATERAL_ACCEL_MPS2 = 4.0
 CURVE_WINDOW_M = 4.0
-CURVE_FILLET = False  # the fillet curvature (curve_speed_limits), measured on the standard suite
+CURVE_FILLET = True  # the fillet curvature (curve_speed_limits); the 4 m window alone: False
 CORNER_CUT_M = 1.0  # how far inside a corner's vertex a car may pass (a 3.2 m lane, a 1.9 m car, the junction)
 # SUMO's gate: at the next junction, a link its junction model does not open for the ego (foes
 # approaching with the right of way) holds the ego at the entry, within GATE_LOOK_AHEAD_M and

@@ -49,7 +49,7 @@ MIN_PATH_M = 0.5
 # chord, so it turns in before a bend and cuts it; the feed-forward steers for the path's own
 # curvature FEED_FORWARD_PREVIEW_S ahead (the steering's rate limit takes about that to follow),
 # and keeps pure pursuit's correction for the car's offset and heading from the path.
-FEED_FORWARD = False  # measured on the standard suite with the labeller only (BENCHMARKS.md)
+FEED_FORWARD = False  # the labeller with it on the standard suite: DS -4.0 on random, -3.5 generated (BENCHMARKS.md)
 FEED_FORWARD_PREVIEW_S = 0.25
 CURVATURE_WINDOW_M = 3.0
 
