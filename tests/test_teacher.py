@@ -202,3 +202,19 @@ def test_a_vehicle_turning_into_the_road_ahead_is_forecast_though_sumo_lists_no_
     assert stop is not None and 0.0 < stop < 20.0 - MEETING_BACK_M + 3.0  # short of where they would meet
     world.lanes_ahead_m = lambda vehicle_id: np.array([lane[0], lane[0] + 60.0 * heading])
     assert stop_m(forecast_traffic=True) is None  # driving straight on, it never reaches the ego's road
+
+
+def test_a_stop_link_without_foes_does_not_hold_the_ego_once_it_has_halted(grid_world, grid_town):
+    from priboot.expert.labels import DriverModelLabeller
+
+    world, path = grid_world, grid_world.path
+    entry_s, _ = path.junctions_progress[0]
+    s = entry_s - 2.3 - 1.0  # halted 1 m before the junction
+    frame = _on_route(world.frame(), path, s, 0.0)
+    labeller = DriverModelLabeller(world, grid_town, path)
+    lane = sorted(labeller._route_internal_lanes)[0]
+    world.junction_foes = lambda distance_m: []
+    world.next_link = lambda: NextLink(lane, "s", False, False)  # SUMO keeps it closed for its own bookkeeping
+    assert labeller._gate_distance(frame, s + 2.3) is None
+    world.next_link = lambda: NextLink(lane, "s", False, True)  # a foe is coming: wait
+    assert labeller._gate_distance(frame, s + 2.3) == pytest.approx(1.0 - STOP_LINE_MARGIN_M)

@@ -90,6 +90,8 @@ GATE_LOOK_AHEAD_M = 40.0
 # links where the ego gives way (permissive green, minor, equal, stop, all-way stop); lights are
 # the signal stop lines' business
 YIELDING_LINK_STATES = frozenset("gm=sw")
+STOP_LINK_STATES = frozenset("sw")
+OPEN_FREE_STOPS = True  # a stop link without foes opens once the ego has halted (_gate_distance)
 GATE_PATIENCE_S = 15.0
 # Do not block the box: a stop the ego would make inside a junction it has not entered yet, or
 # within EXIT_CLEARANCE_M beyond its exit (the crossing there), is made at the entry instead.
@@ -118,10 +120,12 @@ class DriverModelLabeller:
         creep: bool = True,
         forecast_foes: bool = True,
         forecast_traffic: bool = FORECAST_TRAFFIC,
+        open_free_stops: bool = OPEN_FREE_STOPS,
     ) -> None:
         self.world, self.town, self.path = world, town, path
         # switches, to measure each alone
         self.creep, self.forecast_foes, self.forecast_traffic = creep, forecast_foes, forecast_traffic
+        self.open_free_stops = open_free_stops
         self.dt = world.config.step_length_s
         self.accel = world.profile.accel_mps2
         self.decel = world.profile.decel_mps2
@@ -246,6 +250,11 @@ class DriverModelLabeller:
         link = self.world.next_link()
         if (link is None or link.is_open or link.state not in YIELDING_LINK_STATES
                 or link.internal_lane_id not in self._route_internal_lanes):  # fmt: skip
+            self._gate_closed_since = None
+            return None
+        if link.state in STOP_LINK_STATES and not link.has_foe and self.open_free_stops:
+            # SUMO keeps a stop link closed until its own driver has halted there; the ego's
+            # halt is the stop-sign rule's (_stop_distance). With no foe, that is all it waits for.
             self._gate_closed_since = None
             return None
         speed = max(0.0, frame.ego.speed_mps)
