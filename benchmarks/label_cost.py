@@ -26,7 +26,8 @@ from priboot.sim.runner import drive_route
 class TimedLabeller(LabellerAgent):
     def __init__(self, creep: bool, forecast_foes: bool) -> None:
         super().__init__()
-        self.switches = {"creep": creep, "forecast_foes": forecast_foes}
+        self.switches = {"creep": creep, "forecast_foes": forecast_foes, "forecast_traffic": forecast_foes,
+                         "open_free_stops": creep}  # fmt: skip
         self.costs_s: list[float] = []
 
     def attach_world(self, world) -> None:  # noqa: ANN001 (the runner's World)
@@ -50,7 +51,8 @@ def main() -> None:
     parser.add_argument("--routes", type=int, default=6, help="routes per condition")
     parser.add_argument("--creep", action=argparse.BooleanOptionalAction, default=True)
     parser.add_argument("--forecast", action=argparse.BooleanOptionalAction, default=True,
-                        help="footprint forecasts of junction foes (--no-forecast: the fixed yield margin)")
+                        help="footprint forecasts of junction foes and traffic (--no-forecast: the fixed yield "
+                        "margin; with --no-creep, the labeller before issue 28 but for its bend speeds)")
     args = parser.parse_args()
     suite = load_suite(args.suite)
     towns: dict[str, Town] = {}
