@@ -244,7 +244,9 @@ def _benchmark(root: Path, towns: dict[str, Town]) -> ReportData:
             check_autopilot_figures(figures, None, f"{summary_path}: condition {condition!r}")
             results = agent_dir / f"{condition}.json"
             records = _checked_records(read_results(results), str(results))
-            logs = {log.name: log for log in (agent_dir / "logs").glob(f"*{LOG_SUFFIX}")}
+            # the condition's own logs (conditions share route ids), else an older run's flat ones
+            kept = agent_dir / "logs"
+            logs = {log.name: log for log in [*kept.glob(f"*{LOG_SUFFIX}"), *(kept / condition).glob(f"*{LOG_SUFFIX}")]}
             routes += _results_routes(records, f"{condition} / {agent}", logs, towns, planned)
             by_condition.setdefault(condition, []).append(
                 [condition, agent, figures["routes"], figures["ds"], figures["rc"], figures["irs"],
