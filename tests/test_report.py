@@ -78,6 +78,7 @@ def test_a_dataset_report_shows_tables_histograms_the_map_and_clips_of_the_worst
 
 
 @pytest.mark.slow
+@pytest.mark.slow  # a two-worker benchmark run
 def test_a_benchmark_report_has_the_condition_table_and_clips_from_the_kept_logs(tmp_path, grid_routes, capsys):
     suite = Suite("tiny", 1, "two grid routes", (Condition("grid-regular", "the grid", tuple(grid_routes[:2])),))
     run_suite(suite, ("blind",), "", tmp_path, workers=2, fresh_autopilot=True, progress=False, keep_logs=True)
