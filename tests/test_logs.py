@@ -109,6 +109,7 @@ def _summary_start(data: bytes) -> int:
     return struct.unpack("<BQQQI", data[-8 - 29 : -8])[2]  # the MCAP footer: opcode, length, summary start, ...
 
 
+@pytest.mark.slow  # every byte of a log's summary and footer flipped in turn
 def test_no_flipped_byte_in_the_summary_or_footer_changes_what_is_read(recorded, tmp_path, capsys):
     """Every byte of the MCAP summary and footer flipped in turn: each read either gives exactly
     the recorded frames (from the data section, with a warning) or fails naming the file."""

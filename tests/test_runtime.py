@@ -79,7 +79,8 @@ print(json.dumps({"max_error_m": float(error.max()), "worst_excess": float((erro
 """.replace("RELATIVE", repr(INT8_WAYPOINT_RELATIVE))
 
 
-@pytest.mark.parametrize("isa", [None, pytest.param("SSE41", marks=pytest.mark.slow)])
+@pytest.mark.slow  # int8 calibration and two runtimes over recorded inputs
+@pytest.mark.parametrize("isa", [None, "SSE41"])
 def test_int8_stays_near_float_on_recorded_inputs_on_any_instruction_set(isa):
     """`isa`: oneDNN's kernels held to an older instruction set (ONEDNN_MAX_CPU_ISA), standing in
     for a CPU without this one's int8 instructions."""
