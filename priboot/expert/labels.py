@@ -49,7 +49,7 @@ from priboot.expert.samples import SPEED_PROFILE_TIMES_S
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.town import StopLines, Town
-from priboot.sim.world import World
+from priboot.sim.world import JunctionFoe, World
 
 CORRIDOR_M = 1.3  # half the ego's width (0.95 m) and a margin: a vehicle's box this near is in the way
 BOX_STATIONS = 5
@@ -126,6 +126,8 @@ class DriverModelLabeller:
         # switches, to measure each alone
         self.creep, self.forecast_foes, self.forecast_traffic = creep, forecast_foes, forecast_traffic
         self.open_free_stops = open_free_stops
+        self._foes_step: int | None = None
+        self._foes: list[JunctionFoe] = []
         self.dt = world.config.step_length_s
         self.accel = world.profile.accel_mps2
         self.decel = world.profile.decel_mps2
@@ -267,7 +269,7 @@ class DriverModelLabeller:
         if not self.creep:
             return max(0.0, entry - STOP_LINE_MARGIN_M)
         exit_ = ahead[0][1]
-        conflicts = [f.ego_distance_m for f in self.world.junction_foes(YIELD_LOOK_AHEAD_M)
+        conflicts = [f.ego_distance_m for f in self._junction_foes(frame)
                      if f.ego_must_yield and entry <= f.ego_distance_m <= exit_]  # fmt: skip
         return creep_wait_m(entry, conflicts)
 
@@ -276,7 +278,7 @@ class DriverModelLabeller:
         best: float | None = None
         length = self.world.config.vehicle.length_m
         forecast: tuple[np.ndarray, np.ndarray] | None = None
-        for foe in self.world.junction_foes(YIELD_LOOK_AHEAD_M):
+        for foe in self._junction_foes(frame):
             if foe.ego_distance_m < 0.0:  # the ego is already in the conflict area: clear it
                 continue
             occupying = foe.foe_distance_m <= 0.0 < foe.foe_exit_m + foe.foe_length_m
@@ -328,7 +330,7 @@ class DriverModelLabeller:
         if not candidates.any():
             return None
         stoppable = {
-            f.foe_id for f in self.world.junction_foes(YIELD_LOOK_AHEAD_M)
+            f.foe_id for f in self._junction_foes(frame)
             if f.foe_must_yield and f.foe_speed_mps**2 / (2.0 * FOE_DECEL_MPS2) <= f.foe_distance_m - 1.0
         }  # fmt: skip
         length = self.world.config.vehicle.length_m
@@ -351,6 +353,13 @@ class DriverModelLabeller:
             stop = max(0.0, travelled - MEETING_BACK_M)
             best = stop if best is None else min(best, stop)
         return best
+
+    def _junction_foes(self, frame: Frame) -> list[JunctionFoe]:
+        """SUMO's junction foes for this Frame's step, asked once per step (the gate, the yield
+        and the traffic forecast all read them)."""
+        if self._foes_step != frame.step:
+            self._foes_step, self._foes = frame.step, self.world.junction_foes(YIELD_LOOK_AHEAD_M)
+        return self._foes
 
     def _wait_short_of(self, s_front_m: float, conflict_m: float) -> float:
         """Where the ego waits for a foe whose conflict is `conflict_m` ahead: creeping up to
