@@ -26,12 +26,35 @@ def route_budget_s(route_length_m: float) -> float:
 
 
 @dataclass(frozen=True)
+class ScenarioSpan:
+    """A scenario on the route as the scorer sees it (priboot.scenarios places it): its clock
+    starts when the ego's progress reaches trigger_m, and it is passed at clear_m."""
+
+    index: int
+    kind: str
+    trigger_m: float
+    clear_m: float
+    timeout_s: float
+
+    @classmethod
+    def from_dict(cls, index: int, data: dict) -> ScenarioSpan:
+        """From a route file's (or a log's route metadata) scenario object."""
+        return cls(index, str(data["kind"]), float(data["trigger_m"]), float(data["clear_m"]), float(data["timeout_s"]))
+
+
+def scenario_spans(route: dict) -> tuple[ScenarioSpan, ...]:
+    """The scenarios of a route object as a route file or a log's metadata holds it."""
+    return tuple(ScenarioSpan.from_dict(i, item) for i, item in enumerate(route.get("scenarios", [])))
+
+
+@dataclass(frozen=True)
 class RouteContext:
     route_id: str
     town: Town
     edges: tuple[str, ...]
     path: RoutePath
     min_speed_reference: str = "leaderboard"  # metrics.traffic_speed: "leaderboard" or "flow"
+    scenarios: tuple[ScenarioSpan, ...] = ()
 
     def __post_init__(self) -> None:
         if self.min_speed_reference not in MIN_SPEED_REFERENCES:

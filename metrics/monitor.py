@@ -14,10 +14,11 @@ import numpy as np
 
 from logs.frame import Frame
 from metrics.collisions import ActorCollisions, LayoutCollisions
-from metrics.context import Detector, RouteContext
+from metrics.context import Detector, RouteContext, ScenarioSpan
 from metrics.events import FAILURE_REASONS, ROUTE_ENDING, Infraction, InfractionKind
 from metrics.lanes import OutsideRouteLanes
 from metrics.route_end import Blocked, RouteDeviation, RouteTimeout
+from metrics.scenario_timeouts import ScenarioTimeouts
 from metrics.traffic_control import RedLights, StopSigns
 from metrics.traffic_speed import EmergencyVehicleYield, MinimumSpeed
 from priboot.map.route_path import RoutePath
@@ -35,6 +36,7 @@ DETECTORS: tuple[type[Detector], ...] = (
     OutsideRouteLanes,
     MinimumSpeed,
     EmergencyVehicleYield,
+    ScenarioTimeouts,
     RouteDeviation,
     Blocked,
     RouteTimeout,
@@ -75,8 +77,9 @@ class RouteMonitor:
         route_id: str,
         edges: tuple[str, ...] | list[str],
         min_speed_reference: str = "leaderboard",
+        scenarios: tuple[ScenarioSpan, ...] = (),
     ) -> None:
-        self.context = RouteContext(route_id, town, tuple(edges), path, min_speed_reference)
+        self.context = RouteContext(route_id, town, tuple(edges), path, min_speed_reference, scenarios)
         self._detectors = [d(self.context) for d in DETECTORS]
         self.events: list[Infraction] = []
         self.completed = False
@@ -105,6 +108,10 @@ class RouteMonitor:
         self.events.extend(new)
         self._previous = frame
         return new
+
+    def timed_out_scenarios(self, events: list[Infraction]) -> list[int]:
+        """The scenario indices among `events` that timed out (the world removes their actors)."""
+        return [int(e.other_id) for e in events if e.kind is InfractionKind.SCENARIO_TIMEOUT]
 
     def arrive(self) -> None:
         """The ego reached its route's end where no Frame shows it (SUMO takes a SUMO-driven ego

@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from logs.mcap_log import LogReader
+from metrics.context import scenario_spans
 from metrics.monitor import RouteMonitor
 from metrics.results import ScoredRoute, score_outcome
 from metrics.rules import RuleSet
@@ -28,6 +29,7 @@ def score_log(path: Path | str, rules: RuleSet, irs_lambda: float, towns: dict[s
             str(meta.route.get("id", path.stem)),
             edges,
             rules.min_speed_reference,
+            scenario_spans(meta.route),
         )
         for frame in reader.frames():
             monitor.update(frame)

@@ -81,6 +81,9 @@ def _add_routes(sub: argparse._SubParsersAction) -> None:
     sample = rsub.add_parser("sample", help="sample connected routes with turns at junctions")
     _add_sampling_options(sample, count=10, count_help="number of routes")
     sample.add_argument("--out", type=Path, required=True, help="route-set JSON file to write")
+    sample.add_argument("--scenarios", default=None, metavar="KIND,...",
+                        help="place these Leaderboard 2.0 scenario kinds on every route where it has room "
+                             "(`priboot scenarios list` names them)")  # fmt: skip
     _add_overwrite(sample, "--out (a route set)")
     check = rsub.add_parser("check", help="validate a route-set file against its towns")
     check.add_argument("file", type=Path)
@@ -461,10 +464,18 @@ def cmd_routes(args: argparse.Namespace) -> None:
         from priboot.sim.routes import ROUTE_SET
 
         claim_output(args.out, ROUTE_SET, args.overwrite)
+        kinds = None
+        if args.scenarios is not None:
+            from priboot.scenarios.placement import parse_kinds, place_scenarios
+
+            kinds = parse_kinds(args.scenarios)
         town = Town.load(args.town or DEFAULT_TOWN)
         routes = sample_routes(town, args.count, args.min_length_m, args.seed, args.density)
+        if kinds is not None:
+            routes = place_scenarios(town, routes, kinds, args.seed)
         save_routes(routes, args.out)
-        print(f"wrote {len(routes)} routes on {town.name} to {args.out}")
+        placed = f" with {sum(len(r.scenarios) for r in routes)} scenarios" if kinds else ""
+        print(f"wrote {len(routes)} routes on {town.name} to {args.out}{placed}")
     else:
         routes = load_routes(args.file)
         towns: dict[str, Town] = {}

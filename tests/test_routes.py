@@ -38,7 +38,7 @@ def test_route_file_round_trip(tmp_path, grid_routes):
     save_routes(grid_routes, path)
     assert load_routes(path) == grid_routes
     data = json.loads(path.read_text())
-    assert data["format"] == "priboot-routes" and data["version"] == 1
+    assert data["format"] == "priboot-routes" and data["version"] == 2
 
 
 def test_broken_link_names_the_route_and_the_edges(grid_town, grid_routes):

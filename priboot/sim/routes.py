@@ -1,10 +1,10 @@
 """Route sets: the JSON file format, validation against a town, and sampling.
 
-Format (version 1)::
+Format (version 2; version 1, without scenarios, is still read)::
 
     {
       "format": "priboot-routes",
-      "version": 1,
+      "version": 2,
       "routes": [
         {
           "id": "grid-000",            # unique within the file
@@ -12,7 +12,14 @@ Format (version 1)::
           "edges": ["A0A1", "A1B1"],   # ordered SUMO edge ids, each connected to the next
           "start_offset_m": 5.0,       # where the ego starts on the first edge
           "density": "regular",        # background traffic: empty | regular | dense
-          "seed": 1234                 # seeds SUMO and the background traffic
+          "seed": 1234,                # seeds SUMO and the background traffic
+          "scenarios": [               # optional (priboot.scenarios): trouble along the route
+            {"kind": "Accident",       # an LB2.0 scenario name
+             "trigger_m": 120.0,       # route progress where it starts (its clock too)
+             "clear_m": 170.5,         # optional: where it counts as passed (the kind's default)
+             "timeout_s": 60.0,        # optional: time allowed from trigger to clearing
+             "params": {"distance_m": 40.0}}  # optional: the kind's parameters
+          ]
         }
       ]
     }
@@ -33,12 +40,15 @@ from logs.outputs import check_file_name
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
+from priboot.scenarios.base import ScenarioSpec
+from priboot.scenarios.spec import scenario_from_dict
 from priboot.sim.traffic import DENSITIES
 
 MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit int
 
 FORMAT = "priboot-routes"
-VERSION = 1
+VERSION = 2
+READ_VERSIONS = (1, 2)
 TURN_DIRECTIONS = ("l", "r", "L", "R")
 
 
@@ -50,6 +60,7 @@ class Route:
     start_offset_m: float = 5.0
     density: str = "regular"
     seed: int = 0
+    scenarios: tuple[ScenarioSpec, ...] = ()
 
     def __post_init__(self) -> None:
         check_route_id(self.id)
@@ -61,6 +72,9 @@ class Route:
             raise PribootError(f"route {self.id!r}: start_offset_m must be finite and >= 0, got {self.start_offset_m}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
             raise PribootError(f"route {self.id!r}: seed must be an integer within 0-{MAX_SEED}, got {self.seed!r}")
+        triggers = [s.trigger_m for s in self.scenarios]
+        if triggers != sorted(triggers):
+            raise PribootError(f"route {self.id!r}: scenarios must be listed in the order of their trigger_m")
 
 
 def check_route_id(route_id: object) -> str:
@@ -91,9 +105,15 @@ def validate_route(town: Town, route: Route) -> None:
     if route.start_offset_m >= first_m:
         raise PribootError(f"route {route.id!r}: start_offset_m {route.start_offset_m} is beyond its first edge "
                            f"{route.edges[0]!r} ({first_m:.1f} m long)")  # fmt: skip
+    if route.scenarios:
+        length_m = build_route_path(town, route.edges, route.start_offset_m).length_m
+        for spec in route.scenarios:
+            if spec.clear_m > length_m:
+                raise PribootError(f"route {route.id!r}: scenario {spec.kind!r} clears at {spec.clear_m:.1f} m, "
+                                   f"beyond the route's end ({length_m:.1f} m)")  # fmt: skip
 
 
-ROUTE_KEYS = {"id", "town", "edges", "start_offset_m", "density", "seed"}
+ROUTE_KEYS = {"id", "town", "edges", "start_offset_m", "density", "seed", "scenarios"}
 
 
 def route_from_dict(item: dict) -> Route:
@@ -113,11 +133,24 @@ def route_from_dict(item: dict) -> Route:
         start_offset_m=_number(item.get("start_offset_m", 5.0), "start_offset_m"),
         density=str(item.get("density", "regular")),
         seed=item.get("seed", 0),
+        scenarios=_scenarios(item.get("scenarios", [])),
     )
 
 
+def _scenarios(items: object) -> tuple[ScenarioSpec, ...]:
+    if not isinstance(items, list):
+        raise TypeError(f"scenarios must be a list of scenario objects, got {type(items).__name__}")
+    return tuple(scenario_from_dict(item) for item in items)
+
+
 def route_to_dict(route: Route) -> dict:
-    return {**asdict(route), "edges": list(route.edges)}
+    """The route as its file holds it; "scenarios" only where it has some (a version 1 route
+    reads the same)."""
+    data = {**asdict(route), "edges": list(route.edges)}
+    data.pop("scenarios")
+    if route.scenarios:
+        data["scenarios"] = [s.to_dict() for s in route.scenarios]
+    return data
 
 
 ROUTE_SET = json_kind(
@@ -150,9 +183,10 @@ def load_routes(path: Path | str) -> list[Route]:
         raise PribootError(f"route file {path} is not valid JSON: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise PribootError(f'route file {path} is not a priboot route set (expected "format": "{FORMAT}")')
-    if data.get("version") != VERSION:
+    if data.get("version") not in READ_VERSIONS:
         raise PribootError(
-            f"route file {path}: unsupported version {data.get('version')!r} (this priboot reads {VERSION})"
+            f"route file {path}: unsupported version {data.get('version')!r} "
+            f"(this priboot reads {', '.join(map(str, READ_VERSIONS))})"
         )
     routes: list[Route] = []
     items = data.get("routes", [])

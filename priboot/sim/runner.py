@@ -13,11 +13,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from logs.frame import Frame
+from metrics.context import scenario_spans
 from metrics.monitor import RouteMonitor, RouteOutcome
 from priboot.map.town import Town
 from priboot.sim.agents import Agent
 from priboot.sim.drivers import DriverProfile
-from priboot.sim.routes import Route
+from priboot.sim.routes import Route, route_to_dict
 from priboot.sim.world import World, WorldConfig
 
 
@@ -76,12 +77,14 @@ def drive_route(
         attach = getattr(agent, "attach_world", None)  # privileged agents (the labeller) read the world itself
         if attach is not None:
             attach(world)
-        monitor = RouteMonitor(town, world.path, route.id, route.edges, min_speed_reference)
+        spans = scenario_spans(route_to_dict(route))
+        monitor = RouteMonitor(town, world.path, route.id, route.edges, min_speed_reference, spans)
         while True:
             frame = world.frame()
             if frame_view is not None:
                 frame = frame_view(frame)
-            monitor.update(frame)
+            for index in monitor.timed_out_scenarios(monitor.update(frame)):
+                world.abandon_scenario(index)
             if on_frame is not None:
                 on_frame(frame)
             if monitor.ended:

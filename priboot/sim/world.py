@@ -37,8 +37,10 @@ from logs.frame import signal_state_from_sumo as _signal_state
 from priboot.map.geometry import centre_from_front, front_from_centre, nav_deg_from_yaw, yaw_from_nav_deg
 from priboot.map.route_path import RoutePath, build_route_path
 from priboot.map.town import Town
+from priboot.scenarios.director import ScenarioDirector
 from priboot.sim.drivers import DriverProfile
 from priboot.sim.routes import Route, validate_route
+from priboot.sim.stage import SumoStage
 from priboot.sim.sumo_actors import actors_from_sumo
 from priboot.sim.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
 from priboot.sim.vehicle import (  # EgoDriver: re-exported, the world is where callers meet it
@@ -172,6 +174,8 @@ class World:
         self._target_vehicles = int(round(density.vehicles_per_km * km))
         self._target_pedestrians = int(round(density.pedestrians_per_km * km))
         self._spawn_edges = self._spawn_candidates()
+        self.stage = SumoStage(self.config.step_length_s, lambda: self.time_s)
+        self.scenarios = ScenarioDirector(route.scenarios, town, self.path, self.stage)
         _active_world = self
         try:
             self._start()
@@ -297,7 +301,9 @@ class World:
 
     def _remove_stuck(self) -> None:
         for vid in libsumo.vehicle.getIDList():
-            if vid != EGO_ID and libsumo.vehicle.getWaitingTime(vid) >= self.config.stuck_removal_s:
+            if vid == EGO_ID or vid in self.stage.actor_ids:  # a scenario's broken-down car stands on purpose
+                continue
+            if libsumo.vehicle.getWaitingTime(vid) >= self.config.stuck_removal_s:
                 libsumo.vehicle.remove(vid)
 
     def _populate(self, initial: bool) -> None:
@@ -338,6 +344,7 @@ class World:
             self._bicycle = state_from_centre(self.config.vehicle, x, y, yaw, float(self._ego_sumo[tc.VAR_SPEED]))
         self._progress_m = self.path.project(np.array(self._sumo_ego_centre()[:2]), None)[0]
         self._observe_ego()
+        self.scenarios.update(self._ego, self._progress_m)
 
     def _observe_ego(self) -> None:
         """The ego's state and its progress along the route, once per step: what `frame` reports
@@ -408,9 +415,14 @@ class World:
             return
         self._read_ego()
         self._observe_ego()
+        self.scenarios.update(self._ego, self._progress_m)
         if self.step_count % max(1, int(round(self.config.top_up_period_s / dt))) == 0:
             self._remove_stuck()
             self._populate(initial=False)
+
+    def abandon_scenario(self, index: int) -> None:
+        """The scorer timed scenario `index` out: its actors are removed so the route goes on."""
+        self.scenarios.abandon(index)
 
     # ---- the ego's driver model, as functions ---------------------------------------------
     def follow_speed_mps(
@@ -515,6 +527,10 @@ class World:
             ],
             float,
         )
+        moved = self.stage.person_motion  # a scenario's pedestrians: SUMO does not know how they move
+        for i, (actor_id, _) in enumerate(rows if moved else ()):
+            if actor_id in moved:
+                numbers[i, 3], numbers[i, 2] = moved[actor_id]
         types = [v.get(tc.VAR_TYPE, "") for _, v in rows]
         classes = [
             _TYPE_CLASS.get(t, ACTOR_CLASS_BY_VCLASS.get(v.get(tc.VAR_VEHICLECLASS, ""), ActorClass.CAR))

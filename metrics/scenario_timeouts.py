@@ -1,0 +1,44 @@
+"""Scenario timeouts (Leaderboard 2.0): an ego that has not passed a scenario within its time
+budget from the trigger gets one `scenario_timeouts` event (penalty 0.70 in lb2). The live world
+removes that scenario's actors when it sees the event, so the route goes on.
+
+Computed from the Frames' route progress and the route's scenario spans alone, so a replayed log
+scores as the live drive did.
+"""
+
+from __future__ import annotations
+
+from logs.frame import Frame
+from metrics.context import Detector, RouteContext
+from metrics.events import Infraction, InfractionKind
+
+
+class ScenarioTimeouts(Detector):
+    def __init__(self, context: RouteContext) -> None:
+        super().__init__(context)
+        self._started_s: dict[int, float] = {}
+        self._done: set[int] = set()
+
+    def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
+        events = []
+        progress_m = frame.route.distance_along_m
+        for span in self.context.scenarios:
+            if span.index in self._done:
+                continue
+            if span.index not in self._started_s:
+                if progress_m < span.trigger_m:
+                    continue
+                self._started_s[span.index] = frame.time_s
+            if progress_m >= span.clear_m:
+                self._done.add(span.index)
+            elif frame.time_s - self._started_s[span.index] >= span.timeout_s:
+                self._done.add(span.index)
+                description = (
+                    f"scenario {span.kind} (#{span.index}) not passed within {span.timeout_s:.0f} s of its trigger "
+                    f"at {span.trigger_m:.0f} m"
+                )
+                kind = InfractionKind.SCENARIO_TIMEOUT
+                events.append(
+                    Infraction.at_ego(frame, kind, description, other_id=str(span.index), other_class=span.kind)
+                )
+        return events

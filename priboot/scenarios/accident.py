@@ -1,0 +1,58 @@
+"""Accident (LB2.0: Accident, ParkedObstacle): a broken-down car stands in the ego's lane.
+
+The ego passes it by changing lanes, or by entering the opposite lane where the road allows it
+(the leaderboard allows that invasion); SUMO's driver, which never enters the opposite lane,
+waits behind it on a one-lane road until the scenario times out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from logs.frame import EgoState
+from priboot.map.route_path import RoutePath
+from priboot.map.town import Town
+from priboot.scenarios.base import ScenarioKind, check_positive, lane_at, straight_stretch
+
+CAR_LENGTH_M = 4.5
+APPROACH_M = 25.0  # straight lane the ego sees the obstacle over
+STEP_M = 5.0
+
+
+class Accident(ScenarioKind):
+    name = "Accident"
+    aliases = ("ParkedObstacle",)
+    summary = "a broken-down car stands in the ego's lane"
+    timeout_s = 60.0
+    static = True
+
+    @dataclass(frozen=True)
+    class Params:
+        distance_m: float = 40.0  # from the trigger to the broken-down car's front bumper
+
+        def __post_init__(self) -> None:
+            check_positive(Accident.name, distance_m=self.distance_m)
+
+    @classmethod
+    def clear_after_m(cls, params: Params) -> float:
+        return params.distance_m + CAR_LENGTH_M + 6.0
+
+    @classmethod
+    def trigger_points(cls, town: Town, path: RoutePath, params: Params) -> list[float]:
+        points = []
+        progress = STEP_M
+        while progress + params.distance_m + 10.0 < path.length_m:
+            car_m = progress + params.distance_m
+            if straight_stretch(town, path, car_m, APPROACH_M, 2.0):
+                points.append(progress)
+            progress += STEP_M
+        return points
+
+    def start(self, ego: EgoState, progress_m: float) -> None:
+        place = lane_at(self.town, self.path, self.spec.trigger_m + self.params.distance_m)
+        if place is None:
+            return
+        vehicle = self.stage.add_vehicle(self.actor_name("car"), place[0], place[1], 0.0)
+        if vehicle is not None:
+            self.stage.hold(vehicle)
+            self.actor_ids.append(vehicle)

@@ -1,0 +1,105 @@
+"""The scenarios' stage: the few SUMO calls scenario kinds make (priboot.scenarios.base.Stage),
+here so that the world's room stays the one that talks to SUMO."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Callable, Sequence
+
+import libsumo
+
+from priboot.map.geometry import nav_deg_from_yaw
+from priboot.sim.traffic import PEDESTRIAN_TYPE
+
+SCENARIO_VEHICLE_TYPE = "car"
+_SPEED_MODE_KEEP_LEADER_ONLY = 7  # safe speed, accel and decel limits; no red lights, no right of way
+_SPEED_MODE_NONE = 0
+
+
+class SumoStage:
+    def __init__(self, step_length_s: float, clock_s: Callable[[], float]) -> None:
+        self.step_length_s = step_length_s
+        self._clock_s = clock_s
+        self.actor_ids: set[str] = set()
+        # SUMO reports a person moved by moveToXY as standing, facing anywhere: the stage keeps
+        # what it commanded (speed, navigation angle) for the world's Frames
+        self.person_motion: dict[str, tuple[float, float]] = {}
+        self._person_xy: dict[str, tuple[float, float]] = {}
+        self._routes = 0
+
+    @property
+    def time_s(self) -> float:
+        return self._clock_s()
+
+    def add_vehicle(
+        self, name: str, lane_id: str, position_m: float, speed_mps: float, route_edges: Sequence[str] = ()
+    ) -> str | None:
+        edge, index = lane_id.rsplit("_", 1)
+        route_id = f"r_{name}_{self._routes}"
+        self._routes += 1
+        try:
+            libsumo.route.add(route_id, list(route_edges) or [edge])
+            libsumo.vehicle.add(
+                name, route_id, typeID=SCENARIO_VEHICLE_TYPE, depart="now", departLane=index,
+                departPos=f"{max(position_m, 0.1):.2f}", departSpeed=f"{max(speed_mps, 0.0):.2f}",
+            )  # fmt: skip
+        except libsumo.TraCIException:
+            return None
+        self.actor_ids.add(name)
+        return name
+
+    def hold(self, vehicle_id: str) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            libsumo.vehicle.setSpeedMode(vehicle_id, _SPEED_MODE_NONE)
+            libsumo.vehicle.setSpeed(vehicle_id, 0.0)
+            libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
+
+    def set_speed(self, vehicle_id: str, speed_mps: float, decel_mps2: float | None = None) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            if decel_mps2 is not None:
+                libsumo.vehicle.setDecel(vehicle_id, decel_mps2)
+                libsumo.vehicle.setEmergencyDecel(vehicle_id, max(decel_mps2, 9.0))
+            libsumo.vehicle.setSpeed(vehicle_id, speed_mps)
+
+    def ignore_right_of_way(self, vehicle_id: str) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            libsumo.vehicle.setSpeedMode(vehicle_id, _SPEED_MODE_KEEP_LEADER_ONLY)
+            libsumo.vehicle.setParameter(vehicle_id, "junctionModel.ignoreIDs", "ego")
+            libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
+
+    def add_person(self, name: str, x_m: float, y_m: float, yaw_rad: float) -> str | None:
+        try:
+            edge, position, _ = libsumo.simulation.convertRoad(x_m, y_m, isGeo=False, vClass="pedestrian")
+            libsumo.person.add(name, edge, pos=max(position, 0.0), depart=-3, typeID=PEDESTRIAN_TYPE)
+            libsumo.person.appendWaitingStage(name, 10_000.0)
+        except libsumo.TraCIException:
+            return None
+        self.actor_ids.add(name)
+        self.move_person(name, x_m, y_m, yaw_rad)
+        return name
+
+    def move_person(self, person_id: str, x_m: float, y_m: float, yaw_rad: float) -> None:
+        last = self._person_xy.get(person_id, (x_m, y_m))
+        speed_mps = math.hypot(x_m - last[0], y_m - last[1]) / self.step_length_s
+        angle_deg = float(nav_deg_from_yaw(yaw_rad))
+        self._person_xy[person_id] = (x_m, y_m)
+        self.person_motion[person_id] = (speed_mps, angle_deg)
+        with contextlib.suppress(libsumo.TraCIException):
+            libsumo.person.moveToXY(person_id, "", x_m, y_m, angle_deg, keepRoute=2)
+
+    def vehicle_lane_position(self, vehicle_id: str) -> tuple[str, float] | None:
+        try:
+            return libsumo.vehicle.getLaneID(vehicle_id), libsumo.vehicle.getLanePosition(vehicle_id)
+        except libsumo.TraCIException:
+            return None
+
+    def remove(self, actor_id: str) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            if actor_id in libsumo.person.getIDList():
+                libsumo.person.remove(actor_id)
+            else:
+                libsumo.vehicle.remove(actor_id)
+        self.actor_ids.discard(actor_id)
+        self.person_motion.pop(actor_id, None)
+        self._person_xy.pop(actor_id, None)

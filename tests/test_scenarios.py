@@ -1,0 +1,198 @@
+"""Scenarios: route files that hold them, their timeouts as the scorer counts them, and each
+kind driven: the labeller passes it where `blind` collides or times out."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+
+from logs.errors import PribootError
+from metrics.context import RouteContext, ScenarioSpan
+from metrics.events import InfractionKind as K
+from metrics.scenario_timeouts import ScenarioTimeouts
+from priboot.map.route_path import build_route_path
+from priboot.scenarios import KINDS, SCENARIO_KINDS
+from priboot.scenarios.placement import place_scenarios
+from priboot.scenarios.spec import kind_spec, scenario_from_dict
+from priboot.sim.routes import load_routes, sample_routes, save_routes, validate_route
+from tests.test_metrics import make_frame, run
+
+ROUTE = {"id": "a", "town": "grid", "edges": ["A0A1", "A1A2"]}
+
+
+def _route_file(tmp_path, scenarios, version=2):
+    path = tmp_path / "routes.json"
+    route = {**ROUTE, "scenarios": scenarios} if scenarios is not None else ROUTE
+    path.write_text(json.dumps({"format": "priboot-routes", "version": version, "routes": [route]}))
+    return path
+
+
+def test_a_scenario_is_read_with_its_kinds_defaults_and_written_back_in_full(tmp_path):
+    path = _route_file(tmp_path, [{"kind": "ParkedObstacle", "trigger_m": 20, "params": {"distance_m": 30.0}}])
+    (route,) = load_routes(path)
+    (spec,) = route.scenarios
+    assert spec.kind == "Accident"  # the alias names the kind
+    assert spec.trigger_m == 20.0 and spec.timeout_s == KINDS["Accident"].timeout_s
+    assert spec.clear_m == pytest.approx(20.0 + KINDS["Accident"].clear_after_m(KINDS["Accident"].Params(30.0)))
+    out = tmp_path / "again.json"
+    save_routes([route], out)
+    written = json.loads(out.read_text())
+    assert written["version"] == 2 and written["routes"][0]["scenarios"][0]["params"] == {"distance_m": 30.0}
+    assert load_routes(out) == [route]
+
+
+def test_a_version_1_route_file_still_reads(tmp_path):
+    (route,) = load_routes(_route_file(tmp_path, None, version=1))
+    assert route.scenarios == () and route.edges == ("A0A1", "A1A2")
+
+
+@pytest.mark.parametrize(
+    ("scenarios", "message"),
+    [
+        ([{"kind": "Meteor", "trigger_m": 5}], "unknown scenario kind 'Meteor'; known: Accident"),
+        ([{"trigger_m": 5}], "unknown scenario kind None"),
+        ([{"kind": "Accident"}], "lacks 'trigger_m'"),
+        ([{"kind": "Accident", "trigger_m": "5"}], "trigger_m must be a number"),
+        ([{"kind": "Accident", "trigger_m": -5}], "trigger_m must be >= 0"),
+        ([{"kind": "Accident", "trigger_m": 5, "params": {"size": 2}}], r"unknown parameter\(s\) \['size'\]"),
+        ([{"kind": "Accident", "trigger_m": 5, "params": {"distance_m": "far"}}], "distance_m must be like 40.0"),
+        ([{"kind": "Accident", "trigger_m": 5, "params": {"distance_m": -1.0}}], "distance_m must be positive"),
+        ([{"kind": "Accident", "trigger_m": 5, "clear_m": 4}], "clear_m .* must lie beyond trigger_m"),
+        ([{"kind": "Accident", "trigger_m": 5, "timeout_s": 0}], "timeout_s must be positive"),
+        ([{"kind": "Accident", "trigger_m": 5, "when": 1}], r"unknown key\(s\) \['when'\]"),
+        (
+            [{"kind": "Accident", "trigger_m": 50}, {"kind": "Accident", "trigger_m": 5}],
+            "in the order of their trigger",
+        ),
+        ("Accident", "scenarios must be a list"),
+    ],
+)
+def test_malformed_scenarios_are_refused_with_the_file_named(tmp_path, scenarios, message):
+    path = _route_file(tmp_path, scenarios)
+    with pytest.raises(PribootError, match=message) as info:
+        load_routes(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_scenario_clearing_beyond_the_route_end_is_refused(grid_town):
+    route = sample_routes(grid_town, 1, min_length_m=200.0, seed=1, density="empty")[0]
+    length_m = build_route_path(grid_town, route.edges, route.start_offset_m).length_m
+    late = replace(route, scenarios=(kind_spec("Accident", length_m - 10.0),))
+    with pytest.raises(PribootError, match="beyond the route's end"):
+        validate_route(grid_town, late)
+
+
+def test_placed_scenarios_lie_at_valid_points_in_order_without_overlap(grid_town):
+    routes = sample_routes(grid_town, 3, min_length_m=400.0, seed=4, density="empty")
+    kinds = [k.name for k in SCENARIO_KINDS if k.name != "OppositeVehicleTakingPriority"]
+    placed = place_scenarios(grid_town, routes, kinds, seed=0)
+    assert place_scenarios(grid_town, routes, kinds, seed=0) == placed  # deterministic for a seed
+    for route in placed:
+        validate_route(grid_town, route)
+        path = build_route_path(grid_town, route.edges, route.start_offset_m)
+        for a, b in zip(route.scenarios, route.scenarios[1:], strict=False):
+            assert a.clear_m < b.trigger_m
+        for spec in route.scenarios:
+            kind = KINDS[spec.kind]
+            assert spec.trigger_m in kind.trigger_points(grid_town, path, kind.parse_params(spec.params))
+    assert {s.kind for r in placed for s in r.scenarios} == set(kinds)
+
+
+def test_a_kind_with_no_room_on_any_route_is_an_error_naming_it(grid_town):
+    route = sample_routes(grid_town, 1, min_length_m=100.0, seed=4, density="empty")[0]
+    one_edge = replace(route, edges=route.edges[:1])  # no junction on it: no light to run
+    with pytest.raises(PribootError, match="no route on 'grid' has room for scenario kind.*RunningRedLight"):
+        place_scenarios(grid_town, [one_edge], ["OppositeVehicleRunningRedLight"], seed=0)
+
+
+@pytest.fixture(scope="module")
+def timeout_context(grid_town, grid_routes):
+    route = grid_routes[0]
+    spans = (ScenarioSpan(0, "Accident", 100.0, 150.0, 60.0), ScenarioSpan(1, "HardBreakRoute", 200.0, 260.0, 30.0))
+    return RouteContext(route.id, grid_town, route.edges, build_route_path(grid_town, route.edges), scenarios=spans)
+
+
+def _drive(progress_at):
+    return [make_frame(t / 10, 0.0, 0.0, 0.0, progress=progress_at(t / 10)) for t in range(0, 3000)]
+
+
+def test_a_scenario_not_passed_within_its_timeout_is_one_event_and_one_passed_in_time_is_none(timeout_context):
+    # at 5 m/s the ego reaches the first trigger at 20 s and stands 10 m past it until 90 s
+    stuck = run(ScenarioTimeouts(timeout_context), _drive(lambda t: min(5.0 * t, 110.0) if t < 90 else 110 + 5 * t))
+    assert [(e.kind, e.other_id, e.time_s) for e in stuck] == [(K.SCENARIO_TIMEOUT, "0", pytest.approx(80.0))]
+    assert stuck[0].other_class == "Accident"
+    assert run(ScenarioTimeouts(timeout_context), _drive(lambda t: 5.0 * t)) == []  # 10 s and 12 s to pass
+
+
+def test_the_routes_sample_command_places_scenarios_and_refuses_an_unknown_kind(tmp_path):
+    out = tmp_path / "r.json"
+    cmd = [sys.executable, "-m", "priboot", "routes", "sample", "--town", "grid", "--count", "2", "--out", str(out)]
+    bad = subprocess.run([*cmd, "--scenarios", "Accident,Meteor"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "unknown scenario kind 'Meteor'" in bad.stderr and not out.exists()
+    good = subprocess.run([*cmd, "--scenarios", "HardBreakRoute"], capture_output=True, text=True, timeout=120)
+    assert good.returncode == 0, good.stderr
+    assert all(s.kind == "HardBreakRoute" for r in load_routes(out) for s in r.scenarios)
+    assert sum(len(r.scenarios) for r in load_routes(out)) == 2
+
+
+def test_scenario_specs_compare_by_value():
+    a = scenario_from_dict({"kind": "HardBreakRoute", "trigger_m": 10})
+    assert a == kind_spec("HardBreakRoute", 10.0) and hash(a) == hash(kind_spec("HardBreakRoute", 10.0))
+
+
+# ---- each kind driven --------------------------------------------------------------------------
+# The labeller passes (no collision, no timeout); `blind` (the route at the limit, nothing
+# else seen) collides or times out. Accident is the exception for now: the labeller does not
+# yet leave its lane, so it waits and times out like SUMO's driver (see the README).
+DRIVEN = ["DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleRunningRedLight"]
+FAILURE = {K.COLLISION_PEDESTRIAN, K.COLLISION_VEHICLE, K.SCENARIO_TIMEOUT}
+
+
+def _scenario_route(town, kind):
+    routes = sample_routes(town, 6, min_length_m=250.0, seed=7, density="empty")
+    for route in routes:
+        path = build_route_path(town, route.edges, route.start_offset_m)
+        points = KINDS[kind].trigger_points(town, path, KINDS[kind].parse_params({}))
+        if points:
+            return replace(route, scenarios=(kind_spec(kind, points[len(points) // 2]),))
+    raise AssertionError(f"no grid route has room for {kind}")
+
+
+def _scenario_events(town, route, agent):
+    from priboot.sim.agents import make_agent
+    from priboot.sim.runner import drive_route
+
+    result = drive_route(town, route, make_agent(agent))
+    return result, [e for e in result.outcome.events if e.kind in FAILURE]  # no other traffic on "empty"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", DRIVEN)
+def test_the_labeller_passes_each_kind_and_blind_fails_it(grid_town, kind):
+    route = _scenario_route(grid_town, kind)
+    result, failures = _scenario_events(grid_town, route, "labeller")
+    assert failures == [] and result.finished, (kind, result.outcome.events)
+    _, failures = _scenario_events(grid_town, route, "blind")
+    assert failures, f"blind passed {kind}"
+
+
+def test_a_timed_out_scenario_is_scored_its_actors_removed_and_the_route_goes_on(grid_town, tmp_path):
+    """SUMO's driver waits behind the broken-down car on a one-lane road; at the timeout the car
+    goes, the drive completes, and the log scores the same timeout again."""
+    from metrics.replay import score_log
+    from metrics.rules import rule_set
+    from priboot.sim.agents import make_agent
+    from priboot.sim.recorder import record_drive
+
+    route = _scenario_route(grid_town, "Accident")
+    result = record_drive(grid_town, route, make_agent("autopilot"), tmp_path / "drive.mcap")
+    timeouts = [e for e in result.outcome.events if e.kind is K.SCENARIO_TIMEOUT]
+    assert len(timeouts) == 1 and result.finished
+    (spec,) = route.scenarios
+    assert timeouts[0].other_class == "Accident" and timeouts[0].time_s > spec.timeout_s
+    replayed = score_log(tmp_path / "drive.mcap", rule_set("lb2"), 1.0, {"grid": grid_town})
+    assert [(e.kind, e.time_s) for e in replayed.outcome.events] == [(e.kind, e.time_s) for e in result.outcome.events]
