@@ -25,6 +25,11 @@ def route_budget_s(route_length_m: float) -> float:
     return route_length_m * BUDGET_S_PER_M + BUDGET_EXTRA_S
 
 
+# Leaderboard 2.0's obstacle scenarios switch its wrong-direction test off while they run, so an
+# ego passing through the opposite lane is not outside its route lanes (metrics.lanes).
+OPPOSITE_LANE_KINDS = frozenset({"Accident", "ConstructionObstacle", "HazardAtSideLane", "ParkedObstacle"})
+
+
 @dataclass(frozen=True)
 class ScenarioSpan:
     """A scenario on the route as the scorer sees it (priboot.scenarios places it): its clock
@@ -35,6 +40,10 @@ class ScenarioSpan:
     trigger_m: float
     clear_m: float
     timeout_s: float
+
+    @property
+    def allows_opposite_lane(self) -> bool:
+        return self.kind in OPPOSITE_LANE_KINDS
 
     @classmethod
     def from_dict(cls, index: int, data: dict) -> ScenarioSpan:

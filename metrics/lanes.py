@@ -4,7 +4,9 @@ A Frame is outside when the ego's centre is farther than half a lane width + ALL
 (0.5 m) from the centre line of the nearest car lane, or when, on a street (not inside a
 junction, where lanes cross every way), that nearest lane runs more than WRONG_WAY_DEG (120
 deg) against the ego's heading. The route distance gained during outside Frames, over all the
-route distance gained, is the percentage; one event at the end carries it.
+route distance gained, is the percentage; one event at the end carries it. Between the trigger and
+the clearing point of an obstacle scenario (metrics.context.OPPOSITE_LANE_KINDS) the heading test is
+off, as in the leaderboard: passing through the opposite lane there is not outside.
 """
 
 from __future__ import annotations
@@ -33,10 +35,15 @@ class OutsideRouteLanes(Detector):
         match = self._lanes.nearest((ego.x_m, ego.y_m))
         if match is None or match.distance_m > 0.5 * match.width_m + ALLOWED_OUT_M:
             return True
-        if match.in_junction:
+        if match.in_junction or self._opposite_lane_allowed(frame.route.distance_along_m):
             return False
         angle = abs(math.degrees(math.remainder(ego.yaw_rad - match.heading_rad, 2 * math.pi)))
         return angle > WRONG_WAY_DEG
+
+    def _opposite_lane_allowed(self, progress_m: float) -> bool:
+        return any(
+            s.allows_opposite_lane and s.trigger_m <= progress_m <= s.clear_m for s in self.context.scenarios
+        )
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         progress = frame.route.distance_along_m

@@ -146,9 +146,8 @@ def test_scenario_specs_compare_by_value():
 
 # ---- each kind driven --------------------------------------------------------------------------
 # The labeller passes (no collision, no timeout); `blind` (the route at the limit, nothing
-# else seen) collides or times out. Accident is the exception for now: the labeller does not
-# yet leave its lane, so it waits and times out like SUMO's driver (see the README).
-DRIVEN = ["DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleRunningRedLight"]
+# else seen) collides or times out.
+DRIVEN = ["Accident", "DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleRunningRedLight"]
 FAILURE = {K.COLLISION_PEDESTRIAN, K.COLLISION_VEHICLE, K.SCENARIO_TIMEOUT}
 
 
@@ -196,3 +195,26 @@ def test_a_timed_out_scenario_is_scored_its_actors_removed_and_the_route_goes_on
     assert timeouts[0].other_class == "Accident" and timeouts[0].time_s > spec.timeout_s
     replayed = score_log(tmp_path / "drive.mcap", rule_set("lb2"), 1.0, {"grid": grid_town})
     assert [(e.kind, e.time_s) for e in replayed.outcome.events] == [(e.kind, e.time_s) for e in result.outcome.events]
+
+
+def test_the_opposite_lane_is_not_outside_the_route_lanes_during_an_obstacle_scenario_only(grid_town, grid_routes):
+    """Leaderboard 2.0 switches its wrong-direction test off while an obstacle scenario runs."""
+    import math
+
+    from metrics.lanes import OutsideRouteLanes
+
+    route = grid_routes[0]
+    path = build_route_path(grid_town, route.edges)
+    frames = []
+    for i, s in enumerate(range(5, 40)):  # the ego's place on the lane, heading the wrong way
+        p, q = path.point_at(path.start_m + s), path.point_at(path.start_m + s + 1.0)
+        yaw = math.atan2(q[1] - p[1], q[0] - p[0]) + math.pi
+        frames.append(make_frame(i * 0.1, float(p[0]), float(p[1]), yaw, progress=float(s)))
+
+    def outside(kind):
+        span = (ScenarioSpan(0, kind, 0.0, 100.0, 60.0),)
+        context = RouteContext(route.id, grid_town, route.edges, path, scenarios=span)
+        return [e.kind for e in run(OutsideRouteLanes(context), frames)]
+
+    assert outside("Accident") == []
+    assert outside("HardBreakRoute") == [K.OUTSIDE_ROUTE_LANES]

@@ -43,8 +43,9 @@ import math
 import numpy as np
 
 from logs.frame import ActorClass, Frame, SignalState
+from priboot.expert.detour import WAIT_BACK_M, Detour, find_detour, ramp_speed_mps, way_is_clear
 from priboot.expert.foe_forecast import first_meeting_s, forecast_times_s
-from priboot.expert.path import recovery_offsets
+from priboot.expert.path import ROUTE_DISTANCES_M, recovery_offsets
 from priboot.expert.samples import SPEED_PROFILE_TIMES_S
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath, route_movements
@@ -121,11 +122,13 @@ class DriverModelLabeller:
         forecast_foes: bool = True,
         forecast_traffic: bool = FORECAST_TRAFFIC,
         open_free_stops: bool = OPEN_FREE_STOPS,
+        pass_obstacles: bool = True,
     ) -> None:
         self.world, self.town, self.path = world, town, path
         # switches, to measure each alone
         self.creep, self.forecast_foes, self.forecast_traffic = creep, forecast_foes, forecast_traffic
-        self.open_free_stops = open_free_stops
+        self.open_free_stops, self.pass_obstacles = open_free_stops, pass_obstacles
+        self._detour: Detour | None = None
         self._foes_step: int | None = None
         self._foes: list[JunctionFoe] = []
         self.dt = world.config.step_length_s
@@ -171,7 +174,27 @@ class DriverModelLabeller:
         direction /= np.maximum(np.hypot(direction[:, 0], direction[:, 1]), 1e-9)[:, None]
         return ahead, lateral, direction, seg
 
-    def _leader(self, frame: Frame, s_m: float) -> tuple[float, float] | None:
+    def _plan_detour(self, frame: Frame, s_m: float) -> tuple[Detour | None, float | None]:
+        """(the detour around a broken-down car the ego drives now, if any; where it waits, from
+        its front bumper, while the way round is not clear). Once the ego has begun to swing
+        out it goes on; before, the way is checked every step (priboot.expert.detour)."""
+        obstacles = self.world.stage.held_ids if self.pass_obstacles else set()
+        current = self._detour
+        if current is not None and (s_m > current.end_m or current.obstacle_id not in obstacles):
+            current = self._detour = None
+        if current is not None and frame.route.lateral_offset_m > 0.5:
+            return current, None  # swinging out: committed
+        found = find_detour(frame, self.town, self.path, obstacles, self.world.config.vehicle.width_m)
+        if found is None:
+            self._detour = None
+            return None, None
+        if way_is_clear(frame, self.path, found):
+            self._detour = found
+            return found, None
+        self._detour = None
+        return None, max(0.0, found.rear_m - WAIT_BACK_M - (s_m + 0.5 * frame.ego.length_m))
+
+    def _leader(self, frame: Frame, s_m: float, detour: Detour | None = None) -> tuple[float, float] | None:
         """(gap m, speed along the route m/s) of the nearest vehicle whose footprint reaches into
         the corridor ahead: any of BOX_STATIONS points along each side of its box within
         CORRIDOR_M of the route's line (or of the line the ego drives now), or its box straddling
@@ -193,7 +216,10 @@ class DriverModelLabeller:
         n, stations = len(vehicles), BOX_STATIONS
         ahead, lateral = ahead.reshape(n, 2, stations), lateral.reshape(n, 2, stations)
         offset = frame.route.lateral_offset_m
-        near_line = (np.abs(lateral) <= CORRIDOR_M) | (np.abs(lateral - offset) <= CORRIDOR_M)
+        line = 0.0 if detour is None else detour.offset_at(s_m + ahead)  # the detour's line, if one
+        passed = (actors.ids[vehicles] == (detour.obstacle_id if detour else None))[:, None, None]
+        lateral = lateral - line
+        near_line = (np.abs(lateral) <= CORRIDOR_M) | ((np.abs(lateral + line - offset) <= CORRIDOR_M) & ~passed)
         straddles = (lateral[:, 0] * lateral[:, 1] <= 0.0)[:, None, :] & (np.abs(lateral) <= 0.5 * width.max() + 1.0)
         touching = (near_line | straddles) & (ahead > 0.0) & (ahead < LOOK_AHEAD_M)
         if not touching.any():
@@ -413,8 +439,9 @@ class DriverModelLabeller:
                 best = max(0.0, d) if best is None else min(best, max(0.0, d))
         return None if best is None else max(0.0, best - STOP_LINE_MARGIN_M)
 
-    def _limits_ahead(self, s_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """(distance ahead m, speed limit m/s) of the route's vertices up to LOOK_AHEAD_M ahead."""
+    def _limits_ahead(self, s_m: float, detour: Detour | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(distance ahead m, speed limit m/s) of the route's vertices up to LOOK_AHEAD_M ahead,
+        and a detour's, taken at ramp_speed_mps."""
         arc = self.path.vertex_progress_m - s_m
         keep = (arc >= 0.0) & (arc <= LOOK_AHEAD_M)
         curve_here = float(np.interp(s_m, self.path.vertex_progress_m, self._curve_limit_mps))
@@ -430,6 +457,13 @@ class DriverModelLabeller:
         if yields:
             distance = np.concatenate([distance, [d for d, _ in yields]])
             limit = np.concatenate([limit, [v for _, v in yields]])
+            order = np.argsort(distance, kind="stable")
+            distance, limit = distance[order], limit[order]
+        if detour is not None:
+            span = (max(detour.start_m - s_m, 0.0), max(detour.end_m - s_m, 0.0))
+            ramp = ramp_speed_mps(detour.offset_m)
+            limit = np.where((distance >= span[0]) & (distance <= span[1]), np.minimum(limit, ramp), limit)
+            distance, limit = np.concatenate([distance, span]), np.concatenate([limit, [ramp, ramp]])
             order = np.argsort(distance, kind="stable")
             distance, limit = distance[order], limit[order]
         return distance, limit
@@ -479,15 +513,16 @@ class DriverModelLabeller:
         s = frame.route.distance_along_m
         front = s + 0.5 * ego.length_m
         v0 = max(0.0, ego.speed_mps)
-        limits = self._limits_ahead(s)
+        detour, detour_wait = self._plan_detour(frame, s)
+        limits = self._limits_ahead(s, detour)
         stop_d = self._stop_distance(frame, front)
         free_t, _, free_d = self._roll(v0, limits, stop_d, [], PLAN_HORIZON_S)
         plan = (free_t, free_d)
-        stops = [stop_d, self._yield_distance(frame, front, plan), self._gate_distance(frame, front)]
+        stops = [stop_d, self._yield_distance(frame, front, plan), self._gate_distance(frame, front), detour_wait]
         if self.forecast_traffic:
             stops.append(self._traffic_meeting(frame, front, plan))
         stops = [d for d in stops if d is not None]
-        leader = self._leader(frame, s)
+        leader = self._leader(frame, s, detour)
         obstacles = []
         for gap, speed in ([leader] if leader else []) + self._pedestrians(frame, s, plan):
             held = self._hold_at_entry(front, gap) if speed < SLOW_LEADER_MPS else gap
@@ -498,7 +533,8 @@ class DriverModelLabeller:
         stop_d = min(stops) if stops else None
         times_a, speeds_a, _ = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
         profile = np.interp(np.array(SPEED_PROFILE_TIMES_S), times_a, speeds_a).astype(np.float32)
-        return recovery_offsets(frame.route.lateral_offset_m, v0), profile
+        line = None if detour is None else detour.offset_at(s + np.asarray(ROUTE_DISTANCES_M))
+        return recovery_offsets(frame.route.lateral_offset_m, v0, line), profile
 
 
 def creep_wait_m(entry_m: float, conflicts_m: list[float]) -> float:

@@ -48,11 +48,14 @@ def recovery_m(speed_mps: float) -> float:
     return float(np.clip(RECOVERY_S * max(0.0, speed_mps), MIN_RECOVERY_M, MAX_RECOVERY_M))
 
 
-def recovery_offsets(offset_m: float, speed_mps: float) -> np.ndarray:
+def recovery_offsets(offset_m: float, speed_mps: float, line_m: np.ndarray | None = None) -> np.ndarray:
     """(PATH_POINTS,) the label: the ego's lateral offset (m, + = left of the centre line) at
-    each path distance, faded out smoothly over `recovery_m(speed)`."""
+    each path distance, faded out smoothly over `recovery_m(speed)` onto the centre line, or
+    onto `line_m` ((PATH_POINTS + 1,) offsets at ROUTE_DISTANCES_M: a detour's line)."""
     fade = 1.0 - smoothstep(np.asarray(PATH_DISTANCES_M) / recovery_m(speed_mps))
-    return (offset_m * fade).astype(np.float32)
+    if line_m is None:
+        return (offset_m * fade).astype(np.float32)
+    return (line_m[1:] + (offset_m - line_m[0]) * fade).astype(np.float32)
 
 
 def route_points_ego(path: RoutePath, progress_m: float, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:

@@ -17,6 +17,7 @@ from priboot.scenarios.base import ScenarioKind, check_positive, lane_at, straig
 CAR_LENGTH_M = 4.5
 APPROACH_M = 25.0  # straight lane the ego sees the obstacle over
 STEP_M = 5.0
+QUEUE_CLEARED_M = 40.0
 
 
 class Accident(ScenarioKind):
@@ -47,6 +48,10 @@ class Accident(ScenarioKind):
                 points.append(progress)
             progress += STEP_M
         return points
+
+    def update(self, ego: EgoState, progress_m: float) -> None:
+        for car in self.actor_ids:
+            self.stage.clear_queue_behind(car, QUEUE_CLEARED_M)
 
     def start(self, ego: EgoState, progress_m: float) -> None:
         place = lane_at(self.town, self.path, self.spec.trigger_m + self.params.distance_m)

@@ -105,6 +105,12 @@ class Stage(Protocol):
 
     def remove(self, actor_id: str) -> None: ...
 
+    def clear_queue_behind(self, vehicle_id: str, within_m: float) -> None:
+        """Background traffic standing behind the vehicle within `within_m` is taken away (SUMO's
+        drivers never pass a broken-down car through the opposite lane; the leaderboard's
+        obstacle scenarios clear the lane of background traffic too). Never the ego."""
+        ...
+
 
 @dataclass(frozen=True)
 class RouteLane:

@@ -13,6 +13,7 @@ from priboot.map.geometry import nav_deg_from_yaw
 from priboot.sim.traffic import PEDESTRIAN_TYPE
 
 SCENARIO_VEHICLE_TYPE = "car"
+EGO_ID = "ego"  # the ego's SUMO id (priboot.sim.world re-exports it)
 _SPEED_MODE_KEEP_LEADER_ONLY = 7  # safe speed, accel and decel limits; no red lights, no right of way
 _SPEED_MODE_NONE = 0
 
@@ -22,6 +23,7 @@ class SumoStage:
         self.step_length_s = step_length_s
         self._clock_s = clock_s
         self.actor_ids: set[str] = set()
+        self.held_ids: set[str] = set()  # standing for good (broken-down cars): obstacles to pass
         # SUMO reports a person moved by moveToXY as standing, facing anywhere: the stage keeps
         # what it commanded (speed, navigation angle) for the world's Frames
         self.person_motion: dict[str, tuple[float, float]] = {}
@@ -50,6 +52,7 @@ class SumoStage:
         return name
 
     def hold(self, vehicle_id: str) -> None:
+        self.held_ids.add(vehicle_id)
         with contextlib.suppress(libsumo.TraCIException):
             libsumo.vehicle.setSpeedMode(vehicle_id, _SPEED_MODE_NONE)
             libsumo.vehicle.setSpeed(vehicle_id, 0.0)
@@ -94,6 +97,13 @@ class SumoStage:
         except libsumo.TraCIException:
             return None
 
+    def clear_queue_behind(self, vehicle_id: str, within_m: float) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            follower, gap_m = libsumo.vehicle.getFollower(vehicle_id, within_m)
+            queued = follower and follower != EGO_ID and follower not in self.actor_ids and gap_m <= within_m
+            if queued and libsumo.vehicle.getSpeed(follower) < 0.1:
+                libsumo.vehicle.remove(follower)
+
     def remove(self, actor_id: str) -> None:
         with contextlib.suppress(libsumo.TraCIException):
             if actor_id in libsumo.person.getIDList():
@@ -101,5 +111,6 @@ class SumoStage:
             else:
                 libsumo.vehicle.remove(actor_id)
         self.actor_ids.discard(actor_id)
+        self.held_ids.discard(actor_id)
         self.person_motion.pop(actor_id, None)
         self._person_xy.pop(actor_id, None)

@@ -40,7 +40,7 @@ from priboot.map.town import Town
 from priboot.scenarios.director import ScenarioDirector
 from priboot.sim.drivers import DriverProfile
 from priboot.sim.routes import Route, validate_route
-from priboot.sim.stage import SumoStage
+from priboot.sim.stage import EGO_ID, SumoStage
 from priboot.sim.sumo_actors import actors_from_sumo
 from priboot.sim.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
 from priboot.sim.vehicle import (  # EgoDriver: re-exported, the world is where callers meet it
@@ -53,7 +53,6 @@ from priboot.sim.vehicle import (  # EgoDriver: re-exported, the world is where 
     step_bicycle,
 )
 
-EGO_ID = "ego"
 _ACTOR_VARS = [
     tc.VAR_POSITION,
     tc.VAR_ANGLE,
