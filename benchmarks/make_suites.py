@@ -1,7 +1,7 @@
 """Build the shipped benchmark suites (priboot/benchmark/suites/*.json): sample each
 condition's routes with fixed seeds, drive them with SUMO's driver and store its figures.
 
-    python benchmarks/make_suites.py [--suites small,standard] [--workers 2] [--refigure]
+    python benchmarks/make_suites.py [--suites small,standard,scenarios] [--workers 2] [--refigure]
 
 Run it only to change a suite, and bump SUITE_VERSION: results of different versions do not
 compare. `--refigure` keeps each suite's routes as shipped and drives the autopilot again (a
@@ -18,9 +18,12 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from logs.errors import PribootError
 from priboot.benchmark.run import drive_conditions, figures
 from priboot.benchmark.suite import SUITE_DIR, Condition, Suite, load_suite, save_suite
 from priboot.map.town import Town
+from priboot.scenarios import KINDS, SCENARIO_KINDS
+from priboot.scenarios.placement import place_scenarios
 from priboot.sim.routes import Route, sample_routes
 from priboot.towns.generated import FAMILIES
 from priboot.towns.sumo_networks import HELD_OUT
@@ -32,7 +35,11 @@ SIZES = {  # routes per training town, unseen town, generated towns per family, 
     "small": (2, 3, 1, 1),
     "standard": (15, 20, 4, 10),
 }
+SCENARIO_TOWNS = ("grid", "arterial", "spider", "random")
+SCENARIO_ROUTES = (2, 1)  # per kind: routes on each built-in town, on each generated family's town
 WHAT = {
+    "scenarios": "every scenario kind (a condition each) on the built-in towns and one generated town per "
+    "family, one scenario a route, regular traffic",
     "small": "quick check (~5 min on 2 cores with the expert): 23 routes over every condition",
     "standard": "the full suite: 154 routes; training towns at regular and dense, an unseen built-in town, "
     "24 generated towns of 6 families, 2 held-out real networks",
@@ -43,7 +50,45 @@ def _routes(town: str, count: int, seed: int, min_length_m: float = 400.0) -> li
     return sample_routes(Town.load(town), count, min_length_m, seed, "regular")
 
 
+def _scenario_routes(kind: str, town_name: str, count: int, seed: int) -> list[Route]:
+    """`count` routes on the town, each with one scenario of `kind` (routes without room for it
+    are passed over); fewer if the town has no room for it at all."""
+    town = Town.load(town_name)
+    found: list[Route] = []
+    for attempt in range(5):
+        try:
+            routes = sample_routes(town, 4 * count, 300.0, seed + 100 * attempt, "regular")
+        except PribootError:
+            return found
+        for route in routes:
+            try:
+                (placed,) = place_scenarios(town, [route], [kind], seed + attempt)
+            except PribootError:
+                continue
+            found.append(replace(placed, id=f"{kind}-{route.id}"))
+            if len(found) == count:
+                return found
+    return found
+
+
+def build_scenarios(workers: int) -> Suite:
+    on_builtin, on_generated = SCENARIO_ROUTES
+    conditions = []
+    for k, kind in enumerate(kind.name for kind in SCENARIO_KINDS):
+        routes = [
+            r
+            for t, town in enumerate(SCENARIO_TOWNS)
+            for r in _scenario_routes(kind, town, on_builtin, 7300 + 10 * k + t)
+        ]
+        for f, family in enumerate(FAMILIES):
+            routes += _scenario_routes(kind, f"gen:{family}:{1000 + k}", on_generated, 7400 + 10 * k + f)
+        conditions.append(Condition(kind, f"{KINDS[kind].summary}: built-in towns and generated ones", tuple(routes)))
+    return with_autopilot(Suite("scenarios", SUITE_VERSION, WHAT["scenarios"], tuple(conditions)), workers)
+
+
 def build(name: str, workers: int) -> Suite:
+    if name == "scenarios":
+        return build_scenarios(workers)
     per_town, unseen, per_family, per_network = SIZES[name]
     train = [r for k, town in enumerate(TRAINING_TOWNS) for r in _routes(town, per_town, 7001 + k)]
     generated = [r for k, family in enumerate(FAMILIES) for seed in range(1000, 1000 + per_family)

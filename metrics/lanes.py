@@ -41,9 +41,7 @@ class OutsideRouteLanes(Detector):
         return angle > WRONG_WAY_DEG
 
     def _opposite_lane_allowed(self, progress_m: float) -> bool:
-        return any(
-            s.allows_opposite_lane and s.trigger_m <= progress_m <= s.clear_m for s in self.context.scenarios
-        )
+        return any(s.allows_opposite_lane and s.trigger_m <= progress_m <= s.clear_m for s in self.context.scenarios)
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         progress = frame.route.distance_along_m

@@ -18,7 +18,7 @@ from metrics.context import Detector, RouteContext, ScenarioSpan
 from metrics.events import FAILURE_REASONS, ROUTE_ENDING, Infraction, InfractionKind
 from metrics.lanes import OutsideRouteLanes
 from metrics.route_end import Blocked, RouteDeviation, RouteTimeout
-from metrics.scenario_timeouts import ScenarioTimeouts
+from metrics.scenario_timeouts import ScenarioResult, ScenarioTimeouts
 from metrics.traffic_control import RedLights, StopSigns
 from metrics.traffic_speed import EmergencyVehicleYield, MinimumSpeed
 from priboot.map.route_path import RoutePath
@@ -57,6 +57,7 @@ class RouteOutcome:
     frames: int
     trajectory_m: np.ndarray = field(repr=False)  # (T, 2) ego centre of every Frame
     route_m: np.ndarray = field(repr=False)  # (K, 2) the route's centre line
+    scenarios: tuple[ScenarioResult, ...] = ()  # the route's scenarios, in order
 
     @property
     def end(self) -> InfractionKind | None:
@@ -141,4 +142,5 @@ class RouteMonitor:
             frames=len(self._trajectory),
             trajectory_m=np.array(self._trajectory, float).reshape(-1, 2),
             route_m=self.context.path.polyline_m,
+            scenarios=next((d.results() for d in self._detectors if isinstance(d, ScenarioTimeouts)), ()),
         )

@@ -8,15 +8,35 @@ scores as the live drive did.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from logs.frame import Frame
 from metrics.context import Detector, RouteContext
 from metrics.events import Infraction, InfractionKind
+
+
+@dataclass(frozen=True)
+class ScenarioResult:
+    """How one scenario of a drive went: when the ego reached its trigger and its clearing point
+    (None: never), and whether it timed out."""
+
+    index: int
+    kind: str
+    triggered_s: float | None
+    cleared_s: float | None
+    timed_out: bool
+
+    @property
+    def passed(self) -> bool:
+        return self.cleared_s is not None and not self.timed_out
 
 
 class ScenarioTimeouts(Detector):
     def __init__(self, context: RouteContext) -> None:
         super().__init__(context)
         self._started_s: dict[int, float] = {}
+        self._cleared_s: dict[int, float] = {}
+        self._timed_out: set[int] = set()
         self._done: set[int] = set()
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
@@ -31,8 +51,10 @@ class ScenarioTimeouts(Detector):
                 self._started_s[span.index] = frame.time_s
             if progress_m >= span.clear_m:
                 self._done.add(span.index)
+                self._cleared_s[span.index] = frame.time_s
             elif frame.time_s - self._started_s[span.index] >= span.timeout_s:
                 self._done.add(span.index)
+                self._timed_out.add(span.index)
                 description = (
                     f"scenario {span.kind} (#{span.index}) not passed within {span.timeout_s:.0f} s of its trigger "
                     f"at {span.trigger_m:.0f} m"
@@ -42,3 +64,10 @@ class ScenarioTimeouts(Detector):
                     Infraction.at_ego(frame, kind, description, other_id=str(span.index), other_class=span.kind)
                 )
         return events
+
+    def results(self) -> tuple[ScenarioResult, ...]:
+        return tuple(
+            ScenarioResult(s.index, s.kind, self._started_s.get(s.index), self._cleared_s.get(s.index),
+                           s.index in self._timed_out)
+            for s in self.context.scenarios
+        )  # fmt: skip

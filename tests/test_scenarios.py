@@ -15,6 +15,7 @@ from metrics.context import RouteContext, ScenarioSpan
 from metrics.events import InfractionKind as K
 from metrics.scenario_timeouts import ScenarioTimeouts
 from priboot.map.route_path import build_route_path
+from priboot.map.town import Town
 from priboot.scenarios import KINDS, SCENARIO_KINDS
 from priboot.scenarios.placement import place_scenarios
 from priboot.scenarios.spec import kind_spec, scenario_from_dict
@@ -147,12 +148,12 @@ def test_scenario_specs_compare_by_value():
 # ---- each kind driven --------------------------------------------------------------------------
 # The labeller passes (no collision, no timeout); `blind` (the route at the limit, nothing
 # else seen) collides or times out.
-DRIVEN = ["Accident", "DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleRunningRedLight"]
+DRIVEN = ["Accident", "DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleRunningRedLight", "StaticCutIn"]
 FAILURE = {K.COLLISION_PEDESTRIAN, K.COLLISION_VEHICLE, K.SCENARIO_TIMEOUT}
 
 
 def _scenario_route(town, kind):
-    routes = sample_routes(town, 6, min_length_m=250.0, seed=7, density="empty")
+    routes = sample_routes(town, 12, min_length_m=250.0, seed=7, density="empty")
     for route in routes:
         path = build_route_path(town, route.edges, route.start_offset_m)
         points = KINDS[kind].trigger_points(town, path, KINDS[kind].parse_params({}))
@@ -172,10 +173,11 @@ def _scenario_events(town, route, agent):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", DRIVEN)
 def test_the_labeller_passes_each_kind_and_blind_fails_it(grid_town, kind):
-    route = _scenario_route(grid_town, kind)
-    result, failures = _scenario_events(grid_town, route, "labeller")
+    town = grid_town if kind != "StaticCutIn" else Town.load("arterial")  # the grid's roads have a lane each way
+    route = _scenario_route(town, kind)
+    result, failures = _scenario_events(town, route, "labeller")
     assert failures == [] and result.finished, (kind, result.outcome.events)
-    _, failures = _scenario_events(grid_town, route, "blind")
+    _, failures = _scenario_events(town, route, "blind")
     assert failures, f"blind passed {kind}"
 
 

@@ -29,7 +29,7 @@ from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suit
 from priboot.report.table import format_table
 from priboot.sim.agents import takes_checkpoint
 from priboot.sim.processes import die_with_parent
-from priboot.sim.routes import Route, route_file_name, route_to_dict
+from priboot.sim.routes import Route, route_file_name, route_from_dict, route_to_dict
 
 RULES = "lb2"
 SUITE_FILE = "suite.json"  # in a benchmark output: the suite it drove
@@ -55,7 +55,7 @@ def _drive(job: tuple[str, str, str, dict, str]) -> tuple[str, str, ScoredRoute]
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
     condition, agent_name, checkpoint, route_dict, log = job
-    route = Route(**{**route_dict, "edges": tuple(route_dict["edges"])})
+    route = route_from_dict(route_dict)
     state = worker_state()
     town = state.town(route.town)
     agent = state.agent(agent_name, checkpoint if takes_checkpoint(agent_name) else "")  # the others take none
@@ -77,7 +77,35 @@ def figures(scored: list[ScoredRoute]) -> dict[str, Any]:
         "irs": round(sum(s.score.infraction_rate_score for s in scored) / n, 2),
         "km": round(km, 3),
         "per_km": {k.value: round(counts[k.value] / max(km, 1e-3), 3) for k in InfractionKind if counts[k.value]},
+        **({"scenarios": kinds} if (kinds := scenario_figures(scored)) else {}),
     }
+
+
+# Infractions a scenario is failed by when they happen between its trigger and its clearing: events
+# at an instant (route-level shares, outside-lanes and minimum speed, are the route's business).
+SCENARIO_FAILURES = frozenset({
+    InfractionKind.COLLISION_PEDESTRIAN, InfractionKind.COLLISION_VEHICLE, InfractionKind.COLLISION_LAYOUT,
+    InfractionKind.RED_LIGHT, InfractionKind.STOP_SIGN, InfractionKind.YIELD_EMERGENCY_VEHICLE,
+})  # fmt: skip
+
+
+def scenario_figures(scored: list[ScoredRoute]) -> dict[str, dict[str, int]]:
+    """Per scenario kind: how many there were, passed (cleared in time with no infraction between
+    trigger and clearing), timed out, and failed by an infraction."""
+    table: dict[str, dict[str, int]] = {}
+    for s in scored:
+        for result in s.outcome.scenarios:
+            row = table.setdefault(result.kind, {"scenarios": 0, "passed": 0, "timeouts": 0, "infractions": 0})
+            row["scenarios"] += 1
+            start = result.triggered_s
+            end = result.cleared_s if result.cleared_s is not None else float("inf")
+            hurt = start is not None and any(
+                e.kind in SCENARIO_FAILURES and start <= e.time_s <= end for e in s.outcome.events
+            )
+            row["timeouts"] += result.timed_out
+            row["infractions"] += hurt
+            row["passed"] += result.passed and not hurt
+    return dict(sorted(table.items()))
 
 
 def _drive_batch(
@@ -263,4 +291,28 @@ def report_table(report: BenchmarkReport) -> str:
             rows.append([name, who, routes, f"{f['ds']:.1f}", f"{f['rc']:.1f}", f"{f['irs']:.1f}",
                          f"{f['km']:.1f}", per_km])  # fmt: skip
     title = f"suite {report.suite.name} v{report.suite.suite_version}, rules {RULES}"
-    return title + "\n" + format_table(["condition", "driver", "routes", "DS", "RC", "IRS", "km", "per km"], rows)
+    table = title + "\n" + format_table(["condition", "driver", "routes", "DS", "RC", "IRS", "km", "per km"], rows)
+    return table + scenario_table(report)
+
+
+def scenario_table(report: BenchmarkReport) -> str:
+    """Per scenario kind and driver, over the whole suite: success rate (passed with no
+    infraction), infractions and timeouts; "" when the suite has no scenarios."""
+    drivers = {agent: list(report.figures[agent].values()) for agent in report.agents}
+    if "autopilot" not in report.agents:
+        drivers["autopilot"] = [f for f in report.autopilot.values() if f]
+    totals: dict[tuple[str, str], dict[str, int]] = {}
+    for who, by_condition in drivers.items():
+        for f in by_condition:
+            for kind, row in f.get("scenarios", {}).items():
+                total = totals.setdefault((kind, who), dict.fromkeys(row, 0))
+                for key, value in row.items():
+                    total[key] = total.get(key, 0) + value
+    if not totals:
+        return ""
+    rows = [
+        [kind, who, str(t["scenarios"]), f"{100.0 * t['passed'] / max(t['scenarios'], 1):.0f}%",
+         str(t["infractions"]), str(t["timeouts"])]
+        for (kind, who), t in sorted(totals.items(), key=lambda item: (item[0][0], list(drivers).index(item[0][1])))
+    ]  # fmt: skip
+    return "\n\nscenarios\n" + format_table(["kind", "driver", "scenarios", "success", "infractions", "timeouts"], rows)

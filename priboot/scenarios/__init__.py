@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from priboot.scenarios.accident import Accident
 from priboot.scenarios.base import ScenarioKind, ScenarioSpec
+from priboot.scenarios.cut_in import StaticCutIn
 from priboot.scenarios.hard_brake import HardBreakRoute
 from priboot.scenarios.pedestrian_crossing import DynamicObjectCrossing
 from priboot.scenarios.red_light_runner import OppositeVehicleRunningRedLight, OppositeVehicleTakingPriority
@@ -18,6 +19,7 @@ SCENARIO_KINDS: tuple[type[ScenarioKind], ...] = (
     HardBreakRoute,
     OppositeVehicleRunningRedLight,
     OppositeVehicleTakingPriority,
+    StaticCutIn,
 )
 KINDS: dict[str, type[ScenarioKind]] = {name: kind for kind in SCENARIO_KINDS for name in (kind.name, *kind.aliases)}
 

@@ -89,6 +89,11 @@ class Stage(Protocol):
         hands the vehicle back to SUMO's driver."""
         ...
 
+    def change_lane(self, vehicle_id: str, lane_index: int, duration_s: float) -> None:
+        """Into lane `lane_index` of its edge over `duration_s`, whoever is there (a cut-in); then
+        SUMO's driver drives it on."""
+        ...
+
     def ignore_right_of_way(self, vehicle_id: str) -> None:
         """The vehicle disregards red lights and the right of way (it still keeps to its leader)."""
         ...
@@ -140,6 +145,14 @@ def lane_at(town: Town, path: RoutePath, progress_m: float) -> tuple[str, float]
             length = town.lanes[span.lane_id].length_m
             return span.lane_id, min(max(progress_m - span.start_progress_m, 0.0), length)
     return None
+
+
+def progress_on_edge(town: Town, path: RoutePath, lane_id: str, position_m: float) -> float | None:
+    """The route progress abreast of `position_m` along `lane_id`, a lane of one of the route's
+    edges (its own lane or one beside it), or None off the route's edges."""
+    edge = town.lanes[lane_id].edge_id
+    span = next((s for s in route_lanes(town, path) if town.lanes[s.lane_id].edge_id == edge), None)
+    return None if span is None else span.start_progress_m + position_m
 
 
 def route_edges_from(town: Town, path: RoutePath, lane_id: str) -> list[str]:

@@ -65,6 +65,11 @@ class SumoStage:
                 libsumo.vehicle.setEmergencyDecel(vehicle_id, max(decel_mps2, 9.0))
             libsumo.vehicle.setSpeed(vehicle_id, speed_mps)
 
+    def change_lane(self, vehicle_id: str, lane_index: int, duration_s: float) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)  # TraCI's request, without safety checks
+            libsumo.vehicle.changeLane(vehicle_id, lane_index, duration_s)
+
     def ignore_right_of_way(self, vehicle_id: str) -> None:
         with contextlib.suppress(libsumo.TraCIException):
             libsumo.vehicle.setSpeedMode(vehicle_id, _SPEED_MODE_KEEP_LEADER_ONLY)
