@@ -18,6 +18,7 @@ from typing import Any
 from logs.atomic import file_sha256
 from logs.errors import PribootError
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
+from priboot.scenarios import KINDS
 from priboot.towns import absolute_town
 
 FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
@@ -46,6 +47,9 @@ class RouteSpec:
     min_length_m: float = _doc(DEFAULT_MIN_ROUTE_LENGTH_M, "length of sampled routes")
     files: tuple[str, ...] = _doc(
         (), "route-set JSON files (priboot routes sample), driven as they are, besides the sampled ones"
+    )
+    scenarios: tuple[str, ...] = _doc(
+        (), "scenario kinds (priboot scenarios list) placed on every sampled route with room for them"
     )
 
 
@@ -164,6 +168,11 @@ def validate_job(job: JobSpec, where: str) -> None:
         raise _fail(where, "routes.count", f"must be >= 0, got {r.count}")
     if r.min_length_m <= 0:
         raise _fail(where, "routes.min_length_m", f"must be positive, got {r.min_length_m}")
+    for kind in r.scenarios:
+        if kind not in KINDS:
+            raise _fail(
+                where, "routes.scenarios", f"has unknown scenario kind {kind!r}; known: {', '.join(sorted(KINDS))}"
+            )
     for path in r.files:
         if not Path(path).is_file():
             raise _fail(where, "routes.files", f"names no file: {path}")

@@ -93,10 +93,12 @@ def encode_sample(
     measurement: np.ndarray | None,
     expert: tuple[np.ndarray, float, SpeedSteer] | None,
     command: SpeedSteer | None,
+    scenario: str = "",
 ) -> dict[str, bytes]:
-    """The members of one sample (field name -> bytes, in a fixed order)."""
+    """The members of one sample (field name -> bytes, in a fixed order). `scenario`: the kind of
+    the scenario under way at this frame ("" for none)."""
     members = {"meta.json": _json({"route": route_id, "step": frame.step, "time_s": frame.time_s,
-                                   "command": _command(command)})}  # fmt: skip
+                                   "command": _command(command), "scenario": scenario})}  # fmt: skip
     if "bev" in fields:
         for preset, raster in bev.items():
             members[bev_member(preset)] = _compressor.compress(_npy(raster))

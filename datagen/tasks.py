@@ -14,6 +14,7 @@ from logs.errors import PribootError
 from logs.outputs import check_file_name
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town, cached_town
+from priboot.scenarios.placement import place_scenarios
 from priboot.sim.routes import Route, load_routes, route_to_dict, sample_routes, validate_route
 from priboot.towns import absolute_town
 from priboot.towns.generated import expand_town_names
@@ -69,7 +70,10 @@ def plan_tasks(job: JobSpec, towns: dict[str, Town] | None = None, progress: boo
             t = Town.load(source) if source not in towns else towns[source]
             for density in r.densities:
                 for seed in r.seeds:
-                    for i, route in enumerate(sample_routes(t, r.count, r.min_length_m, seed, density)):
+                    sampled = sample_routes(t, r.count, r.min_length_m, seed, density)
+                    if r.scenarios:
+                        sampled = place_scenarios(t, sampled, list(r.scenarios), seed, require_every_kind=False)
+                    for i, route in enumerate(sampled):
                         planned.append((f"{t.name}-{density}-s{seed}-{i:03d}", route, "sampled", length_m(t, route)))
     for file in r.files:
         for route in load_routes(Path(file)):

@@ -30,6 +30,7 @@ from priboot.bev.render import BevDrive
 from priboot.expert.features import measurements
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
+from priboot.scenarios.base import active_kind
 from priboot.sim.agents import Agent
 from priboot.sim.runner import drive_route
 from priboot.sim.vehicle import Command, SpeedSteer
@@ -105,7 +106,9 @@ class StoringAgent:
         if measurement is None and "measurements" in self.job.store.fields:
             measurement = measurements(frame, self.path)
         executed = command if isinstance(command, SpeedSteer) else None
-        members = encode_sample(self.task.id, frame, self.job.store.fields, bev, measurement, expert, executed)
+        scenario = active_kind(self.task.route.scenarios, frame.route.distance_along_m)
+        fields = self.job.store.fields
+        members = encode_sample(self.task.id, frame, fields, bev, measurement, expert, executed, scenario)
         self.writer.add(f"{self.task.id}-{frame.step:06d}", members)
 
 

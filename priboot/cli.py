@@ -89,6 +89,14 @@ def _add_routes(sub: argparse._SubParsersAction) -> None:
     check.add_argument("file", type=Path)
 
 
+def _add_scenarios(sub: argparse._SubParsersAction) -> None:
+    scenarios = sub.add_parser("scenarios", help="the Leaderboard 2.0 scenario kinds routes may hold",
+                               description="Scenario kinds, named after their CARLA Leaderboard 2.0 counterparts; "
+                               "`priboot routes sample --scenarios KIND,...` places them on routes.")  # fmt: skip
+    ssub = scenarios.add_subparsers(dest="scenarios_command", required=True, metavar="ACTION")
+    ssub.add_parser("list", help="each kind: its names, what happens, its timeout and parameters")
+
+
 def _add_drive(sub: argparse._SubParsersAction) -> None:
     drive = sub.add_parser(
         "drive",
@@ -394,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_towns(sub)
     _add_routes(sub)
+    _add_scenarios(sub)
     _add_drive(sub)
     _add_score(sub)
     _add_train(sub)
@@ -483,6 +492,20 @@ def cmd_routes(args: argparse.Namespace) -> None:
             town = cached_town(towns, route.town)
             validate_route(town, route)
         print(f"{args.file}: {len(routes)} valid routes")
+
+
+def cmd_scenarios(args: argparse.Namespace) -> None:
+    from dataclasses import fields
+
+    from priboot.report.table import format_table
+    from priboot.scenarios import SCENARIO_KINDS
+
+    rows = []
+    for kind in SCENARIO_KINDS:
+        params = ", ".join(f"{f.name}={f.default}" for f in fields(kind.Params))
+        names = " / ".join((kind.name, *kind.aliases))
+        rows.append([names, kind.summary, f"{kind.timeout_s:.0f} s", params])
+    print(format_table(["kind", "what happens", "timeout", "parameters (defaults)"], rows))
 
 
 def cmd_drive(args: argparse.Namespace) -> None:
@@ -924,6 +947,7 @@ def _disk_bytes(path: Path) -> int:
 COMMANDS = {
     "towns": cmd_towns,
     "routes": cmd_routes,
+    "scenarios": cmd_scenarios,
     "drive": cmd_drive,
     "score": cmd_score,
     "train": cmd_train,

@@ -220,3 +220,24 @@ def test_the_opposite_lane_is_not_outside_the_route_lanes_during_an_obstacle_sce
 
     assert outside("Accident") == []
     assert outside("HardBreakRoute") == [K.OUTSIDE_ROUTE_LANES]
+
+
+@pytest.mark.slow
+def test_a_dataset_job_places_its_scenario_kinds_and_every_frame_says_which_is_under_way(tmp_path):
+    import tarfile
+
+    from datagen.generate import run_job
+    from datagen.job import JobSpec, RouteSpec, StoreSpec
+
+    routes = RouteSpec(towns=("grid",), densities=("empty",), seeds=(7,), count=2, min_length_m=250.0,
+                       scenarios=("HardBreakRoute",))  # fmt: skip
+    job = JobSpec(out=str(tmp_path / "data"), agent="labeller", workers=1, routes=routes,
+                  store=StoreSpec(fields=("measurements",)))  # fmt: skip
+    run_job(job, progress=False)
+    seen = set()
+    for shard in sorted((tmp_path / "data" / "shards").glob("*.tar")):
+        with tarfile.open(shard) as tar:
+            for member in tar.getmembers():
+                if member.name.endswith("meta.json"):
+                    seen.add(json.loads(tar.extractfile(member).read())["scenario"])
+    assert seen == {"", "HardBreakRoute"}

@@ -63,6 +63,12 @@ class ScenarioSpec:
         }
 
 
+def active_kind(specs: Sequence[ScenarioSpec], progress_m: float) -> str:
+    """The kind of the scenario whose stretch (trigger to clearing) the ego is in, or "" (what
+    each stored dataset frame says)."""
+    return next((s.kind for s in specs if s.trigger_m <= progress_m < s.clear_m), "")
+
+
 class Stage(Protocol):
     """What a scenario may do in the world. Actor ids are the stage's; every actor a scenario
     adds is removed by `remove`, and background-traffic housekeeping leaves them alone."""

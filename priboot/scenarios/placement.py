@@ -35,10 +35,13 @@ def parse_kinds(text: str) -> list[str]:
     return [KINDS[n].name for n in names]
 
 
-def place_scenarios(town: Town, routes: list[_Route], kinds: list[str], seed: int) -> list[_Route]:
+def place_scenarios(
+    town: Town, routes: list[_Route], kinds: list[str], seed: int, require_every_kind: bool = True
+) -> list[_Route]:
     """Each route gets each kind once where the route has room for it (random valid trigger
     points, in order along the route, never overlapping). Raises PribootError when a kind
-    finds room on none of the routes."""
+    finds room on none of the routes (unless not `require_every_kind`: a dataset job over many
+    towns places what each town has room for)."""
     rng = np.random.default_rng(seed)
     placed_routes, placed = [], dict.fromkeys(kinds, 0)
     for route in routes:
@@ -61,7 +64,7 @@ def place_scenarios(town: Town, routes: list[_Route], kinds: list[str], seed: in
             placed[name] += 1
         placed_routes.append(replace(route, scenarios=tuple(sorted(specs, key=lambda s: s.trigger_m))))
     missing = [k for k, n in placed.items() if n == 0]
-    if missing:
+    if missing and require_every_kind:
         raise PribootError(
             f"no route on {town.name!r} has room for scenario kind(s) {', '.join(missing)} "
             "(try more or longer routes, or another town)"
