@@ -124,6 +124,11 @@ class RouteMonitor:
         frames are not scored."""
         self.ended = True
 
+    def _scenario_results(self, last: Frame | None) -> tuple[ScenarioResult, ...]:
+        completed_at_s = last.time_s if self.completed and last is not None else None
+        timeouts = next(d for d in self._detectors if isinstance(d, ScenarioTimeouts))
+        return timeouts.results(completed_at_s)
+
     def finish(self) -> RouteOutcome:
         last = self._previous
         for detector in self._detectors:
@@ -142,5 +147,5 @@ class RouteMonitor:
             frames=len(self._trajectory),
             trajectory_m=np.array(self._trajectory, float).reshape(-1, 2),
             route_m=self.context.path.polyline_m,
-            scenarios=next((d.results() for d in self._detectors if isinstance(d, ScenarioTimeouts)), ()),
+            scenarios=self._scenario_results(last),
         )

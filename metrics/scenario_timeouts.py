@@ -65,9 +65,14 @@ class ScenarioTimeouts(Detector):
                 )
         return events
 
-    def results(self) -> tuple[ScenarioResult, ...]:
-        return tuple(
-            ScenarioResult(s.index, s.kind, self._started_s.get(s.index), self._cleared_s.get(s.index),
-                           s.index in self._timed_out)
-            for s in self.context.scenarios
-        )  # fmt: skip
+    def results(self, completed_at_s: float | None = None) -> tuple[ScenarioResult, ...]:
+        """Each scenario's result; `completed_at_s`: when the route was completed, which clears a
+        scenario under way whose clearing point lies in the last metres (the drive ends there)."""
+        results = []
+        for s in self.context.scenarios:
+            cleared = self._cleared_s.get(s.index)
+            timed_out = s.index in self._timed_out
+            if cleared is None and not timed_out and s.index in self._started_s and completed_at_s is not None:
+                cleared = completed_at_s
+            results.append(ScenarioResult(s.index, s.kind, self._started_s.get(s.index), cleared, timed_out))
+        return tuple(results)

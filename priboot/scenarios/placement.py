@@ -15,6 +15,9 @@ from priboot.scenarios.base import ScenarioSpec
 from priboot.scenarios.spec import kind_spec
 
 SPACING_M = 20.0  # between one scenario's clearing point and the next one's trigger
+# A scenario clears this far before the route's end at least: the route is complete (and the
+# drive over) once the ego is within 10 m of its end (metrics.monitor.GOAL_DISTANCE_M).
+END_MARGIN_M = 15.0
 
 
 class _Route(Protocol):  # priboot.sim.routes.Route, which this lower room does not import
@@ -53,7 +56,7 @@ def place_scenarios(
             clear_after = kind.clear_after_m(params)
             free = [
                 p for p in kind.trigger_points(town, path, params)
-                if p + clear_after <= path.length_m and all(
+                if p + clear_after + END_MARGIN_M <= path.length_m and all(
                     p >= s.clear_m + SPACING_M or p + clear_after + SPACING_M <= s.trigger_m for s in specs
                 )
             ]  # fmt: skip
