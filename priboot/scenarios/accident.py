@@ -12,11 +12,10 @@ from dataclasses import dataclass
 from logs.frame import EgoState
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
-from priboot.scenarios.base import ScenarioKind, check_positive, lane_at, straight_stretch
+from priboot.scenarios.base import ScenarioKind, lane_at, scan_trigger_points, straight_stretch
 
 CAR_LENGTH_M = 4.5
 APPROACH_M = 25.0  # straight lane the ego sees the obstacle over
-STEP_M = 5.0
 QUEUE_CLEARED_M = 40.0
 
 
@@ -31,23 +30,17 @@ class Accident(ScenarioKind):
     class Params:
         distance_m: float = 40.0  # from the trigger to the broken-down car's front bumper
 
-        def __post_init__(self) -> None:
-            check_positive(Accident.name, distance_m=self.distance_m)
-
     @classmethod
     def clear_after_m(cls, params: Params) -> float:
         return params.distance_m + CAR_LENGTH_M + 6.0
 
     @classmethod
     def trigger_points(cls, town: Town, path: RoutePath, params: Params) -> list[float]:
-        points = []
-        progress = STEP_M
-        while progress + params.distance_m + 10.0 < path.length_m:
-            car_m = progress + params.distance_m
-            if straight_stretch(town, path, car_m, APPROACH_M, 2.0):
-                points.append(progress)
-            progress += STEP_M
-        return points
+        return scan_trigger_points(
+            path,
+            cls.clear_after_m(params),
+            lambda p: straight_stretch(town, path, p + params.distance_m, APPROACH_M, 2.0),
+        )
 
     def update(self, ego: EgoState, progress_m: float) -> None:
         for car in self.actor_ids:

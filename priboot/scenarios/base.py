@@ -15,7 +15,7 @@ the one module that talks to SUMO.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Protocol
 
@@ -214,6 +214,8 @@ class ScenarioKind:
     # A static scene (a broken-down car) is set when the drive starts: SUMO will not insert a
     # standing car in front of an approaching one. Its clock still starts at the trigger.
     static: ClassVar[bool] = False
+    # Params' numbers must be positive; these may be zero too
+    zero_allowed: ClassVar[frozenset[str]] = frozenset()
 
     @dataclass(frozen=True)
     class Params:
@@ -242,7 +244,15 @@ class ScenarioKind:
                 raise PribootError(f"scenario {cls.name!r}: parameter {key} must be like {default!r}, got {value!r}")
             if isinstance(value, float) and not math.isfinite(value):
                 raise PribootError(f"scenario {cls.name!r}: parameter {key} must be finite, got {value!r}")
-        return cls.Params(**params)
+        parsed = cls.Params(**params)
+        for f in fields(parsed):
+            value = getattr(parsed, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                continue
+            if not (value >= 0 if f.name in cls.zero_allowed else value > 0):
+                least = ">= 0" if f.name in cls.zero_allowed else "positive"
+                raise PribootError(f"scenario {cls.name!r}: parameter {f.name} must be {least}, got {value!r}")
+        return parsed
 
     @classmethod
     def clear_after_m(cls, params: Any) -> float:
@@ -267,8 +277,14 @@ class ScenarioKind:
         self.actor_ids.clear()
 
 
-def check_positive(kind: str, **values: float) -> None:
-    """A one-line error for the first non-positive parameter."""
-    for key, value in values.items():
-        if not value > 0:
-            raise PribootError(f"scenario {kind!r}: parameter {key} must be positive, got {value!r}")
+def scan_trigger_points(
+    path: RoutePath, clear_after_m: float, fits: Callable[[float], bool], first_m: float = 5.0, step_m: float = 5.0
+) -> list[float]:
+    """Every `step_m` from `first_m` along the route, the progress values where `fits` says the
+    kind has room and it clears before the route's end."""
+    points, progress = [], first_m
+    while progress + clear_after_m < path.length_m:
+        if fits(progress):
+            points.append(progress)
+        progress += step_m
+    return points

@@ -16,14 +16,13 @@ from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.scenarios.base import (
     ScenarioKind,
-    check_positive,
     lane_at,
     progress_on_edge,
     route_edges_from,
+    scan_trigger_points,
     straight_stretch,
 )
 
-STEP_M = 5.0
 FIRST_M = 30.0  # no cut-in while the ego is still pulling away
 MIN_SPEED_MPS = 4.0
 MIN_LEAD_M = 4.0  # a cutter no further ahead than this (its insertion was late) does not cut in
@@ -54,24 +53,18 @@ class StaticCutIn(ScenarioKind):
         max_wait_s: float = 5.0
         change_s: float = 1.5
 
-        def __post_init__(self) -> None:
-            check_positive("StaticCutIn", lead_m=self.lead_m, speed_share=self.speed_share, cut_gap_m=self.cut_gap_m,
-                           max_wait_s=self.max_wait_s, change_s=self.change_s)  # fmt: skip
-
     @classmethod
     def clear_after_m(cls, params: Params) -> float:
         return params.lead_m + 60.0
 
     @classmethod
     def trigger_points(cls, town: Town, path: RoutePath, params: Params) -> list[float]:
-        points, progress = [], FIRST_M
-        while progress + cls.clear_after_m(params) < path.length_m:
+        def fits(progress: float) -> bool:
             place = lane_at(town, path, progress)
-            if (place is not None and neighbour_lane(town, place[0]) is not None
-                    and straight_stretch(town, path, progress, 0.0, params.lead_m + 40.0)):  # fmt: skip
-                points.append(progress)
-            progress += STEP_M
-        return points
+            return (place is not None and neighbour_lane(town, place[0]) is not None
+                    and straight_stretch(town, path, progress, 0.0, params.lead_m + 40.0))  # fmt: skip
+
+        return scan_trigger_points(path, cls.clear_after_m(params), fits, first_m=FIRST_M)
 
     def start(self, ego: EgoState, progress_m: float) -> None:
         self._changed = False

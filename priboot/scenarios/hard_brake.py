@@ -8,14 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from logs.errors import PribootError
 from logs.frame import EgoState
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
-from priboot.scenarios.base import ScenarioKind, check_positive, lane_at, route_edges_from
+from priboot.scenarios.base import ScenarioKind, lane_at, route_edges_from, scan_trigger_points
 
 LEADER_LENGTH_M = 4.5
-STEP_M = 5.0
 MIN_SPEED_MPS = 5.0  # a leader placed ahead of a slow ego still drives off
 
 
@@ -23,6 +21,7 @@ class HardBreakRoute(ScenarioKind):
     name = "HardBreakRoute"
     summary = "the car ahead brakes hard to a stop"
     timeout_s = 60.0
+    zero_allowed = frozenset({"hold_s"})
 
     @dataclass(frozen=True)
     class Params:
@@ -31,23 +30,16 @@ class HardBreakRoute(ScenarioKind):
         decel_mps2: float = 8.0
         hold_s: float = 4.0
 
-        def __post_init__(self) -> None:
-            check_positive(HardBreakRoute.name, gap_m=self.gap_m, cruise_s=self.cruise_s, decel_mps2=self.decel_mps2)
-            if not self.hold_s >= 0:
-                raise PribootError(f"scenario 'HardBreakRoute': parameter hold_s must be >= 0, got {self.hold_s!r}")
-
     @classmethod
     def clear_after_m(cls, params: Params) -> float:
         return params.gap_m + 60.0
 
     @classmethod
     def trigger_points(cls, town: Town, path: RoutePath, params: Params) -> list[float]:
-        points, progress = [], STEP_M
-        while progress + cls.clear_after_m(params) < path.length_m:
-            if lane_at(town, path, progress + params.gap_m + LEADER_LENGTH_M + 2.5) is not None:
-                points.append(progress)
-            progress += STEP_M
-        return points
+        ahead_m = params.gap_m + LEADER_LENGTH_M + 2.5
+        return scan_trigger_points(
+            path, cls.clear_after_m(params), lambda p: lane_at(town, path, p + ahead_m) is not None
+        )
 
     def start(self, ego: EgoState, progress_m: float) -> None:
         self._braked_at_s: float | None = None

@@ -17,9 +17,7 @@ import numpy as np
 from logs.frame import EgoState
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
-from priboot.scenarios.base import ScenarioKind, check_positive, lane_at, straight_stretch
-
-STEP_M = 5.0
+from priboot.scenarios.base import ScenarioKind, lane_at, scan_trigger_points, straight_stretch
 
 
 class DynamicObjectCrossing(ScenarioKind):
@@ -35,27 +33,15 @@ class DynamicObjectCrossing(ScenarioKind):
         min_ego_speed_mps: float = 6.0
         kerb_m: float = 4.0  # how far off the lane's edge the person waits (behind a parked van)
 
-        def __post_init__(self) -> None:
-            check_positive(
-                DynamicObjectCrossing.name,
-                distance_m=self.distance_m,
-                walk_speed_mps=self.walk_speed_mps,
-                min_ego_speed_mps=self.min_ego_speed_mps,
-                kerb_m=self.kerb_m,
-            )
-
     @classmethod
     def clear_after_m(cls, params: Params) -> float:
         return params.distance_m + 6.0
 
     @classmethod
     def trigger_points(cls, town: Town, path: RoutePath, params: Params) -> list[float]:
-        points, progress = [], STEP_M
-        while progress + cls.clear_after_m(params) < path.length_m:
-            if straight_stretch(town, path, progress + params.distance_m, 10.0, 10.0):
-                points.append(progress)
-            progress += STEP_M
-        return points
+        return scan_trigger_points(
+            path, cls.clear_after_m(params), lambda p: straight_stretch(town, path, p + params.distance_m, 10.0, 10.0)
+        )
 
     def start(self, ego: EgoState, progress_m: float) -> None:
         crossing_m = self.spec.trigger_m + self.params.distance_m

@@ -17,7 +17,7 @@ import numpy as np
 from logs.frame import EgoState
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Connection, Town
-from priboot.scenarios.base import ScenarioKind, check_positive, first_crossing
+from priboot.scenarios.base import ScenarioKind, first_crossing
 
 MIN_APPROACH_M = 15.0  # the foe starts at least this far before its stop line
 GIVE_UP_S = 1.0  # an ego this close to the conflict has beaten the foe to it
@@ -83,14 +83,6 @@ class OppositeVehicleRunningRedLight(ScenarioKind):
         distance_m: float = 45.0  # from the trigger to the conflict point
         foe_speed_mps: float = 10.0
         min_ego_speed_mps: float = 6.0
-
-        def __post_init__(self) -> None:
-            check_positive(
-                "OppositeVehicleRunningRedLight",
-                distance_m=self.distance_m,
-                foe_speed_mps=self.foe_speed_mps,
-                min_ego_speed_mps=self.min_ego_speed_mps,
-            )
 
     @classmethod
     def clear_after_m(cls, params: Params) -> float:
