@@ -241,3 +241,17 @@ def test_a_dataset_job_places_its_scenario_kinds_and_every_frame_says_which_is_u
                 if member.name.endswith("meta.json"):
                     seen.add(json.loads(tar.extractfile(member).read())["scenario"])
     assert seen == {"", "HardBreakRoute"}
+
+
+def test_bootstrapping_rounds_drive_routes_with_the_asked_scenario_kinds(grid_town, tmp_path):
+    from priboot.expert.rounds import round_routes
+    from priboot.expert.train_args import TrainArgs
+
+    args = TrainArgs(logs=tmp_path, out=tmp_path / "e.pt", rounds=1, round_routes=3,
+                     round_scenarios="HardBreakRoute,Accident")  # fmt: skip
+    routes = round_routes([grid_town], args, 1)
+    assert len(routes) == 3 and {s.kind for _, r in routes for s in r.scenarios} == {"HardBreakRoute", "Accident"}
+    plain = round_routes([grid_town], TrainArgs(logs=tmp_path, out=tmp_path / "e.pt", rounds=1, round_routes=3), 1)
+    assert [r.edges for _, r in plain] == [r.edges for _, r in routes] and all(not r.scenarios for _, r in plain)
+    with pytest.raises(PribootError, match="unknown scenario kind 'Meteor'"):
+        TrainArgs(logs=tmp_path, out=tmp_path / "e.pt", round_scenarios="Meteor")

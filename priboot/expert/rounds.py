@@ -20,7 +20,8 @@ from priboot.expert.resume import Progress, TrainingState, history_dict, random_
 from priboot.expert.samples import Samples
 from priboot.expert.train_args import TrainArgs
 from priboot.map.town import Town
-from priboot.sim.routes import sample_routes
+from priboot.scenarios.placement import parse_kinds, place_scenarios
+from priboot.sim.routes import Route, sample_routes
 
 ROUND_ROUTE_LENGTH_M = 400.0
 
@@ -36,6 +37,22 @@ def round_route_counts(n_towns: int, routes: int, round_number: int) -> list[int
     extra = routes % n_towns
     start = (round_number - 1) * extra
     return [routes // n_towns + (1 if (k - start) % n_towns < extra else 0) for k in range(n_towns)]
+
+
+def round_routes(towns: list[Town], args: TrainArgs, round_number: int) -> list[tuple[Town, Route]]:
+    """The routes the expert drives in round `round_number`, shared out over the towns, with
+    `args.round_scenarios` placed on them where they have room (the teacher then labels how
+    each kind of trouble is met)."""
+    routes = []
+    kinds = parse_kinds(args.round_scenarios) if args.round_scenarios else []
+    for town, count in zip(towns, round_route_counts(len(towns), args.round_routes, round_number), strict=True):
+        if count:
+            seed = args.seed * 1000 + round_number
+            sampled = sample_routes(town, count, ROUND_ROUTE_LENGTH_M, seed, args.round_density)
+            if kinds:
+                sampled = place_scenarios(town, sampled, kinds, seed, require_every_kind=False)
+            routes += [(town, route) for route in sampled]
+    return routes
 
 
 def bootstrap_rounds(
@@ -72,11 +89,7 @@ def bootstrap_rounds(
         policy.stop_below_mps = ROUND_STOP_BELOW_MPS
         agent = ExpertAgent(policy=policy)
         parts, scores, kinds = [], [], Counter()
-        routes = []
-        for town, count in zip(towns.values(), round_route_counts(len(towns), args.round_routes, r), strict=True):
-            if count:
-                sampled = sample_routes(town, count, ROUND_ROUTE_LENGTH_M, args.seed * 1000 + r, args.round_density)
-                routes += [(town, route) for route in sampled]
+        routes = round_routes(list(towns.values()), args, r)
         for town, route in tqdm(routes, desc=f"round {r}: expert drives", unit="route"):
             result = rollout(town, route, agent, every=args.sample.every)
             parts.append(result.samples)

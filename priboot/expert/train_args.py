@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from logs.errors import PribootError
+from priboot.scenarios.placement import parse_kinds
 
 
 def _option(default: object, help_text: str) -> object:
@@ -54,6 +55,8 @@ class TrainArgs:
     round_routes: int = _option(12, "routes the expert drives per bootstrapping round")
     round_epochs: int = _option(3, "epochs per round")
     round_density: str = "regular"
+    round_scenarios: str = _option("", "scenario kinds (comma-separated, priboot scenarios list) placed on the "
+                                   "rounds' routes where they have room")  # fmt: skip
     threads: int = _option(2, "torch threads")
     render_workers: int = 2
     sample: SampleConfig = field(default_factory=SampleConfig)
@@ -65,5 +68,7 @@ class TrainArgs:
                 raise PribootError(f"{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.rounds < 0:
             raise PribootError(f"rounds must be >= 0, got {self.rounds}")
+        if self.round_scenarios:
+            parse_kinds(self.round_scenarios)  # a one-line error naming an unknown kind
         if not 0.0 < self.val_fraction < 1.0:
             raise PribootError(f"val-fraction must lie in (0, 1), got {self.val_fraction}")
