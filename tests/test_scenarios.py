@@ -87,6 +87,7 @@ def test_a_scenario_clearing_beyond_the_route_end_is_refused(grid_town):
         validate_route(grid_town, late)
 
 
+@pytest.mark.slow
 def test_placed_scenarios_lie_at_valid_points_in_order_without_overlap(grid_town):
     routes = sample_routes(grid_town, 3, min_length_m=400.0, seed=4, density="empty")
     kinds = [k.name for k in SCENARIO_KINDS if k.name != "OppositeVehicleTakingPriority"]
@@ -243,6 +244,7 @@ def test_a_dataset_job_places_its_scenario_kinds_and_every_frame_says_which_is_u
     assert seen == {"", "HardBreakRoute"}
 
 
+@pytest.mark.slow
 def test_bootstrapping_rounds_drive_routes_with_the_asked_scenario_kinds(grid_town, tmp_path):
     from priboot.expert.rounds import round_routes
     from priboot.expert.train_args import TrainArgs
