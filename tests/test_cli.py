@@ -155,6 +155,7 @@ def test_logs_commands_report_bad_input(tmp_path, capsys):
     assert "is not SUMO FCD output" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # in the full suite; the fast set stays under 3 min
 def test_bev_render_show_and_presets(tmp_path, capsys):
     logs_dir = tmp_path / "logs"
     args = ["logs", "record", "--town", "grid", "--count", "1", "--min-length-m", "150", "--density", "regular"]

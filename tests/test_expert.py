@@ -60,6 +60,7 @@ def test_samples_have_the_shapes_the_centre_line_path_and_the_logged_speed_as_la
     np.testing.assert_allclose(gaps, 1.5, atol=0.05)  # 1.5 m apart along the line
 
 
+@pytest.mark.slow  # in the full suite; the fast set stays under 3 min
 def test_perturbed_copies_are_labelled_from_their_own_offset_to_the_centre_line(small_logs):
     config = SampleConfig(perturb_fraction=1.0, lateral_m=1.0, heading_deg=12.0)
     samples = samples_from_log(small_logs[0], BEV, config)

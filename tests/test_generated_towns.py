@@ -50,6 +50,7 @@ def test_seeds_give_different_towns_and_families_their_geometry():
     assert len(directed) < 2 * len(pairs)  # some streets carry one direction only
 
 
+@pytest.mark.slow  # in the full suite; the fast set stays under 3 min
 def test_names_and_ranges_and_their_errors(tmp_path, capsys):
     assert expand_town_names(("grid", "gen:grid:2-4")) == ("grid", "gen:grid:2", "gen:grid:3", "gen:grid:4")
     for bad, message in (("gen:maze:1", "unknown generated-town family 'maze'"), ("gen:grid", "gen:<family>:<seed>"),

@@ -195,6 +195,7 @@ def _any_frame():
     )
 
 
+@pytest.mark.slow  # in the full suite; the fast set stays under 3 min
 def test_same_route_seed_and_profile_give_identical_logs_another_seed_differs(
     recorded, grid_town, short_route, tmp_path
 ):
