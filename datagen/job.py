@@ -105,6 +105,8 @@ class JobSpec:
         data = self.to_dict()
         for key in ("out", "workers", "retries"):
             data.pop(key)
+        if not data["routes"].get("scenarios"):
+            data["routes"].pop("scenarios", None)  # a job from before scenarios keeps its fingerprint (it resumes)
         data["checkpoint_sha256"] = _checkpoint_digest(self)
         # the files' content, not just their names: a route file or network edited in place is another job
         files = (*self.routes.files, *(t for t in self.routes.towns if t.endswith((".net.xml", ".net.xml.gz"))))
