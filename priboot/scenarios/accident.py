@@ -45,11 +45,19 @@ class Accident(ScenarioKind):
     def update(self, ego: EgoState, progress_m: float) -> None:
         for car in self.actor_ids:
             self.stage.clear_queue_behind(car, QUEUE_CLEARED_M)
+        self.stage.clear_standing_on(self._inflow)  # a queue spilling back into the junction
+
+    def _junction_lanes_into(self, lane_id: str) -> list[str]:
+        """The junction lanes that lead onto `lane_id`."""
+        vias = [v for c in self.town.connections if c.to_lane == lane_id for v in c.via_lanes]
+        return sorted(set(vias))
 
     def start(self, ego: EgoState, progress_m: float) -> None:
         place = lane_at(self.town, self.path, self.spec.trigger_m + self.params.distance_m)
+        self._inflow: list[str] = []
         if place is None:
             return
+        self._inflow = self._junction_lanes_into(place[0])
         vehicle = self.stage.add_vehicle(self.actor_name("car"), place[0], place[1], 0.0)
         if vehicle is not None:
             self.stage.hold(vehicle)

@@ -116,6 +116,10 @@ class Stage(Protocol):
 
     def remove(self, actor_id: str) -> None: ...
 
+    def clear_standing_on(self, lane_ids: Sequence[str]) -> None:
+        """Background traffic standing on these lanes is taken away (never the ego)."""
+        ...
+
     def clear_queue_behind(self, vehicle_id: str, within_m: float) -> None:
         """Background traffic standing behind the vehicle within `within_m` is taken away (SUMO's
         drivers never pass a broken-down car through the opposite lane; the leaderboard's

@@ -102,12 +102,24 @@ class SumoStage:
         except libsumo.TraCIException:
             return None
 
-    def clear_queue_behind(self, vehicle_id: str, within_m: float) -> None:
+    def clear_standing_on(self, lane_ids: Sequence[str]) -> None:
         with contextlib.suppress(libsumo.TraCIException):
-            follower, gap_m = libsumo.vehicle.getFollower(vehicle_id, within_m)
-            queued = follower and follower != EGO_ID and follower not in self.actor_ids and gap_m <= within_m
-            if queued and libsumo.vehicle.getSpeed(follower) < 0.1:
-                libsumo.vehicle.remove(follower)
+            for lane_id in lane_ids:
+                for other in libsumo.lane.getLastStepVehicleIDs(lane_id):
+                    if other != EGO_ID and other not in self.actor_ids and libsumo.vehicle.getSpeed(other) < 0.1:
+                        libsumo.vehicle.remove(other)
+
+    def clear_queue_behind(self, vehicle_id: str, within_m: float) -> None:
+        # every lane of the car's edge: a queue may stand in the next lane too (SUMO's getFollower
+        # sees the car's own lane only)
+        with contextlib.suppress(libsumo.TraCIException):
+            edge, position_m = libsumo.vehicle.getRoadID(vehicle_id), libsumo.vehicle.getLanePosition(vehicle_id)
+            for other in libsumo.edge.getLastStepVehicleIDs(edge):
+                if other == EGO_ID or other in self.actor_ids:
+                    continue
+                behind_m = position_m - libsumo.vehicle.getLanePosition(other)
+                if 0.0 < behind_m <= within_m and libsumo.vehicle.getSpeed(other) < 0.1:
+                    libsumo.vehicle.remove(other)
 
     def remove(self, actor_id: str) -> None:
         with contextlib.suppress(libsumo.TraCIException):
