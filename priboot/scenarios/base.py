@@ -136,14 +136,23 @@ class RouteLane:
     end_progress_m: float
 
 
+_ROUTE_LANES: list[tuple[RoutePath, list[RouteLane]]] = []  # the last few paths' (a path is immutable)
+
+
 def route_lanes(town: Town, path: RoutePath) -> list[RouteLane]:
-    """The route's normal lanes with their progress span (junction lanes lie between them)."""
+    """The route's normal lanes with their progress span (junction lanes lie between them).
+    Kept for the last few paths: placement scans and a cut-in's every step ask again."""
+    for cached, spans in _ROUTE_LANES:
+        if cached is path:
+            return spans
     spans = []
     for lane_id in path.lane_ids:
         shape = town.lanes[lane_id].shape_m
         arcs, _, _ = project_onto_polyline(np.array([shape[0], shape[-1]]), path.polyline_m)
         start, end = float(arcs[0]) - path.start_m, float(arcs[1]) - path.start_m
         spans.append(RouteLane(lane_id, start, max(end, start)))
+    _ROUTE_LANES.insert(0, (path, spans))
+    del _ROUTE_LANES[4:]
     return spans
 
 

@@ -14,8 +14,6 @@ from priboot.map.town import Town
 from priboot.scenarios import KINDS
 from priboot.scenarios.base import ScenarioKind, ScenarioSpec, Stage
 
-NOT_ACTIVE = -1
-
 
 class ScenarioDirector:
     def __init__(self, specs: tuple[ScenarioSpec, ...], town: Town, path: RoutePath, stage: Stage) -> None:
@@ -46,10 +44,3 @@ class ScenarioDirector:
         if 0 <= index < len(self.scenarios):
             self.scenarios[index].stop()
             self._finished[index] = True
-
-    def active_index(self) -> int:
-        """The scenario under way (started, not yet passed or abandoned), NOT_ACTIVE if none."""
-        return next((i for i in range(len(self.scenarios)) if self._started[i] and not self._finished[i]), NOT_ACTIVE)
-
-    def actor_ids(self) -> set[str]:
-        return {a for s in self.scenarios for a in s.actor_ids}
