@@ -72,6 +72,7 @@ def test_the_documented_default_job_reads_back_as_the_default(tmp_path, capsys):
         ('workers = "2"', "workers must be int"),
         ("[routes]\ntwons = ['grid']", "routes.twons is not a job key"),
         ("[routes]\ndensities = ['rush']", "routes.densities has unknown density 'rush'"),
+        ("[routes]\nscenarios = ['Meteor']", "routes.scenarios has unknown scenario kind 'Meteor'"),
         ("[routes]\ncount = 1.5", "routes.count must be int"),
         ("[routes]\nfiles = ['missing.json']", "routes.files names no file"),
         ("[store]\nfields = ['bev', 'lidar']", "store.fields has unknown field 'lidar'"),

@@ -257,3 +257,13 @@ def test_bootstrapping_rounds_drive_routes_with_the_asked_scenario_kinds(grid_to
     assert [r.edges for _, r in plain] == [r.edges for _, r in routes] and all(not r.scenarios for _, r in plain)
     with pytest.raises(PribootError, match="unknown scenario kind 'Meteor'"):
         TrainArgs(logs=tmp_path, out=tmp_path / "e.pt", round_scenarios="Meteor")
+
+
+@pytest.mark.slow  # a CLI subprocess; the fast set stays under 3 min
+def test_scenarios_list_names_every_kind_with_its_aliases_and_parameters():
+    out = subprocess.run([sys.executable, "-m", "priboot", "scenarios", "list"], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    for kind in SCENARIO_KINDS:
+        assert all(name in out.stdout for name in (kind.name, *kind.aliases))
+    assert "distance_m=40.0" in out.stdout
