@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -425,3 +426,14 @@ def test_route_progress_and_polyline_arc_meet_at_the_start_offset(grid_town, gri
     np.testing.assert_array_equal(path.point_along(12.0, ahead), path.point_at(path.start_m + 12.0 + ahead))
     projected, _ = path.project(path.point_along(20.0), None)
     assert projected == pytest.approx(20.0, abs=0.05)  # project reports progress, not polyline arc
+
+
+def test_a_resumed_run_may_add_rounds_and_scenario_kinds_but_not_change_what_it_learns_from(tmp_path):
+    from priboot.expert.resume import fingerprint
+    from priboot.expert.train import TrainArgs
+
+    args = TrainArgs(logs=tmp_path, out=tmp_path / "e.pt")
+    same = fingerprint(args, ["abc"])
+    assert fingerprint(replace(args, rounds=9, round_scenarios="Accident,StaticCutIn"), ["abc"]) == same
+    assert fingerprint(replace(args, lr=args.lr * 2), ["abc"]) != same
+    assert fingerprint(args, ["abd"]) != same

@@ -12,8 +12,10 @@ Beside the checkpoint, `<out>.state/` holds:
 A resumed run continues bit for bit where the interrupted one would have gone (the samples of
 the logs are rendered again: they are a function of the logs and the seed). The run's
 fingerprint (every training argument but the output, the thread and worker counts and the
-number of rounds, and the logs' sha256) must match: `--rounds` may grow, so a finished run can
-be given more rounds until its closed-loop score levels off.
+number of rounds and the rounds' scenario kinds, and the logs' sha256) must match: `--rounds`
+may grow, so a finished run can be given more rounds until its closed-loop score levels off, and
+`--round-scenarios` may change, so that rounds not yet driven meet scenarios (a curriculum:
+scenario-free rounds first; each round's report in the history names the kinds it met).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ if TYPE_CHECKING:
     from priboot.expert.train_args import TrainArgs
 
 STATE_VERSION = 3  # 2: path offsets (priboot.expert.path) instead of waypoints; 3: speed profiles
-_NOT_FINGERPRINTED = ("out", "threads", "render_workers", "rounds", "resume")
+_NOT_FINGERPRINTED = ("out", "threads", "render_workers", "rounds", "round_scenarios", "resume")
 
 
 def state_dir(out: Path) -> Path:

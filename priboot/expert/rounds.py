@@ -99,12 +99,14 @@ def bootstrap_rounds(
             kinds.update(e.kind.value for e in result.outcome.events)
         new = Samples.concat(parts)
         ds, rc, irs = (float(np.mean([s[i] for s in scores])) for i in range(3))
+        met = Counter(spec.kind for _, route in routes for spec in route.scenarios)
         report = {"round": r, "routes": len(routes), "ds": ds, "rc": rc, "irs": irs, "infractions": dict(kinds),
-                  "new_samples": len(new)}  # fmt: skip
+                  "new_samples": len(new), "scenarios": dict(met)}  # fmt: skip
         history.rounds.append(report)
         tqdm.write(
-            f"round {r}: the expert drove {len(routes)} routes: DS {ds:.1f}, RC {rc:.1f}, IRS {irs:.1f}, "
-            f"infractions {dict(kinds) or 'none'}; {len(new)} labelled samples join the training set"
+            f"round {r}: the expert drove {len(routes)} routes ({sum(met.values())} scenarios): DS {ds:.1f}, "
+            f"RC {rc:.1f}, IRS {irs:.1f}, infractions {dict(kinds) or 'none'}; {len(new)} labelled samples join "
+            "the training set"
         )
         train_samples = Samples.concat([train_samples, new])
         history.markers.append((len(history.train), f"round {r}"))
