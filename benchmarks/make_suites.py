@@ -30,6 +30,8 @@ from priboot.towns.sumo_networks import HELD_OUT
 
 # 2: lb2's minimum speed as the leaderboard computes it (every vehicle around the ego, metrics.traffic_speed)
 SUITE_VERSION = 2
+# The scenarios suite's own: 3, eight kinds, and obstacles placed with room for the way back
+SCENARIOS_VERSION = 3
 TRAINING_TOWNS = ("grid", "arterial", "spider")
 SIZES = {  # routes per training town, unseen town, generated towns per family, per held-out network
     "small": (2, 3, 1, 1),
@@ -83,7 +85,7 @@ def build_scenarios(workers: int) -> Suite:
         for f, family in enumerate(FAMILIES):
             routes += _scenario_routes(kind, f"gen:{family}:{1000 + k}", on_generated, 7400 + 10 * k + f)
         conditions.append(Condition(kind, f"{KINDS[kind].summary}: built-in towns and generated ones", tuple(routes)))
-    return with_autopilot(Suite("scenarios", SUITE_VERSION, WHAT["scenarios"], tuple(conditions)), workers)
+    return with_autopilot(Suite("scenarios", SCENARIOS_VERSION, WHAT["scenarios"], tuple(conditions)), workers)
 
 
 def build(name: str, workers: int) -> Suite:
@@ -111,7 +113,7 @@ def with_autopilot(suite: Suite, workers: int) -> Suite:
     """The suite with the autopilot's figures, driven now, stored in every condition."""
     driven = drive_conditions(suite.conditions, ("autopilot",), "", workers, progress=True)
     stored = tuple(replace(c, autopilot=figures(driven[(c.name, "autopilot")])) for c in suite.conditions)
-    return replace(suite, suite_version=SUITE_VERSION, conditions=stored)
+    return replace(suite, conditions=stored)
 
 
 def main() -> None:

@@ -25,6 +25,7 @@ class ActorClass(IntEnum):
     MOTORCYCLE = 4
     EMERGENCY = 5
     PEDESTRIAN = 6
+    STATIC = 7  # a static obstacle a scenario places (a traffic cone): the leaderboard's static props
 
 
 ACTOR_CLASS_NAMES: tuple[str, ...] = tuple(c.name.lower() for c in ActorClass)

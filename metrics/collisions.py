@@ -64,16 +64,19 @@ class ActorCollisions(Detector):
             if not self._contacts.touch(actor_id, frame.time_s):
                 continue
             actor_class = int(actors.actor_class[i])
-            kind = (
-                InfractionKind.COLLISION_PEDESTRIAN
-                if actor_class == ActorClass.PEDESTRIAN
-                else InfractionKind.COLLISION_VEHICLE
-            )
+            kind = _COLLISION_KIND.get(actor_class, InfractionKind.COLLISION_VEHICLE)
             class_name = ACTOR_CLASS_NAMES[actor_class]
             other_speed = float(np.hypot(*actors.velocity_mps[i]))
             description = f"hit {class_name} {actor_id} at {ego.speed_mps:.1f} m/s (it moved at {other_speed:.1f} m/s)"
             events.append(Infraction.at_ego(frame, kind, description, other_id=actor_id, other_class=class_name))
         return events
+
+
+# The leaderboard counts static props (cones) as layout: CollisionTest's "static" collisions
+_COLLISION_KIND = {
+    ActorClass.PEDESTRIAN: InfractionKind.COLLISION_PEDESTRIAN,
+    ActorClass.STATIC: InfractionKind.COLLISION_LAYOUT,
+}
 
 
 class LayoutCollisions(Detector):

@@ -15,9 +15,11 @@
   FLOW_HEADING_DEG of the ego, the flow the ego drives in. It does not count cross traffic that
   has green while the ego waits at a red light, so it is higher than the leaderboard's.
 - Yield to an emergency vehicle: an emergency vehicle with its blue light on is behind the
-  ego in its lane (up to EV_BEHIND_M back, within EV_LATERAL_M of the ego's axis, heading within
-  EV_HEADING_DEG of the ego's) for EV_WAIT_S (15 s, the leaderboard's waiting threshold) without
-  getting past. One event per emergency vehicle.
+  ego in its lane (up to EV_BEHIND_M back along the way the ego came, within EV_LATERAL_M of
+  it, heading within EV_HEADING_DEG of the ego's there) for EV_WAIT_S (15 s, the leaderboard's
+  waiting threshold) without getting past. One event per emergency vehicle. "The way the ego
+  came" is its trail over the last EV_BEHIND_M (a straight line behind it at the start), so an
+  emergency vehicle following it through a turn stays behind it.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 from logs.frame import ActorClass, Frame
 from metrics.context import Detector, RouteContext
 from metrics.events import Infraction, InfractionKind
+from priboot.map.geometry import project_onto_polyline
 
 MIN_SPEED_CHECKPOINTS = 4
 LAST_CHECKPOINT_FRACTION = 0.95
@@ -37,6 +40,9 @@ EV_BEHIND_M = 25.0
 EV_LATERAL_M = 1.75
 EV_HEADING_DEG = 45.0
 EV_WAIT_S = 15.0
+TRAIL_STEP_M = 0.5
+_NOT_TRAFFIC_FLOW = (ActorClass.PEDESTRIAN, ActorClass.STATIC)
+_NOT_TRAFFIC = (*_NOT_TRAFFIC_FLOW, ActorClass.BICYCLE)
 
 
 def background_speeds_mps(frame: Frame, reference: str) -> np.ndarray:
@@ -44,9 +50,9 @@ def background_speeds_mps(frame: Frame, reference: str) -> np.ndarray:
     actors = frame.actors
     if reference == "flow":
         heading = np.abs(np.degrees(np.remainder(actors.pose[:, 2] - frame.ego.yaw_rad + np.pi, 2 * np.pi) - np.pi))
-        chosen = (actors.actor_class != ActorClass.PEDESTRIAN) & (heading <= FLOW_HEADING_DEG)
+        chosen = ~np.isin(actors.actor_class, _NOT_TRAFFIC_FLOW) & (heading <= FLOW_HEADING_DEG)
     else:
-        chosen = (actors.actor_class != ActorClass.PEDESTRIAN) & (actors.actor_class != ActorClass.BICYCLE)
+        chosen = ~np.isin(actors.actor_class, _NOT_TRAFFIC)
     return np.linalg.norm(actors.velocity_mps[chosen], axis=1)
 
 
@@ -100,18 +106,42 @@ class EmergencyVehicleYield(Detector):
         super().__init__(context)
         self._behind_since_s: dict[str, float] = {}
         self._reported: set[str] = set()
+        self._trail: list[tuple[float, float]] = []  # the ego's past positions, oldest first
+
+    def _update_trail(self, frame: Frame) -> np.ndarray:
+        """The ego's trail, from EV_BEHIND_M back (at least) to its centre now, (K, 2)."""
+        ego = frame.ego
+        if not self._trail:
+            back = (ego.x_m - EV_BEHIND_M * math.cos(ego.yaw_rad), ego.y_m - EV_BEHIND_M * math.sin(ego.yaw_rad))
+            self._trail = [back]
+        if math.dist(self._trail[-1], (ego.x_m, ego.y_m)) >= TRAIL_STEP_M:
+            self._trail.append((ego.x_m, ego.y_m))
+        here = [(ego.x_m, ego.y_m)] if math.dist(self._trail[-1], (ego.x_m, ego.y_m)) > 1e-6 else []
+        trail = np.array([*self._trail, *here])
+        lengths = np.hypot(*np.diff(trail, axis=0).T)
+        behind = np.cumsum(lengths[::-1])[::-1]  # from each point to the ego's centre
+        keep = int(np.searchsorted(-behind, -EV_BEHIND_M, side="right"))  # the last point beyond the reach
+        first = max(keep - 1, 0)
+        del self._trail[:first]
+        return trail[first:]
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         actors, ego = frame.actors, frame.ego
+        trail = self._update_trail(frame)
         blue = np.flatnonzero(actors.blue_light) if len(actors) else np.zeros(0, int)
         behind_now = set()
         c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
-        for i in blue.tolist():
-            dx, dy = actors.pose[i, 0] - ego.x_m, actors.pose[i, 1] - ego.y_m
-            along, lateral = c * dx + s * dy, -s * dx + c * dy
-            heading = abs(math.degrees(math.remainder(actors.pose[i, 2] - ego.yaw_rad, 2 * math.pi)))
-            if -EV_BEHIND_M <= along < 0.0 and abs(lateral) <= EV_LATERAL_M and heading <= EV_HEADING_DEG:
-                behind_now.add(str(actors.ids[i]))
+        if len(blue) and len(trail) >= 2:
+            arc, lateral, segment = project_onto_polyline(actors.pose[blue, :2], trail)
+            back = float(np.sum(np.hypot(*np.diff(trail, axis=0).T))) - arc
+            way = trail[segment + 1] - trail[segment]
+            trail_yaw = np.arctan2(way[:, 1], way[:, 0])  # the ego's heading where it was there
+            for k, i in enumerate(blue.tolist()):
+                dx, dy = actors.pose[i, 0] - ego.x_m, actors.pose[i, 1] - ego.y_m
+                heading = abs(math.degrees(math.remainder(actors.pose[i, 2] - trail_yaw[k], 2 * math.pi)))
+                in_lane = abs(lateral[k]) <= EV_LATERAL_M and 0.0 < back[k] <= EV_BEHIND_M
+                if in_lane and c * dx + s * dy < 0.0 and heading <= EV_HEADING_DEG:
+                    behind_now.add(str(actors.ids[i]))
         for gone in set(self._behind_since_s) - behind_now:
             del self._behind_since_s[gone]
         events = []

@@ -310,6 +310,24 @@ def test_holding_an_emergency_vehicle_behind_for_15_s_fails_to_yield(grid_contex
     assert run(EmergencyVehicleYield(grid_context), frames(40.0, 20)) == []  # too far back to be held
 
 
+def test_an_emergency_vehicle_held_behind_through_a_turn_is_still_behind(grid_context):
+    """It follows the ego's trail round a tight bend: beside the ego's axis, but in its lane."""
+    radius_m, speed_mps, behind_m = 12.0, 3.0, 10.0
+
+    def pose(arc_m):  # on a circle about the origin, driving anticlockwise
+        a = arc_m / radius_m
+        return radius_m * math.cos(a), radius_m * math.sin(a), a + math.pi / 2
+
+    frames = []
+    for k in range(41):
+        t = k * 0.5
+        x, y, yaw = pose(speed_mps * t)
+        ev = make_actors(["ev1"], [ActorClass.EMERGENCY], [list(pose(speed_mps * t - behind_m))], blue=[True])
+        frames.append(make_frame(t, x, y, yaw, actors=ev))
+    events = run(EmergencyVehicleYield(grid_context), frames)
+    assert [(e.kind, e.other_id) for e in events] == [(K.YIELD_EMERGENCY_VEHICLE, "ev1")]
+
+
 def test_monitor_completes_at_99_percent_within_10_m_and_ends_on_route_end_events(grid_town, grid_routes):
     route = grid_routes[0]
     path = build_route_path(grid_town, route.edges, route.start_offset_m)

@@ -89,8 +89,9 @@ def test_a_scenario_clearing_beyond_the_route_end_is_refused(grid_town):
 
 @pytest.mark.slow
 def test_placed_scenarios_lie_at_valid_points_in_order_without_overlap(grid_town):
-    routes = sample_routes(grid_town, 3, min_length_m=400.0, seed=4, density="empty")
-    kinds = [k.name for k in SCENARIO_KINDS if k.name != "OppositeVehicleTakingPriority"]
+    routes = sample_routes(grid_town, 5, min_length_m=400.0, seed=4, density="empty")
+    # the grid has no room for a yield to an emergency vehicle (two lanes the same way for 80 m)
+    kinds = [k.name for k in SCENARIO_KINDS if k.name not in ("OppositeVehicleTakingPriority", "YieldToEmergencyVehicle")]
     placed = place_scenarios(grid_town, routes, kinds, seed=0)
     assert place_scenarios(grid_town, routes, kinds, seed=0) == placed  # deterministic for a seed
     for route in placed:
@@ -149,12 +150,24 @@ def test_scenario_specs_compare_by_value():
 # ---- each kind driven --------------------------------------------------------------------------
 # The labeller passes (no collision, no timeout); `blind` (the route at the limit, nothing
 # else seen) collides or times out.
-DRIVEN = ["Accident", "DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleRunningRedLight", "StaticCutIn"]
-FAILURE = {K.COLLISION_PEDESTRIAN, K.COLLISION_VEHICLE, K.SCENARIO_TIMEOUT}
+DRIVEN = [
+    "Accident",
+    "ConstructionObstacle",
+    "DynamicObjectCrossing",
+    "HardBreakRoute",
+    "OppositeVehicleRunningRedLight",
+    "StaticCutIn",
+    "YieldToEmergencyVehicle",
+]
+FAILURE = {
+    K.COLLISION_PEDESTRIAN, K.COLLISION_VEHICLE, K.COLLISION_LAYOUT, K.SCENARIO_TIMEOUT, K.YIELD_EMERGENCY_VEHICLE
+}  # fmt: skip
+# The kinds that need two lanes the same way: towns whose roads have them
+KIND_TOWNS = {"StaticCutIn": ("arterial", 250.0), "YieldToEmergencyVehicle": ("random", 400.0)}
 
 
-def _scenario_route(town, kind):
-    routes = sample_routes(town, 12, min_length_m=250.0, seed=7, density="empty")
+def _scenario_route(town, kind, min_length_m=250.0):
+    routes = sample_routes(town, 12, min_length_m=min_length_m, seed=7, density="empty")
     for route in routes:
         path = build_route_path(town, route.edges, route.start_offset_m)
         points = KINDS[kind].trigger_points(town, path, KINDS[kind].parse_params({}))
@@ -174,8 +187,9 @@ def _scenario_events(town, route, agent):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", DRIVEN)
 def test_the_labeller_passes_each_kind_and_blind_fails_it(grid_town, kind):
-    town = grid_town if kind != "StaticCutIn" else Town.load("arterial")  # the grid's roads have a lane each way
-    route = _scenario_route(town, kind)
+    name, length_m = KIND_TOWNS.get(kind, ("grid", 250.0))
+    town = grid_town if name == "grid" else Town.load(name)
+    route = _scenario_route(town, kind, length_m)
     result, failures = _scenario_events(town, route, "labeller")
     assert failures == [] and result.finished, (kind, result.outcome.events)
     _, failures = _scenario_events(town, route, "blind")

@@ -1,10 +1,12 @@
-"""Passing a broken-down car: the labeller's path swings left around an obstacle standing in the
-ego's lane, into the next lane or the opposite one (Leaderboard 2.0 allows that invasion in its
-obstacle scenarios), when that side is road and no traffic comes there.
+"""Passing a broken-down car or a coned-off stretch: the labeller's path swings left around the
+obstacles standing in the ego's lane, into the next lane or the opposite one (Leaderboard 2.0
+allows that invasion in its obstacle scenarios), when that side is road and no traffic comes
+there.
 
 The detour is a lateral offset along the route (+ = left of its centre line): a smooth ramp of
 RAMP_M up to `offset_m` ending PASS_MARGIN_M behind the obstacle's rear, held past its front by
-PASS_MARGIN_M, and a ramp back. The labeller's path label is that profile (the recovery fade of
+PASS_MARGIN_M, and a ramp back. Obstacles closer to each other than a ramp back and out again
+(a row of cones) are passed in one detour. The labeller's path label is that profile (the recovery fade of
 priboot.expert.path toward it), and its leader test looks along the detoured line, so the
 obstacle no longer stops the ego once the way is clear.
 
@@ -36,6 +38,7 @@ BAND_M = 1.8  # half the width of the strip the detour uses, about its line
 # within the bends' limit: the detour is driven at no more than this.
 LATERAL_ACCEL_MPS2 = 4.0
 WAIT_BACK_M = 8.0  # where the ego waits behind the obstacle for the way to clear: room to swing out
+GROUP_GAP_M = 2.0 * (RAMP_M + PASS_MARGIN_M)  # obstacles nearer each other than this: one detour
 
 
 def ramp_speed_mps(offset_m: float) -> float:
@@ -49,10 +52,10 @@ def smoothstep(u: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Detour:
-    """A lateral offset profile around one obstacle, in route progress (m)."""
+    """A lateral offset profile around one obstacle or a row of them, in route progress (m)."""
 
-    obstacle_id: str
-    rear_m: float  # the obstacle's rear and front along the route
+    obstacle_ids: frozenset[str]
+    rear_m: float  # the obstacles' rear and front along the route
     front_m: float
     offset_m: float
 
@@ -82,8 +85,8 @@ def line_points(path: RoutePath, progress_m: np.ndarray, offset_m: np.ndarray) -
 
 
 def find_detour(frame: Frame, town: Town, path: RoutePath, obstacle_ids: set[str], ego_width_m: float) -> Detour | None:
-    """A detour around the nearest obstacle standing in the route's lane ahead, or None (none
-    there, or the left side is not road all along)."""
+    """A detour around the nearest obstacle standing in the route's lane ahead, and those that
+    follow it within GROUP_GAP_M, or None (none there, or the left side is not road all along)."""
     actors = frame.actors
     if not obstacle_ids or not len(actors):
         return None
@@ -91,7 +94,7 @@ def find_detour(frame: Frame, town: Town, path: RoutePath, obstacle_ids: set[str
     if not rows:
         return None
     s = frame.route.distance_along_m
-    best: Detour | None = None
+    found: list[Detour] = []
     for i in rows:
         corners = footprint_corners(actors.pose[i : i + 1], actors.extent_m[i : i + 1])[0]
         arc, lateral, _ = project_onto_polyline(corners, path.polyline_m)
@@ -99,10 +102,17 @@ def find_detour(frame: Frame, town: Town, path: RoutePath, obstacle_ids: set[str
         if progress.max() < s or progress.min() > s + LOOK_AHEAD_M or lateral.min() > 1.5 or lateral.max() < -1.5:
             continue
         offset = float(lateral.max()) + CLEARANCE_M + 0.5 * ego_width_m
-        detour = Detour(str(actors.ids[i]), float(progress.min()), float(progress.max()), offset)
-        if best is None or detour.rear_m < best.rear_m:
-            best = detour
-    if best is None or not _on_road(town, path, best, ego_width_m):
+        found.append(Detour(frozenset({str(actors.ids[i])}), float(progress.min()), float(progress.max()), offset))
+    if not found:
+        return None
+    found.sort(key=lambda d: d.rear_m)
+    best = found[0]
+    for later in found[1:]:
+        if later.rear_m > best.front_m + GROUP_GAP_M:
+            break
+        best = Detour(best.obstacle_ids | later.obstacle_ids, best.rear_m, max(best.front_m, later.front_m),
+                      max(best.offset_m, later.offset_m))  # fmt: skip
+    if not _on_road(town, path, best, ego_width_m):
         return None
     return best
 
@@ -122,7 +132,7 @@ def way_is_clear(frame: Frame, path: RoutePath, detour: Detour) -> bool:
     actors = frame.actors
     vehicles = [
         i for i, a in enumerate(actors.ids.tolist())
-        if a != detour.obstacle_id and actors.actor_class[i] != ActorClass.PEDESTRIAN
+        if a not in detour.obstacle_ids and actors.actor_class[i] != ActorClass.PEDESTRIAN
     ]  # fmt: skip
     if not vehicles:
         return True

@@ -45,6 +45,7 @@ import numpy as np
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.expert.detour import WAIT_BACK_M, Detour, find_detour, ramp_speed_mps, way_is_clear
 from priboot.expert.foe_forecast import first_meeting_s, forecast_times_s
+from priboot.expert.make_way import make_way
 from priboot.expert.path import ROUTE_DISTANCES_M, recovery_offsets
 from priboot.expert.samples import SPEED_PROFILE_TIMES_S
 from priboot.map.geometry import project_onto_polyline
@@ -129,6 +130,7 @@ class DriverModelLabeller:
         self.creep, self.forecast_foes, self.forecast_traffic = creep, forecast_foes, forecast_traffic
         self.open_free_stops, self.pass_obstacles = open_free_stops, pass_obstacles
         self._detour: Detour | None = None
+        self._making_way: Detour | None = None
         self._foes_step: int | None = None
         self._foes: list[JunctionFoe] = []
         self.dt = world.config.step_length_s
@@ -180,7 +182,7 @@ class DriverModelLabeller:
         out it goes on; before, the way is checked every step (priboot.expert.detour)."""
         obstacles = self.world.stage.held_ids if self.pass_obstacles else set()
         current = self._detour
-        if current is not None and (s_m > current.end_m or current.obstacle_id not in obstacles):
+        if current is not None and (s_m > current.end_m or not current.obstacle_ids <= obstacles):
             current = self._detour = None
         if current is not None and frame.route.lateral_offset_m > 0.5:
             return current, None  # swinging out: committed
@@ -217,7 +219,7 @@ class DriverModelLabeller:
         ahead, lateral = ahead.reshape(n, 2, stations), lateral.reshape(n, 2, stations)
         offset = frame.route.lateral_offset_m
         line = 0.0 if detour is None else detour.offset_at(s_m + ahead)  # the detour's line, if one
-        passed = (actors.ids[vehicles] == (detour.obstacle_id if detour else None))[:, None, None]
+        passed = np.isin(actors.ids[vehicles], list(detour.obstacle_ids) if detour else [])[:, None, None]
         lateral = lateral - line
         near_line = (np.abs(lateral) <= CORRIDOR_M) | ((np.abs(lateral + line - offset) <= CORRIDOR_M) & ~passed)
         straddles = (lateral[:, 0] * lateral[:, 1] <= 0.0)[:, None, :] & (np.abs(lateral) <= 0.5 * width.max() + 1.0)
@@ -514,6 +516,9 @@ class DriverModelLabeller:
         front = s + 0.5 * ego.length_m
         v0 = max(0.0, ego.speed_mps)
         detour, detour_wait = self._plan_detour(frame, s)
+        if self.pass_obstacles:  # the same switch: `blind`-like drivers keep their lane
+            self._making_way = make_way(frame, self.town, self.path, self._making_way)
+            detour = detour or self._making_way
         limits = self._limits_ahead(s, detour)
         stop_d = self._stop_distance(frame, front)
         free_t, _, free_d = self._roll(v0, limits, stop_d, [], PLAN_HORIZON_S)

@@ -58,10 +58,11 @@ CLASS_COLOURS: dict[ActorClass, Rgba] = {
     ActorClass.MOTORCYCLE: (0.95, 0.45, 0.2, 1.0),
     ActorClass.EMERGENCY: (0.95, 0.15, 0.15, 1.0),
     ActorClass.PEDESTRIAN: (0.98, 0.88, 0.15, 1.0),
+    ActorClass.STATIC: (1.0, 0.45, 0.0, 1.0),
 }
 CLASS_HEIGHTS_M = {
     ActorClass.CAR: 1.5, ActorClass.TRUCK: 3.2, ActorClass.BUS: 3.0, ActorClass.BICYCLE: 1.7,
-    ActorClass.MOTORCYCLE: 1.5, ActorClass.EMERGENCY: 2.4, ActorClass.PEDESTRIAN: 1.8,
+    ActorClass.MOTORCYCLE: 1.5, ActorClass.EMERGENCY: 2.4, ActorClass.PEDESTRIAN: 1.8, ActorClass.STATIC: 0.7,
 }  # fmt: skip
 EGO_HEIGHT_M = 1.5
 _GREEN, _YELLOW, _RED, _DARK = (0.1, 0.85, 0.2, 1.0), (1.0, 0.8, 0.0, 1.0), (0.95, 0.1, 0.1, 1.0), (0.5, 0.5, 0.5, 1.0)

@@ -8,18 +8,22 @@ from __future__ import annotations
 
 from priboot.scenarios.accident import Accident
 from priboot.scenarios.base import ScenarioKind, ScenarioSpec
+from priboot.scenarios.construction import ConstructionObstacle
 from priboot.scenarios.cut_in import StaticCutIn
+from priboot.scenarios.emergency_vehicle import YieldToEmergencyVehicle
 from priboot.scenarios.hard_brake import HardBreakRoute
 from priboot.scenarios.pedestrian_crossing import DynamicObjectCrossing
 from priboot.scenarios.red_light_runner import OppositeVehicleRunningRedLight, OppositeVehicleTakingPriority
 
 SCENARIO_KINDS: tuple[type[ScenarioKind], ...] = (
     Accident,
+    ConstructionObstacle,
     DynamicObjectCrossing,
     HardBreakRoute,
     OppositeVehicleRunningRedLight,
     OppositeVehicleTakingPriority,
     StaticCutIn,
+    YieldToEmergencyVehicle,
 )
 KINDS: dict[str, type[ScenarioKind]] = {name: kind for kind in SCENARIO_KINDS for name in (kind.name, *kind.aliases)}
 

@@ -15,8 +15,16 @@ from priboot.map.town import Town
 from priboot.scenarios.base import ScenarioKind, lane_at, scan_trigger_points, straight_stretch
 
 CAR_LENGTH_M = 4.5
-APPROACH_M = 25.0  # straight lane the ego sees the obstacle over
+# Straight lane before the obstacle's front (the ego sees it and swings out there, settled after
+# any junction) and past it (the detour's way back ends before the next junction, where
+# oncoming cars turn into the lane it uses)
+APPROACH_M = 35.0
+BEYOND_M = 25.0
+# Past the obstacle's front to the clearing point: a detour's way back into the lane lies
+# within it (the opposite lane is allowed until the clearing, as in the leaderboard)
+BACK_IN_LANE_M = 20.0
 QUEUE_CLEARED_M = 40.0
+ROOM_M = 3.0  # kept free of background traffic around the broken-down car when it is placed
 
 
 class Accident(ScenarioKind):
@@ -32,17 +40,20 @@ class Accident(ScenarioKind):
 
     @classmethod
     def clear_after_m(cls, params: Params) -> float:
-        return params.distance_m + CAR_LENGTH_M + 6.0
+        return params.distance_m + CAR_LENGTH_M + BACK_IN_LANE_M
 
     @classmethod
     def trigger_points(cls, town: Town, path: RoutePath, params: Params) -> list[float]:
         return scan_trigger_points(
             path,
             cls.clear_after_m(params),
-            lambda p: straight_stretch(town, path, p + params.distance_m, APPROACH_M, 2.0),
+            lambda p: straight_stretch(town, path, p + params.distance_m, APPROACH_M, BEYOND_M),
         )
 
     def update(self, ego: EgoState, progress_m: float) -> None:
+        if self.actor_ids and self.stage.vehicle_lane_position(self.actor_ids[0]) is None:
+            self.stop()  # still pending (no room even so): it must not appear later, by the ego
+            return
         for car in self.actor_ids:
             self.stage.clear_queue_behind(car, QUEUE_CLEARED_M)
         self.stage.clear_standing_on(self._inflow)  # a queue spilling back into the junction
@@ -58,6 +69,7 @@ class Accident(ScenarioKind):
         if place is None:
             return
         self._inflow = self._junction_lanes_into(place[0])
+        self.stage.make_room(place[0], place[1] - CAR_LENGTH_M - ROOM_M, place[1] + ROOM_M)
         vehicle = self.stage.add_vehicle(self.actor_name("car"), place[0], place[1], 0.0)
         if vehicle is not None:
             self.stage.hold(vehicle)

@@ -80,14 +80,31 @@ class Stage(Protocol):
     def step_length_s(self) -> float: ...
 
     def add_vehicle(
-        self, name: str, lane_id: str, position_m: float, speed_mps: float, route_edges: Sequence[str] = ()
+        self,
+        name: str,
+        lane_id: str,
+        position_m: float,
+        speed_mps: float,
+        route_edges: Sequence[str] = (),
+        emergency: bool = False,
     ) -> str | None:
-        """A car on `lane_id`, `position_m` from its start (front bumper), driving `route_edges`
-        (the lane's edge first; default: that edge alone); None when SUMO refuses the place."""
+        """A car (or an emergency vehicle with its blue light on) on `lane_id`, `position_m` from
+        its start (front bumper), driving `route_edges` (the lane's edge first; default: that
+        edge alone); None when SUMO refuses the place."""
+        ...
+
+    def add_cone(self, name: str, lane_id: str, position_m: float) -> str | None:
+        """A traffic cone standing on `lane_id`'s centre `position_m` from its start: a static
+        obstacle, held (`held_ids`); None when SUMO refuses the place."""
         ...
 
     def hold(self, vehicle_id: str) -> None:
         """The vehicle stands where it is, whatever comes (a broken-down car)."""
+        ...
+
+    def keep_lane(self, vehicle_id: str) -> None:
+        """The vehicle changes no lanes (SUMO's driver otherwise overtakes where it may, or
+        queues up behind the ego where its route needs the lane the ego moved into)."""
         ...
 
     def set_speed(self, vehicle_id: str, speed_mps: float, decel_mps2: float | None = None) -> None:
@@ -110,14 +127,29 @@ class Stage(Protocol):
 
     def move_person(self, person_id: str, x_m: float, y_m: float, yaw_rad: float) -> None: ...
 
+    def move_along(self, vehicle_id: str, lane_id: str, position_m: float) -> None:
+        """The vehicle is put `position_m` along `lane_id` (its front bumper) this step, whatever
+        is in its way: a scripted pass SUMO's car-following would not drive."""
+        ...
+
     def vehicle_lane_position(self, vehicle_id: str) -> tuple[str, float] | None:
         """(lane id, front bumper's distance along it), or None when the vehicle has left."""
+        ...
+
+    def vehicle_speed_mps(self, vehicle_id: str) -> float:
+        """Its speed (0 when it has left or is not on the road yet)."""
         ...
 
     def remove(self, actor_id: str) -> None: ...
 
     def clear_standing_on(self, lane_ids: Sequence[str]) -> None:
         """Background traffic standing on these lanes is taken away (never the ego)."""
+        ...
+
+    def make_room(self, lane_id: str, from_m: float, to_m: float) -> None:
+        """Background traffic with any part between `from_m` and `to_m` along `lane_id` is taken
+        away (a static scene set at the drive's start: SUMO would keep a car it cannot insert
+        pending, and insert it later, anywhere near the ego). Never the ego."""
         ...
 
     def clear_queue_behind(self, vehicle_id: str, within_m: float) -> None:
@@ -163,6 +195,19 @@ def lane_at(town: Town, path: RoutePath, progress_m: float) -> tuple[str, float]
         if span.start_progress_m <= progress_m <= span.end_progress_m:
             length = town.lanes[span.lane_id].length_m
             return span.lane_id, min(max(progress_m - span.start_progress_m, 0.0), length)
+    return None
+
+
+def neighbour_lane(town: Town, lane_id: str, left_first: bool = True) -> str | None:
+    """A car lane beside `lane_id` on the same edge (the left one first, unless not
+    `left_first`), or None. SUMO numbers an edge's lanes from the right."""
+    lanes = [ln for ln in town.edge_lanes[town.lanes[lane_id].edge_id] if "passenger" in town.lanes[ln].allowed]
+    if lane_id not in lanes:
+        return None
+    i = lanes.index(lane_id)
+    for j in (i + 1, i - 1) if left_first else (i - 1, i + 1):
+        if 0 <= j < len(lanes):
+            return lanes[j]
     return None
 
 

@@ -3,8 +3,10 @@ same way, a car in the next lane just ahead of the ego cuts into the ego's lane 
 
 The cutter is placed `lead_m` ahead of the ego's front bumper in the next lane at a share
 `speed_share` of the lane's speed limit (or of the ego's speed if higher), and changes into the
-ego's lane over `change_s` once the ego has closed to `cut_gap_m` behind it (or `max_wait_s`
-has passed), ignoring the ego (SUMO's lane-change safety off); then it drives on.
+ego's lane over `change_s` once the ego has closed to `cut_gap_m` behind it, or to `cut_ttc_s`
+at the speed it closes in (a cut at 8 m with the ego 7 m/s faster could not be avoided, and
+tests nothing), or `max_wait_s` has passed, ignoring the ego (SUMO's lane-change safety off);
+then it drives on.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from priboot.map.town import Town
 from priboot.scenarios.base import (
     ScenarioKind,
     lane_at,
+    neighbour_lane,
     progress_on_edge,
     route_edges_from,
     scan_trigger_points,
@@ -27,16 +30,6 @@ FIRST_M = 30.0  # no cut-in while the ego is still pulling away
 MIN_SPEED_MPS = 4.0
 MIN_LEAD_M = 4.0  # a cutter no further ahead than this (its insertion was late) does not cut in
 CAR_LENGTH_M = 4.5
-
-
-def neighbour_lane(town: Town, lane_id: str) -> str | None:
-    """A car lane beside `lane_id` on the same edge (the left one first), or None."""
-    lanes = [ln for ln in town.edge_lanes[town.lanes[lane_id].edge_id] if "passenger" in town.lanes[ln].allowed]
-    i = lanes.index(lane_id)
-    for j in (i + 1, i - 1):
-        if 0 <= j < len(lanes):
-            return lanes[j]
-    return None
 
 
 class StaticCutIn(ScenarioKind):
@@ -50,19 +43,20 @@ class StaticCutIn(ScenarioKind):
         lead_m: float = 20.0  # from the ego's front bumper to the cutter's rear when it is placed
         speed_share: float = 0.6
         cut_gap_m: float = 8.0
+        cut_ttc_s: float = 2.5
         max_wait_s: float = 5.0
         change_s: float = 1.5
 
     @classmethod
     def clear_after_m(cls, params: Params) -> float:
-        return params.lead_m + 60.0
+        return params.lead_m + 40.0
 
     @classmethod
     def trigger_points(cls, town: Town, path: RoutePath, params: Params) -> list[float]:
         def fits(progress: float) -> bool:
             place = lane_at(town, path, progress)
             return (place is not None and neighbour_lane(town, place[0]) is not None
-                    and straight_stretch(town, path, progress, 0.0, params.lead_m + 40.0))  # fmt: skip
+                    and straight_stretch(town, path, progress, 0.0, cls.clear_after_m(params)))  # fmt: skip
 
         return scan_trigger_points(path, cls.clear_after_m(params), fits, first_m=FIRST_M)
 
@@ -94,7 +88,9 @@ class StaticCutIn(ScenarioKind):
             self._changed = True  # off the ego's route: no cut-in
             return
         gap_m = rear - (progress_m + 0.5 * ego.length_m)
-        if gap_m > self.params.cut_gap_m and self.stage.time_s - self._started_s < self.params.max_wait_s:
+        closing_mps = ego.speed_mps - self.stage.vehicle_speed_mps(cutter)
+        near = gap_m <= self.params.cut_gap_m or gap_m <= closing_mps * self.params.cut_ttc_s
+        if not near and self.stage.time_s - self._started_s < self.params.max_wait_s:
             return
         self._changed = True
         if gap_m >= MIN_LEAD_M:

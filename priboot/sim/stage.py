@@ -10,9 +10,10 @@ from collections.abc import Callable, Sequence
 import libsumo
 
 from priboot.map.geometry import nav_deg_from_yaw
-from priboot.sim.traffic import PEDESTRIAN_TYPE
+from priboot.sim.traffic import CONE_TYPE, PEDESTRIAN_TYPE
 
-SCENARIO_VEHICLE_TYPE = "car"
+SCENARIO_VEHICLE_TYPE = "car"  # vTypes of priboot.sim.traffic
+EMERGENCY_VEHICLE_TYPE = "emergency"
 EGO_ID = "ego"  # the ego's SUMO id (priboot.sim.world re-exports it)
 _SPEED_MODE_KEEP_LEADER_ONLY = 7  # safe speed, accel and decel limits; no red lights, no right of way
 _SPEED_MODE_NONE = 0
@@ -35,15 +36,23 @@ class SumoStage:
         return self._clock_s()
 
     def add_vehicle(
-        self, name: str, lane_id: str, position_m: float, speed_mps: float, route_edges: Sequence[str] = ()
+        self,
+        name: str,
+        lane_id: str,
+        position_m: float,
+        speed_mps: float,
+        route_edges: Sequence[str] = (),
+        emergency: bool = False,
+        type_id: str = SCENARIO_VEHICLE_TYPE,
     ) -> str | None:
+        type_id = EMERGENCY_VEHICLE_TYPE if emergency else type_id
         edge, index = lane_id.rsplit("_", 1)
         route_id = f"r_{name}_{self._routes}"
         self._routes += 1
         try:
             libsumo.route.add(route_id, list(route_edges) or [edge])
             libsumo.vehicle.add(
-                name, route_id, typeID=SCENARIO_VEHICLE_TYPE, depart="now", departLane=index,
+                name, route_id, typeID=type_id, depart="now", departLane=index,
                 departPos=f"{max(position_m, 0.1):.2f}", departSpeed=f"{max(speed_mps, 0.0):.2f}",
             )  # fmt: skip
         except libsumo.TraCIException:
@@ -51,11 +60,21 @@ class SumoStage:
         self.actor_ids.add(name)
         return name
 
+    def add_cone(self, name: str, lane_id: str, position_m: float) -> str | None:
+        cone = self.add_vehicle(name, lane_id, position_m, 0.0, type_id=CONE_TYPE)
+        if cone is not None:
+            self.hold(cone)
+        return cone
+
     def hold(self, vehicle_id: str) -> None:
         self.held_ids.add(vehicle_id)
         with contextlib.suppress(libsumo.TraCIException):
             libsumo.vehicle.setSpeedMode(vehicle_id, _SPEED_MODE_NONE)
             libsumo.vehicle.setSpeed(vehicle_id, 0.0)
+            libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
+
+    def keep_lane(self, vehicle_id: str) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
             libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
 
     def set_speed(self, vehicle_id: str, speed_mps: float, decel_mps2: float | None = None) -> None:
@@ -96,11 +115,21 @@ class SumoStage:
         with contextlib.suppress(libsumo.TraCIException):
             libsumo.person.moveToXY(person_id, "", x_m, y_m, angle_deg, keepRoute=2)
 
+    def move_along(self, vehicle_id: str, lane_id: str, position_m: float) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            libsumo.vehicle.moveTo(vehicle_id, lane_id, position_m)
+
     def vehicle_lane_position(self, vehicle_id: str) -> tuple[str, float] | None:
         try:
             return libsumo.vehicle.getLaneID(vehicle_id), libsumo.vehicle.getLanePosition(vehicle_id)
         except libsumo.TraCIException:
             return None
+
+    def vehicle_speed_mps(self, vehicle_id: str) -> float:
+        try:
+            return float(libsumo.vehicle.getSpeed(vehicle_id))
+        except libsumo.TraCIException:
+            return 0.0
 
     def clear_standing_on(self, lane_ids: Sequence[str]) -> None:
         with contextlib.suppress(libsumo.TraCIException):
@@ -108,6 +137,16 @@ class SumoStage:
                 for other in libsumo.lane.getLastStepVehicleIDs(lane_id):
                     if other != EGO_ID and other not in self.actor_ids and libsumo.vehicle.getSpeed(other) < 0.1:
                         libsumo.vehicle.remove(other)
+
+    def make_room(self, lane_id: str, from_m: float, to_m: float) -> None:
+        with contextlib.suppress(libsumo.TraCIException):
+            for other in libsumo.lane.getLastStepVehicleIDs(lane_id):
+                if other == EGO_ID or other in self.actor_ids:
+                    continue
+                front_m = libsumo.vehicle.getLanePosition(other)
+                rear_m = front_m - libsumo.vehicle.getLength(other) - libsumo.vehicle.getMinGap(other)
+                if rear_m < to_m and front_m > from_m:
+                    libsumo.vehicle.remove(other)
 
     def clear_queue_behind(self, vehicle_id: str, within_m: float) -> None:
         # every lane of the car's edge: a queue may stand in the next lane too (SUMO's getFollower

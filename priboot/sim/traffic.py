@@ -54,6 +54,10 @@ VEHICLE_TYPES: tuple[VehicleType, ...] = (
 )
 
 PEDESTRIAN_TYPE = "pedestrian"
+# A traffic cone a scenario stands in the road (ConstructionObstacle): a held SUMO vehicle so that
+# SUMO's drivers stop behind it, with the static-obstacle class in the Frames
+CONE_TYPE = "cone"
+CONE_SIZE_M = 0.6
 
 EGO_TYPE = "ego"
 
@@ -91,6 +95,10 @@ def vtypes_xml(ego_length_m: float, ego_width_m: float) -> str:
             lines.append('    <param key="has.bluelight.device" value="true"/>')
         lines.append("  </vType>")
     lines.append(f'  <vType id="{PEDESTRIAN_TYPE}" vClass="pedestrian" length="0.3" width="0.5" speedDev="0.15"/>')
+    lines.append(
+        f'  <vType id="{CONE_TYPE}" vClass="passenger" length="{CONE_SIZE_M}" width="{CONE_SIZE_M}" '
+        'minGap="0.2" maxSpeed="1" sigma="0"/>'
+    )
     lines.append(
         f'  <vType id="{EGO_TYPE}" vClass="passenger" length="{ego_length_m}" width="{ego_width_m}" '
         'maxSpeed="25" accel="2.6" decel="4.5" sigma="0.0" speedFactor="1.0" speedDev="0"/>'

@@ -42,7 +42,15 @@ from priboot.sim.drivers import DriverProfile
 from priboot.sim.routes import Route, validate_route
 from priboot.sim.stage import EGO_ID, SumoStage
 from priboot.sim.sumo_actors import actors_from_sumo
-from priboot.sim.traffic import ACTOR_CLASS_BY_VCLASS, DENSITIES, EGO_TYPE, PEDESTRIAN_TYPE, VEHICLE_TYPES, vtypes_xml
+from priboot.sim.traffic import (
+    ACTOR_CLASS_BY_VCLASS,
+    CONE_TYPE,
+    DENSITIES,
+    EGO_TYPE,
+    PEDESTRIAN_TYPE,
+    VEHICLE_TYPES,
+    vtypes_xml,
+)
 from priboot.sim.vehicle import (  # EgoDriver: re-exported, the world is where callers meet it
     BicycleState,
     Command,
@@ -64,7 +72,9 @@ _ACTOR_VARS = [
 ]
 _EGO_VARS = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION]
 _SPEED_MODE_ALL_CHECKS_OFF = 32
-_TYPE_CLASS = {t.id: t.actor_class for t in VEHICLE_TYPES} | {PEDESTRIAN_TYPE: ActorClass.PEDESTRIAN}
+_TYPE_CLASS = {t.id: t.actor_class for t in VEHICLE_TYPES} | {
+    PEDESTRIAN_TYPE: ActorClass.PEDESTRIAN, CONE_TYPE: ActorClass.STATIC
+}
 _TYPE_BLUELIGHT = {t.id for t in VEHICLE_TYPES if t.bluelight}
 
 
