@@ -28,13 +28,15 @@ from priboot.sim.recorder import record_drive
 from priboot.sim.routes import sample_routes
 
 TILE_PX = 240
-TOWN_FOR = {"StaticCutIn": "arterial"}  # the grid's roads have one lane each way
+# the grid's roads have few stretches with two lanes the same way
+TOWN_FOR = {"StaticCutIn": ("arterial", 250.0), "YieldToEmergencyVehicle": ("random", 400.0)}
 OFFSETS_S = (-2.5, -1.0, 0.5)
 
 
 def kind_row(kind: str, folder: Path) -> np.ndarray:
-    town = Town.load(TOWN_FOR.get(kind, "grid"))
-    for route in sample_routes(town, 12, min_length_m=250.0, seed=7, density="empty"):
+    name, length_m = TOWN_FOR.get(kind, ("grid", 250.0))
+    town = Town.load(name)
+    for route in sample_routes(town, 12, min_length_m=length_m, seed=7, density="empty"):
         path = build_route_path(town, route.edges, route.start_offset_m)
         points = KINDS[kind].trigger_points(town, path, KINDS[kind].parse_params({}))
         if points:

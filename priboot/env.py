@@ -44,6 +44,7 @@ from gymnasium import spaces
 
 from logs.errors import PribootError
 from logs.frame import Frame
+from metrics.context import scenario_spans
 from metrics.events import ROUTE_ENDING, InfractionKind
 from metrics.monitor import RouteMonitor
 from metrics.results import score_outcome
@@ -54,7 +55,9 @@ from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.map.town import Town
 from priboot.route_defaults import DEFAULT_MIN_ROUTE_LENGTH_M
-from priboot.sim.routes import sample_routes
+from priboot.scenarios.base import active_kind
+from priboot.scenarios.placement import parse_kinds, place_scenarios
+from priboot.sim.routes import route_to_dict, sample_routes
 from priboot.sim.vehicle import Command, Control, SpeedSteer, VehicleParams
 from priboot.sim.world import EgoDriver, World
 from priboot.sim.world_process import WorldProcess, open_world
@@ -107,6 +110,7 @@ class UrbanDriveEnv(gym.Env):
         speed_reference: str = "limit",
         max_speed_mps: float = VehicleParams().max_speed_mps,
         render_mode: str | None = None,
+        scenarios: str = "",
     ) -> None:
         if action_type not in ACTION_TYPES:
             raise PribootError(f"unknown action_type {action_type!r}; known: {', '.join(ACTION_TYPES)}")
@@ -116,6 +120,7 @@ class UrbanDriveEnv(gym.Env):
             raise PribootError("speed_reference='expert' needs an expert")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise PribootError(f"unknown render_mode {render_mode!r}; known: rgb_array")
+        self.scenario_kinds = parse_kinds(scenarios) if scenarios else []  # a one-line error naming a bad kind
         self.town = Town.load(town)
         self.density, self.route_length_m, self.action_type = density, route_length_m, action_type
         self.reward_config = reward or RewardConfig()
@@ -157,9 +162,12 @@ class UrbanDriveEnv(gym.Env):
         self._close_world()
         route_seed = int(self.np_random.integers(0, 2**31 - 1))
         (route,) = sample_routes(self.town, 1, self.route_length_m, route_seed, self.density)
+        if self.scenario_kinds:  # each kind once where the route has room for it
+            (route,) = place_scenarios(self.town, [route], self.scenario_kinds, route_seed, require_every_kind=False)
         self.world = open_world(self.town, route, EgoDriver.EXTERNAL)  # in a child if this process runs one
         path = self.world.path
-        self.monitor = RouteMonitor(self.town, path, route.id, route.edges)
+        spans = scenario_spans(route_to_dict(route))
+        self.monitor = RouteMonitor(self.town, path, route.id, route.edges, scenarios=spans)
         self._drive = self.renderer.start_drive(path)
         self._expert_drive = None if self._expert_renderer is None else self._expert_renderer.start_drive(path)
         self._previous_steer, self._best_progress_m = 0.0, 0.0
@@ -184,6 +192,8 @@ class UrbanDriveEnv(gym.Env):
             return self._obs, 0.0, True, False, self._info(final=True)
         self._observe()
         new = self.monitor.update(self._frame)
+        for index in self.monitor.timed_out_scenarios(new):  # its actors go and the route goes on, as in LB2.0
+            self.world.abandon_scenario(index)
         reward = self._reward(new, steer, before_m)
         kinds = {e.kind for e in new}
         truncated = K.ROUTE_TIMEOUT in kinds and not self.monitor.completed
@@ -242,6 +252,7 @@ class UrbanDriveEnv(gym.Env):
             "infractions": [e.kind.value for e in self.monitor.events],
             "progress_m": self._frame.route.distance_along_m if self._frame is not None else 0.0,
         }
+        info["scenario"] = active_kind(self.world.route.scenarios, info["progress_m"])  # "" when none
         if self._expert_info is not None:
             info["expert"] = self._expert_info
         if final:

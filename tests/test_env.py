@@ -76,6 +76,26 @@ def test_an_episode_driven_by_the_experts_action_in_info_ends_with_its_scores():
     env.close()
 
 
+@pytest.mark.slow
+def test_episodes_may_hold_scenarios_and_info_says_which_is_under_way():
+    env = gym.make("priboot/UrbanDrive-v0", town="grid", route_length_m=300.0, expert="local",
+                   scenarios="HardBreakRoute")  # fmt: skip
+    seed = next(s for s in range(20) if env.reset(seed=s) and env.unwrapped.world.route.scenarios)
+    _, info = env.reset(seed=seed)
+    (spec,) = env.unwrapped.world.route.scenarios
+    seen = set()
+    while True:
+        seen.add(info["scenario"])
+        assert info["scenario"] == (spec.kind if spec.trigger_m <= info["progress_m"] < spec.clear_m else "")
+        _, _, terminated, truncated, info = env.step(info["expert"]["command"])
+        if terminated or truncated or info["progress_m"] > spec.clear_m:
+            break
+    assert seen == {"", "HardBreakRoute"}
+    env.close()
+    with pytest.raises(PribootError, match="unknown scenario kind 'Sneeze'"):
+        gym.make("priboot/UrbanDrive-v0", scenarios="Sneeze")
+
+
 def test_a_collision_terminates_with_the_penalty():
     env = gym.make("priboot/UrbanDrive-v0", **SHORT)
     env.reset(seed=1)

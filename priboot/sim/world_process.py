@@ -4,7 +4,7 @@ libsumo runs one simulation per process, but a trainer makes more than one envir
 process (an evaluation env beside the training env, Gymnasium's own env checker). `open_world`
 gives the process's first World in the process itself (the fast path) and every other one
 in a child that hosts it, behind the same calls the environment makes: `path`, `route`,
-`step`, `frame`, `ego_arrived`, `close`. One round trip a step: the child steps and sends the
+`step`, `frame`, `ego_arrived`, `abandon_scenario`, `close`. One round trip a step: the child steps and sends the
 new Frame back (pickled over a socket pair to its own parent; never over a network).
 
 The child is a fresh interpreter running this module (`python -m priboot.sim.world_process`),
@@ -96,6 +96,10 @@ class WorldProcess:
         self._send(("step", command))
         self.ego_arrived, self._frame = self._receive()
 
+    def abandon_scenario(self, index: int) -> None:
+        self._send(("abandon", index))
+        self._receive()
+
     def frame(self) -> Frame:
         if self._frame is None:
             raise PribootError("the ego has arrived: there is no frame after the route's end")
@@ -137,6 +141,10 @@ def _host_world(conn: Connection) -> None:
             request, command = conn.recv()
             if request == "close":
                 return
+            if request == "abandon":
+                world.abandon_scenario(command)
+                conn.send(("ok", None))
+                continue
             try:
                 world.step(command)
                 conn.send(("ok", (world.ego_arrived, None if world.ego_arrived else world.frame())))
