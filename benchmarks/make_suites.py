@@ -1,7 +1,7 @@
 """Build the shipped benchmark suites (priboot/benchmark/suites/*.json): sample each
 condition's routes with fixed seeds, drive them with SUMO's driver and store its figures.
 
-    python benchmarks/make_suites.py [--suites small,standard,scenarios] [--workers 2] [--refigure]
+    python benchmarks/make_suites.py [--suites small,standard,scenarios] [--workers 2] [--refigure] [--kinds K,...]
 
 Run it only to change a suite, and bump SUITE_VERSION: results of different versions do not
 compare. `--refigure` keeps each suite's routes as shipped and drives the autopilot again (a
@@ -39,6 +39,11 @@ SIZES = {  # routes per training town, unseen town, generated towns per family, 
 }
 SCENARIO_TOWNS = ("grid", "arterial", "spider", "random")
 SCENARIO_ROUTES = (2, 1)  # per kind: routes on each built-in town, on each generated family's town
+SCENARIO_ROUTE_M = 300.0
+# kinds with a long stretch (the emergency vehicle's 180 m) need longer routes, and more tries to
+# find the two lanes the same way they need
+SCENARIO_ROUTE_M_FOR = {"YieldToEmergencyVehicle": 450.0}
+SCENARIO_TRIES_FOR = {"YieldToEmergencyVehicle": 12}
 WHAT = {
     "scenarios": "every scenario kind (a condition each) on the built-in towns and one generated town per "
     "family, one scenario a route, regular traffic",
@@ -57,9 +62,10 @@ def _scenario_routes(kind: str, town_name: str, count: int, seed: int) -> list[R
     are passed over); fewer if the town has no room for it at all."""
     town = Town.load(town_name)
     found: list[Route] = []
-    for attempt in range(5):
+    for attempt in range(SCENARIO_TRIES_FOR.get(kind, 5)):
         try:
-            routes = sample_routes(town, 4 * count, 300.0, seed + 100 * attempt, "regular")
+            routes = sample_routes(town, 4 * count, SCENARIO_ROUTE_M_FOR.get(kind, SCENARIO_ROUTE_M),
+                                   seed + 100 * attempt, "regular")  # fmt: skip
         except PribootError:
             return found
         for route in routes:
@@ -73,10 +79,16 @@ def _scenario_routes(kind: str, town_name: str, count: int, seed: int) -> list[R
     return found
 
 
-def build_scenarios(workers: int) -> Suite:
+def build_scenarios(workers: int, only: set[str] | None = None) -> Suite:
+    """The scenarios suite; with `only`, just those kinds' conditions are built (and driven) again
+    and the others kept from the shipped suite: each condition depends on its kind alone."""
     on_builtin, on_generated = SCENARIO_ROUTES
-    conditions = []
+    kept = {c.name: c for c in load_suite("scenarios").conditions} if only else {}
+    conditions, new = [], []
     for k, kind in enumerate(kind.name for kind in SCENARIO_KINDS):
+        if only and kind not in only:
+            conditions.append(kept[kind])
+            continue
         routes = [
             r
             for t, town in enumerate(SCENARIO_TOWNS)
@@ -84,13 +96,17 @@ def build_scenarios(workers: int) -> Suite:
         ]
         for f, family in enumerate(FAMILIES):
             routes += _scenario_routes(kind, f"gen:{family}:{1000 + k}", on_generated, 7400 + 10 * k + f)
-        conditions.append(Condition(kind, f"{KINDS[kind].summary}: built-in towns and generated ones", tuple(routes)))
-    return with_autopilot(Suite("scenarios", SCENARIOS_VERSION, WHAT["scenarios"], tuple(conditions)), workers)
+        new.append(Condition(kind, f"{KINDS[kind].summary}: built-in towns and generated ones", tuple(routes)))
+        conditions.append(new[-1])
+    driven = with_autopilot(Suite("scenarios", SCENARIOS_VERSION, WHAT["scenarios"], tuple(new)), workers)
+    figured = {c.name: c for c in driven.conditions}
+    conditions = [figured.get(c.name, c) for c in conditions]
+    return Suite("scenarios", SCENARIOS_VERSION, WHAT["scenarios"], tuple(conditions))
 
 
-def build(name: str, workers: int) -> Suite:
+def build(name: str, workers: int, kinds: set[str] | None = None) -> Suite:
     if name == "scenarios":
-        return build_scenarios(workers)
+        return build_scenarios(workers, kinds)
     per_town, unseen, per_family, per_network = SIZES[name]
     train = [r for k, town in enumerate(TRAINING_TOWNS) for r in _routes(town, per_town, 7001 + k)]
     generated = [r for k, family in enumerate(FAMILIES) for seed in range(1000, 1000 + per_family)
@@ -122,9 +138,11 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=SUITE_DIR)
     parser.add_argument("--refigure", action="store_true", help="keep the shipped routes, drive the autopilot again")
+    parser.add_argument("--kinds", default="", help="scenarios suite: build only these kinds' conditions again")
     args = parser.parse_args()
     for name in args.suites.split(","):
-        suite = with_autopilot(load_suite(name), args.workers) if args.refigure else build(name, args.workers)
+        kinds = set(args.kinds.split(",")) if args.kinds else None
+        suite = with_autopilot(load_suite(name), args.workers) if args.refigure else build(name, args.workers, kinds)
         save_suite(suite, args.out / f"{name}.json")
         print(f"wrote {args.out / f'{name}.json'}: {sum(len(c.routes) for c in suite.conditions)} routes")
 

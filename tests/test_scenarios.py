@@ -8,6 +8,7 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from logs.errors import PribootError
@@ -91,7 +92,8 @@ def test_a_scenario_clearing_beyond_the_route_end_is_refused(grid_town):
 def test_placed_scenarios_lie_at_valid_points_in_order_without_overlap(grid_town):
     routes = sample_routes(grid_town, 5, min_length_m=400.0, seed=4, density="empty")
     # the grid has no room for a yield to an emergency vehicle (two lanes the same way for 80 m)
-    kinds = [k.name for k in SCENARIO_KINDS if k.name not in ("OppositeVehicleTakingPriority", "YieldToEmergencyVehicle")]
+    left_out = ("OppositeVehicleTakingPriority", "YieldToEmergencyVehicle")
+    kinds = [k.name for k in SCENARIO_KINDS if k.name not in left_out]
     placed = place_scenarios(grid_town, routes, kinds, seed=0)
     assert place_scenarios(grid_town, routes, kinds, seed=0) == placed  # deterministic for a seed
     for route in placed:
@@ -281,3 +283,18 @@ def test_scenarios_list_names_every_kind_with_its_aliases_and_parameters():
     for kind in SCENARIO_KINDS:
         assert all(name in out.stdout for name in (kind.name, *kind.aliases))
     assert "distance_m=40.0" in out.stdout
+
+
+def test_a_detour_swings_out_before_the_obstacles_holds_past_them_and_can_cut_its_way_back_short():
+    from priboot.expert.detour import PASS_MARGIN_M, RAMP_M, SHORT_RAMP_M, Detour
+
+    detour = Detour(frozenset({"cone0", "cone1"}), rear_m=100.0, front_m=112.0, offset_m=2.5)
+    assert detour.offset_at(detour.start_m) == 0.0 and detour.offset_at(detour.end_m) == 0.0
+    held = detour.offset_at(np.arange(100.0 - PASS_MARGIN_M, 112.0 + PASS_MARGIN_M, 0.5))
+    assert np.allclose(held, 2.5)  # beside the row of obstacles, the whole offset
+    assert detour.end_m == 112.0 + PASS_MARGIN_M + RAMP_M
+    short = detour.cut_back(114.0)  # the front passed; a standing car ahead on the line
+    assert short.end_m == 114.0 + SHORT_RAMP_M and short.offset_at(114.0) == pytest.approx(2.5)
+    assert short.offset_at(114.0 + SHORT_RAMP_M) == 0.0
+    assert detour.cut_back(130.0).back_m == detour.back_m  # already on its way back: it begins no later
+    assert short.ramp_speed_mps < detour.ramp_speed_mps  # a sharper way back, driven slower

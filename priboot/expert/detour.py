@@ -16,7 +16,7 @@ scenarios' broken-down cars) the world says, never the scorer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -39,10 +39,12 @@ BAND_M = 1.8  # half the width of the strip the detour uses, about its line
 LATERAL_ACCEL_MPS2 = 4.0
 WAIT_BACK_M = 8.0  # where the ego waits behind the obstacle for the way to clear: room to swing out
 GROUP_GAP_M = 2.0 * (RAMP_M + PASS_MARGIN_M)  # obstacles nearer each other than this: one detour
+SHORT_RAMP_M = 8.0  # a way back cut short (Detour.cut_back)
+STANDING_MPS = 0.5
 
 
-def ramp_speed_mps(offset_m: float) -> float:
-    return float(np.sqrt(LATERAL_ACCEL_MPS2 * RAMP_M**2 / (6.0 * max(abs(offset_m), 0.1))))
+def ramp_speed_mps(offset_m: float, ramp_m: float = RAMP_M) -> float:
+    return float(np.sqrt(LATERAL_ACCEL_MPS2 * ramp_m**2 / (6.0 * max(abs(offset_m), 0.1))))
 
 
 def smoothstep(u: np.ndarray) -> np.ndarray:
@@ -58,20 +60,36 @@ class Detour:
     rear_m: float  # the obstacles' rear and front along the route
     front_m: float
     offset_m: float
+    back_ramp_m: float = RAMP_M
+    back_from_m: float | None = None  # where the ramp back begins (default: PASS_MARGIN_M past the front)
 
     @property
     def start_m(self) -> float:
         return self.rear_m - PASS_MARGIN_M - RAMP_M
 
     @property
+    def back_m(self) -> float:
+        return self.front_m + PASS_MARGIN_M if self.back_from_m is None else self.back_from_m
+
+    @property
     def end_m(self) -> float:
-        return self.front_m + PASS_MARGIN_M + RAMP_M
+        return self.back_m + self.back_ramp_m
+
+    @property
+    def ramp_speed_mps(self) -> float:
+        return ramp_speed_mps(self.offset_m, min(RAMP_M, self.back_ramp_m))
 
     def offset_at(self, progress_m: np.ndarray | float) -> np.ndarray:
         p = np.asarray(progress_m, float)
         up = smoothstep((p - self.start_m) / RAMP_M)
-        down = 1.0 - smoothstep((p - self.front_m - PASS_MARGIN_M) / RAMP_M)
+        down = 1.0 - smoothstep((p - self.back_m) / self.back_ramp_m)
         return self.offset_m * np.minimum(up, down)
+
+    def cut_back(self, s_m: float) -> Detour:
+        """The way back begun at `s_m`, over SHORT_RAMP_M: a standing car on the detour's line
+        ahead (an oncoming queue that formed after the ego swung out) would hold the ego in the
+        other lane for good, once the obstacle is behind it."""
+        return replace(self, back_from_m=min(self.back_m, s_m), back_ramp_m=SHORT_RAMP_M)
 
 
 def line_points(path: RoutePath, progress_m: np.ndarray, offset_m: np.ndarray) -> np.ndarray:
@@ -152,3 +170,21 @@ def way_is_clear(frame: Frame, path: RoutePath, detour: Detour) -> bool:
     arrives_s = (progress - detour.end_m) / np.maximum(speed, 0.1)
     coming = oncoming & next_lane & (progress > detour.end_m) & (speed > 0.5)
     return not bool(np.any(coming & (arrives_s < clear_s + ONCOMING_MARGIN_S)))
+
+
+def line_blocked(frame: Frame, path: RoutePath, detour: Detour, ahead_m: float = RAMP_M) -> bool:
+    """A standing vehicle (not one of the obstacles) on the detour's line within `ahead_m`."""
+    actors = frame.actors
+    rows = [
+        i for i, a in enumerate(actors.ids.tolist())
+        if a not in detour.obstacle_ids and actors.actor_class[i] != ActorClass.PEDESTRIAN
+        and float(np.hypot(*actors.velocity_mps[i])) < STANDING_MPS
+    ]  # fmt: skip
+    if not rows:
+        return False
+    corners = footprint_corners(actors.pose[rows], actors.extent_m[rows]).reshape(-1, 2)  # its box, not its centre
+    arc, lateral, _ = project_onto_polyline(corners, path.polyline_m)
+    progress = arc - path.start_m
+    s = frame.route.distance_along_m
+    near = (progress > s) & (progress < s + ahead_m)
+    return bool(np.any(near & (np.abs(lateral - detour.offset_at(progress)) < BAND_M)))

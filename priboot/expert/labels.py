@@ -43,7 +43,7 @@ import math
 import numpy as np
 
 from logs.frame import ActorClass, Frame, SignalState
-from priboot.expert.detour import WAIT_BACK_M, Detour, find_detour, ramp_speed_mps, way_is_clear
+from priboot.expert.detour import WAIT_BACK_M, Detour, find_detour, line_blocked, way_is_clear
 from priboot.expert.foe_forecast import first_meeting_s, forecast_times_s
 from priboot.expert.make_way import make_way
 from priboot.expert.path import ROUTE_DISTANCES_M, recovery_offsets
@@ -184,8 +184,12 @@ class DriverModelLabeller:
         current = self._detour
         if current is not None and (s_m > current.end_m or not current.obstacle_ids <= obstacles):
             current = self._detour = None
-        if current is not None and frame.route.lateral_offset_m > 0.5:
-            return current, None  # swinging out: committed
+        if current is not None and frame.route.lateral_offset_m > 0.5:  # swinging out: committed
+            # the rear about abreast of the obstacles' front: a short way back's first metres keep clear
+            cleared = s_m - 0.5 * frame.ego.length_m > current.front_m - 1.0
+            if cleared and current.back_from_m is None and line_blocked(frame, self.path, current):
+                current = self._detour = current.cut_back(s_m)
+            return current, None
         found = find_detour(frame, self.town, self.path, obstacles, self.world.config.vehicle.width_m)
         if found is None:
             self._detour = None
@@ -463,7 +467,7 @@ class DriverModelLabeller:
             distance, limit = distance[order], limit[order]
         if detour is not None:
             span = (max(detour.start_m - s_m, 0.0), max(detour.end_m - s_m, 0.0))
-            ramp = ramp_speed_mps(detour.offset_m)
+            ramp = detour.ramp_speed_mps
             limit = np.where((distance >= span[0]) & (distance <= span[1]), np.minimum(limit, ramp), limit)
             distance, limit = np.concatenate([distance, span]), np.concatenate([limit, [ramp, ramp]])
             order = np.argsort(distance, kind="stable")
