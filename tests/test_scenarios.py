@@ -298,3 +298,19 @@ def test_a_detour_swings_out_before_the_obstacles_holds_past_them_and_can_cut_it
     assert short.offset_at(114.0 + SHORT_RAMP_M) == 0.0
     assert detour.cut_back(130.0).back_m == detour.back_m  # already on its way back: it begins no later
     assert short.ramp_speed_mps < detour.ramp_speed_mps  # a sharper way back, driven slower
+
+
+def test_a_world_in_a_child_process_abandons_a_scenario_as_the_runner_does(grid_town):
+    """A second env in one process runs its world in a child: a timed-out scenario's actors go there too."""
+    from priboot.sim.vehicle import EgoDriver
+    from priboot.sim.world_process import WorldProcess
+
+    route = _scenario_route(grid_town, "Accident")
+    with WorldProcess(grid_town, route, EgoDriver.SUMO) as world:
+        for _ in range(3):
+            world.step()
+        while "scenario0-car" not in world.frame().actors.ids.tolist():  # SUMO's driver drives up to it
+            world.step()
+        world.abandon_scenario(0)
+        world.step()
+        assert "scenario0-car" not in world.frame().actors.ids.tolist()
