@@ -158,14 +158,19 @@ DRIVEN = [
     "DynamicObjectCrossing",
     "HardBreakRoute",
     "OppositeVehicleRunningRedLight",
+    "OppositeVehicleTakingPriority",
     "StaticCutIn",
     "YieldToEmergencyVehicle",
 ]
 FAILURE = {
     K.COLLISION_PEDESTRIAN, K.COLLISION_VEHICLE, K.COLLISION_LAYOUT, K.SCENARIO_TIMEOUT, K.YIELD_EMERGENCY_VEHICLE
 }  # fmt: skip
-# The kinds that need two lanes the same way: towns whose roads have them
-KIND_TOWNS = {"StaticCutIn": ("arterial", 250.0), "YieldToEmergencyVehicle": ("random", 400.0)}
+# The kinds that need what the grid lacks: towns that have it
+KIND_TOWNS = {
+    "StaticCutIn": ("arterial", 250.0),
+    "YieldToEmergencyVehicle": ("random", 400.0),
+    "OppositeVehicleTakingPriority": ("spider", 250.0),  # the grid's junctions all have lights
+}
 
 
 def _scenario_route(town, kind, min_length_m=250.0):
