@@ -305,6 +305,7 @@ def test_a_detour_swings_out_before_the_obstacles_holds_past_them_and_can_cut_it
     assert short.ramp_speed_mps < detour.ramp_speed_mps  # a sharper way back, driven slower
 
 
+@pytest.mark.slow  # a SUMO world in a child process
 def test_a_world_in_a_child_process_abandons_a_scenario_as_the_runner_does(grid_town):
     """A second env in one process runs its world in a child: a timed-out scenario's actors go there too."""
     from priboot.sim.vehicle import EgoDriver
