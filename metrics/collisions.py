@@ -38,6 +38,13 @@ class Contacts:
         return last is None or time_s - last > CONTACT_SEPARATION_S
 
 
+# The leaderboard counts static props (cones) as layout: CollisionTest's "static" collisions
+_COLLISION_KIND = {
+    ActorClass.PEDESTRIAN: InfractionKind.COLLISION_PEDESTRIAN,
+    ActorClass.STATIC: InfractionKind.COLLISION_LAYOUT,
+}
+
+
 class ActorCollisions(Detector):
     """Collisions with vehicles (bicycles included) and pedestrians."""
 
@@ -70,13 +77,6 @@ class ActorCollisions(Detector):
             description = f"hit {class_name} {actor_id} at {ego.speed_mps:.1f} m/s (it moved at {other_speed:.1f} m/s)"
             events.append(Infraction.at_ego(frame, kind, description, other_id=actor_id, other_class=class_name))
         return events
-
-
-# The leaderboard counts static props (cones) as layout: CollisionTest's "static" collisions
-_COLLISION_KIND = {
-    ActorClass.PEDESTRIAN: InfractionKind.COLLISION_PEDESTRIAN,
-    ActorClass.STATIC: InfractionKind.COLLISION_LAYOUT,
-}
 
 
 class LayoutCollisions(Detector):

@@ -25,6 +25,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -106,34 +107,38 @@ class EmergencyVehicleYield(Detector):
         super().__init__(context)
         self._behind_since_s: dict[str, float] = {}
         self._reported: set[str] = set()
-        self._trail: list[tuple[float, float]] = []  # the ego's past positions, oldest first
+        # the ego's past positions, oldest first, and the lengths between them (trimmed as it
+        # goes: per Frame it costs a distance, the arrays are built only with a blue light in view)
+        self._trail: deque[tuple[float, float]] = deque()
+        self._steps_m: deque[float] = deque()
+        self._trail_m = 0.0
 
-    def _update_trail(self, frame: Frame) -> np.ndarray:
-        """The ego's trail, from EV_BEHIND_M back (at least) to its centre now, (K, 2)."""
-        ego = frame.ego
+    def _update_trail(self, x_m: float, y_m: float, yaw_rad: float) -> float:
+        """Extend the trail to the ego's centre and trim it to the last point EV_BEHIND_M or more
+        behind; returns the length from the newest stored point to the centre."""
         if not self._trail:
-            back = (ego.x_m - EV_BEHIND_M * math.cos(ego.yaw_rad), ego.y_m - EV_BEHIND_M * math.sin(ego.yaw_rad))
-            self._trail = [back]
-        if math.dist(self._trail[-1], (ego.x_m, ego.y_m)) >= TRAIL_STEP_M:
-            self._trail.append((ego.x_m, ego.y_m))
-        here = [(ego.x_m, ego.y_m)] if math.dist(self._trail[-1], (ego.x_m, ego.y_m)) > 1e-6 else []
-        trail = np.array([*self._trail, *here])
-        lengths = np.hypot(*np.diff(trail, axis=0).T)
-        behind = np.cumsum(lengths[::-1])[::-1]  # from each point to the ego's centre
-        keep = int(np.searchsorted(-behind, -EV_BEHIND_M, side="right"))  # the last point beyond the reach
-        first = max(keep - 1, 0)
-        del self._trail[:first]
-        return trail[first:]
+            self._trail.append((x_m - EV_BEHIND_M * math.cos(yaw_rad), y_m - EV_BEHIND_M * math.sin(yaw_rad)))
+        step_m = math.dist(self._trail[-1], (x_m, y_m))
+        if step_m >= TRAIL_STEP_M:
+            self._trail.append((x_m, y_m))
+            self._steps_m.append(step_m)
+            self._trail_m += step_m
+            step_m = 0.0
+        while self._steps_m and self._trail_m - self._steps_m[0] + step_m >= EV_BEHIND_M:
+            self._trail.popleft()
+            self._trail_m -= self._steps_m.popleft()
+        return step_m
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         actors, ego = frame.actors, frame.ego
-        trail = self._update_trail(frame)
+        tail_m = self._update_trail(ego.x_m, ego.y_m, ego.yaw_rad)
         blue = np.flatnonzero(actors.blue_light) if len(actors) else np.zeros(0, int)
         behind_now = set()
         c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
-        if len(blue) and len(trail) >= 2:
+        trail = np.array([*self._trail, *([(ego.x_m, ego.y_m)] if tail_m > 1e-6 else [])]) if len(blue) else None
+        if trail is not None and len(trail) >= 2:
             arc, lateral, segment = project_onto_polyline(actors.pose[blue, :2], trail)
-            back = float(np.sum(np.hypot(*np.diff(trail, axis=0).T))) - arc
+            back = self._trail_m + tail_m - arc
             way = trail[segment + 1] - trail[segment]
             trail_yaw = np.arctan2(way[:, 1], way[:, 0])  # the ego's heading where it was there
             for k, i in enumerate(blue.tolist()):

@@ -6,9 +6,9 @@ there.
 The detour is a lateral offset along the route (+ = left of its centre line): a smooth ramp of
 RAMP_M up to `offset_m` ending PASS_MARGIN_M behind the obstacle's rear, held past its front by
 PASS_MARGIN_M, and a ramp back. Obstacles closer to each other than a ramp back and out again
-(a row of cones) are passed in one detour. The labeller's path label is that profile (the recovery fade of
-priboot.expert.path toward it), and its leader test looks along the detoured line, so the
-obstacle no longer stops the ego once the way is clear.
+(a row of cones) are passed in one detour. The labeller's path label is that profile (the
+recovery fade of priboot.expert.path toward it), and its leader test looks along the detoured
+line, so the obstacle no longer stops the ego once the way is clear.
 
 Privileged, as PDM-Lite's scenario handling is: which standing vehicles are obstacles (the
 scenarios' broken-down cars) the world says, never the scorer.
@@ -143,15 +143,19 @@ def _on_road(town: Town, path: RoutePath, detour: Detour, ego_width_m: float) ->
     return bool(np.all(town.drivable_area.contains(outer)))
 
 
+def vehicles_except(frame: Frame, excluded: frozenset[str]) -> list[int]:
+    """The Frame's rows of vehicles (every actor but pedestrians) not among `excluded`."""
+    actors = frame.actors
+    people = actors.actor_class == ActorClass.PEDESTRIAN
+    return [i for i, a in enumerate(actors.ids.tolist()) if a not in excluded and not people[i]]
+
+
 def way_is_clear(frame: Frame, path: RoutePath, detour: Detour) -> bool:
     """No vehicle but the obstacle in the detour's way: none in its band between its start and
     end, and none coming the other way in the next lane that would reach the detour's end
     before the ego (at PASS_SPEED_MPS at least) has cleared it, ONCOMING_MARGIN_S to spare."""
     actors = frame.actors
-    vehicles = [
-        i for i, a in enumerate(actors.ids.tolist())
-        if a not in detour.obstacle_ids and actors.actor_class[i] != ActorClass.PEDESTRIAN
-    ]  # fmt: skip
+    vehicles = vehicles_except(frame, detour.obstacle_ids)
     if not vehicles:
         return True
     arc, lateral, segment = project_onto_polyline(actors.pose[vehicles, :2], path.polyline_m)
@@ -176,9 +180,8 @@ def line_blocked(frame: Frame, path: RoutePath, detour: Detour, ahead_m: float =
     """A standing vehicle (not one of the obstacles) on the detour's line within `ahead_m`."""
     actors = frame.actors
     rows = [
-        i for i, a in enumerate(actors.ids.tolist())
-        if a not in detour.obstacle_ids and actors.actor_class[i] != ActorClass.PEDESTRIAN
-        and float(np.hypot(*actors.velocity_mps[i])) < STANDING_MPS
+        i for i in vehicles_except(frame, detour.obstacle_ids)
+        if float(np.hypot(*actors.velocity_mps[i])) < STANDING_MPS
     ]  # fmt: skip
     if not rows:
         return False

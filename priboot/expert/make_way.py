@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from logs.frame import ActorClass, Frame
-from priboot.expert.detour import BAND_M, PASS_MARGIN_M, RAMP_M, Detour
+from logs.frame import Frame
+from priboot.expert.detour import BAND_M, PASS_MARGIN_M, RAMP_M, Detour, vehicles_except
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
@@ -87,9 +87,7 @@ def lane_is_free(frame: Frame, path: RoutePath, s_m: float, offset_m: float, ev_
     """No vehicle but the emergency one in the lane beside, from FREE_BEHIND_M behind the ego to
     where the ramp over ends."""
     actors = frame.actors
-    rows = [
-        i for i, a in enumerate(actors.ids.tolist()) if a != ev_id and actors.actor_class[i] != ActorClass.PEDESTRIAN
-    ]
+    rows = vehicles_except(frame, frozenset({ev_id}))
     if not rows:
         return True
     arc, lateral, _ = project_onto_polyline(actors.pose[rows, :2], path.polyline_m)

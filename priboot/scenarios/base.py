@@ -102,11 +102,6 @@ class Stage(Protocol):
         """The vehicle stands where it is, whatever comes (a broken-down car)."""
         ...
 
-    def keep_lane(self, vehicle_id: str) -> None:
-        """The vehicle changes no lanes (SUMO's driver otherwise overtakes where it may, or
-        queues up behind the ego where its route needs the lane the ego moved into)."""
-        ...
-
     def set_speed(self, vehicle_id: str, speed_mps: float, decel_mps2: float | None = None) -> None:
         """Drive at this speed (braking at `decel_mps2` at most where given); a negative speed
         hands the vehicle back to SUMO's driver."""
@@ -118,7 +113,8 @@ class Stage(Protocol):
         ...
 
     def ignore_right_of_way(self, vehicle_id: str) -> None:
-        """The vehicle disregards red lights and the right of way (it still keeps to its leader)."""
+        """The vehicle disregards red lights and the right of way (it still keeps to its leader),
+        and changes no lanes of its own."""
         ...
 
     def add_person(self, name: str, x_m: float, y_m: float, yaw_rad: float) -> str | None:

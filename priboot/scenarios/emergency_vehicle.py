@@ -9,10 +9,10 @@ never makes way would never be found out. While the ego keeps out of its lane (m
 is not yet past, the scenario drives it past at `speed_mps` itself: SUMO's driver may still
 follow the ego as its leader then (the lanes merge ahead, or its route needs the ego's lane).
 Once it is GONE_AHEAD_M ahead of the ego it has done its part and is taken away (it could not
-change into a lane its route needs further on). One
-held behind the ego for 15 s is the leaderboard's yield-to-emergency-vehicle infraction
-(metrics.traffic_speed); the scenario clears `clear_after_m` past the trigger, far enough for a
-driver that never makes way to be held that long.
+change into a lane its route needs further on). One held behind the ego for 15 s is the
+leaderboard's yield-to-emergency-vehicle infraction (metrics.traffic_speed); the scenario clears
+`clear_after_m` past the trigger, far enough for a driver that never makes way to be held that
+long.
 """
 
 from __future__ import annotations
@@ -76,8 +76,9 @@ class YieldToEmergencyVehicle(ScenarioKind):
         vehicle = self.stage.add_vehicle(self.actor_name("ambulance"), place[0], place[1], speed, edges, emergency=True)
         if vehicle is not None:
             self.actor_ids.append(vehicle)
-            self.stage.ignore_right_of_way(vehicle)  # on call: through red lights, as LB2.0's
-            self.stage.keep_lane(vehicle)
+            # on call: through red lights, as LB2.0's; and no lane changes, or SUMO's driver would
+            # overtake by itself, or queue up behind the ego in the lane its route needs
+            self.stage.ignore_right_of_way(vehicle)
             self.stage.set_speed(vehicle, self.params.speed_mps)
 
     def update(self, ego: EgoState, progress_m: float) -> None:

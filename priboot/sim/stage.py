@@ -73,10 +73,6 @@ class SumoStage:
             libsumo.vehicle.setSpeed(vehicle_id, 0.0)
             libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
 
-    def keep_lane(self, vehicle_id: str) -> None:
-        with contextlib.suppress(libsumo.TraCIException):
-            libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
-
     def set_speed(self, vehicle_id: str, speed_mps: float, decel_mps2: float | None = None) -> None:
         with contextlib.suppress(libsumo.TraCIException):
             if decel_mps2 is not None:
