@@ -30,8 +30,9 @@ from priboot.towns.sumo_networks import HELD_OUT
 
 # 2: lb2's minimum speed as the leaderboard computes it (every vehicle around the ego, metrics.traffic_speed)
 SUITE_VERSION = 2
-# The scenarios suite's own: 3, eight kinds, and obstacles placed with room for the way back
-SCENARIOS_VERSION = 3
+# The scenarios suite's own: 3, eight kinds, and obstacles placed with room for the way back; 4,
+# ParkingExit added
+SCENARIOS_VERSION = 4
 TRAINING_TOWNS = ("grid", "arterial", "spider")
 SIZES = {  # routes per training town, unseen town, generated towns per family, per held-out network
     "small": (2, 3, 1, 1),
@@ -44,6 +45,12 @@ SCENARIO_ROUTE_M = 300.0
 # find the two lanes the same way they need
 SCENARIO_ROUTE_M_FOR = {"YieldToEmergencyVehicle": 450.0}
 SCENARIO_TRIES_FOR = {"YieldToEmergencyVehicle": 12}
+# Each kind's routes are sampled from seeds by its place in this order (the order kinds were
+# added), so that a new kind leaves the others' routes as they were
+SEED_ORDER = (
+    "Accident", "ConstructionObstacle", "DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleRunningRedLight",
+    "OppositeVehicleTakingPriority", "StaticCutIn", "YieldToEmergencyVehicle", "ParkingExit",
+)  # fmt: skip
 WHAT = {
     "scenarios": "every scenario kind (a condition each) on the built-in towns and one generated town per "
     "family, one scenario a route, regular traffic",
@@ -85,7 +92,8 @@ def build_scenarios(workers: int, only: set[str] | None = None) -> Suite:
     on_builtin, on_generated = SCENARIO_ROUTES
     kept = {c.name: c for c in load_suite("scenarios").conditions} if only else {}
     conditions, new = [], []
-    for k, kind in enumerate(kind.name for kind in SCENARIO_KINDS):
+    for kind in (kind.name for kind in SCENARIO_KINDS):
+        k = SEED_ORDER.index(kind)
         if only and kind not in only:
             conditions.append(kept[kind])
             continue

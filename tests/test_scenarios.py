@@ -18,6 +18,7 @@ from metrics.scenario_timeouts import ScenarioTimeouts
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.scenarios import KINDS, SCENARIO_KINDS
+from priboot.scenarios.base import lane_at
 from priboot.scenarios.placement import place_scenarios
 from priboot.scenarios.spec import kind_spec, scenario_from_dict
 from priboot.sim.routes import load_routes, sample_routes, save_routes, validate_route
@@ -90,7 +91,7 @@ def test_a_scenario_clearing_beyond_the_route_end_is_refused(grid_town):
 
 @pytest.mark.slow
 def test_placed_scenarios_lie_at_valid_points_in_order_without_overlap(grid_town):
-    routes = sample_routes(grid_town, 5, min_length_m=400.0, seed=4, density="empty")
+    routes = sample_routes(grid_town, 6, min_length_m=400.0, seed=4, density="empty")
     # the grid has no room for a yield to an emergency vehicle (two lanes the same way for 80 m)
     left_out = ("OppositeVehicleTakingPriority", "YieldToEmergencyVehicle")
     kinds = [k.name for k in SCENARIO_KINDS if k.name not in left_out]
@@ -159,6 +160,7 @@ DRIVEN = [
     "HardBreakRoute",
     "OppositeVehicleRunningRedLight",
     "OppositeVehicleTakingPriority",
+    "ParkingExit",
     "StaticCutIn",
     "YieldToEmergencyVehicle",
 ]
@@ -320,3 +322,48 @@ def test_a_world_in_a_child_process_abandons_a_scenario_as_the_runner_does(grid_
         world.abandon_scenario(0)
         world.step()
         assert "scenario0-car" not in world.frame().actors.ids.tolist()
+
+
+def test_a_car_parks_only_at_the_kerb_of_the_ego_lane(grid_town):
+    """ParkingExit's car parks beside the edge's rightmost car lane: never beside a lane with
+    another to its right (it would stand in that lane)."""
+    from priboot.scenarios.parking_exit import ParkingExit
+
+    arterial = Town.load("arterial")
+    params = ParkingExit.Params()
+    lanes_seen = set()
+    for route in sample_routes(arterial, 12, min_length_m=250.0, seed=7, density="empty"):
+        path = build_route_path(arterial, route.edges, route.start_offset_m)
+        for point in ParkingExit.trigger_points(arterial, path, params):
+            lane_id, _ = lane_at(arterial, path, point + params.distance_m)
+            edge_lanes = [ln for ln in arterial.edge_lanes[arterial.lanes[lane_id].edge_id]
+                          if "passenger" in arterial.lanes[ln].allowed]  # fmt: skip
+            assert edge_lanes[0] == lane_id
+            lanes_seen.add(len(edge_lanes))
+    assert max(lanes_seen) > 1  # edges of several lanes were met, and only their kerb lane chosen
+
+
+@pytest.mark.slow
+def test_a_parked_car_stands_off_the_lane_in_the_frames_then_pulls_out_in_front(grid_town):
+    from priboot.map.geometry import project_onto_polyline
+    from priboot.sim.agents import make_agent
+    from priboot.sim.runner import drive_route
+
+    route = _scenario_route(grid_town, "ParkingExit")
+    seen = []
+
+    def on_frame(frame):
+        ids = frame.actors.ids.tolist()
+        if "scenario0-car" in ids:
+            i = ids.index("scenario0-car")
+            speed = float(np.hypot(*frame.actors.velocity_mps[i]))
+            seen.append((frame.actors.pose[i, :2].copy(), speed, frame.actors.actor_class[i]))
+
+    result = drive_route(grid_town, route, make_agent("labeller"), on_frame=on_frame)
+    assert result.finished and not [e for e in result.outcome.events if e.kind in FAILURE]
+    path = build_route_path(grid_town, route.edges, route.start_offset_m)
+    offsets = [abs(float(project_onto_polyline(p[None], path.polyline_m)[1][0])) for p, _, _ in seen]
+    lane_half_m = 0.5 * grid_town.lanes[path.lane_ids[0]].width_m
+    assert seen[0][1] == 0.0 and offsets[0] > lane_half_m + 0.9  # parked: standing, wholly off the lane
+    assert all(c == 0 for _, _, c in seen)  # a car in the Frames all along
+    assert min(offsets) < 0.3 and max(s for _, s, _ in seen) > 5.0  # then in the lane, driven on by SUMO

@@ -185,8 +185,10 @@ class DriverModelLabeller:
         if current is not None and (s_m > current.end_m or not current.obstacle_ids <= obstacles):
             current = self._detour = None
         if current is not None and frame.route.lateral_offset_m > 0.5:  # swinging out: committed
-            # the rear about abreast of the obstacles' front: a short way back's first metres keep clear
-            cleared = s_m - 0.5 * frame.ego.length_m > current.front_m - 1.0
+            # the ego's middle about abreast of the obstacles' front: a short way back's first
+            # metres still clear them (the rear follows the ramp metres behind), and an ego held
+            # by a car standing on its line short of the rear's clearing is not held for good
+            cleared = s_m > current.front_m - 1.0
             if cleared and current.back_from_m is None and line_blocked(frame, self.path, current):
                 current = self._detour = current.cut_back(s_m)
             return current, None
@@ -224,8 +226,13 @@ class DriverModelLabeller:
         offset = frame.route.lateral_offset_m
         line = 0.0 if detour is None else detour.offset_at(s_m + ahead)  # the detour's line, if one
         passed = np.isin(actors.ids[vehicles], list(detour.obstacle_ids) if detour else [])[:, None, None]
+        # a way back cut short heads off the line the ego drives now, away from the oncoming car
+        # that stands there waiting for it (SUMO's driver sees the ego in its lane): only the
+        # way back's own line counts, or the two would wait for each other for good
+        cut_back = detour is not None and detour.back_from_m is not None
         lateral = lateral - line
-        near_line = (np.abs(lateral) <= CORRIDOR_M) | ((np.abs(lateral + line - offset) <= CORRIDOR_M) & ~passed)
+        near_now = (np.abs(lateral + line - offset) <= CORRIDOR_M) & ~passed & (not cut_back)
+        near_line = (np.abs(lateral) <= CORRIDOR_M) | near_now
         straddles = (lateral[:, 0] * lateral[:, 1] <= 0.0)[:, None, :] & (np.abs(lateral) <= 0.5 * width.max() + 1.0)
         touching = (near_line | straddles) & (ahead > 0.0) & (ahead < LOOK_AHEAD_M)
         if not touching.any():

@@ -12,6 +12,7 @@ from priboot.scenarios.construction import ConstructionObstacle
 from priboot.scenarios.cut_in import StaticCutIn
 from priboot.scenarios.emergency_vehicle import YieldToEmergencyVehicle
 from priboot.scenarios.hard_brake import HardBreakRoute
+from priboot.scenarios.parking_exit import ParkingExit
 from priboot.scenarios.pedestrian_crossing import DynamicObjectCrossing
 from priboot.scenarios.red_light_runner import OppositeVehicleRunningRedLight, OppositeVehicleTakingPriority
 
@@ -22,6 +23,7 @@ SCENARIO_KINDS: tuple[type[ScenarioKind], ...] = (
     HardBreakRoute,
     OppositeVehicleRunningRedLight,
     OppositeVehicleTakingPriority,
+    ParkingExit,
     StaticCutIn,
     YieldToEmergencyVehicle,
 )

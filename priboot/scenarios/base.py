@@ -102,6 +102,28 @@ class Stage(Protocol):
         """The vehicle stands where it is, whatever comes (a broken-down car)."""
         ...
 
+    def add_parked_car(self, name: str, x_m: float, y_m: float, yaw_rad: float, length_m: float, width_m: float) -> str:
+        """A car parked off the lanes, its centre at (x, y): in the Frames, not in SUMO's
+        traffic (SUMO's drivers pass a kerbside car by), until `unpark`."""
+        ...
+
+    def unpark(self, vehicle_id: str, lane_id: str, position_m: float, route_edges: Sequence[str]) -> bool:
+        """The parked car becomes a car of SUMO's on `lane_id`, `position_m` along it (its front
+        bumper), driving `route_edges`, and is moved only by `drive_to` until `release`; False
+        when SUMO has no room there this step (it stays parked)."""
+        ...
+
+    def drive_to(
+        self, vehicle_id: str, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, length_m: float
+    ) -> None:
+        """The vehicle's centre is put at (x, y), heading `yaw_rad`, moving at `speed_mps`, next
+        step (a scripted manoeuvre SUMO does not drive); SUMO's drivers see it on the lane nearest."""
+        ...
+
+    def release(self, vehicle_id: str, speed_mps: float) -> None:
+        """After `drive_to`: SUMO's driver drives the vehicle on from `speed_mps`."""
+        ...
+
     def set_speed(self, vehicle_id: str, speed_mps: float, decel_mps2: float | None = None) -> None:
         """Drive at this speed (braking at `decel_mps2` at most where given); a negative speed
         hands the vehicle back to SUMO's driver."""

@@ -29,6 +29,9 @@ class SumoStage:
         # what it commanded (speed, navigation angle) for the world's Frames
         self.person_motion: dict[str, tuple[float, float]] = {}
         self._person_xy: dict[str, tuple[float, float]] = {}
+        # parked cars, off SUMO's lanes and out of its traffic: (front x, y, navigation angle,
+        # length, width) for the world's Frames
+        self.parked: dict[str, tuple[float, float, float, float, float]] = {}
         self._routes = 0
 
     @property
@@ -72,6 +75,31 @@ class SumoStage:
             libsumo.vehicle.setSpeedMode(vehicle_id, _SPEED_MODE_NONE)
             libsumo.vehicle.setSpeed(vehicle_id, 0.0)
             libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
+
+    def add_parked_car(self, name: str, x_m: float, y_m: float, yaw_rad: float, length_m: float, width_m: float) -> str:
+        fx, fy = x_m + 0.5 * length_m * math.cos(yaw_rad), y_m + 0.5 * length_m * math.sin(yaw_rad)
+        self.parked[name] = (fx, fy, float(nav_deg_from_yaw(yaw_rad)), length_m, width_m)
+        self.actor_ids.add(name)
+        return name
+
+    def unpark(self, vehicle_id: str, lane_id: str, position_m: float, route_edges: Sequence[str]) -> bool:
+        # the parked car stays in the Frames until SUMO has inserted it (next step)
+        return self.add_vehicle(vehicle_id, lane_id, position_m, 0.0, route_edges) is not None
+
+    def drive_to(
+        self, vehicle_id: str, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, length_m: float
+    ) -> None:
+        fx, fy = x_m + 0.5 * length_m * math.cos(yaw_rad), y_m + 0.5 * length_m * math.sin(yaw_rad)
+        with contextlib.suppress(libsumo.TraCIException):
+            libsumo.vehicle.moveToXY(vehicle_id, "", -1, fx, fy, nav_deg_from_yaw(yaw_rad), keepRoute=2)
+            libsumo.vehicle.setPreviousSpeed(vehicle_id, max(0.0, speed_mps))
+        if vehicle_id in self.parked and self.vehicle_lane_position(vehicle_id) is not None:
+            del self.parked[vehicle_id]  # on SUMO's road now: its Frames row is SUMO's
+
+    def release(self, vehicle_id: str, speed_mps: float) -> None:
+        self.parked.pop(vehicle_id, None)
+        with contextlib.suppress(libsumo.TraCIException):
+            libsumo.vehicle.setPreviousSpeed(vehicle_id, max(0.0, speed_mps))
 
     def set_speed(self, vehicle_id: str, speed_mps: float, decel_mps2: float | None = None) -> None:
         with contextlib.suppress(libsumo.TraCIException):
@@ -157,6 +185,7 @@ class SumoStage:
                     libsumo.vehicle.remove(other)
 
     def remove(self, actor_id: str) -> None:
+        self.parked.pop(actor_id, None)
         with contextlib.suppress(libsumo.TraCIException):
             if actor_id in libsumo.person.getIDList():
                 libsumo.person.remove(actor_id)

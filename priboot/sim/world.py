@@ -26,6 +26,7 @@ import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import libsumo
 import numpy as np
@@ -521,6 +522,7 @@ class World:
         type_rows = {k: v for k, v in context.items() if tc.VAR_POSITION not in v}
         rows = [(k, v) for k, v in sorted(context.items()) if k != EGO_ID and tc.VAR_POSITION in v]
         rows = [(k, {**type_rows.get(v.get(tc.VAR_TYPE, ""), {}), **v}) for k, v in rows]
+        rows += self._parked_rows({k for k, _ in rows})
         if not rows:
             return Actors.empty()
         numbers = np.array(
@@ -554,6 +556,17 @@ class World:
             np.array(classes, np.uint8),
             np.array([t in _TYPE_BLUELIGHT for t in types], bool),
         )
+
+    def _parked_rows(self, in_sumo: set[str]) -> list[tuple[str, dict[int, Any]]]:
+        """A scenario's parked cars within the Frame's radius, as rows like SUMO's (one that SUMO
+        has just inserted is SUMO's row)."""
+        ego, radius = self._ego, self.config.frame_radius_m
+        rows = []
+        for car_id, (fx, fy, angle, length, width) in sorted(self.stage.parked.items()):
+            if car_id not in in_sumo and ego is not None and math.hypot(fx - ego.x_m, fy - ego.y_m) <= radius:
+                values = {tc.VAR_POSITION: (fx, fy), tc.VAR_ANGLE: angle, tc.VAR_SPEED: 0.0}
+                rows.append((car_id, {**values, tc.VAR_LENGTH: length, tc.VAR_WIDTH: width, tc.VAR_TYPE: ""}))
+        return rows
 
     def _signals(self, ego_xy: np.ndarray) -> SignalLinks:
         near = self.town.signal_links_near(ego_xy, self.config.frame_radius_m)
