@@ -1,6 +1,7 @@
 """Pictures of each scenario kind for the README: the labeller drives a route holding one
 scenario of the kind, and three BEV frames of its log around the moment the ego came nearest
-the scenario's actors (OFFSETS_S from it) make the kind's row of docs/scenarios.png.
+the scenario's actors (OFFSETS_S from it) make the kind's row of docs/scenarios.png (two kinds a
+row).
 
     python benchmarks/scenario_pictures.py [--out docs/scenarios.png]
 """
@@ -31,6 +32,9 @@ TILE_PX = 240
 # the grid's roads have few stretches with two lanes the same way
 TOWN_FOR = {"StaticCutIn": ("arterial", 250.0), "YieldToEmergencyVehicle": ("random", 400.0)}
 OFFSETS_S = (-2.5, -1.0, 0.5)
+# kinds whose moment is when their actor starts to move, not when it is nearest (a parked car
+# pulling out is nearest while the ego follows it), and how long after it
+FROM_FIRST_MOVE = {"ParkingExit": 2.0}
 
 
 def kind_row(kind: str, folder: Path) -> np.ndarray:
@@ -50,7 +54,11 @@ def kind_row(kind: str, folder: Path) -> np.ndarray:
     with LogReader(log) as reader:
         for frame in reader:
             ours = [i for i, a in enumerate(frame.actors.ids.tolist()) if a.startswith("scenario")]
-            if ours:
+            if ours and kind in FROM_FIRST_MOVE:
+                if float(np.hypot(*frame.actors.velocity_mps[ours[0]])) > 0.5:
+                    nearest_s = frame.time_s + FROM_FIRST_MOVE[kind]
+                    break
+            elif ours:
                 gap = float(np.min(np.hypot(*(frame.actors.pose[ours, :2] - [frame.ego.x_m, frame.ego.y_m]).T)))
                 if gap < nearest_m:
                     nearest_s, nearest_m = frame.time_s, gap
@@ -79,7 +87,11 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         rows = [kind_row(kind.name, Path(folder)) for kind in SCENARIO_KINDS]
-    cv2.imwrite(str(args.out), np.vstack(rows))
+    # two kinds side by side (a gap between them), so the picture stays as wide as it is tall
+    gap = np.zeros((rows[0].shape[0], 8, 3), np.uint8)
+    blank = np.zeros_like(rows[0])
+    pairs = [np.hstack([rows[i], gap, rows[i + 1] if i + 1 < len(rows) else blank]) for i in range(0, len(rows), 2)]
+    cv2.imwrite(str(args.out), np.vstack(pairs))
     print(f"wrote {args.out}: {len(rows)} kinds")
 
 
