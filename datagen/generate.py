@@ -26,6 +26,7 @@ from datagen.manifest import (
 from datagen.records import Manifest, RouteRecord
 from datagen.shards import SHARDS_DIR, orphan_shards, remove_parts
 from datagen.tasks import RouteTask, plan_tasks
+from priboot.sim.agent_file import is_agent_spec, load_agent
 
 # Rewriting the whole manifest per route grows with the job: ~0.2 s at 50k routes (BENCHMARKS.md).
 MANIFEST_EVERY_S = 5.0
@@ -74,12 +75,14 @@ def run_job(job: JobSpec, backend: str = "local", address: str | None = None, pr
 
 
 def check_checkpoint(job: JobSpec) -> None:
-    """The expert's checkpoint loads (when the job uses the expert): a junk file is one line
-    naming it now, not a retried failure on every route."""
+    """The expert's checkpoint loads (when the job uses the expert), and a user's agent: a junk
+    file is one line naming it now, not a retried failure on every route."""
     if job.agent == "expert" or "expert" in job.store.fields:
         from priboot.expert.checkpoint import load_checkpoint
 
         load_checkpoint(job.checkpoint or None)
+    if is_agent_spec(job.agent):  # a user's agent file loads and makes an agent, here, once
+        load_agent(job.agent, job.agent_config or None)
 
 
 def _run(

@@ -19,6 +19,7 @@ from logs.atomic import file_sha256
 from logs.errors import PribootError
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
 from priboot.scenarios import KINDS
+from priboot.sim.agent_file import agent_files, is_agent_spec, resolve_agent_spec
 from priboot.towns import absolute_town
 
 FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
@@ -73,8 +74,9 @@ class JobSpec:
     agent: str = _doc(
         "expert",
         "who drives: expert (the BEV expert), autopilot (SUMO's driver), labeller (the privileged teacher), "
-        "blind or idle",
+        "blind or idle; or your own: path/to/agent.py:Name or package.module:Name",
     )
+    agent_config: str = _doc("", "a file handed to your own agent's setup(config_path); \"\" is none")
     checkpoint: str = _doc("", 'the expert\'s checkpoint (.pt); "" is the shipped one')
     workers: int = _doc(2, "worker processes, one SUMO world each (with --backend ray: routes in flight)")
     retries: int = _doc(2, "extra tries for a route whose world fails, before it is marked failed")
@@ -97,7 +99,9 @@ class JobSpec:
 
         towns = tuple(absolute_town(t) for t in self.routes.towns)
         routes = replace(self.routes, towns=towns, files=tuple(absolute(f) for f in self.routes.files))
-        return replace(self, out=absolute(self.out), checkpoint=absolute(self.checkpoint), routes=routes)
+        agent = resolve_agent_spec(self.agent) if is_agent_spec(self.agent) else self.agent
+        return replace(self, out=absolute(self.out), checkpoint=absolute(self.checkpoint), routes=routes,
+                       agent=agent, agent_config=absolute(self.agent_config))  # fmt: skip
 
     def fingerprint(self) -> str:
         """What makes two jobs write the same dataset: everything but where and how fast (out,
@@ -108,6 +112,10 @@ class JobSpec:
         if not data["routes"].get("scenarios"):
             data["routes"].pop("scenarios", None)  # a job from before scenarios keeps its fingerprint (it resumes)
         data["checkpoint_sha256"] = _checkpoint_digest(self)
+        if not data["agent_config"]:
+            data.pop("agent_config")  # a job from before user agents keeps its fingerprint
+        if is_agent_spec(self.agent):  # an agent's file edited in place is another job
+            data["agent_sha256"] = [file_sha256(p) for p in agent_files(self.agent, self.agent_config or None)]
         # the files' content, not just their names: a route file or network edited in place is another job
         files = (*self.routes.files, *(t for t in self.routes.towns if t.endswith((".net.xml", ".net.xml.gz"))))
         data["file_sha256"] = {path: file_sha256(Path(path)) for path in files if Path(path).is_file()}
@@ -136,8 +144,18 @@ def validate_job(job: JobSpec, where: str) -> None:
     from priboot.towns import check_town
     from priboot.towns.generated import expand_town_names
 
-    if job.agent not in AGENT_NAMES:
-        raise _fail(where, "agent", f"must be one of {', '.join(AGENT_NAMES)}, got {job.agent!r}")
+    if is_agent_spec(job.agent):
+        try:
+            resolve_agent_spec(job.agent)  # the file exists (it is loaded, and checked, before any route)
+        except PribootError as exc:
+            raise PribootError(f"{where}: {exc}") from None
+    elif job.agent not in AGENT_NAMES:
+        raise _fail(where, "agent", f"must be one of {', '.join(AGENT_NAMES)} or path/to/agent.py:Name, "
+                                    f"got {job.agent!r}")  # fmt: skip
+    if job.agent_config and not is_agent_spec(job.agent):
+        raise _fail(where, "agent_config", f"is for your own agent (path/to/agent.py:Name), not {job.agent!r}")
+    if job.agent_config and not Path(job.agent_config).is_file():
+        raise _fail(where, "agent_config", f"names no file: {job.agent_config}")
     if job.checkpoint and not Path(job.checkpoint).is_file():
         raise _fail(where, "checkpoint", f"names no file: {job.checkpoint}")
     if job.workers < 1:

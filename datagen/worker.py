@@ -31,7 +31,7 @@ from priboot.expert.features import measurements
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.scenarios.base import active_kind
-from priboot.sim.agents import Agent
+from priboot.sim.agents import Agent, agent_argument
 from priboot.sim.runner import drive_route
 from priboot.sim.vehicle import Command, SpeedSteer
 from priboot.sim.worker_state import worker_state
@@ -121,7 +121,7 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
     try:
         state = worker_state()
         town = state.town(task.route.town)
-        agent = state.agent(job.agent, job.checkpoint)
+        agent = state.agent(job.agent, agent_argument(job.agent, job.checkpoint, job.agent_config))
         labelled = job.agent != "expert" and "expert" in job.store.fields
         labeller = state.agent("expert", job.checkpoint) if labelled else None
         storing = StoringAgent(task, job, agent, labeller, writer)

@@ -106,7 +106,9 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
     )
     drive.add_argument("--agent", default="autopilot", help="autopilot (default), expert, labeller, blind or idle; "
                        "or a split driver speed=A+path=B (A's target speed, B's steering; A, B: expert, labeller, "
-                       "blind)")  # fmt: skip
+                       "blind); or your own: path/to/agent.py:Name or package.module:Name")  # fmt: skip
+    drive.add_argument("--agent-config", default=None, metavar="FILE",
+                       help="handed to your own agent's setup(config_path)")  # fmt: skip
     drive.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     drive.add_argument("--log-dir", type=Path, default=None, help="also write a log (.mcap) of each drive here")
     drive.add_argument("--routes", type=Path, default=None, help="route-set JSON file")
@@ -282,7 +284,10 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
                        help="expert (default), labeller, autopilot, blind or idle, or a split driver "
                        "speed=A+path=B (A's target speed, B's steering: which half loses the points); several "
                        "(repeated or comma-separated, e.g. expert,labeller,speed=expert+path=labeller) drive the "
-                       "same routes in one run, each agent's files in --out/<agent>/")  # fmt: skip
+                       "same routes in one run, each agent's files in --out/<agent>/; or your own: "
+                       "path/to/agent.py:Name or package.module:Name (files in --out/<Name>/)")  # fmt: skip
+    bench.add_argument("--agent-config", default=None, metavar="FILE",
+                       help="handed to your own agent's setup(config_path), in every worker")  # fmt: skip
     bench.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     bench.add_argument("--suite", default="small", help="a shipped suite name (small, standard) or a suite .json")
     bench.add_argument("--out", type=Path, required=True, help="directory for the results files and summary.json")
@@ -327,6 +332,11 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         "--print-default-job", action="store_true", help="print the default job, documented, and exit"
     )
     generate.add_argument("--out", default=None, help="output directory (overrides the job's out)")
+    generate.add_argument("--agent", default=None, help="who drives (overrides the job's agent): expert, "
+                          "autopilot, labeller, blind, idle, or your own: path/to/agent.py:Name or "
+                          "package.module:Name")  # fmt: skip
+    generate.add_argument("--agent-config", default=None, metavar="FILE",
+                          help="handed to your own agent's setup(config_path) (overrides agent_config)")  # fmt: skip
     generate.add_argument("--workers", type=int, default=None, help="worker processes (overrides the job's workers)")
     generate.add_argument(
         "--min-ds", type=float, default=None, help="keep only routes with DS >= this (overrides min_ds)"
@@ -508,6 +518,33 @@ def cmd_scenarios(args: argparse.Namespace) -> None:
     print(format_table(["kind", "what happens", "timeout", "parameters (defaults)"], rows))
 
 
+def _agent_config(config: str | None, agents: Sequence[str]) -> str:
+    """--agent-config, checked: a file, for a user's agent among `agents` ("" without one)."""
+    from priboot.sim.agent_file import is_agent_spec
+
+    if config is None:
+        return ""
+    if not any(is_agent_spec(a) for a in agents):
+        raise PribootError(f"--agent-config is for your own agent (path/to/agent.py:Name), not {', '.join(agents)}")
+    path = Path(config).expanduser()
+    if not path.is_file():
+        raise PribootError(f"--agent-config: no such file: {config}")
+    return str(path.resolve())
+
+
+def _agent_and_file(name: str, checkpoint: str | None, config: str | None) -> tuple[str, str | None]:
+    """(the agent's name, a user agent's file path made absolute; the file it is made with)."""
+    from priboot.sim.agent_file import is_agent_spec, resolve_agent_spec
+
+    if not is_agent_spec(name):
+        if config is not None:
+            _agent_config(config, [name])  # the one-line refusal
+        return name, checkpoint
+    if checkpoint is not None:
+        raise PribootError(f"--checkpoint is for the expert agent, not {name!r} (use --agent-config)")
+    return resolve_agent_spec(name), _agent_config(config, [name]) or None
+
+
 def cmd_drive(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
@@ -521,7 +558,8 @@ def cmd_drive(args: argparse.Namespace) -> None:
 
     rules = _scoring_rules(args)
     _claim_scoring_outputs(args, inputs=[] if args.routes is None else [args.routes])
-    agent = make_agent(args.agent, args.checkpoint)
+    name, agent_file = _agent_and_file(args.agent, args.checkpoint, args.agent_config)
+    agent = make_agent(name, agent_file)
     towns: dict[str, Town] = {}
     if args.routes is not None:
         routes = load_routes(args.routes)
@@ -551,6 +589,8 @@ def cmd_drive(args: argparse.Namespace) -> None:
     run = {"agent": agent.name, "safety_overrides": False}  # priboot's agents have no hand-written overrides
     if takes_checkpoint(agent.name):
         run["checkpoint"] = str(args.checkpoint or "shipped")
+    elif args.agent_config:
+        run["agent_config"] = str(args.agent_config)
     _report_scores(args, scored, rules, towns, run, agent.sensors)
     if teleports:
         print(f"warning: SUMO teleported the ego {teleports} times", file=sys.stderr)
@@ -818,7 +858,8 @@ def cmd_generate(args: argparse.Namespace) -> None:
         print(job_toml(JobSpec(), "the default job of priboot generate"), end="")
         return
     job = load_job(args.job) if args.job is not None else JobSpec()
-    overrides = {"out": args.out, "workers": args.workers, "min_ds": args.min_ds}
+    overrides = {"out": args.out, "workers": args.workers, "min_ds": args.min_ds, "agent": args.agent,
+                 "agent_config": args.agent_config}  # fmt: skip
     job = replace(job, **{k: v for k, v in overrides.items() if v is not None})
     report = run_job(job, args.backend, args.address, progress=not args.no_progress)
     print(dataset_table(report.manifest))
@@ -879,19 +920,25 @@ def _verify_dataset(directory: Path, progress: bool) -> None:
 def cmd_benchmark(args: argparse.Namespace) -> None:
     from priboot.benchmark.run import report_table, run_suite
     from priboot.benchmark.suite import load_suite
-    from priboot.sim.agents import make_agent, takes_checkpoint
+    from priboot.sim.agent_file import agent_label, is_agent_spec, resolve_agent_spec
+    from priboot.sim.agents import agent_argument, make_agent, takes_checkpoint
 
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
     suite = load_suite(args.suite)
     names = [n.strip() for given in (args.agent or ["expert"]) for n in given.split(",") if n.strip()]
-    agents = tuple(dict.fromkeys(names))
+    agents = tuple(dict.fromkeys(resolve_agent_spec(n) if is_agent_spec(n) else n for n in names))
     if not agents:
         raise PribootError("--agent names no agent")
-    # each agent is made once here: its name and checkpoint are checked before any driving
+    labels = [agent_label(a) for a in agents]
+    if len(set(labels)) < len(labels):
+        raise PribootError(f"--agent: two agents go by one name ({', '.join(labels)}): their files would share "
+                           "a folder")  # fmt: skip
+    # each agent is made once here: its name, checkpoint and file are checked before any driving
     if args.checkpoint is not None and not any(takes_checkpoint(a) for a in agents):
         raise PribootError(f"--checkpoint is for the expert agent, not {', '.join(agents)}")
-    sensors = {name: tuple(make_agent(name, args.checkpoint if takes_checkpoint(name) else None).sensors)
+    config = _agent_config(args.agent_config, agents)
+    sensors = {name: tuple(make_agent(name, agent_argument(name, args.checkpoint or "", config) or None).sensors)
                for name in agents}  # fmt: skip
     if args.report:
         from logs.outputs import claim_output
@@ -899,7 +946,8 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
 
         claim_output(default_report_path(args.out), REPORT, args.overwrite)
     report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
-                       sensors, not args.no_progress, keep_logs=args.report, overwrite=args.overwrite)  # fmt: skip
+                       sensors, not args.no_progress, keep_logs=args.report, overwrite=args.overwrite,
+                       agent_config=config)  # fmt: skip
     print(report_table(report))
     where = args.out if len(agents) == 1 else args.out / "<agent>"
     print(f"wrote {where}/<condition>.json and {where}/summary.json")

@@ -27,7 +27,8 @@ from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suite
 from priboot.report.table import format_table
-from priboot.sim.agents import takes_checkpoint
+from priboot.sim.agent_file import agent_label, is_agent_spec
+from priboot.sim.agents import agent_argument, takes_checkpoint
 from priboot.sim.processes import die_with_parent
 from priboot.sim.routes import Route, route_file_name, route_from_dict, route_to_dict
 
@@ -54,11 +55,11 @@ def _drive(job: tuple[str, str, str, dict, str]) -> tuple[str, str, ScoredRoute]
     from priboot.sim.worker_state import worker_state
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
-    condition, agent_name, checkpoint, route_dict, log = job
+    condition, agent_name, agent_file, route_dict, log = job  # agent_file: make_agent's (agent_argument)
     route = route_from_dict(route_dict)
     state = worker_state()
     town = state.town(route.town)
-    agent = state.agent(agent_name, checkpoint if takes_checkpoint(agent_name) else "")  # the others take none
+    agent = state.agent(agent_name, agent_file)
     result = record_drive(town, route, agent, Path(log)) if log else drive_route(town, route, agent)
     scored = score_outcome(result.outcome, rule_set(RULES), DEFAULT_IRS_LAMBDA, result.duration_system_s,
                            Path(log).name if log else "", agent=agent_name)  # fmt: skip
@@ -145,18 +146,20 @@ def drive_conditions(
     crashed: list[dict[str, str]] | None = None,
     drive: Callable[[tuple], tuple] | None = None,
     log_dirs: dict[str, Path] | None = None,
+    agent_config: str = "",
 ) -> dict[tuple[str, str], list[ScoredRoute]]:
     """(condition, agent) -> scored routes, in the suite's route order. A route whose worker
     process dies (SUMO itself crashed) is driven again alone; if it crashes alone it is left out
     and listed in `crashed`, and the run goes on. `log_dirs`: per agent, where each drive's log
-    goes (`<route id>.mcap`); an agent not in it keeps none."""
+    goes (`<route id>.mcap`); an agent not in it keeps none. `checkpoint` is the expert's,
+    `agent_config` a user agent's (priboot.sim.agent_file)."""
 
     def log_path(agent: str, condition: str, route: Route) -> str:
         where = (log_dirs or {}).get(agent)
         return str(condition_log(where, condition, route)) if where is not None else ""
 
-    jobs = [(c.name, a, checkpoint, route_to_dict(r), log_path(a, c.name, r)) for c in conditions for r in c.routes
-            for a in agents]  # fmt: skip
+    jobs = [(c.name, a, agent_argument(a, checkpoint, agent_config), route_to_dict(r), log_path(a, c.name, r))
+            for c in conditions for r in c.routes for a in agents]  # fmt: skip
     scored: dict[int, ScoredRoute] = {}
     bar = tqdm(total=len(jobs), desc="benchmark", unit="route", disable=not progress)
     queue, suspects = list(range(len(jobs))), []
@@ -204,7 +207,7 @@ def condition_log(logs_dir: Path, condition: str, route: Route) -> Path:
 def run_suite(
     suite: Suite, agents: tuple[str, ...], checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
     sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True, keep_logs: bool = False,
-    overwrite: bool = False,
+    overwrite: bool = False, agent_config: str = "",
 ) -> BenchmarkReport:  # fmt: skip
     """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
     agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
@@ -214,7 +217,9 @@ def run_suite(
     the same routes too. `keep_logs`:
     each agent's drives are also written as logs, `<its out>/logs/<condition>/<route id>.mcap` (what a
     report's clips are rendered from). Existing outputs are refused unless `overwrite`, and then
-    only a benchmark's own files are replaced (`claim_benchmark_outputs`)."""
+    only a benchmark's own files are replaced (`claim_benchmark_outputs`). A user's agent
+    (`path/to/agent.py:Name`, priboot.sim.agent_file) is made with `agent_config`; its files go
+    into `out/<Name>/`."""
     claim_benchmark_outputs(suite, agents, out, keep_logs, overwrite)
     need_autopilot = "autopilot" not in agents and (
         fresh_autopilot or any(c.autopilot is None for c in suite.conditions)
@@ -222,7 +227,8 @@ def run_suite(
     driving = (*agents, "autopilot") if need_autopilot else agents
     crashed: list[dict[str, str]] = []
     log_dirs = {a: agent_out(out, agents, a) / "logs" for a in agents} if keep_logs else None
-    driven = drive_conditions(suite.conditions, driving, checkpoint, workers, progress, crashed, log_dirs=log_dirs)
+    driven = drive_conditions(suite.conditions, driving, checkpoint, workers, progress, crashed, log_dirs=log_dirs,
+                              agent_config=agent_config)  # fmt: skip
     reference: dict[str, dict[str, Any] | None] = {}
     for condition in suite.conditions:
         if "autopilot" in driving:
@@ -235,36 +241,41 @@ def run_suite(
     for agent in agents:
         where = agent_out(out, agents, agent)
         agent_sensors = (sensors or {}).get(agent, ())
-        results[agent] = _write_agent(suite, agent, checkpoint, where, driven, crashed, reference, need_autopilot,
+        used = agent_argument(agent, checkpoint, agent_config)
+        results[agent] = _write_agent(suite, agent, used, where, driven, crashed, reference, need_autopilot,
                                       agent_sensors)  # fmt: skip
     return BenchmarkReport(suite, agents, results, reference)
 
 
 def agent_out(out: Path, agents: tuple[str, ...], agent: str) -> Path:
-    """Where an agent's files go: `out` for a lone agent, else `out/<agent>`."""
-    return out if len(agents) == 1 else out / agent
+    """Where an agent's files go: `out` for a lone agent, else `out/<agent>` (a user's agent:
+    `out/<its entry point>`)."""
+    return out if len(agents) == 1 else out / agent_label(agent)
 
 
 def _write_agent(
-    suite: Suite, agent: str, checkpoint: str, out: Path, driven: dict[tuple[str, str], list[ScoredRoute]],
+    suite: Suite, agent: str, agent_file: str, out: Path, driven: dict[tuple[str, str], list[ScoredRoute]],
     crashed: list[dict[str, str]], reference: dict[str, dict[str, Any] | None], fresh_autopilot: bool,
     sensors: tuple[str, ...],
 ) -> dict[str, dict[str, Any]]:  # fmt: skip
-    """One agent's results file per condition and its summary.json into `out`; its figures."""
+    """One agent's results file per condition and its summary.json into `out`; its figures.
+    `agent_file`: what it was made with (agent_argument: a checkpoint or a user agent's config)."""
     out.mkdir(parents=True, exist_ok=True)
+    made_with = {"checkpoint": agent_file or "shipped"} if takes_checkpoint(agent) else {}
+    if is_agent_spec(agent) and agent_file:
+        made_with = {"agent_config": agent_file}
     results: dict[str, dict[str, Any]] = {}
     for condition in suite.conditions:
         scored = driven[(condition.name, agent)]
         run = {"agent": agent, "safety_overrides": False, "suite": suite.name, "suite_version": suite.suite_version,
                "condition": condition.name}  # fmt: skip
-        if takes_checkpoint(agent):
-            run["checkpoint"] = checkpoint or "shipped"
+        run.update(made_with)
         write_results(out / f"{condition.name}.json", scored, rule_set(RULES), DEFAULT_IRS_LAMBDA, run, sensors)
         results[condition.name] = figures(scored)
         results[condition.name]["crashed"] = sum(c["condition"] == condition.name and c["agent"] == agent
                                                  for c in crashed)  # fmt: skip
     summary = {"suite": suite.name, "suite_version": suite.suite_version, "agent": agent,
-               "checkpoint": checkpoint or ("shipped" if takes_checkpoint(agent) else ""), "rules": RULES,
+               "checkpoint": "", **made_with, "rules": RULES,
                "autopilot": "fresh" if fresh_autopilot or agent == "autopilot" else "stored", "conditions": results,
                "autopilot_conditions": reference,
                "crashed": [c for c in crashed if c["agent"] == agent]}  # fmt: skip
@@ -280,7 +291,7 @@ def report_table(report: BenchmarkReport) -> str:
     rows = []
     for condition in report.suite.conditions:
         name = condition.name
-        drivers = [(agent, report.figures[agent][name]) for agent in report.agents]
+        drivers = [(agent_label(agent), report.figures[agent][name]) for agent in report.agents]
         if "autopilot" not in report.agents:
             drivers.append(("autopilot", report.autopilot.get(name)))
         for who, f in drivers:

@@ -9,6 +9,7 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
+from priboot.sim.agent_file import DEFAULT_SENSORS, is_agent_spec, load_agent
 from priboot.sim.sensors import EXPERT_SENSORS, PRIVILEGED_SENSORS
 from priboot.sim.split_agent import SplitAgent, split_halves
 from priboot.sim.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
@@ -107,6 +108,8 @@ def agent_sensors(name: str) -> tuple[str, ...]:
         return EXPERT_SENSORS
     if name == "labeller":
         return PRIVILEGED_SENSORS
+    if is_agent_spec(name):
+        return DEFAULT_SENSORS  # its own say otherwise when it is made (the benchmark asks it)
     return AGENTS[name].sensors if name in AGENTS else (f"priboot.log.{name}",)
 
 
@@ -115,9 +118,18 @@ def takes_checkpoint(name: str) -> bool:
     return name == "expert" or "expert" in (split_halves(name) or ())
 
 
+def agent_argument(name: str, checkpoint: str, agent_config: str) -> str:
+    """The file agent `name` is made with: the expert's checkpoint, a user agent's config, or
+    "" (make_agent's second argument)."""
+    return checkpoint if takes_checkpoint(name) else agent_config if is_agent_spec(name) else ""
+
+
 def make_agent(name: str, checkpoint: str | None = None) -> Agent:
-    """An agent by name (a split driver `speed=A+path=B` too, priboot.sim.split_agent);
-    `checkpoint` is the expert's (default: the shipped one)."""
+    """An agent by name (a split driver `speed=A+path=B` too, priboot.sim.split_agent), or a
+    user's agent `path/to/agent.py:Name` / `package.module:Name` (priboot.sim.agent_file);
+    `checkpoint` is the expert's (default: the shipped one), or the user agent's config."""
+    if is_agent_spec(name):
+        return load_agent(name, checkpoint or None)
     halves = split_halves(name)
     if halves is not None:
         speed, path = (make_agent(half, checkpoint if half == "expert" else None) for half in halves)
@@ -135,4 +147,5 @@ def make_agent(name: str, checkpoint: str | None = None) -> Agent:
     try:
         return AGENTS[name]()
     except KeyError:
-        raise PribootError(f"unknown agent {name!r}; known agents: {', '.join(sorted(AGENT_NAMES))}") from None
+        raise PribootError(f"unknown agent {name!r}; known agents: {', '.join(sorted(AGENT_NAMES))}, "
+                           "or your own: path/to/agent.py:Name or package.module:Name") from None
