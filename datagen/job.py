@@ -22,7 +22,7 @@ from priboot.scenarios import KINDS
 from priboot.sim.agent_file import agent_files, is_agent_spec, resolve_agent_spec
 from priboot.towns import absolute_town
 
-FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame")
+FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame", "camera", "lidar")
 DEFAULT_FIELDS = ("bev", "measurements", "expert", "boxes", "signals")
 
 
@@ -59,7 +59,8 @@ class StoreSpec:
     fields: tuple[str, ...] = _doc(
         DEFAULT_FIELDS,
         "per stored frame: bev, measurements, expert (waypoints, target speed, command), "
-        "boxes (every actor, ego frame), signals, frame (the full Frame)",
+        "boxes (every actor, ego frame), signals, frame (the full Frame), camera (the front semantic camera's "
+        "labels and depth, PNG), lidar (the range scan)",
     )
     bev_presets: tuple[str, ...] = _doc(("default",), "BEV presets stored with the bev field (priboot bev presets)")
     every_n_steps: int = _doc(1, "store every Nth simulation step (10 Hz / N)")

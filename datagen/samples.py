@@ -8,6 +8,9 @@ Members of a sample (the job's store.fields choose which):
   boxes.npy              every actor in the frame, ego frame, (N, 9) float32: BOX_COLUMNS
   signals.json           traffic-light links in range: tls_ids, link_index, state (SignalState)
   frame.bin              the full Frame (logs.codec JSON), as a log stores it
+  camera_labels.png      the front semantic camera (H, W) uint8 labels (priboot.camera), PNG
+  camera_depth.png       its depth, (H, W) uint16 centimetres, PNG (read back as float32 metres)
+  lidar.npy              the range scan (beams,) float32 metres
 
 zstd-compressed .npy was chosen for the BEV by measurement (BENCHMARKS.md): on `default`
 rasters it is 1.9 KB a frame and decodes in 0.18 ms, against 3.6 KB and 0.6 ms for a PNG
@@ -18,8 +21,9 @@ from __future__ import annotations
 
 import io
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import cv2
 import numpy as np
 import orjson
 import zstandard
@@ -29,6 +33,12 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.sim.vehicle import SpeedSteer
 
+if TYPE_CHECKING:
+    from priboot.camera.render import CameraImage
+
+CAMERA_LABELS = "camera_labels.png"  # (H, W) uint8 priboot.camera.config.Semantic
+CAMERA_DEPTH = "camera_depth.png"  # (H, W) uint16 centimetres; read back as float32 metres
+DEPTH_MAX_M = 655.0  # what 16 bits of centimetres hold
 BOX_COLUMNS = ("actor_class", "x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "blue_light")
 BEV_PREFIX = "bev_"
 BEV_SUFFIX = ".npy.zst"
@@ -94,9 +104,12 @@ def encode_sample(
     expert: tuple[np.ndarray, float, SpeedSteer] | None,
     command: SpeedSteer | None,
     scenario: str = "",
+    camera: CameraImage | None = None,
+    ranges: np.ndarray | None = None,
 ) -> dict[str, bytes]:
     """The members of one sample (field name -> bytes, in a fixed order). `scenario`: the kind of
-    the scenario under way at this frame ("" for none)."""
+    the scenario under way at this frame ("" for none); `camera`, `ranges`: what the semantic
+    camera and the range scan saw (priboot.camera)."""
     members = {"meta.json": _json({"route": route_id, "step": frame.step, "time_s": frame.time_s,
                                    "command": _command(command), "scenario": scenario})}  # fmt: skip
     if "bev" in fields:
@@ -117,7 +130,20 @@ def encode_sample(
                                          "state": s.state.tolist()})  # fmt: skip
     if "frame" in fields:
         members["frame.bin"] = encode_frame(frame)
+    if "camera" in fields and camera is not None:
+        members[CAMERA_LABELS] = _png(camera.labels)
+        depth_cm = np.round(np.minimum(camera.depth_m, DEPTH_MAX_M) * 100.0).astype(np.uint16)
+        members[CAMERA_DEPTH] = _png(depth_cm)
+    if "lidar" in fields and ranges is not None:
+        members["lidar.npy"] = _npy(np.asarray(ranges, np.float32))
     return members
+
+
+def _png(image: np.ndarray) -> bytes:
+    ok, encoded = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise PribootError("a camera image could not be encoded as PNG")
+    return encoded.tobytes()
 
 
 def decode_member(name: str, data: bytes) -> Any:
@@ -131,6 +157,11 @@ def decode_member(name: str, data: bytes) -> Any:
             return orjson.loads(data)
         if name == "frame.bin":
             return decode_frame(data)
+        if name.endswith(".png"):
+            image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+            if image is None:
+                raise ValueError("not a PNG")
+            return image.astype(np.float32) / 100.0 if name == CAMERA_DEPTH else image
     except (ValueError, OSError, zstandard.ZstdError, orjson.JSONDecodeError) as exc:
         raise PribootError(f"member {name}: cannot be decoded ({exc})") from None
     raise PribootError(f"member {name}: unknown kind")

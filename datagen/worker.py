@@ -60,6 +60,8 @@ class StoringAgent:
         self.expert = agent if agent.name == "expert" else labeller
         self.drives: dict[str, BevDrive] = {}  # per stored preset, this route's
         self.path: RoutePath | None = None
+        self.camera: Any | None = None
+        self.scanner: Any | None = None
 
     def reset(self, town: Town, path: RoutePath) -> None:
         self.agent.reset(town, path)
@@ -67,6 +69,9 @@ class StoringAgent:
             self.labeller.reset(town, path)
         self.path = path
         self.drives = {}
+        fields = self.job.store.fields
+        self.camera = worker_state().camera(town) if "camera" in fields else None
+        self.scanner = worker_state().scanner(town) if "lidar" in fields else None
         if "bev" in self.job.store.fields:
             expert_bev = self.expert.policy.bev_config if self.expert is not None else None
             for name in self.job.store.bev_presets:
@@ -108,7 +113,10 @@ class StoringAgent:
         executed = command if isinstance(command, SpeedSteer) else None
         scenario = active_kind(self.task.route.scenarios, frame.route.distance_along_m)
         fields = self.job.store.fields
-        members = encode_sample(self.task.id, frame, fields, bev, measurement, expert, executed, scenario)
+        camera = self.camera.render(frame) if self.camera is not None else None
+        ranges = self.scanner.scan(frame) if self.scanner is not None else None
+        members = encode_sample(self.task.id, frame, fields, bev, measurement, expert, executed, scenario, camera,
+                                ranges)  # fmt: skip
         self.writer.add(f"{self.task.id}-{frame.step:06d}", members)
 
 

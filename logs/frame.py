@@ -29,6 +29,13 @@ class ActorClass(IntEnum):
 
 
 ACTOR_CLASS_NAMES: tuple[str, ...] = tuple(c.name.lower() for c in ActorClass)
+# The Frames hold footprints; what draws them in 3D (rosbag and Foxglove markers, the camera)
+# gives each class this height (m)
+ACTOR_HEIGHT_M: dict[ActorClass, float] = {
+    ActorClass.CAR: 1.5, ActorClass.TRUCK: 3.2, ActorClass.BUS: 3.0, ActorClass.BICYCLE: 1.7,
+    ActorClass.MOTORCYCLE: 1.5, ActorClass.EMERGENCY: 2.4, ActorClass.PEDESTRIAN: 1.8, ActorClass.STATIC: 0.7,
+}  # fmt: skip
+EGO_HEIGHT_M = 1.5
 
 
 class SignalState(IntEnum):

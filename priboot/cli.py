@@ -245,6 +245,27 @@ def _add_bev(sub: argparse._SubParsersAction) -> None:
     _add_overwrite(show, "--out (a PNG)")
 
 
+def _add_camera(sub: argparse._SubParsersAction) -> None:
+    from priboot.camera.config import CameraConfig
+
+    camera = sub.add_parser("camera", help="the front semantic camera and its depth (non-privileged observations)")
+    csub = camera.add_subparsers(dest="camera_command", required=True, metavar="ACTION")
+    render = csub.add_parser("render", help="a video (and/or PNGs) of what the camera sees along a log's drive")
+    render.add_argument("log", type=Path, help="a log (.mcap)")
+    render.add_argument("--out", type=Path, default=None, help="video file to write (.mp4)")
+    render.add_argument("--png", type=Path, default=None, help="directory for PNG frames")
+    render.add_argument("--every", type=int, default=1, help="with --png: every Nth frame (default 1)")
+    add_field_options(render, CameraConfig)
+    _add_overwrite(render, "--out (a video) and --png (a directory of PNGs)")
+    show = csub.add_parser("show", help="one camera picture (labels beside depth) of a town at a pose (no traffic)")
+    show.add_argument("--town", default=None, help="town name or network path (default grid)")
+    show.add_argument("--at", required=True, help="X,Y,YAW of the ego's centre: metres, metres, degrees "
+                      "counter-clockwise from east")  # fmt: skip
+    show.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    add_field_options(show, CameraConfig)
+    _add_overwrite(show, "--out (a PNG)")
+
+
 def _add_export(sub: argparse._SubParsersAction) -> None:
     export = sub.add_parser("export", help="export drives for other tools: ROS bags")
     esub = export.add_subparsers(dest="export_command", required=True, metavar="FORMAT")
@@ -418,6 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_logs(sub)
     _add_bev(sub)
+    _add_camera(sub)
     _add_export(sub)
     _add_generate(sub)
     _add_benchmark(sub)
@@ -787,23 +809,52 @@ def cmd_bev(args: argparse.Namespace) -> None:
         written = [str(p) for p in (args.out, args.png) if p is not None]
         print(f"rendered {count} frames of {args.log} ({config.name}) to {' and '.join(written)}")
     else:
-        import math
-
         from logs.outputs import PNG, claim_output
         from priboot.bev.video import pose_picture
         from priboot.map.town import Town
         from priboot.report.png import write_png
 
-        try:
-            x, y, yaw_deg = (float(v) for v in args.at.split(","))
-        except ValueError:
-            raise PribootError(f"--at must be X,Y,YAW (three numbers), got {args.at!r}") from None
-        if not all(math.isfinite(v) for v in (x, y, yaw_deg)):
-            raise PribootError(f"--at must be three finite numbers, got {args.at!r}")
+        x, y, yaw = _pose_at(args.at)
         claim_output(args.out, PNG, args.overwrite)
         town = Town.load(args.town or DEFAULT_TOWN)
-        write_png(args.out, pose_picture(town, config, x, y, math.radians(yaw_deg)))
+        write_png(args.out, pose_picture(town, config, x, y, yaw))
         print(f"wrote {args.out}")
+
+
+def _pose_at(text: str) -> tuple[float, float, float]:
+    """--at X,Y,YAW (metres, metres, degrees) -> (x, y, yaw in radians)."""
+    import math
+
+    try:
+        x, y, yaw_deg = (float(v) for v in text.split(","))
+    except ValueError:
+        raise PribootError(f"--at must be X,Y,YAW (three numbers), got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, yaw_deg)):
+        raise PribootError(f"--at must be three finite numbers, got {text!r}")
+    return x, y, math.radians(yaw_deg)
+
+
+def cmd_camera(args: argparse.Namespace) -> None:
+    from priboot.camera.config import CameraConfig
+
+    config = CameraConfig(**field_values(args, CameraConfig))
+    if args.camera_command == "render":
+        from priboot.camera.pictures import render_camera_log
+
+        count = render_camera_log(args.log, config, args.out, args.png, args.every, args.overwrite)
+        written = [str(p) for p in (args.out, args.png) if p is not None]
+        print(f"rendered {count} camera frames of {args.log} to {' and '.join(written)}")
+        return
+    from logs.outputs import PNG, claim_output
+    from priboot.camera.pictures import pose_camera_picture
+    from priboot.map.town import Town
+    from priboot.report.png import write_png
+
+    x, y, yaw = _pose_at(args.at)
+    claim_output(args.out, PNG, args.overwrite)
+    town = Town.load(args.town or DEFAULT_TOWN)
+    write_png(args.out, pose_camera_picture(town, config, x, y, yaw))
+    print(f"wrote {args.out}")
 
 
 def cmd_train(args: argparse.Namespace) -> None:
@@ -1001,6 +1052,7 @@ COMMANDS = {
     "train": cmd_train,
     "logs": cmd_logs,
     "bev": cmd_bev,
+    "camera": cmd_camera,
     "export": cmd_export,
     "generate": cmd_generate,
     "benchmark": cmd_benchmark,

@@ -4,8 +4,13 @@ metadata becomes `--its-name`, typed and defaulted by the field, so a default li
 from __future__ import annotations
 
 import argparse
-from dataclasses import MISSING, fields
+from dataclasses import MISSING, field, fields
 from typing import Any
+
+
+def option(default: Any, help_text: str) -> Any:
+    """A config field the command line offers as --its-name, with this help."""
+    return field(default=default, metadata={"help": help_text})
 
 
 def _shown(value: object) -> str:

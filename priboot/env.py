@@ -7,7 +7,9 @@ action for every state in `info` (the online demonstrator of RLfOLD-style traine
     env = gym.make("priboot/UrbanDrive-v0", town="grid", density="regular", expert="local")
 
 Observation: Dict(bev=(C, H, W) uint8 in the `preset`'s layout, measurements=(11,) float32 as
-priboot.expert.features documents). Actions (`action_type`):
+priboot.expert.features documents); `observations=` picks among those and the non-privileged
+sensors of priboot.camera: camera=(H, W) uint8 semantic labels, depth=(H, W) float32 metres,
+lidar=(beams,) float32 metres (`camera=CameraConfig(...)` sets their sizes). Actions (`action_type`):
   "speed_steer" (default): [target speed m/s in 0..max_speed_mps, steer in -1..1], the
       expert's own command; the car's speed loop tracks the target. max_speed_mps defaults
       to the car's top speed (25 m/s); the expert's command in `info` is always within it.
@@ -52,6 +54,9 @@ from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.bev.config import preset as bev_preset
 from priboot.bev.render import BevDrive, BevRenderer
+from priboot.camera.config import CameraConfig, Semantic
+from priboot.camera.lidar import RangeScanner
+from priboot.camera.render import SemanticCamera
 from priboot.expert.features import MEASUREMENT_SIZE, measurements
 from priboot.map.town import Town
 from priboot.route_defaults import DEFAULT_MIN_ROUTE_LENGTH_M
@@ -63,6 +68,10 @@ from priboot.sim.world import EgoDriver, World
 from priboot.sim.world_process import WorldProcess, open_world
 
 ACTION_TYPES = ("speed_steer", "continuous")
+# what an observation may hold: the privileged BEV and the measurements (the expert's inputs), or
+# a student's non-privileged sensors (priboot.camera): semantic labels, depth, the range scan
+OBSERVATIONS = ("bev", "measurements", "camera", "depth", "lidar")
+DEFAULT_OBSERVATIONS = ("bev", "measurements")
 K = InfractionKind
 MEASUREMENT_BOUND = 100.0  # the features are scaled to within a few units; finite bounds for RL libraries
 DEFAULT_TERMINATE_ON = (K.COLLISION_VEHICLE, K.COLLISION_PEDESTRIAN, K.COLLISION_LAYOUT, K.RED_LIGHT)
@@ -111,6 +120,8 @@ class UrbanDriveEnv(gym.Env):
         max_speed_mps: float = VehicleParams().max_speed_mps,
         render_mode: str | None = None,
         scenarios: str = "",
+        observations: tuple[str, ...] = DEFAULT_OBSERVATIONS,
+        camera: CameraConfig | None = None,
     ) -> None:
         if action_type not in ACTION_TYPES:
             raise PribootError(f"unknown action_type {action_type!r}; known: {', '.join(ACTION_TYPES)}")
@@ -120,6 +131,10 @@ class UrbanDriveEnv(gym.Env):
             raise PribootError("speed_reference='expert' needs an expert")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise PribootError(f"unknown render_mode {render_mode!r}; known: rgb_array")
+        unknown = [o for o in observations if o not in OBSERVATIONS]
+        if unknown or not observations or isinstance(observations, str):
+            raise PribootError(f"observations must name some of {', '.join(OBSERVATIONS)}, got {observations!r}")
+        self.observations = tuple(dict.fromkeys(observations))
         self.scenario_kinds = parse_kinds(scenarios) if scenarios else []  # a one-line error naming a bad kind
         self.town = Town.load(town)
         self.density, self.route_length_m, self.action_type = density, route_length_m, action_type
@@ -136,10 +151,18 @@ class UrbanDriveEnv(gym.Env):
         self._expert_drive: BevDrive | None = None
         c = len(self.bev_config.channels)
         h, w = self.bev_config.size_px
-        self.observation_space = spaces.Dict({
+        self.camera_config = camera or CameraConfig()
+        cam = self.camera_config
+        self.camera = SemanticCamera(self.town, cam) if {"camera", "depth"} & set(self.observations) else None
+        self.scanner = RangeScanner(self.town, cam) if "lidar" in self.observations else None
+        every_space = {
             "bev": spaces.Box(0, 255, (c, h, w), np.uint8),
             "measurements": spaces.Box(-MEASUREMENT_BOUND, MEASUREMENT_BOUND, (MEASUREMENT_SIZE,), np.float32),
-        })  # fmt: skip
+            "camera": spaces.Box(0, max(Semantic), (cam.height_px, cam.width_px), np.uint8),
+            "depth": spaces.Box(0.0, cam.max_range_m, (cam.height_px, cam.width_px), np.float32),
+            "lidar": spaces.Box(0.0, cam.lidar_range_m, (cam.lidar_beams,), np.float32),
+        }
+        self.observation_space = spaces.Dict({k: every_space[k] for k in self.observations})
         # the expert's command is a speed-steer action within these bounds, whatever action_type
         self.speed_steer_space = spaces.Box(
             np.array([0.0, -1.0], np.float32), np.array([max_speed_mps, 1.0], np.float32)
@@ -218,10 +241,17 @@ class UrbanDriveEnv(gym.Env):
         path = self.world.path
         meas = np.clip(measurements(frame, path), -MEASUREMENT_BOUND, MEASUREMENT_BOUND)
         assert self._drive is not None
-        self._obs = {"bev": self._drive.push(frame), "measurements": meas}
+        bev = self._drive.push(frame)  # the BEV drive's history goes on whether or not it is observed
+        obs: dict[str, np.ndarray] = {"bev": bev, "measurements": meas}
+        if self.camera is not None:
+            image = self.camera.render(frame)
+            obs["camera"], obs["depth"] = image.labels, image.depth_m
+        if self.scanner is not None:
+            obs["lidar"] = self.scanner.scan(frame)
+        self._obs = {k: obs[k] for k in self.observations}
         self._expert_info = None
         if self.expert is not None:
-            raster = self._obs["bev"] if self._expert_drive is None else self._expert_drive.push(frame)
+            raster = bev if self._expert_drive is None else self._expert_drive.push(frame)
             command, waypoints, target = self.expert.act(raster, meas)
             # within the speed-steer bounds whatever max_speed_mps says (the network's own target stays as it is)
             command = np.clip(command, self.speed_steer_space.low, self.speed_steer_space.high).astype(np.float32)

@@ -75,7 +75,7 @@ def test_the_documented_default_job_reads_back_as_the_default(tmp_path, capsys):
         ("[routes]\nscenarios = ['Meteor']", "routes.scenarios has unknown scenario kind 'Meteor'"),
         ("[routes]\ncount = 1.5", "routes.count must be int"),
         ("[routes]\nfiles = ['missing.json']", "routes.files names no file"),
-        ("[store]\nfields = ['bev', 'lidar']", "store.fields has unknown field 'lidar'"),
+        ("[store]\nfields = ['bev', 'radar']", "store.fields has unknown field 'radar'"),
         ("[store]\nbev_presets = ['huge']", "store.bev_presets has unknown preset 'huge'"),
         ("[store]\nevery_n_steps = 0", "store.every_n_steps must be >= 1"),
         ("store = 3", "store must be a table"),

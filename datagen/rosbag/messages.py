@@ -12,16 +12,12 @@ import math
 import numpy as np
 from rosbags.typesys.store import Typestore
 
-from logs.frame import ACTOR_CLASS_NAMES, ActorClass, Frame, SignalState
+from logs.frame import ACTOR_CLASS_NAMES, ACTOR_HEIGHT_M, EGO_HEIGHT_M, ActorClass, Frame, SignalState
 
 MAP_FRAME = "map"
 EGO_FRAME = "base_link"
 
-# Box heights (m) and RGBA colours of actor markers, by class
-ACTOR_HEIGHT_M = {
-    ActorClass.CAR: 1.5, ActorClass.TRUCK: 3.2, ActorClass.BUS: 3.0, ActorClass.BICYCLE: 1.7,
-    ActorClass.MOTORCYCLE: 1.5, ActorClass.EMERGENCY: 2.3, ActorClass.PEDESTRIAN: 1.8, ActorClass.STATIC: 0.7,
-}  # fmt: skip
+# RGBA colours of actor markers, by class (their heights: logs.frame.ACTOR_HEIGHT_M)
 ACTOR_RGBA = {
     ActorClass.CAR: (0.24, 0.67, 0.9, 1.0), ActorClass.TRUCK: (0.16, 0.45, 0.75, 1.0),
     ActorClass.BUS: (0.1, 0.35, 0.65, 1.0), ActorClass.BICYCLE: (1.0, 0.6, 0.0, 1.0),
@@ -29,7 +25,6 @@ ACTOR_RGBA = {
     ActorClass.PEDESTRIAN: (0.25, 0.9, 0.25, 1.0), ActorClass.STATIC: (1.0, 0.45, 0.0, 1.0),
 }  # fmt: skip
 EGO_RGBA = (0.95, 0.15, 0.15, 1.0)
-EGO_HEIGHT_M = 1.5
 MARKER_LIFETIME_S = 0.5  # markers of an actor that leaves the Frame fade out on their own
 
 

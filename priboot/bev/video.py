@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -9,6 +10,7 @@ import numpy as np
 from tqdm import tqdm
 
 from logs.errors import PribootError
+from logs.frame import Frame
 from logs.mcap_log import LogReader
 from logs.outputs import PNG, OutputKind, claim_output, starts_with
 from priboot.bev.config import BevConfig
@@ -35,9 +37,24 @@ def render_log(
     log: Path, config: BevConfig, video: Path | None = None, png_dir: Path | None = None, every: int = 1,
     overwrite: bool = False,
 ) -> int:  # fmt: skip
-    """Write a colour video and/or every Nth frame as PNG; returns the number of frames rendered.
-    Existing outputs are replaced only with `overwrite`, and only if they are a video and a
-    directory of PNGs (`logs.outputs`)."""
+    """Write a colour video and/or every Nth frame as PNG of what the log's ego sees in the BEV;
+    returns the number of frames rendered (`render_log_with`)."""
+
+    def pictures(reader: LogReader) -> Callable[[Frame], np.ndarray]:
+        drive = drive_for_log(reader, config)
+        return lambda frame: colourise(drive.push(frame), config)
+
+    return render_log_with(log, pictures, video, png_dir, every, overwrite)
+
+
+def render_log_with(
+    log: Path, pictures: Callable[[LogReader], Callable[[Frame], np.ndarray]], video: Path | None = None,
+    png_dir: Path | None = None, every: int = 1, overwrite: bool = False,
+) -> int:  # fmt: skip
+    """Write a video and/or every Nth frame as PNG of the BGR pictures `pictures(reader)` draws of
+    each of the log's frames; returns the number of frames rendered. Existing outputs are
+    replaced only with `overwrite`, and only if they are a video and a directory of PNGs
+    (`logs.outputs`); no partial video is left behind."""
     if video is None and png_dir is None:
         raise PribootError("give --out VIDEO.mp4 and/or --png DIR")
     if every < 1:
@@ -47,7 +64,7 @@ def render_log(
     if png_dir is not None:
         claim_output(png_dir, PNG_FRAMES, overwrite, inputs=[log], option="--png")
     with LogReader(log) as reader:
-        drive = drive_for_log(reader, config)
+        draw = pictures(reader)
         fps = 1.0 / reader.metadata.step_length_s
         writer = tmp = None
         if video is not None:
@@ -58,7 +75,7 @@ def render_log(
         count, finished = 0, False
         try:
             for frame in tqdm(reader, total=reader.frame_count, desc=f"rendering {log.name}", unit="frame"):
-                picture = colourise(drive.push(frame), config)
+                picture = draw(frame)
                 if tmp is not None:
                     if writer is None:
                         height, width = picture.shape[:2]

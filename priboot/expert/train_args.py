@@ -10,12 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from logs.errors import PribootError
+from priboot.cli_options import option
 from priboot.scenarios.placement import parse_kinds
-
-
-def _option(default: object, help_text: str) -> object:
-    """A field the command line offers as --its-name, with this help (priboot.cli_options)."""
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True)
@@ -41,23 +37,23 @@ class SampleConfig:
 class TrainArgs:
     logs: Path
     out: Path
-    preset: str = _option("default", "BEV preset: default, roach or priboot")
-    epochs: int = _option(8, "behaviour-cloning epochs at most")
-    rounds: int = _option(0, "bootstrapping rounds after it")
-    seed: int = _option(0, "seed of everything random")
-    batch_size: int = _option(64, "batch size")
-    lr: float = _option(1e-3, "learning rate")
+    preset: str = option("default", "BEV preset: default, roach or priboot")
+    epochs: int = option(8, "behaviour-cloning epochs at most")
+    rounds: int = option(0, "bootstrapping rounds after it")
+    seed: int = option(0, "seed of everything random")
+    batch_size: int = option(64, "batch size")
+    lr: float = option(1e-3, "learning rate")
     weight_decay: float = 1e-4
     patience: int = 2  # epochs without a better validation loss before stopping
     val_fraction: float = 0.15  # share of logs held out (at least one)
     speed_loss_weight: float = 1.0
-    speed_profile: bool = _option(False, "an auxiliary head learns the speeds 0.5-2 s ahead (training only)")
-    round_routes: int = _option(12, "routes the expert drives per bootstrapping round")
-    round_epochs: int = _option(3, "epochs per round")
+    speed_profile: bool = option(False, "an auxiliary head learns the speeds 0.5-2 s ahead (training only)")
+    round_routes: int = option(12, "routes the expert drives per bootstrapping round")
+    round_epochs: int = option(3, "epochs per round")
     round_density: str = "regular"
-    round_scenarios: str = _option("", "scenario kinds (comma-separated, priboot scenarios list) placed on the "
+    round_scenarios: str = option("", "scenario kinds (comma-separated, priboot scenarios list) placed on the "
                                    "rounds' routes where they have room")  # fmt: skip
-    threads: int = _option(2, "torch threads")
+    threads: int = option(2, "torch threads")
     render_workers: int = 2
     sample: SampleConfig = field(default_factory=SampleConfig)
     resume: bool = False  # go on from `<out>.state/` (priboot.expert.resume)

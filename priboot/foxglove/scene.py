@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import orjson
 
-from logs.frame import ActorClass, Frame, SignalState
+from logs.frame import ACTOR_HEIGHT_M, EGO_HEIGHT_M, ActorClass, Frame, SignalState
 from logs.mcap_log import LogWriter
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevDrive, BevRenderer
@@ -60,11 +60,6 @@ CLASS_COLOURS: dict[ActorClass, Rgba] = {
     ActorClass.PEDESTRIAN: (0.98, 0.88, 0.15, 1.0),
     ActorClass.STATIC: (1.0, 0.45, 0.0, 1.0),
 }
-CLASS_HEIGHTS_M = {
-    ActorClass.CAR: 1.5, ActorClass.TRUCK: 3.2, ActorClass.BUS: 3.0, ActorClass.BICYCLE: 1.7,
-    ActorClass.MOTORCYCLE: 1.5, ActorClass.EMERGENCY: 2.4, ActorClass.PEDESTRIAN: 1.8, ActorClass.STATIC: 0.7,
-}  # fmt: skip
-EGO_HEIGHT_M = 1.5
 _GREEN, _YELLOW, _RED, _DARK = (0.1, 0.85, 0.2, 1.0), (1.0, 0.8, 0.0, 1.0), (0.95, 0.1, 0.1, 1.0), (0.5, 0.5, 0.5, 1.0)
 SIGNAL_COLOURS: dict[SignalState, Rgba] = {
     SignalState.GREEN_PRIORITY: _GREEN, SignalState.GREEN_YIELD: _GREEN, SignalState.GREEN_STOP: _GREEN,
@@ -168,7 +163,7 @@ def actors_update(frame: Frame) -> bytes:
     for (x, y, yaw), (length, width), cls in zip(actors.pose.tolist(), actors.extent_m.tolist(),
                                                  actors.actor_class.tolist(), strict=True):  # fmt: skip
         kind = ActorClass(cls)
-        cubes.append(_box(x, y, yaw, length, width, CLASS_HEIGHTS_M[kind], CLASS_COLOURS[kind]))
+        cubes.append(_box(x, y, yaw, length, width, ACTOR_HEIGHT_M[kind], CLASS_COLOURS[kind]))
     label = {"pose": _pose(ego.x_m, ego.y_m, EGO_HEIGHT_M + 1.5), "billboard": True, "font_size": 14.0,
              "scale_invariant": True, "color": _colour((1.0, 1.0, 1.0, 1.0)),
              "text": f"ego {ego.speed_mps:.1f} m/s"}  # fmt: skip

@@ -24,6 +24,7 @@ class WorkerState:
     towns: dict[str, Town] = field(default_factory=dict)
     agents: dict[tuple[str, str], Any] = field(default_factory=dict)
     renderers: dict[tuple[str, str], BevRenderer] = field(default_factory=dict)
+    sensors: dict[tuple[str, str], Any] = field(default_factory=dict)  # (network hash, kind): camera, scanner
 
     def town(self, source: str) -> Town:
         return cached_town(self.towns, source)
@@ -39,6 +40,24 @@ class WorkerState:
                 torch.set_num_threads(1)
             self.agents[key] = make_agent(name, checkpoint or None)
         return self.agents[key]
+
+    def camera(self, town: Town) -> Any:
+        """The process's semantic camera of `town` (priboot.camera, default settings)."""
+        key = (town.network_hash, "camera")
+        if key not in self.sensors:
+            from priboot.camera.render import SemanticCamera
+
+            self.sensors[key] = SemanticCamera(town)
+        return self.sensors[key]
+
+    def scanner(self, town: Town) -> Any:
+        """The process's range scanner of `town` (priboot.camera.lidar, default settings)."""
+        key = (town.network_hash, "lidar")
+        if key not in self.sensors:
+            from priboot.camera.lidar import RangeScanner
+
+            self.sensors[key] = RangeScanner(town)
+        return self.sensors[key]
 
     def renderer(self, town: Town, preset_name: str) -> BevRenderer:
         key = (town.network_hash, preset_name)
