@@ -231,12 +231,8 @@ def _add_bev(sub: argparse._SubParsersAction) -> None:
     bsub = bev.add_subparsers(dest="bev_command", required=True, metavar="ACTION")
     bsub.add_parser("presets", help="the BEV presets: size, resolution, view and channels")
     render = bsub.add_parser("render", help="a colour video (and/or PNGs) of what a log's ego sees")
-    render.add_argument("log", type=Path, help="a log (.mcap)")
+    _add_log_video_options(render)
     render.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
-    render.add_argument("--out", type=Path, default=None, help="video file to write (.mp4)")
-    render.add_argument("--png", type=Path, default=None, help="directory for PNG frames")
-    render.add_argument("--every", type=int, default=1, help="with --png: every Nth frame (default 1)")
-    _add_overwrite(render, "--out (a video) and --png (a directory of PNGs)")
     show = bsub.add_parser("show", help="one BEV picture of a town at a pose (no traffic)")
     show.add_argument("--town", default=None, help="town name or network path (default grid)")
     show.add_argument("--at", required=True, help="X,Y,YAW: metres, metres, degrees counter-clockwise from east")
@@ -245,18 +241,23 @@ def _add_bev(sub: argparse._SubParsersAction) -> None:
     _add_overwrite(show, "--out (a PNG)")
 
 
+def _add_log_video_options(render: argparse.ArgumentParser) -> None:
+    """A log in, a video and/or PNG frames out (bev render, camera render)."""
+    render.add_argument("log", type=Path, help="a log (.mcap)")
+    render.add_argument("--out", type=Path, default=None, help="video file to write (.mp4)")
+    render.add_argument("--png", type=Path, default=None, help="directory for PNG frames")
+    render.add_argument("--every", type=int, default=1, help="with --png: every Nth frame (default 1)")
+    _add_overwrite(render, "--out (a video) and --png (a directory of PNGs)")
+
+
 def _add_camera(sub: argparse._SubParsersAction) -> None:
     from priboot.camera.config import CameraConfig
 
     camera = sub.add_parser("camera", help="the front semantic camera and its depth (non-privileged observations)")
     csub = camera.add_subparsers(dest="camera_command", required=True, metavar="ACTION")
     render = csub.add_parser("render", help="a video (and/or PNGs) of what the camera sees along a log's drive")
-    render.add_argument("log", type=Path, help="a log (.mcap)")
-    render.add_argument("--out", type=Path, default=None, help="video file to write (.mp4)")
-    render.add_argument("--png", type=Path, default=None, help="directory for PNG frames")
-    render.add_argument("--every", type=int, default=1, help="with --png: every Nth frame (default 1)")
+    _add_log_video_options(render)
     add_field_options(render, CameraConfig)
-    _add_overwrite(render, "--out (a video) and --png (a directory of PNGs)")
     show = csub.add_parser("show", help="one camera picture (labels beside depth) of a town at a pose (no traffic)")
     show.add_argument("--town", default=None, help="town name or network path (default grid)")
     show.add_argument("--at", required=True, help="X,Y,YAW of the ego's centre: metres, metres, degrees "

@@ -20,6 +20,7 @@ from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.bev.config import BROKEN_MARKING, BevConfig
 from priboot.bev.polygon_fill import fill_polygons
+from priboot.map.geometry import dashes
 from priboot.map.town import Town, lane_polygon
 from priboot.paths import cache_dir
 
@@ -34,16 +35,6 @@ MAX_TILES = 48  # per town and config: 48 x 512 x 512 x 8 planes = 100 MB at mos
 # by content, so renderers of one town and config share one copy instead of holding several
 # (an env, a policy and a datagen worker in one process draw the same town).
 _memory: dict[tuple[str, str], StaticLayers | TiledStaticLayers] = {}
-
-
-def _dashes(polyline: np.ndarray) -> list[np.ndarray]:
-    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    pieces = []
-    for start in np.arange(0.0, arc[-1], 2 * _DASH_M):
-        s = np.linspace(start, min(start + _DASH_M, arc[-1]), 4)
-        pieces.append(np.stack([np.interp(s, arc, polyline[:, 0]), np.interp(s, arc, polyline[:, 1])], axis=1))
-    return pieces
 
 
 @dataclass(frozen=True)
@@ -76,9 +67,9 @@ def _plane_ops(town: Town, config: BevConfig, kind: str, origin: np.ndarray) -> 
         return [op(list(layers.fill), 255), op(list(layers.cut), 0), op(list(layers.fill_after), 255)]
     if kind == "lane_markings":
         markings = town.lane_markings()
-        dashes = [d for m, broken in markings if broken for d in _dashes(m)]
+        pieces = [d for m, broken in markings if broken for d in dashes(m, _DASH_M)]
         return [op([m for m, broken in markings if not broken], 255, _MARKING_WIDTH_M),
-                op(dashes, BROKEN_MARKING, _MARKING_WIDTH_M)]  # fmt: skip
+                op(pieces, BROKEN_MARKING, _MARKING_WIDTH_M)]  # fmt: skip
     if kind == "sidewalks":
         walking = [ln.shape_m for ln in lanes if ln.function == "walkingarea" and len(ln.shape_m) >= 3]
         return [op(walking, 255), op([lane_polygon(ln.shape_m, ln.width_m) for ln in lanes if ln.is_sidewalk], 255)]

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from priboot.camera.config import Semantic
+from priboot.map.geometry import dashes
 from priboot.map.town import Town, lane_polygon
 
 MARKING_WIDTH_M = 0.15
@@ -22,13 +23,7 @@ HEAD_SPACING_M = 0.45  # the heads of one lane's links side by side
 
 
 def _dashes(polyline: np.ndarray) -> list[np.ndarray]:
-    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    pieces = []
-    for start in np.arange(0.0, arc[-1], 2 * DASH_M):
-        s = np.linspace(start, min(start + DASH_M, arc[-1]), 3)
-        pieces.append(np.stack([np.interp(s, arc, polyline[:, 0]), np.interp(s, arc, polyline[:, 1])], axis=1))
-    return [p for p in pieces if len(p) >= 2 and np.ptp(p, axis=0).max() > 0.05]
+    return [p for p in dashes(polyline, DASH_M, 3) if np.ptp(p, axis=0).max() > 0.05]  # no specks
 
 
 @dataclass(frozen=True)

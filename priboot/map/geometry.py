@@ -124,3 +124,15 @@ def to_world_frame(points_ego: np.ndarray, x_m: float, y_m: float, yaw_rad: floa
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     p = np.asarray(points_ego, float)
     return np.stack([x_m + c * p[..., 0] - s * p[..., 1], y_m + s * p[..., 0] + c * p[..., 1]], axis=-1)
+
+
+def dashes(polyline_m: np.ndarray, dash_m: float, points_per_dash: int = 4) -> list[np.ndarray]:
+    """A broken line's painted pieces along a polyline: `dash_m` painted, `dash_m` gap, from its
+    start; each piece `points_per_dash` points along the polyline (the last may be shorter)."""
+    seg = np.linalg.norm(np.diff(polyline_m, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    pieces = []
+    for start in np.arange(0.0, arc[-1], 2 * dash_m):
+        s = np.linspace(start, min(start + dash_m, arc[-1]), points_per_dash)
+        pieces.append(np.stack([np.interp(s, arc, polyline_m[:, 0]), np.interp(s, arc, polyline_m[:, 1])], axis=1))
+    return pieces
