@@ -4,7 +4,7 @@ the BEV at the same moment.
 SUMO's driver drives a route in dense traffic; every Frame is kept, then the camera (default
 256 x 128, 100 deg) and the range scan (360 beams) draw each one on this process's one thread,
 after one warm-up pass. Prints frames/s; with --picture writes docs/camera.png: the BEV, the
-camera's labels and its depth at the frame with the most actors in the camera's view.
+camera's labels and its depth at the frame with the most actors ahead (and a traffic light in view).
 
     python benchmarks/camera.py [--town grid] [--repeat 3] [--picture docs/camera.png]
 """
@@ -44,6 +44,17 @@ def per_second(draw: Callable[[Frame], object], frames: list[Frame], repeat: int
     return repeat * len(frames) / (time.perf_counter() - started)
 
 
+def actors_in_view(frame: Frame, reach_m: float = 40.0) -> int:
+    """How many actors lie ahead within reach and inside a 90 deg cone (the picture's moment)."""
+    a, ego = frame.actors, frame.ego
+    if not len(a):
+        return 0
+    dx, dy = a.pose[:, 0] - ego.x_m, a.pose[:, 1] - ego.y_m
+    c, s = np.cos(ego.yaw_rad), np.sin(ego.yaw_rad)
+    ahead, left = c * dx + s * dy, -s * dx + c * dy
+    return int(np.sum((ahead > 3.0) & (ahead < reach_m) & (np.abs(left) < ahead)))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--town", default="grid")
@@ -63,9 +74,8 @@ def main() -> None:
           f"{per_second(camera.render, frames, args.repeat):.0f} frames/s")  # fmt: skip
     print(f"range scan, {config.lidar_beams} beams: {per_second(scanner.scan, frames, args.repeat):.0f} scans/s")
     if args.picture is not None:
-        labels = [camera.render(f).labels for f in frames]
-        seen = [int(((lab >= Semantic.CAR) & (lab <= Semantic.STATIC)).sum()) for lab in labels]
-        frame = frames[int(np.argmax(seen))]
+        lit = [int((camera.render(f).labels >= Semantic.LIGHT_RED).any()) for f in frames]  # a light in view
+        frame = frames[int(np.argmax([actors_in_view(f) + 10 * on for f, on in zip(frames, lit, strict=True)]))]
         bev_config = preset("default")
         path = build_route_path(town, route.edges, route.start_offset_m)
         bev = colourise(BevRenderer(town, bev_config).start_drive(path).render(frame), bev_config)

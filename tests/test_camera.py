@@ -218,3 +218,18 @@ def test_camera_render_writes_a_video_of_a_logs_drive(tmp_path):
     assert out.stat().st_size > 1000 and len(list(pngs.iterdir())) >= 2
     assert main(args) == 2  # an existing output is replaced only with --overwrite
     assert main([*args, "--overwrite"]) == 0
+
+
+def test_a_box_across_the_near_plane_drawn_before_others_leaves_them_drawn(grid_town, lane_pose):
+    """Far to near by their middles: a long truck alongside, cut at the near plane, comes before
+    a car just ahead; the car is still drawn from its own corners."""
+    from dataclasses import replace
+
+    x, y, yaw, width = lane_pose
+    frame = _frame(x, y, yaw, cars=[(6.0, width), (4.0, 0.0)])
+    extent = frame.actors.extent_m.copy()
+    extent[0] = (16.0, 2.5)  # the truck: its middle farther than the car's, its rear behind the lens
+    actors = replace(frame.actors, extent_m=extent, actor_class=np.array([ActorClass.TRUCK, ActorClass.CAR], np.uint8))
+    image = SemanticCamera(grid_town).render(replace(frame, actors=actors))
+    assert (image.labels == Semantic.TRUCK).any()
+    assert image.labels[image.labels.shape[0] // 2, image.labels.shape[1] // 2] == Semantic.CAR

@@ -79,13 +79,14 @@ class SemanticCamera:
         xr, yr = np.meshgrid(u, v)  # each pixel's ray with z (optical axis) 1, camera axes x right, y down
         # the same rays in the camera's level frame: forward, left, up
         pc, ps = self._pitch_cos, self._pitch_sin
-        self._rays = np.stack([pc - yr * ps, -xr, -ps - yr * pc], axis=-1)
+        self._rays = np.stack([pc - yr * ps, -xr, -ps - yr * pc], axis=-1).astype(np.float32)
         down = ps + yr * pc
         with np.errstate(divide="ignore"):
             ground = np.where(down > 1e-9, c.height_m / down, np.inf)
         self._base_depth = np.minimum(ground, c.max_range_m).astype(np.float32)
         self._base_labels = np.where(np.isfinite(ground), Semantic.TERRAIN, Semantic.SKY).astype(np.uint8)
         self._scale = f * (1 << _SHIFT)
+        self._tan_half_fov = math.tan(math.radians(0.5 * c.fov_deg))
         self._centre_px = np.array([cx, cy]) * (1 << _SHIFT)
 
     # ---- geometry ------------------------------------------------------------------------
@@ -133,11 +134,16 @@ class SemanticCamera:
         x0, y0, yaw = pose
         c, s = math.cos(yaw), math.sin(yaw)
         box = g.box_m
-        # within reach, and some corner of the box ahead of the camera
-        ahead = np.maximum(c * (box[:, 0] - x0), c * (box[:, 2] - x0)) + np.maximum(s * (box[:, 1] - y0),
-                                                                                      s * (box[:, 3] - y0))  # fmt: skip
-        chosen = np.flatnonzero((box[:, 2] >= x0 - reach) & (box[:, 0] <= x0 + reach) & (box[:, 3] >= y0 - reach)
-                                & (box[:, 1] <= y0 + reach) & (ahead >= near))  # fmt: skip
+        near_box = (box[:, 2] >= x0 - reach) & (box[:, 0] <= x0 + reach) & (box[:, 3] >= y0 - reach)
+        near_box &= box[:, 1] <= y0 + reach
+        # in view: a polygon's bounding box wholly behind the near plane, or wholly beyond one side
+        # of the field of view (planes through the camera), cannot show
+        corners_x, corners_y = box[:, [0, 2, 2, 0]] - x0, box[:, [1, 1, 3, 3]] - y0  # (P, 4)
+        fwd, left = c * corners_x + s * corners_y, -s * corners_x + c * corners_y
+        z = fwd * self._pitch_cos + self.config.height_m * self._pitch_sin
+        side = self._tan_half_fov * z
+        in_view = (z.max(axis=1) >= near) & ~np.all(-left > side, axis=1) & ~np.all(left > side, axis=1)
+        chosen = np.flatnonzero(near_box & in_view)
         if not len(chosen):
             return
         counts = g.start[chosen + 1] - g.start[chosen]
@@ -214,8 +220,8 @@ class SemanticCamera:
                 continue
             clipped, starts = self._clip_near(cam[i, _FACES.ravel()], np.arange(0, 24, 4))  # straddling the near plane
             ends = np.append(starts[1:], len(clipped))
-            pixels = self._pixels(clipped)
-            faces = [pixels[a:b] for a, b in zip(starts.tolist(), ends.tolist(), strict=True) if b - a >= 3]
+            face_px = self._pixels(clipped)
+            faces = [face_px[a:b] for a, b in zip(starts.tolist(), ends.tolist(), strict=True) if b - a >= 3]
             fill_polygons(labels, faces, value, _SHIFT)
             fill_polygons(ids, faces, tag, _SHIFT)
 
