@@ -33,7 +33,10 @@ _LIGHT = {
 # a box's corners as multiples of its half extents, and its six faces by corner
 _CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
 _FACES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]])
-_GROUND_CACHE: dict[str, tuple[GroundPolygons, SignalHeads]] = {}  # by network hash: immutable
+# by network hash (immutable once built), for the last few towns a process drew: a worker going
+# through generated towns one route each keeps a few, not all
+_GROUND_CACHE: dict[str, tuple[GroundPolygons, SignalHeads]] = {}
+_GROUND_CACHE_TOWNS = 8
 
 
 @dataclass(frozen=True)
@@ -67,9 +70,12 @@ class Boxes:
 class SemanticCamera:
     def __init__(self, town: Town, config: CameraConfig | None = None) -> None:
         self.town, self.config = town, config or CameraConfig()
-        cached = _GROUND_CACHE.get(town.network_hash)
+        cached = _GROUND_CACHE.pop(town.network_hash, None)
         if cached is None:
-            cached = _GROUND_CACHE[town.network_hash] = (ground_polygons(town), signal_heads(town))
+            cached = (ground_polygons(town), signal_heads(town))
+        _GROUND_CACHE[town.network_hash] = cached  # the most recent last
+        while len(_GROUND_CACHE) > _GROUND_CACHE_TOWNS:
+            del _GROUND_CACHE[next(iter(_GROUND_CACHE))]
         self.ground, self.heads = cached
         c = self.config
         f, cx, cy = c.focal_px, 0.5 * c.width_px, 0.5 * c.height_px
@@ -87,6 +93,8 @@ class SemanticCamera:
         self._base_labels = np.where(np.isfinite(ground), Semantic.TERRAIN, Semantic.SKY).astype(np.uint8)
         self._scale = f * (1 << _SHIFT)
         self._tan_half_fov = math.tan(math.radians(0.5 * c.fov_deg))
+        self._corners_x = self.ground.box_m[:, [0, 2, 2, 0]]  # each ground polygon's bounding box corners
+        self._corners_y = self.ground.box_m[:, [1, 1, 3, 3]]
         self._centre_px = np.array([cx, cy]) * (1 << _SHIFT)
 
     # ---- geometry ------------------------------------------------------------------------
@@ -138,12 +146,13 @@ class SemanticCamera:
         near_box &= box[:, 1] <= y0 + reach
         # in view: a polygon's bounding box wholly behind the near plane, or wholly beyond one side
         # of the field of view (planes through the camera), cannot show
-        corners_x, corners_y = box[:, [0, 2, 2, 0]] - x0, box[:, [1, 1, 3, 3]] - y0  # (P, 4)
+        nearby = np.flatnonzero(near_box)
+        corners_x, corners_y = self._corners_x[nearby] - x0, self._corners_y[nearby] - y0  # (P, 4)
         fwd, left = c * corners_x + s * corners_y, -s * corners_x + c * corners_y
         z = fwd * self._pitch_cos + self.config.height_m * self._pitch_sin
         side = self._tan_half_fov * z
         in_view = (z.max(axis=1) >= near) & ~np.all(-left > side, axis=1) & ~np.all(left > side, axis=1)
-        chosen = np.flatnonzero(near_box & in_view)
+        chosen = nearby[in_view]
         if not len(chosen):
             return
         counts = g.start[chosen + 1] - g.start[chosen]
@@ -156,9 +165,10 @@ class SemanticCamera:
         visible = z_max >= near
         straddles = visible & (z_min < near)
         if straddles.any():  # cut those at the near plane, and put them back in painting order
-            spans = [np.arange(a, a + n) for a, n in zip(starts[straddles], counts[straddles], strict=True)]
-            clipped, clipped_starts = self._clip_near(cam[np.concatenate(spans)], np.cumsum(
-                [0] + [len(x) for x in spans[:-1]]).astype(np.int64))  # fmt: skip
+            cut_counts = counts[straddles]
+            cut_starts = np.concatenate([[0], np.cumsum(cut_counts)[:-1]])
+            rows = np.repeat(starts[straddles] - cut_starts, cut_counts) + np.arange(int(cut_counts.sum()))
+            clipped, clipped_starts = self._clip_near(cam[rows], cut_starts.astype(np.int64))
         pixels = self._pixels(np.where(cam[:, 2:3] >= near, cam, near))
         polys = [pixels[a : a + n] for a, n in zip(starts.tolist(), counts.tolist(), strict=True)]
         if straddles.any():
@@ -232,19 +242,23 @@ class SemanticCamera:
             return
         k = ids[rows, cols].astype(np.int64) - 1
         x0, y0, yaw = pose
+        # per box: the camera in the box's own frame, and the turn from the camera's frame to it
+        origin = (np.array([x0, y0, self.config.height_m]) - boxes.centre_m).astype(np.float32)  # (N, 3)
+        bc, bs = np.cos(boxes.yaw_rad).astype(np.float32), np.sin(boxes.yaw_rad).astype(np.float32)
+        boxed = np.stack(
+            [bc * origin[:, 0] + bs * origin[:, 1], -bs * origin[:, 0] + bc * origin[:, 1], origin[:, 2]], 1
+        )
+        turn = (boxes.yaw_rad - yaw).astype(np.float32)
+        tc, ts = np.cos(turn)[k], np.sin(turn)[k]
         rays = self._rays[rows, cols]  # forward, left, up per unit of depth
-        c, s = math.cos(yaw), math.sin(yaw)
-        world = np.stack([c * rays[:, 0] - s * rays[:, 1], s * rays[:, 0] + c * rays[:, 1], rays[:, 2]], axis=1)
-        origin = np.array([x0, y0, self.config.height_m]) - boxes.centre_m[k]
-        bc, bs = np.cos(boxes.yaw_rad[k]), np.sin(boxes.yaw_rad[k])
-        o = np.stack([bc * origin[:, 0] + bs * origin[:, 1], -bs * origin[:, 0] + bc * origin[:, 1], origin[:, 2]], 1)
-        d = np.stack([bc * world[:, 0] + bs * world[:, 1], -bs * world[:, 0] + bc * world[:, 1], world[:, 2]], 1)
-        half = boxes.half_m[k]
+        d = np.stack([tc * rays[:, 0] + ts * rays[:, 1], -ts * rays[:, 0] + tc * rays[:, 1], rays[:, 2]], 1)
+        o = boxed[k]
+        half = boxes.half_m[k].astype(np.float32)
         with np.errstate(divide="ignore", invalid="ignore"):
             t1, t2 = (-half - o) / d, (half - o) / d
         t_in = np.nanmax(np.minimum(t1, t2), axis=1)
         t_out = np.nanmin(np.maximum(t1, t2), axis=1)
-        centre = np.linalg.norm(origin, axis=1)  # a pixel the hull covers but the ray misses (an edge)
+        centre = np.linalg.norm(origin, axis=1)[k]  # a pixel the hull covers but the ray misses (an edge)
         hit = np.where((t_in <= t_out) & (t_out > 0), np.maximum(t_in, self.config.near_m), centre)
         depth[rows, cols] = np.minimum(hit, self.config.max_range_m)
 
