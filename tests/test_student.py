@@ -1,0 +1,69 @@
+"""The example student (examples/student/student.py): it trains from a generated dataset, and it
+drives through `--agent` without ever reaching the world's privileged state."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from priboot.cli import main
+
+STUDENT = Path(__file__).resolve().parents[1] / "examples" / "student" / "student.py"
+PRIVILEGED = ("junction_foes", "lanes_ahead_m", "follow_speed_mps", "stop_speed_mps", "next_link", "abandon_scenario")
+
+
+def _student_module():
+    spec = importlib.util.spec_from_file_location("example_student", STUDENT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["example_student"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def untrained(tmp_path_factory):
+    """A student checkpoint of untrained weights (what it drives like is not the point here)."""
+    import torch
+
+    student = _student_module()
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("student") / "untrained.pt"
+    torch.save({"model": student.StudentNet().state_dict()}, path)
+    return path
+
+
+@pytest.mark.slow  # an untrained student may crawl until the route's blocked rule ends it
+def test_the_student_drives_with_the_worlds_privileged_accessors_blocked(tmp_path, untrained, monkeypatch):
+    from priboot.sim import world
+
+    def blocked(*_args, **_kwargs):
+        raise AssertionError("the student read the world's privileged state")
+
+    for name in PRIVILEGED:
+        monkeypatch.setattr(world.World, name, blocked)
+    out = tmp_path / "results.json"
+    args = ["drive", "--agent", f"{STUDENT}:Student", "--agent-config", str(untrained), "--town", "grid",
+            "--min-length-m", "100", "--density", "regular", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    results = json.loads(out.read_text())
+    assert results["priboot"]["agent"] == "Student" and "user.camera.semantic" in results["sensors"]
+
+
+@pytest.mark.slow
+def test_the_student_trains_from_a_generated_dataset(tmp_path):
+    data = tmp_path / "data"
+    job = tmp_path / "job.toml"
+    job.write_text(f'out = "{data}"\nagent = "expert"\nworkers = 1\n[routes]\ncount = 1\nmin_length_m = 150.0\n'
+                   '[store]\nfields = ["camera", "measurements", "expert"]\nevery_n_steps = 4\n')  # fmt: skip
+    assert main(["generate", str(job), "--no-progress"]) == 0
+    student = _student_module()
+    out = tmp_path / "student.pt"
+    sys.argv = ["student.py", "train", "--data", str(data), "--out", str(out), "--epochs", "2", "--threads", "1"]
+    student.main()
+    agent = student.Student()
+    agent.setup(str(out))  # what --agent-config hands it
+    assert out.is_file() and agent.model is not None
