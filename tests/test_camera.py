@@ -187,11 +187,10 @@ def test_the_env_offers_the_camera_depth_and_range_scan_as_observations():
 @pytest.mark.slow
 def test_generate_stores_the_camera_and_the_scan_and_the_dataset_reads_them_back(tmp_path):
     from datagen.dataset import GeneratedDataset
+    from tests.jobs import small_job
 
     out = tmp_path / "data"
-    job = tmp_path / "job.toml"
-    job.write_text(f'out = "{out}"\nagent = "autopilot"\nworkers = 1\n[routes]\ncount = 1\nmin_length_m = 150.0\n'
-                   '[store]\nfields = ["camera", "lidar", "frame"]\nevery_n_steps = 10\n')  # fmt: skip
+    job = small_job(tmp_path, "autopilot", ["camera", "lidar", "frame"], 10)
     assert main(["generate", str(job), "--no-progress"]) == 0
     assert main(["dataset", "verify", str(out), "--no-progress"]) == 0
     data = GeneratedDataset(out)

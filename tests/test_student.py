@@ -55,10 +55,10 @@ def test_the_student_drives_with_the_worlds_privileged_accessors_blocked(tmp_pat
 
 @pytest.mark.slow
 def test_the_student_trains_from_a_generated_dataset(tmp_path):
+    from tests.jobs import small_job
+
     data = tmp_path / "data"
-    job = tmp_path / "job.toml"
-    job.write_text(f'out = "{data}"\nagent = "expert"\nworkers = 1\n[routes]\ncount = 1\nmin_length_m = 150.0\n'
-                   '[store]\nfields = ["camera", "measurements", "expert"]\nevery_n_steps = 4\n')  # fmt: skip
+    job = small_job(tmp_path, "expert", ["camera", "measurements", "expert"], 4)
     assert main(["generate", str(job), "--no-progress"]) == 0
     student = _student_module()
     out = tmp_path / "student.pt"

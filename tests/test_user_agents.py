@@ -150,11 +150,9 @@ def test_the_python_api_benchmarks_an_agent_factory(tmp_path, grid_routes):
 
 @pytest.mark.slow
 def test_generate_drives_an_agent_file(tmp_path):
-    job = tmp_path / "job.toml"
-    job.write_text(
-        f'out = "{tmp_path / "data"}"\nagent = "{EXAMPLE_SPEC}"\nworkers = 1\n'
-        '[routes]\ntowns = ["grid"]\ncount = 1\nmin_length_m = 150.0\n[store]\nfields = ["measurements"]\n'
-    )
+    from tests.jobs import small_job
+
+    job = small_job(tmp_path, EXAMPLE_SPEC, ["measurements"], 1)
     assert main(["generate", str(job), "--no-progress"]) == 0
     manifest = json.loads((tmp_path / "data" / "manifest.json").read_text())
     assert manifest["frames"] > 0 and manifest["agent"] == EXAMPLE_SPEC
