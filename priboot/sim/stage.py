@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 
 import libsumo
 
-from priboot.map.geometry import nav_deg_from_yaw
+from priboot.map.geometry import front_from_centre, nav_deg_from_yaw
 from priboot.sim.traffic import CONE_TYPE, PEDESTRIAN_TYPE
 
 SCENARIO_VEHICLE_TYPE = "car"  # vTypes of priboot.sim.traffic
@@ -77,7 +77,7 @@ class SumoStage:
             libsumo.vehicle.setLaneChangeMode(vehicle_id, 0)
 
     def add_parked_car(self, name: str, x_m: float, y_m: float, yaw_rad: float, length_m: float, width_m: float) -> str:
-        fx, fy = x_m + 0.5 * length_m * math.cos(yaw_rad), y_m + 0.5 * length_m * math.sin(yaw_rad)
+        fx, fy = (float(v) for v in front_from_centre(x_m, y_m, yaw_rad, length_m))
         self.parked[name] = (fx, fy, float(nav_deg_from_yaw(yaw_rad)), length_m, width_m)
         self.actor_ids.add(name)
         return name
@@ -89,7 +89,7 @@ class SumoStage:
     def drive_to(
         self, vehicle_id: str, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, length_m: float
     ) -> None:
-        fx, fy = x_m + 0.5 * length_m * math.cos(yaw_rad), y_m + 0.5 * length_m * math.sin(yaw_rad)
+        fx, fy = (float(v) for v in front_from_centre(x_m, y_m, yaw_rad, length_m))
         with contextlib.suppress(libsumo.TraCIException):
             libsumo.vehicle.moveToXY(vehicle_id, "", -1, fx, fy, nav_deg_from_yaw(yaw_rad), keepRoute=2)
             libsumo.vehicle.setPreviousSpeed(vehicle_id, max(0.0, speed_mps))
