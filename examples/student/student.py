@@ -127,8 +127,11 @@ def train(args: argparse.Namespace) -> None:
             val_loss, path_l1, speed_l1 = loss_of(val)
         print(f"epoch {epoch}: validation loss {float(val_loss):.3f} (path L1 {path_l1:.3f} m, speed L1 "
               f"{speed_l1:.3f} m/s), {len(fit) / (time.perf_counter() - started):.0f} samples/s")  # fmt: skip
-    torch.save({"model": model.state_dict(), "samples": n, "data": args.data}, args.out)
-    print(f"wrote {args.out}")
+    out = Path(args.out)
+    part = out.with_name(f".{out.name}.part")  # written whole, then renamed: a cut-off run leaves no half file
+    torch.save({"model": model.state_dict(), "samples": n, "data": args.data}, part)
+    part.replace(out)
+    print(f"wrote {out}")
 
 
 # ---- the agent: what priboot drive / benchmark / generate run ----------------------------------
@@ -180,9 +183,12 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     args = parser.parse_args()
     if not math.isfinite(args.lr) or args.epochs < 1:
         parser.error("--lr must be finite and --epochs >= 1")
+    if Path(args.out).exists() and not args.overwrite:
+        parser.error(f"--out {args.out} already exists; pass --overwrite to replace it")
     train(args)
 
 
