@@ -340,6 +340,14 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
     _add_overwrite(report, "--out (a priboot report)")
 
 
+def _seed_list(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be integers separated by commas, got {text!r}") from None
+    return seeds
+
+
 def _add_generate(sub: argparse._SubParsersAction) -> None:
     generate = sub.add_parser(
         "generate",
@@ -360,6 +368,13 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     generate.add_argument("--agent-config", default=None, metavar="FILE",
                           help="handed to your own agent's setup(config_path) (overrides agent_config)")  # fmt: skip
     generate.add_argument("--workers", type=int, default=None, help="worker processes (overrides the job's workers)")
+    generate.add_argument(
+        "--seeds",
+        default=None,
+        metavar="N[,N...]",
+        type=_seed_list,
+        help="route and traffic seeds (overrides routes.seeds): new routes for a DAgger round",
+    )
     generate.add_argument(
         "--min-ds", type=float, default=None, help="keep only routes with DS >= this (overrides min_ds)"
     )
@@ -913,6 +928,8 @@ def cmd_generate(args: argparse.Namespace) -> None:
     overrides = {"out": args.out, "workers": args.workers, "min_ds": args.min_ds, "agent": args.agent,
                  "agent_config": args.agent_config}  # fmt: skip
     job = replace(job, **{k: v for k, v in overrides.items() if v is not None})
+    if args.seeds is not None:
+        job = replace(job, routes=replace(job.routes, seeds=args.seeds))  # checked as a job file's seeds are
     report = run_job(job, args.backend, args.address, progress=not args.no_progress)
     print(dataset_table(report.manifest))
     if report.ran:

@@ -8,7 +8,9 @@ import json
 import sys
 from pathlib import Path
 
+import cv2
 import pytest
+import torch
 
 from priboot.cli import main
 
@@ -67,3 +69,14 @@ def test_the_student_trains_from_a_generated_dataset(tmp_path):
     agent = student.Student()
     agent.setup(str(out))  # what --agent-config hands it
     assert out.is_file() and agent.model is not None
+    # a round from those weights: its curves go on from the offline stage's, in one picture
+    round1 = tmp_path / "student1.pt"
+    sys.argv = ["student.py", "train", "--data", str(data), "--out", str(round1), "--init", str(out), "--epochs", "1",
+                "--threads", "1"]  # fmt: skip
+    student.main()
+    history = torch.load(round1, weights_only=True)["history"]
+    assert len(history["validation loss"]) == len(history["train loss"]) == 3
+    assert [epoch for epoch, _ in history["stages"]] == [0, 2]
+    assert history["stages"][1][1].startswith("round 1")
+    picture = cv2.imread(str(tmp_path / "student1.curves.png"))
+    assert picture is not None and picture.shape[2] == 3

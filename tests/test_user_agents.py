@@ -165,6 +165,8 @@ def test_generate_takes_the_agent_and_its_config_on_the_command_line(tmp_path):
     config = tmp_path / "cfg.json"
     config.write_text(json.dumps({"speed_share": 0.6}))
     job = small_job(tmp_path, "autopilot", ["measurements"], 1)
-    assert main(["generate", str(job), "--agent", EXAMPLE_SPEC, "--agent-config", str(config), "--no-progress"]) == 0
+    args = ["generate", str(job), "--agent", EXAMPLE_SPEC, "--agent-config", str(config), "--seeds", "5,6"]
+    assert main([*args, "--no-progress"]) == 0
     manifest = json.loads((tmp_path / "data" / "manifest.json").read_text())
     assert manifest["frames"] > 0 and manifest["agent"] == EXAMPLE_SPEC
+    assert json.loads((tmp_path / "data" / "job.json").read_text())["job"]["routes"]["seeds"] == [5, 6]

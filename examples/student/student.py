@@ -28,6 +28,7 @@ import math
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -36,6 +37,7 @@ from torch import nn
 from datagen.dataset import GeneratedDataset
 from priboot.camera.config import Semantic
 from priboot.camera.render import SemanticCamera
+from priboot.expert.curves import curves_picture
 from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, measurements
 from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import LOOKAHEAD_S, STOP_BELOW_MPS, steer_along_path
@@ -101,8 +103,14 @@ def train(args: argparse.Namespace) -> None:
     val, fit = order[: max(1, n // 10)], order[max(1, n // 10) :]
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
     model = StudentNet()
+    history: dict[str, list] = {"train loss": [], "validation loss": [], "path L1 (cm)": [], "speed L1 (m/s)": [],
+                                "stages": []}  # fmt: skip
     if args.init:
-        model.load_state_dict(torch.load(args.init, weights_only=True)["model"])
+        start = torch.load(args.init, weights_only=True)
+        model.load_state_dict(start["model"])
+        history = start.get("history", history)  # a DAgger round's curves go on from the offline stage's
+    stage = f"round {len(history['stages'])}" if history["stages"] else "offline"
+    history["stages"].append([len(history["validation loss"]), f"{stage}: {n} samples"])
     optimiser = torch.optim.Adam(model.parameters(), lr=args.lr)
 
     def loss_of(rows: np.ndarray) -> tuple[torch.Tensor, float, float]:
@@ -117,8 +125,10 @@ def train(args: argparse.Namespace) -> None:
         started = time.perf_counter()
         model.train()
         shuffled = np.random.default_rng(args.seed + epoch).permutation(fit)
+        fit_losses = []
         for b in range(0, len(shuffled), args.batch_size):
             loss, _, _ = loss_of(shuffled[b : b + args.batch_size])
+            fit_losses.append(loss.item())
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -127,11 +137,29 @@ def train(args: argparse.Namespace) -> None:
             val_loss, path_l1, speed_l1 = loss_of(val)
         print(f"epoch {epoch}: validation loss {float(val_loss):.3f} (path L1 {path_l1:.3f} m, speed L1 "
               f"{speed_l1:.3f} m/s), {len(fit) / (time.perf_counter() - started):.0f} samples/s")  # fmt: skip
+        history["train loss"].append(float(np.mean(fit_losses)))
+        history["validation loss"].append(float(val_loss))
+        history["path L1 (cm)"].append(100 * path_l1)  # centimetres: on the losses' scale in one picture
+        history["speed L1 (m/s)"].append(speed_l1)
     out = Path(args.out)
     part = out.with_name(f".{out.name}.part")  # written whole, then renamed: a cut-off run leaves no half file
-    torch.save({"model": model.state_dict(), "samples": n, "data": args.data}, part)
+    torch.save({"model": model.state_dict(), "samples": n, "data": args.data, "history": history}, part)
     part.replace(out)
-    print(f"wrote {out}")
+    curves = write_curves(history, out)
+    print(f"wrote {out} and its training curves {curves}")
+
+
+def write_curves(history: dict[str, list], checkpoint: Path) -> Path:
+    """<checkpoint>.curves.png: the held-out losses over every epoch so far, one marker per stage
+    (the offline stage, then each DAgger round), since each held-out set is that stage's data."""
+    series = {k: v for k, v in history.items() if k != "stages"}
+    markers = [(int(epoch), label) for epoch, label in history["stages"]]
+    picture = curves_picture(series, f"student {checkpoint.name}: held out, each stage on its own data", markers)
+    path = checkpoint.with_name(f"{checkpoint.stem}.curves.png")
+    part = path.with_name(f".{path.name}.part.png")
+    cv2.imwrite(str(part), picture)
+    part.replace(path)
+    return path
 
 
 # ---- the agent: what priboot drive / benchmark / generate run ----------------------------------
