@@ -232,3 +232,48 @@ def test_a_box_across_the_near_plane_drawn_before_others_leaves_them_drawn(grid_
     image = SemanticCamera(grid_town).render(replace(frame, actors=actors))
     assert (image.labels == Semantic.TRUCK).any()
     assert image.labels[image.labels.shape[0] // 2, image.labels.shape[1] // 2] == Semantic.CAR
+
+
+def test_a_frames_picture_does_not_depend_on_where_the_camera_looked_before(grid_town, lane_pose):
+    """The ground is sampled from a window drawn around the camera: one drawn for a pose 300 m
+    away, then moved here, gives the picture a fresh camera gives."""
+    x, y, yaw, width = lane_pose
+    here = _frame(x, y, yaw, cars=[(12.0, 0.0)])
+    travelled = SemanticCamera(grid_town)
+    for step_m in range(0, 300, 7):  # the windows are drawn again on the way
+        travelled.render(_frame(x - 300.0 + step_m, y + 0.3 * step_m, yaw + 0.01 * step_m))
+    fresh = SemanticCamera(grid_town).render(here)
+    assert np.array_equal(travelled.render(here).labels, fresh.labels)
+    assert (fresh.labels == Semantic.LANE_MARKING).any() or (fresh.labels == Semantic.ROAD).all()
+
+
+def test_each_ground_pixel_shows_what_lies_under_its_centre_ray(grid_town, lane_pose):
+    """Every ground pixel's label is that of the ground point its centre's ray meets, as the
+    town's own polygons say (checked near the car, where the raster is 5 cm)."""
+    from priboot.camera.scene import ground_polygons
+    from priboot.map.scanline import fill_spans, polygon_spans
+
+    x, y, yaw, _ = lane_pose
+    camera = SemanticCamera(grid_town)
+    labels = camera.render(_frame(x, y, yaw)).labels
+    rows = np.arange(labels.shape[0] - 12, labels.shape[0])  # the nearest rows: ground 2-3 m ahead
+    cols = np.arange(labels.shape[1])
+    rr, cc = np.meshgrid(rows, cols, indexing="ij")
+    h = np.stack([cc.ravel(), rr.ravel(), np.ones(rr.size)], 1) @ camera.world_from_pixel(camera.camera_pose(
+        _frame(x, y, yaw).ego)).T  # fmt: skip
+    ground = h[:, :2] / h[:, 2:3]
+    # the expected label: the last class (in painting order) whose polygon holds the point, on a 1 cm grid
+    g = ground_polygons(grid_town)
+    cell, lo = 0.01, ground.min(axis=0) - 1.0
+    size = np.ceil((ground.max(axis=0) + 1.0 - lo) / cell).astype(int)
+    expected_grid = np.full((size[1], size[0]), Semantic.TERRAIN, np.uint8)
+    for k in range(len(g.semantic)):
+        poly = (g.vertices_m[g.start[k] : g.start[k + 1]] - lo) / cell
+        if (poly.max(axis=0) < 0).any() or (poly.min(axis=0) > size).any():
+            continue
+        fill_spans(expected_grid, polygon_spans([poly]), int(g.semantic[k]))
+    at = np.floor((ground - lo) / cell).astype(int)
+    expected = expected_grid[at[:, 1], at[:, 0]]
+    agree = np.mean(labels[rr.ravel(), cc.ravel()] == expected)
+    assert agree > 0.985, agree  # a 5 cm cell against a 1 cm one: only edges may differ
+    assert set(np.unique(expected)) >= {Semantic.ROAD}

@@ -1,12 +1,11 @@
 """The semantic camera: a pinhole camera on the ego's roof, drawn from the map and the Frame.
 
-Per frame the ground polygons near the camera (priboot.camera.scene) are moved into the camera's
-frame, clipped at its near plane, projected and filled in painting order, one polygon at a time
-(OpenCV fills several in one call by the even-odd rule: overlaps would show holes); then every
-actor (a box of its class's height, logs.frame.ACTOR_HEIGHT_M) and every traffic-light head in
-its state is painted, far to near. Depth is exact per pixel: the flat ground's along each
-pixel's ray (fixed for a camera), and for a box's pixels the ray's entry into the box. Labels
-are `Semantic` values.
+Per frame each ground pixel takes the label of the ground point its centre's ray meets, sampled
+from a raster of the town's ground polygons around the camera (priboot.camera.ground_raster: 5 cm
+cells for the near rows, 20 cm for the far ones); then every actor (a box of its class's height,
+logs.frame.ACTOR_HEIGHT_M) and every traffic-light head in its state is painted, far to near.
+Depth is exact per pixel: the flat ground's along each pixel's ray (fixed for a camera), and for
+a box's pixels the ray's entry into the box. Labels are `Semantic` values.
 """
 
 from __future__ import annotations
@@ -20,6 +19,7 @@ import numpy as np
 from logs.frame import ACTOR_HEIGHT_M, ActorClass, EgoState, Frame, SignalState
 from priboot.bev.polygon_fill import fill_polygons
 from priboot.camera.config import ACTOR_SEMANTIC, PALETTE, CameraConfig, Semantic
+from priboot.camera.ground_raster import GroundWindow
 from priboot.camera.scene import HEAD_SIZE_M, GroundPolygons, SignalHeads, ground_polygons, signal_heads
 from priboot.map.town import Town
 
@@ -37,6 +37,8 @@ _FACES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2
 # through generated towns one route each keeps a few, not all
 _GROUND_CACHE: dict[str, tuple[GroundPolygons, SignalHeads]] = {}
 _GROUND_CACHE_TOWNS = 8
+# the ground rasters' cells (m), fine to coarse: a row samples the coarsest no wider than its pixels
+RASTER_CELLS_M = (0.05, 0.2)
 
 
 @dataclass(frozen=True)
@@ -85,17 +87,36 @@ class SemanticCamera:
         xr, yr = np.meshgrid(u, v)  # each pixel's ray with z (optical axis) 1, camera axes x right, y down
         # the same rays in the camera's level frame: forward, left, up
         pc, ps = self._pitch_cos, self._pitch_sin
-        self._rays = np.stack([pc - yr * ps, -xr, -ps - yr * pc], axis=-1).astype(np.float32)
+        self._rays = tuple(np.ravel(r).astype(np.float32) for r in (pc - yr * ps, -xr, -ps - yr * pc))  # per pixel
         down = ps + yr * pc
         with np.errstate(divide="ignore"):
             ground = np.where(down > 1e-9, c.height_m / down, np.inf)
         self._base_depth = np.minimum(ground, c.max_range_m).astype(np.float32)
         self._base_labels = np.where(np.isfinite(ground), Semantic.TERRAIN, Semantic.SKY).astype(np.uint8)
+        self._row_depth_m = ground[:, 0]  # a ground pixel's depth depends on its row alone
         self._scale = f * (1 << _SHIFT)
         self._tan_half_fov = math.tan(math.radians(0.5 * c.fov_deg))
-        self._corners_x = self.ground.box_m[:, [0, 2, 2, 0]]  # each ground polygon's bounding box corners
-        self._corners_y = self.ground.box_m[:, [1, 1, 3, 3]]
+        self._bands = self._ground_bands()
         self._centre_px = np.array([cx, cy]) * (1 << _SHIFT)
+
+    def _ground_bands(self) -> list[tuple[GroundWindow, tuple[int, int]]]:
+        """The ground rows within max_range_m, in runs of one window each: a row's pixel spans
+        depth / focal_px metres of ground across, and samples the coarsest raster no coarser."""
+        c = self.config
+        shown = np.flatnonzero(self._row_depth_m <= c.max_range_m)
+        if not len(shown):
+            return []
+        level = np.searchsorted(np.array(RASTER_CELLS_M), self._row_depth_m[shown] / c.focal_px, side="right") - 1
+        level = np.maximum(level, 0)
+        cuts = np.flatnonzero(np.diff(level)) + 1
+        bands = []
+        for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(shown)].tolist(), strict=True):
+            rows = (int(shown[lo]), int(shown[hi - 1]) + 1)
+            corners = np.array([[0, rows[0], 1], [c.width_px, rows[0], 1], [0, rows[1], 1], [c.width_px, rows[1], 1]])
+            seen = corners @ self.world_from_pixel((0.0, 0.0, 0.0)).T  # the band's ground, the camera at 0
+            reach = float(np.max(np.hypot(seen[:, 0] / seen[:, 2], seen[:, 1] / seen[:, 2]))) + 1.0
+            bands.append((GroundWindow(self.ground, RASTER_CELLS_M[int(level[lo])], reach), rows))
+        return bands
 
     # ---- geometry ------------------------------------------------------------------------
     def camera_pose(self, ego: EgoState) -> tuple[float, float, float]:
@@ -137,51 +158,24 @@ class SemanticCamera:
         return out, np.concatenate([[0], np.cumsum(new_counts)[:-1]]).astype(np.int64)
 
     # ---- drawing -------------------------------------------------------------------------
-    def _draw_ground(self, labels: np.ndarray, pose: tuple[float, float, float]) -> None:
-        g, reach, near = self.ground, self.config.max_range_m, self.config.near_m
+    def world_from_pixel(self, pose: tuple[float, float, float]) -> np.ndarray:
+        """The homography from a pixel (column, row, 1) to where its centre's ray meets the
+        ground, (X w, Y w, w) in world metres: the ray's scale to the ground is 1/w."""
+        c = self.config
+        f, cx, cy = c.focal_px, 0.5 * c.width_px, 0.5 * c.height_px
+        pc, ps, h = self._pitch_cos, self._pitch_sin, c.height_m
+        w = np.array([0.0, pc / f, ps + pc * (0.5 - cy) / f])  # how far down the ray points
+        forward = h * np.array([0.0, -ps / f, pc - ps * (0.5 - cy) / f])  # x w ahead, in the camera's level frame
+        left = -h * np.array([1 / f, 0.0, (0.5 - cx) / f])
         x0, y0, yaw = pose
-        c, s = math.cos(yaw), math.sin(yaw)
-        box = g.box_m
-        near_box = (box[:, 2] >= x0 - reach) & (box[:, 0] <= x0 + reach) & (box[:, 3] >= y0 - reach)
-        near_box &= box[:, 1] <= y0 + reach
-        # in view: a polygon's bounding box wholly behind the near plane, or wholly beyond one side
-        # of the field of view (planes through the camera), cannot show
-        nearby = np.flatnonzero(near_box)
-        corners_x, corners_y = self._corners_x[nearby] - x0, self._corners_y[nearby] - y0  # (P, 4)
-        fwd, left = c * corners_x + s * corners_y, -s * corners_x + c * corners_y
-        z = fwd * self._pitch_cos + self.config.height_m * self._pitch_sin
-        side = self._tan_half_fov * z
-        in_view = (z.max(axis=1) >= near) & ~np.all(-left > side, axis=1) & ~np.all(left > side, axis=1)
-        chosen = nearby[in_view]
-        if not len(chosen):
-            return
-        counts = g.start[chosen + 1] - g.start[chosen]
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        index = np.repeat(g.start[chosen] - starts, counts) + np.arange(int(counts.sum()))
-        flat = g.vertices_m[index]
-        cam = self._to_camera(np.column_stack([flat, np.zeros(len(flat))]), pose)
-        z_min = np.minimum.reduceat(cam[:, 2], starts)
-        z_max = np.maximum.reduceat(cam[:, 2], starts)
-        visible = z_max >= near
-        straddles = visible & (z_min < near)
-        if straddles.any():  # cut those at the near plane, and put them back in painting order
-            cut_counts = counts[straddles]
-            cut_starts = np.concatenate([[0], np.cumsum(cut_counts)[:-1]])
-            rows = np.repeat(starts[straddles] - cut_starts, cut_counts) + np.arange(int(cut_counts.sum()))
-            clipped, clipped_starts = self._clip_near(cam[rows], cut_starts.astype(np.int64))
-        pixels = self._pixels(np.where(cam[:, 2:3] >= near, cam, near))
-        polys = [pixels[a : a + n] for a, n in zip(starts.tolist(), counts.tolist(), strict=True)]
-        if straddles.any():
-            clipped_px = self._pixels(clipped)
-            ends = np.append(clipped_starts[1:], len(clipped)).tolist()
-            for k, a, b in zip(np.flatnonzero(straddles).tolist(), clipped_starts.tolist(), ends, strict=True):
-                polys[k] = clipped_px[a:b] if b - a >= 3 else None
-        semantic = g.semantic[chosen]
-        runs = np.flatnonzero(np.diff(semantic.astype(np.int16))) + 1
-        for lo, hi in zip(np.concatenate([[0], runs]).tolist(), np.concatenate([runs, [len(chosen)]]).tolist(),
-                          strict=True):  # fmt: skip
-            group = [polys[k] for k in range(lo, hi) if visible[k] and polys[k] is not None]
-            fill_polygons(labels, group, int(semantic[lo]), _SHIFT)  # one by one: overlaps stay filled
+        cos, sin = math.cos(yaw), math.sin(yaw)
+        return np.stack([x0 * w + cos * forward - sin * left, y0 * w + sin * forward + cos * left, w])
+
+    def _draw_ground(self, labels: np.ndarray, pose: tuple[float, float, float]) -> None:
+        world_from_pixel = self.world_from_pixel(pose)
+        for window, rows in self._bands:
+            window.follow(pose[0], pose[1])
+            window.sample(labels, rows, world_from_pixel)
 
     def boxes(self, frame: Frame) -> Boxes:
         """The Frame's actors and the traffic-light heads of its signal links, as boxes."""
@@ -237,30 +231,32 @@ class SemanticCamera:
 
     def _box_depth(self, depth: np.ndarray, ids: np.ndarray, boxes: Boxes, pose: tuple[float, float, float]) -> None:
         """Each box pixel's depth: where its ray enters the box (slabs in the box's own frame)."""
-        rows, cols = np.nonzero(ids)
-        if not len(rows):
+        pixel = np.flatnonzero(ids.ravel() != 0)  # of a bool: far faster than np.nonzero of the ids
+        if not len(pixel):
             return
-        k = ids[rows, cols].astype(np.int64) - 1
+        k = ids.ravel()[pixel] - 1
         x0, y0, yaw = pose
         # per box: the camera in the box's own frame, and the turn from the camera's frame to it
         origin = (np.array([x0, y0, self.config.height_m]) - boxes.centre_m).astype(np.float32)  # (N, 3)
         bc, bs = np.cos(boxes.yaw_rad).astype(np.float32), np.sin(boxes.yaw_rad).astype(np.float32)
-        boxed = np.stack(
-            [bc * origin[:, 0] + bs * origin[:, 1], -bs * origin[:, 0] + bc * origin[:, 1], origin[:, 2]], 1
-        )
+        boxed = (bc * origin[:, 0] + bs * origin[:, 1], -bs * origin[:, 0] + bc * origin[:, 1], origin[:, 2])
+        half = boxes.half_m.astype(np.float32)
         turn = (boxes.yaw_rad - yaw).astype(np.float32)
         tc, ts = np.cos(turn)[k], np.sin(turn)[k]
-        rays = self._rays[rows, cols]  # forward, left, up per unit of depth
-        d = np.stack([tc * rays[:, 0] + ts * rays[:, 1], -ts * rays[:, 0] + tc * rays[:, 1], rays[:, 2]], 1)
-        o = boxed[k]
-        half = boxes.half_m[k].astype(np.float32)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1, t2 = (-half - o) / d, (half - o) / d
-        t_in = np.nanmax(np.minimum(t1, t2), axis=1)
-        t_out = np.nanmin(np.maximum(t1, t2), axis=1)
+        forward, left, up = (r[pixel] for r in self._rays)  # the pixel's ray per unit of depth
+        t_in = np.full(len(pixel), -np.inf, np.float32)
+        t_out = np.full(len(pixel), np.inf, np.float32)
+        in_box_axes = (tc * forward + ts * left, -ts * forward + tc * left, up)  # the ray in the box's axes
+        for axis, d in enumerate(in_box_axes):
+            d[d == 0] = 1e-20  # a ray along a face: no 0/0
+            inv = 1 / d
+            # the slab |o + t d| <= h is entered at -o/d - h/|d| and left at -o/d + h/|d|
+            mid, spread = -boxed[axis][k] * inv, half[k, axis] * np.abs(inv)
+            np.maximum(t_in, mid - spread, out=t_in)
+            np.minimum(t_out, mid + spread, out=t_out)
         centre = np.linalg.norm(origin, axis=1)[k]  # a pixel the hull covers but the ray misses (an edge)
         hit = np.where((t_in <= t_out) & (t_out > 0), np.maximum(t_in, self.config.near_m), centre)
-        depth[rows, cols] = np.minimum(hit, self.config.max_range_m)
+        depth.reshape(-1)[pixel] = np.minimum(hit, self.config.max_range_m)
 
     def render(self, frame: Frame) -> CameraImage:
         """The camera's picture of `frame`: semantic labels and depth."""
