@@ -80,3 +80,19 @@ def test_the_student_trains_from_a_generated_dataset(tmp_path):
     assert history["stages"][1][1].startswith("round 1")
     picture = cv2.imread(str(tmp_path / "student1.curves.png"))
     assert picture is not None and picture.shape[2] == 3
+
+
+def test_a_bad_checkpoint_or_dataset_is_one_line_naming_it(tmp_path, capsys):
+    student = _student_module()
+    bogus = tmp_path / "bogus.pt"
+    bogus.write_text("not a checkpoint")
+    train = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "s.pt")]
+    for argv in (["curves", str(bogus)], train, [*train, "--init", str(bogus)]):
+        sys.argv = ["student.py", *argv]
+        with pytest.raises(SystemExit) as exit_:
+            student.main()
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2 and err.count("\n") == 1 and str(tmp_path) in err
+    assert not (tmp_path / "s.pt").exists()
+    with pytest.raises(ValueError, match="bogus.pt: not a student checkpoint"):
+        student.Student().setup(str(bogus))  # what --agent-config hands it: the agent loader reports it

@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from datagen.dataset import GeneratedDataset
+from logs.errors import PribootError
 from priboot.camera.config import Semantic
 from priboot.camera.render import SemanticCamera
 from priboot.expert.curves import curves_picture
@@ -94,6 +95,20 @@ def load(dirs: list[str]) -> dict[str, np.ndarray]:
 
 
 # ---- training ----------------------------------------------------------------------------------
+def load_checkpoint(path: str | Path) -> dict:
+    """A checkpoint `train` wrote, or a ValueError of one line naming the file."""
+    try:
+        checkpoint = torch.load(path, weights_only=True)
+        if not isinstance(checkpoint, dict) or "model" not in checkpoint:
+            raise ValueError("no 'model' in it")
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a file it did not write
+        why = str(exc) if isinstance(exc, ValueError) else "not a file torch.save wrote"
+        raise ValueError(f"{path}: not a student checkpoint ({why})") from None
+    return checkpoint
+
+
 def train(args: argparse.Namespace) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
@@ -106,7 +121,7 @@ def train(args: argparse.Namespace) -> None:
     history: dict[str, list] = {"train loss": [], "validation loss": [], "path L1 (cm)": [], "speed L1 (m/s)": [],
                                 "stages": []}  # fmt: skip
     if args.init:
-        start = torch.load(args.init, weights_only=True)
+        start = load_checkpoint(args.init)
         model.load_state_dict(start["model"])
         history = start.get("history", history)  # a DAgger round's curves go on from the offline stage's
     stage = f"round {len(history['stages'])}" if history["stages"] else "offline"
@@ -154,7 +169,8 @@ def write_curves(history: dict[str, list], checkpoint: Path) -> Path:
     (the offline stage, then each DAgger round), since each held-out set is that stage's data."""
     series = {k: v for k, v in history.items() if k != "stages"}
     markers = [(int(epoch), label) for epoch, label in history["stages"]]
-    picture = curves_picture(series, f"student {checkpoint.name}: held out, each stage on its own data", markers)
+    title = f"{checkpoint.name}: losses per epoch (validation: held-out frames of each stage's data)"
+    picture = curves_picture(series, title, markers)
     path = checkpoint.with_name(f"{checkpoint.stem}.curves.png")
     part = path.with_name(f".{path.name}.part.png")
     cv2.imwrite(str(part), picture)
@@ -178,7 +194,7 @@ class Student:
         checkpoint = Path(config_path) if config_path else Path(__file__).with_name("student.pt")
         torch.set_num_threads(1)
         self.model = StudentNet()
-        self.model.load_state_dict(torch.load(checkpoint, weights_only=True)["model"])
+        self.model.load_state_dict(load_checkpoint(checkpoint)["model"])
         self.model.eval()
 
     def reset(self, town, path) -> None:  # noqa: ANN001 - a Town and a RoutePath
@@ -212,7 +228,22 @@ def main() -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    c = sub.add_parser("curves", help="draw a checkpoint's training curves again: <checkpoint>.curves.png")
+    c.add_argument("checkpoint")
     args = parser.parse_args()
+    try:
+        run(parser, args)
+    except (ValueError, PribootError) as exc:  # a bad checkpoint or dataset: one line, exit status 2
+        parser.exit(2, f"student.py: error: {exc}\n")
+
+
+def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    if args.command == "curves":
+        history = load_checkpoint(args.checkpoint).get("history")
+        if history is None:
+            parser.error(f"{args.checkpoint} holds no training history (written before the student kept one)")
+        print(f"wrote {write_curves(history, Path(args.checkpoint))}")
+        return
     if not math.isfinite(args.lr) or args.epochs < 1:
         parser.error("--lr must be finite and --epochs >= 1")
     if Path(args.out).exists() and not args.overwrite:
