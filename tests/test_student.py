@@ -93,6 +93,7 @@ def test_a_bad_checkpoint_or_dataset_is_one_line_naming_it(tmp_path, capsys):
             student.main()
         err = capsys.readouterr().err
         assert exit_.value.code == 2 and err.count("\n") == 1 and str(tmp_path) in err
+        assert ("bogus.pt" in err) == ("--init" in argv or "curves" in argv)
     assert not (tmp_path / "s.pt").exists()
     with pytest.raises(ValueError, match="bogus.pt: not a student checkpoint"):
         student.Student().setup(str(bogus))  # what --agent-config hands it: the agent loader reports it

@@ -112,6 +112,7 @@ def load_checkpoint(path: str | Path) -> dict:
 def train(args: argparse.Namespace) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
+    start = load_checkpoint(args.init) if args.init else None  # a bad one fails before the data loads
     data = load(args.data.split(","))
     n = len(data["speed"])
     order = np.random.default_rng(args.seed).permutation(n)
@@ -120,8 +121,7 @@ def train(args: argparse.Namespace) -> None:
     model = StudentNet()
     history: dict[str, list] = {"train loss": [], "validation loss": [], "path L1 (cm)": [], "speed L1 (m/s)": [],
                                 "stages": []}  # fmt: skip
-    if args.init:
-        start = load_checkpoint(args.init)
+    if start is not None:
         model.load_state_dict(start["model"])
         history = start.get("history", history)  # a DAgger round's curves go on from the offline stage's
     stage = f"round {len(history['stages'])}" if history["stages"] else "offline"
