@@ -74,7 +74,8 @@ def main() -> None:
           f"{per_second(camera.render, frames, args.repeat):.0f} frames/s")  # fmt: skip
     print(f"range scan, {config.lidar_beams} beams: {per_second(scanner.scan, frames, args.repeat):.0f} scans/s")
     if args.picture is not None:
-        lit = [int((camera.render(f).labels >= Semantic.LIGHT_RED).any()) for f in frames]  # a light in view
+        heads = [Semantic.LIGHT_RED, Semantic.LIGHT_YELLOW, Semantic.LIGHT_GREEN, Semantic.LIGHT_OFF]
+        lit = [int(np.isin(camera.render(f).labels, heads).any()) for f in frames]  # a light in view
         frame = frames[int(np.argmax([actors_in_view(f) + 10 * on for f, on in zip(frames, lit, strict=True)]))]
         bev_config = preset("default")
         path = build_route_path(town, route.edges, route.start_offset_m)

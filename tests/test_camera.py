@@ -277,3 +277,19 @@ def test_each_ground_pixel_shows_what_lies_under_its_centre_ray(grid_town, lane_
     agree = np.mean(labels[rr.ravel(), cc.ravel()] == expected)
     assert agree > 0.985, agree  # a 5 cm cell against a 1 cm one: only edges may differ
     assert set(np.unique(expected)) >= {Semantic.ROAD}
+
+
+def test_a_stop_sign_shows_to_its_approach_and_not_from_behind(grid_town):
+    """On a stop-controlled approach the sign stands at the kerb beside the stop line, facing
+    the traffic that must stop; seen from beyond it, its back shows nothing."""
+    lines = grid_town.stop_sign_lines
+    lane = grid_town.lanes[str(lines.lane_ids[0])]
+    end, before = lane.shape_m[-1], lane.shape_m[-2]
+    direction = (end - before) / np.hypot(*(end - before))
+    heading = math.atan2(direction[1], direction[0])
+    approach = SemanticCamera(grid_town).render(_frame(*(end - 15.0 * direction), heading))
+    signs = np.argwhere(approach.labels == Semantic.STOP_SIGN)
+    assert len(signs) and signs[:, 1].mean() > approach.labels.shape[1] / 2  # on the right, as the kerb is
+    assert approach.depth_m[approach.labels == Semantic.STOP_SIGN].min() == pytest.approx(14.0, abs=2.5)
+    beyond = SemanticCamera(grid_town).render(_frame(*(end + 12.0 * direction), heading + math.pi))
+    assert not (beyond.labels == Semantic.STOP_SIGN).any()

@@ -35,6 +35,7 @@ class Semantic(IntEnum):
     LIGHT_YELLOW = 16
     LIGHT_GREEN = 17
     LIGHT_OFF = 18
+    STOP_SIGN = 19  # the sign of a stop-controlled approach (two-way or all-way)
 
 
 ACTOR_SEMANTIC = np.array([Semantic.CAR + int(c) for c in ActorClass], np.uint8)  # ActorClass -> Semantic
@@ -43,7 +44,7 @@ PALETTE = np.array(
     [
         (70, 130, 180), (81, 0, 81), (128, 64, 128), (255, 255, 255), (244, 35, 232), (200, 200, 200),
         (250, 250, 250), (0, 0, 142), (0, 0, 70), (0, 60, 100), (119, 11, 32), (0, 0, 230), (180, 0, 200),
-        (220, 20, 60), (255, 128, 0), (255, 0, 0), (255, 200, 0), (0, 220, 0), (90, 90, 90),
+        (220, 20, 60), (255, 128, 0), (255, 0, 0), (255, 200, 0), (0, 220, 0), (90, 90, 90), (220, 220, 0),
     ],
     np.uint8,
 )  # fmt: skip

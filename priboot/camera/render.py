@@ -20,7 +20,15 @@ from logs.frame import ACTOR_HEIGHT_M, ActorClass, EgoState, Frame, SignalState
 from priboot.bev.polygon_fill import fill_polygons
 from priboot.camera.config import ACTOR_SEMANTIC, PALETTE, CameraConfig, Semantic
 from priboot.camera.ground_raster import GroundWindow
-from priboot.camera.scene import HEAD_SIZE_M, GroundPolygons, SignalHeads, ground_polygons, signal_heads
+from priboot.camera.scene import (
+    HEAD_SIZE_M,
+    SIGN_SIZE_M,
+    GroundPolygons,
+    SignalHeads,
+    ground_polygons,
+    signal_heads,
+    stop_signs,
+)
 from priboot.map.town import Town
 
 _SHIFT = 4  # sub-pixel bits for OpenCV's fixed-point filling
@@ -35,7 +43,7 @@ _CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in 
 _FACES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]])
 # by network hash (immutable once built), for the last few towns a process drew: a worker going
 # through generated towns one route each keeps a few, not all
-_GROUND_CACHE: dict[str, tuple[GroundPolygons, SignalHeads]] = {}
+_GROUND_CACHE: dict[str, tuple[GroundPolygons, SignalHeads, tuple[np.ndarray, np.ndarray]]] = {}
 _GROUND_CACHE_TOWNS = 8
 # the ground rasters' cells (m), fine to coarse: a row samples the coarsest no wider than its pixels
 RASTER_CELLS_M = (0.05, 0.2)
@@ -74,11 +82,11 @@ class SemanticCamera:
         self.town, self.config = town, config or CameraConfig()
         cached = _GROUND_CACHE.pop(town.network_hash, None)
         if cached is None:
-            cached = (ground_polygons(town), signal_heads(town))
+            cached = (ground_polygons(town), signal_heads(town), stop_signs(town))
         _GROUND_CACHE[town.network_hash] = cached  # the most recent last
         while len(_GROUND_CACHE) > _GROUND_CACHE_TOWNS:
             del _GROUND_CACHE[next(iter(_GROUND_CACHE))]
-        self.ground, self.heads = cached
+        self.ground, self.heads, (self._sign_centre_m, self._sign_yaw_rad) = cached
         c = self.config
         f, cx, cy = c.focal_px, 0.5 * c.width_px, 0.5 * c.height_px
         self._pitch_cos, self._pitch_sin = math.cos(math.radians(c.pitch_deg)), math.sin(math.radians(c.pitch_deg))
@@ -178,7 +186,8 @@ class SemanticCamera:
             window.sample(labels, rows, world_from_pixel)
 
     def boxes(self, frame: Frame) -> Boxes:
-        """The Frame's actors and the traffic-light heads of its signal links, as boxes."""
+        """The Frame's actors, the traffic-light heads of its signal links and the stop signs
+        within the camera's range, as boxes."""
         a = frame.actors
         height = _HEIGHT_BY_CLASS[a.actor_class] if len(a) else np.zeros(0)
         actors = Boxes(
@@ -187,19 +196,29 @@ class SemanticCamera:
             np.column_stack([0.5 * a.extent_m, 0.5 * height]) if len(a) else np.zeros((0, 3)),
             ACTOR_SEMANTIC[a.actor_class] if len(a) else np.zeros(0, np.uint8),
         )
+        parts = [actors]
         signals = frame.signals
         rows = [self.heads.row.get((t, int(i))) for t, i in zip(signals.tls_ids.tolist(), signals.link_index.tolist(),
                                                                  strict=True)]  # fmt: skip
         found = [(r, s) for r, s in zip(rows, signals.state.tolist(), strict=True) if r is not None]
-        if not found:
-            return actors
-        index = np.array([r for r, _ in found], int)
-        heads = Boxes(
-            self.heads.centre_m[index], self.heads.yaw_rad[index],
-            np.tile(0.5 * np.array(HEAD_SIZE_M), (len(index), 1)),
-            np.array([_LIGHT.get(SignalState(s), Semantic.LIGHT_OFF) for _, s in found], np.uint8),
-        )  # fmt: skip
-        return Boxes.concat([actors, heads])
+        if found:
+            index = np.array([r for r, _ in found], int)
+            parts.append(Boxes(
+                self.heads.centre_m[index], self.heads.yaw_rad[index],
+                np.tile(0.5 * np.array(HEAD_SIZE_M), (len(index), 1)),
+                np.array([_LIGHT.get(SignalState(s), Semantic.LIGHT_OFF) for _, s in found], np.uint8),
+            ))  # fmt: skip
+        if len(self._sign_yaw_rad):
+            x, y, _ = self.camera_pose(frame.ego)
+            reach = self.config.max_range_m
+            dx, dy = x - self._sign_centre_m[:, 0], y - self._sign_centre_m[:, 1]
+            facing = np.cos(self._sign_yaw_rad) * dx + np.sin(self._sign_yaw_rad) * dy > 0  # its back shows nothing
+            near = np.flatnonzero(facing & (np.hypot(dx, dy) <= reach))
+            if len(near):
+                parts.append(Boxes(self._sign_centre_m[near], self._sign_yaw_rad[near],
+                                   np.tile(0.5 * np.array(SIGN_SIZE_M), (len(near), 1)),
+                                   np.full(len(near), Semantic.STOP_SIGN, np.uint8)))  # fmt: skip
+        return parts[0] if len(parts) == 1 else Boxes.concat(parts)
 
     def _draw_boxes(self, labels: np.ndarray, ids: np.ndarray, boxes: Boxes, pose: tuple[float, float, float]) -> None:
         if not len(boxes.yaw_rad):

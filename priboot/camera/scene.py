@@ -20,6 +20,8 @@ HEAD_SIZE_M = (0.35, 0.35, 0.9)  # a traffic-light head: depth, width, height
 HEAD_BOTTOM_M = 2.6
 HEAD_OUT_M = 0.8  # beside the stop line's kerb end
 HEAD_SPACING_M = 0.45  # the heads of one lane's links side by side
+SIGN_SIZE_M = (0.05, 0.75, 0.75)  # a stop sign's plate: depth, width, height
+SIGN_BOTTOM_M = 1.5
 
 
 def _dashes(polyline: np.ndarray) -> list[np.ndarray]:
@@ -85,6 +87,17 @@ def _unique_lane_segments(town: Town) -> list[np.ndarray]:
     return [lines.segment_m[i] for i in sorted(first.tolist())]
 
 
+def _kerb_end(town: Town, lane_id: str, segment: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """A stop line's end on its lane's right as the lane runs, the lane's heading there, and the
+    unit vector to its right."""
+    a, b = np.asarray(segment, float)
+    shape = town.lanes[lane_id].shape_m
+    d = shape[-1] - shape[-2]
+    heading = float(np.arctan2(d[1], d[0]))
+    right = np.array([np.sin(heading), -np.cos(heading)])
+    return (a if float((a - b) @ right) > 0 else b), heading, right
+
+
 def signal_heads(town: Town) -> SignalHeads:
     """Where each signal link's head hangs: beyond the kerb end of its stop line (the line's
     right end as the lane runs), the links of one lane side by side."""
@@ -93,12 +106,7 @@ def signal_heads(town: Town) -> SignalHeads:
     per_lane: dict[str, int] = {}
     for i in range(len(lines)):
         lane = town.lanes[str(lines.lane_ids[i])]
-        a, b = np.asarray(lines.segment_m[i], float)
-        shape = lane.shape_m
-        d = shape[-1] - shape[-2]
-        heading = float(np.arctan2(d[1], d[0]))
-        right = np.array([np.sin(heading), -np.cos(heading)])
-        kerb = a if float((a - b) @ right) > 0 else b  # the end on the lane's right
+        kerb, heading, right = _kerb_end(town, lane.id, lines.segment_m[i])
         k = per_lane.get(lane.id, 0)
         per_lane[lane.id] = k + 1
         xy = kerb + right * (HEAD_OUT_M + k * HEAD_SPACING_M)
@@ -106,3 +114,22 @@ def signal_heads(town: Town) -> SignalHeads:
         yaws.append(heading + np.pi)  # facing the lane's traffic
         rows[(str(lines.tls_ids[i]), int(lines.link_index[i]))] = i
     return SignalHeads(np.array(centres, float).reshape(-1, 3), np.array(yaws, float), rows)
+
+
+def stop_signs(town: Town) -> tuple[np.ndarray, np.ndarray]:
+    """Each stop-controlled approach's sign, beside the kerb end of its rightmost car lane's stop
+    line and facing its traffic: centres (S, 3) and yaws (S,)."""
+    lines = town.stop_sign_lines
+    rightmost: dict[str, int] = {}  # edge -> the row of its lane nearest the kerb (SUMO's index 0 side)
+    for i, lane_id in enumerate(lines.lane_ids.tolist()):
+        edge, index = town.lanes[lane_id].edge_id, int(lane_id.rsplit("_", 1)[1])
+        best = rightmost.get(edge)
+        if best is None or index < int(str(lines.lane_ids[best]).rsplit("_", 1)[1]):
+            rightmost[edge] = i
+    centres, yaws = [], []
+    for i in sorted(rightmost.values()):
+        kerb, heading, right = _kerb_end(town, str(lines.lane_ids[i]), lines.segment_m[i])
+        xy = kerb + right * HEAD_OUT_M
+        centres.append((xy[0], xy[1], SIGN_BOTTOM_M + 0.5 * SIGN_SIZE_M[2]))
+        yaws.append(heading + np.pi)
+    return np.array(centres, float).reshape(-1, 3), np.array(yaws, float)
