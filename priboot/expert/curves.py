@@ -57,5 +57,6 @@ def curves_picture(
             cv2.polylines(image, [points], False, colour, 2, cv2.LINE_AA)
         for p in points:
             cv2.circle(image, tuple(int(c) for c in p), 3, colour, -1, cv2.LINE_AA)
-        cv2.putText(image, name, (width - right - 150, top + 20 + 18 * k), font, 0.5, colour, 1, cv2.LINE_AA)
+        legend_top = top + (38 if markers else 20)  # below the markers' labels
+        cv2.putText(image, name, (width - right - 150, legend_top + 18 * k), font, 0.5, colour, 1, cv2.LINE_AA)
     return image
