@@ -5,14 +5,17 @@ labels the states it visits (LBC's and Roach's recipe). One file, read top to bo
     # 1. a dataset: the expert drives, every stored frame has the camera, measurements, the label
     priboot generate examples/student/expert-data.toml
     # 2. behaviour cloning
-    python examples/student/student.py train --data student-data/expert --out student.pt
+    python examples/student/student.py train --data student-data/expert --out student.pt --epochs 6
     # 3. a DAgger round: the student drives, the expert labels (generate stores its label beside
     #    whatever drives), then train again on everything
     priboot generate examples/student/dagger-data.toml --agent-config student.pt
     python examples/student/student.py train --data student-data/expert,student-data/dagger1 --out student1.pt \
-        --init student.pt --epochs 4
+        --init student.pt --epochs 3
     # 4. the closed loop, beside the expert
     priboot benchmark --agent examples/student/student.py:Student --agent-config student1.pt --suite standard --out b
+    # 5. more rounds on new routes: generate ... --agent-config student1.pt --seeds 3 --out student-data/dagger2
+
+Every `train` writes <checkpoint>.curves.png beside its checkpoint (`curves CKPT` draws it again).
 
 What it sees (never the Frame's privileged state): the camera's semantic labels, halved to
 64 x 128 and one-hot, and the measurements (speed, steering, acceleration, the route's centre
