@@ -31,7 +31,6 @@ import math
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -45,6 +44,7 @@ from priboot.expert.curves import curves_picture
 from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, measurements
 from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import LOOKAHEAD_S, STOP_BELOW_MPS, steer_along_path
+from priboot.report.png import write_png
 from priboot.sim.vehicle import EgoDriver, SpeedSteer, VehicleParams
 
 CLASSES = len(Semantic)
@@ -175,9 +175,7 @@ def write_curves(history: dict[str, list], checkpoint: Path) -> Path:
     title = f"{checkpoint.name}: losses per epoch (validation: held-out frames of each stage's data)"
     picture = curves_picture(series, title, markers)
     path = checkpoint.with_name(f"{checkpoint.stem}.curves.png")
-    part = path.with_name(f".{path.name}.part.png")
-    cv2.imwrite(str(part), picture)
-    part.replace(path)
+    write_png(path, picture)
     return path
 
 

@@ -3,7 +3,8 @@
 Per frame each ground pixel takes the label of the ground point its centre's ray meets, sampled
 from a raster of the town's ground polygons around the camera (priboot.camera.ground_raster: 5 cm
 cells for the near rows, 20 cm for the far ones); then every actor (a box of its class's height,
-logs.frame.ACTOR_HEIGHT_M) and every traffic-light head in its state is painted, far to near.
+logs.frame.ACTOR_HEIGHT_M), every traffic-light head in its state and every stop sign facing the
+camera is painted, far to near.
 Depth is exact per pixel: the flat ground's along each pixel's ray (fixed for a camera), and for
 a box's pixels the ray's entry into the box. Labels are `Semantic` values.
 """
@@ -103,7 +104,6 @@ class SemanticCamera:
         self._base_labels = np.where(np.isfinite(ground), Semantic.TERRAIN, Semantic.SKY).astype(np.uint8)
         self._row_depth_m = ground[:, 0]  # a ground pixel's depth depends on its row alone
         self._scale = f * (1 << _SHIFT)
-        self._tan_half_fov = math.tan(math.radians(0.5 * c.fov_deg))
         self._bands = self._ground_bands()
         self._centre_px = np.array([cx, cy]) * (1 << _SHIFT)
 

@@ -120,14 +120,12 @@ def stop_signs(town: Town) -> tuple[np.ndarray, np.ndarray]:
     """Each stop-controlled approach's sign, beside the kerb end of its rightmost car lane's stop
     line and facing its traffic: centres (S, 3) and yaws (S,)."""
     lines = town.stop_sign_lines
-    rightmost: dict[str, int] = {}  # edge -> the row of its lane nearest the kerb (SUMO's index 0 side)
+    rightmost: dict[str, tuple[int, int]] = {}  # edge -> (lane index, row) of its lane nearest the kerb
     for i, lane_id in enumerate(lines.lane_ids.tolist()):
-        edge, index = town.lanes[lane_id].edge_id, int(lane_id.rsplit("_", 1)[1])
-        best = rightmost.get(edge)
-        if best is None or index < int(str(lines.lane_ids[best]).rsplit("_", 1)[1]):
-            rightmost[edge] = i
+        edge, index = town.lanes[lane_id].edge_id, int(lane_id.rsplit("_", 1)[1])  # SUMO's index 0: the kerb's
+        rightmost[edge] = min(rightmost.get(edge, (index, i)), (index, i))
     centres, yaws = [], []
-    for i in sorted(rightmost.values()):
+    for i in sorted(row for _, row in rightmost.values()):
         kerb, heading, right = _kerb_end(town, str(lines.lane_ids[i]), lines.segment_m[i])
         xy = kerb + right * HEAD_OUT_M
         centres.append((xy[0], xy[1], SIGN_BOTTOM_M + 0.5 * SIGN_SIZE_M[2]))
