@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 import torch
 
@@ -80,6 +81,10 @@ def test_the_student_trains_from_a_generated_dataset(tmp_path):
     assert history["stages"][1][1].startswith("round 1")
     picture = cv2.imread(str(tmp_path / "student1.curves.png"))
     assert picture is not None and picture.shape[2] == 3
+    (tmp_path / "student1.curves.png").unlink()
+    sys.argv = ["student.py", "curves", str(round1)]  # drawn again from the checkpoint alone
+    student.main()
+    assert np.array_equal(cv2.imread(str(tmp_path / "student1.curves.png")), picture)
 
 
 def test_a_bad_checkpoint_or_dataset_is_one_line_naming_it(tmp_path, capsys):
