@@ -11,7 +11,9 @@ A sample is a dict: "key", "meta" (route, step, time_s, command), then per store
 target_speed_mps, command), "boxes" (N, 9) float32 (manifest.box_columns), "signals",
 "frame" (a logs.frame.Frame). Only the routes the manifest lists as completed are read, so a
 dataset being written or left by a killed job reads as the routes finished so far. The shards
-are plain WebDataset tars: the `webdataset` library reads them too.
+are plain WebDataset tars, one `<key>.mp` member a sample: the `webdataset` library reads them
+too (`wds.WebDataset(urls).decode()` gives sample["mp"], the msgpack map of datagen.samples, whose
+arrays `datagen.samples.decode_sample({"mp": raw})` turns into numpy).
 """
 
 from __future__ import annotations
@@ -26,16 +28,9 @@ import torch
 from torch.utils.data import Dataset
 
 from datagen.manifest import read_manifest
-from datagen.samples import BEV_SUFFIX, decode_member
+from datagen.samples import SAMPLE_MEMBER, decode_sample, member_field, sample_fields
 from datagen.shards import SHARDS_DIR, SampleIndex, index_shard
 from logs.errors import PribootError
-
-
-def _field(member: str) -> str:
-    """The sample key of a member: its name without the extension."""
-    if member.endswith(BEV_SUFFIX):
-        return member[: -len(BEV_SUFFIX)]
-    return member.split(".", 1)[0]
 
 
 class GeneratedDataset(Dataset):
@@ -53,15 +48,15 @@ class GeneratedDataset(Dataset):
                 path = self.root / SHARDS_DIR / name
                 self.shards.append(path)
                 self.samples.extend((len(self.shards) - 1, s) for s in index_shard(path))
+        self._files: dict[int, Any] = {}
+        self._pid = os.getpid()
         if self.fields is not None and self.samples:
-            present = {_field(m) for m in self.samples[0][1].members}
+            present = set(sample_fields(self._members(0)))
             missing = self.fields - present
             if missing:
                 raise PribootError(
                     f"{self.root}: no field {', '.join(sorted(missing))}; stored: {', '.join(sorted(present))}"
                 )
-        self._files: dict[int, Any] = {}
-        self._pid = os.getpid()
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -74,25 +69,28 @@ class GeneratedDataset(Dataset):
             f = self._files[shard] = open(self.shards[shard], "rb")  # noqa: SIM115 (kept open for reads)
         return f
 
+    def _members(self, index: int, wanted: set[str] | None = None) -> dict[str, bytes]:
+        """The stored bytes of sample `index`: its one member, or the old layout's members of `wanted`."""
+        shard, sample = self.samples[index]
+        f = self._file(shard)
+        members = {}
+        for member, (offset, size) in sample.members.items():
+            if member != SAMPLE_MEMBER and wanted is not None and member_field(member) not in wanted | {"meta"}:
+                continue
+            f.seek(offset)
+            data = members[member] = f.read(size)
+            if len(data) != size:
+                raise PribootError(f"shard {self.shards[shard]}: truncated at {sample.key}.{member}")
+        return members
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         if not -len(self) <= index < len(self):
             raise IndexError(f"sample {index} of {len(self)}")
         shard, sample = self.samples[index]
-        f = self._file(shard)
-        out: dict[str, Any] = {"key": sample.key}
-        for member, (offset, size) in sample.members.items():
-            key = _field(member)
-            if self.fields is not None and key not in self.fields and key != "meta":
-                continue
-            f.seek(offset)
-            data = f.read(size)
-            if len(data) != size:
-                raise PribootError(f"shard {self.shards[shard]}: truncated at {sample.key}.{member}")
-            try:
-                out[key] = decode_member(member, data)
-            except PribootError as exc:
-                raise PribootError(f"shard {self.shards[shard]}: {sample.key}.{exc}") from None
-        return out
+        try:
+            return {"key": sample.key, **decode_sample(self._members(index, self.fields), self.fields)}
+        except PribootError as exc:
+            raise PribootError(f"shard {self.shards[shard]}: {sample.key}.{exc}") from None
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_files": {}}

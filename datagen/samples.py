@@ -1,20 +1,25 @@
-"""One stored frame as WebDataset members (`<key>.<field>.<ext>`), and back.
+"""One stored frame as one WebDataset member, `<key>.mp`: a msgpack map of its fields, and back.
 
-Members of a sample (the job's store.fields choose which):
-  meta.json              route id, step, time_s, the executed command (null when SUMO drove)
-  bev_<preset>.npy.zst   the BEV raster (C, H, W) uint8, lossless: an .npy compressed with zstd
-  measurements.npy       the expert's measurement vector (11,) float32 (priboot.expert.features)
-  expert.json            the expert's waypoints_m (K, 2, ego frame), target_speed_mps and command
-  boxes.npy              every actor in the frame, ego frame, (N, 9) float32: BOX_COLUMNS
-  signals.json           traffic-light links in range: tls_ids, link_index, state (SignalState)
-  frame.bin              the full Frame (logs.codec JSON), as a log stores it
-  camera_labels.png      the front semantic camera (H, W) uint8 labels (priboot.camera), PNG
-  camera_depth.png       its depth, (H, W) uint16 centimetres, PNG (read back as float32 metres)
-  lidar.npy              the range scan (beams,) float32 metres
+Fields of a sample (the job's store.fields choose which):
+  meta                   route id, step, time_s, the executed command (null when SUMO drove), scenario
+  bev_<preset>           the BEV raster (C, H, W) uint8, lossless: zstd-compressed
+  measurements           the expert's measurement vector (11,) float32 (priboot.expert.features)
+  expert                 the expert's waypoints_m (K, 2, ego frame), target_speed_mps and command
+  boxes                  every actor in the frame, ego frame, (N, 9) float32: BOX_COLUMNS
+  signals                traffic-light links in range: tls_ids, link_index, state (SignalState)
+  frame                  the full Frame (logs.codec JSON), as a log stores it
+  camera_labels          the front semantic camera (H, W) uint8 labels (priboot.camera), PNG
+  camera_depth           its depth, (H, W) uint16 centimetres, PNG (read back as float32 metres)
+  lidar                  the range scan (beams,) float32 metres
 
-zstd-compressed .npy was chosen for the BEV by measurement (BENCHMARKS.md): on `default`
-rasters it is 1.9 KB a frame and decodes in 0.18 ms, against 3.6 KB and 0.6 ms for a PNG
-mosaic of the channels.
+In the map an array is {"dtype", "shape", "data"} (raw bytes, C order), or {"dtype", "shape",
+"zstd"} for the BEV; `decode_sample` turns them back into numpy arrays. One member a sample,
+not one a field, because each tar member costs a 512 B header and pads to 512 B: the default
+job's frames went from 8.2 KB to ~3.4 KB (BENCHMARKS.md). Datasets written before (`meta.json`,
+`bev_<preset>.npy.zst`, ... one member a field) still read: `decode_sample` takes both layouts.
+
+zstd was chosen for the BEV by measurement (BENCHMARKS.md): on `default` rasters it is 1.9 KB a
+frame and decodes in 0.18 ms, against 3.6 KB and 0.6 ms for a PNG mosaic of the channels.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import cv2
+import msgpack
 import numpy as np
 import orjson
 import zstandard
@@ -38,10 +44,13 @@ if TYPE_CHECKING:
 
 CAMERA_LABELS = "camera_labels.png"  # (H, W) uint8 priboot.camera.config.Semantic
 CAMERA_DEPTH = "camera_depth.png"  # (H, W) uint16 centimetres; read back as float32 metres
+CAMERA_LABELS_FIELD, CAMERA_DEPTH_FIELD = "camera_labels", "camera_depth"
 DEPTH_MAX_M = 655.0  # what 16 bits of centimetres hold
 BOX_COLUMNS = ("actor_class", "x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "blue_light")
 BEV_PREFIX = "bev_"
-BEV_SUFFIX = ".npy.zst"
+BEV_SUFFIX = ".npy.zst"  # the BEV member of the old layout, one member a field
+SAMPLE_MEMBER = "mp"  # the one member of a sample: WebDataset's `mp` decoder unpacks it
+SAMPLE_FORMAT = 2  # the map's "format"; the old layout had no map
 _ZSTD_LEVEL = 3
 _compressor = zstandard.ZstdCompressor(level=_ZSTD_LEVEL)
 _decompressor = zstandard.ZstdDecompressor()
@@ -49,26 +58,6 @@ _decompressor = zstandard.ZstdDecompressor()
 
 def bev_member(preset: str) -> str:
     return f"{BEV_PREFIX}{preset}{BEV_SUFFIX}"
-
-
-_npy_headers: dict[tuple[str, tuple[int, ...]], bytes] = {}
-
-
-def _npy(array: np.ndarray) -> bytes:
-    """The .npy file of an array (its header made once per dtype and shape: numpy's writer
-    costs ~90 us a call)."""
-    array = np.ascontiguousarray(array)
-    key = (array.dtype.str, array.shape)
-    header = _npy_headers.get(key)
-    if header is None:
-        buffer = io.BytesIO()
-        np.lib.format.write_array_header_1_0(buffer, np.lib.format.header_data_from_array_1_0(array))
-        header = _npy_headers[key] = buffer.getvalue()
-    return header + array.tobytes()
-
-
-def _json(value: Any) -> bytes:
-    return orjson.dumps(value, option=orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY)
 
 
 def _command(command: SpeedSteer | None) -> dict | None:
@@ -95,6 +84,11 @@ def ego_frame_boxes(frame: Frame) -> np.ndarray:
     return out
 
 
+def _array(array: np.ndarray, dtype: str) -> dict[str, Any]:
+    array = np.ascontiguousarray(array, dtype)
+    return {"dtype": array.dtype.str, "shape": list(array.shape), "data": array.tobytes()}
+
+
 def encode_sample(
     route_id: str,
     frame: Frame,
@@ -107,36 +101,101 @@ def encode_sample(
     camera: CameraImage | None = None,
     ranges: np.ndarray | None = None,
 ) -> dict[str, bytes]:
-    """The members of one sample (field name -> bytes, in a fixed order). `scenario`: the kind of
-    the scenario under way at this frame ("" for none); `camera`, `ranges`: what the semantic
-    camera and the range scan saw (priboot.camera)."""
-    members = {"meta.json": _json({"route": route_id, "step": frame.step, "time_s": frame.time_s,
-                                   "command": _command(command), "scenario": scenario})}  # fmt: skip
+    """The one member of a sample ({SAMPLE_MEMBER: msgpack map}, fields in a fixed order).
+    `scenario`: the kind of the scenario under way at this frame ("" for none); `camera`,
+    `ranges`: what the semantic camera and the range scan saw (priboot.camera)."""
+    sample: dict[str, Any] = {"format": SAMPLE_FORMAT,
+                              "meta": {"route": route_id, "step": frame.step, "time_s": frame.time_s,
+                                       "command": _command(command), "scenario": scenario}}  # fmt: skip
     if "bev" in fields:
         for preset, raster in bev.items():
-            members[bev_member(preset)] = _compressor.compress(_npy(raster))
+            raster = np.ascontiguousarray(raster, np.uint8)
+            sample[BEV_PREFIX + preset] = {"dtype": raster.dtype.str, "shape": list(raster.shape),
+                                           "zstd": _compressor.compress(raster.data)}  # fmt: skip
     if "measurements" in fields and measurement is not None:
-        members["measurements.npy"] = _npy(np.asarray(measurement, np.float32))
+        sample["measurements"] = _array(measurement, np.float32)
     if "expert" in fields and expert is not None:
         waypoints, target_speed, expert_command = expert
-        members["expert.json"] = _json({"waypoints_m": np.asarray(waypoints, np.float64),
-                                        "target_speed_mps": float(target_speed),
-                                        "command": _command(expert_command)})  # fmt: skip
+        sample["expert"] = {"waypoints_m": _array(waypoints, np.float64), "target_speed_mps": float(target_speed),
+                            "command": _command(expert_command)}  # fmt: skip
     if "boxes" in fields:
-        members["boxes.npy"] = _npy(ego_frame_boxes(frame))
+        sample["boxes"] = _array(ego_frame_boxes(frame), np.float32)
     if "signals" in fields:
         s = frame.signals
-        members["signals.json"] = _json({"tls_ids": s.tls_ids.tolist(), "link_index": s.link_index.tolist(),
-                                         "state": s.state.tolist()})  # fmt: skip
+        sample["signals"] = {"tls_ids": s.tls_ids.tolist(), "link_index": s.link_index.tolist(),
+                             "state": s.state.tolist()}  # fmt: skip
     if "frame" in fields:
-        members["frame.bin"] = encode_frame(frame)
+        sample["frame"] = encode_frame(frame)
     if "camera" in fields and camera is not None:
-        members[CAMERA_LABELS] = _png(camera.labels)
+        sample["camera_labels"] = _png(camera.labels)
         depth_cm = np.round(np.minimum(camera.depth_m, DEPTH_MAX_M) * 100.0).astype(np.uint16)
-        members[CAMERA_DEPTH] = _png(depth_cm)
+        sample["camera_depth"] = _png(depth_cm)
     if "lidar" in fields and ranges is not None:
-        members["lidar.npy"] = _npy(np.asarray(ranges, np.float32))
-    return members
+        sample["lidar"] = _array(ranges, np.float32)
+    return {SAMPLE_MEMBER: msgpack.packb(sample, use_bin_type=True)}
+
+
+def sample_fields(members: dict[str, bytes]) -> list[str]:
+    """The field keys a sample's members hold (either layout), without decoding the fields."""
+    if SAMPLE_MEMBER in members:
+        return [k for k in _unpack(members[SAMPLE_MEMBER]) if k != "format"]
+    return [member_field(m) for m in members]
+
+
+def member_field(member: str) -> str:
+    """The field key of an old-layout member: its name without the extension."""
+    if member.endswith(BEV_SUFFIX):
+        return member[: -len(BEV_SUFFIX)]
+    return member.split(".", 1)[0]
+
+
+def decode_sample(members: dict[str, bytes], fields: set[str] | None = None) -> dict[str, Any]:
+    """A sample's fields (field key -> value: arrays, dicts, a Frame for "frame") from its
+    members, in either layout; `fields` picks which ("meta" always comes). Raises PribootError
+    naming the member that cannot be decoded."""
+    if SAMPLE_MEMBER not in members:
+        return {member_field(m): decode_member(m, data) for m, data in members.items()
+                if fields is None or member_field(m) in fields or member_field(m) == "meta"}  # fmt: skip
+    sample = _unpack(members[SAMPLE_MEMBER])
+    if sample.get("format") != SAMPLE_FORMAT:
+        raise PribootError(f"member {SAMPLE_MEMBER}: sample format {sample.get('format')!r}, "
+                           f"this priboot reads {SAMPLE_FORMAT}")  # fmt: skip
+    out: dict[str, Any] = {}
+    for key, value in sample.items():
+        if key == "format" or (fields is not None and key not in fields and key != "meta"):
+            continue
+        try:
+            out[key] = _decode_field(key, value)
+        except (ValueError, TypeError, KeyError, zstandard.ZstdError) as exc:
+            raise PribootError(f"{SAMPLE_MEMBER}: field {key} cannot be decoded ({exc})") from None
+    return out
+
+
+def _unpack(data: bytes) -> dict[str, Any]:
+    try:
+        sample = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as exc:
+        raise PribootError(f"member {SAMPLE_MEMBER}: not a msgpack sample ({type(exc).__name__})") from None
+    if not isinstance(sample, dict):
+        raise PribootError(f"member {SAMPLE_MEMBER}: not a msgpack map")
+    return sample
+
+
+def _unarray(value: dict[str, Any]) -> np.ndarray:
+    data = _decompressor.decompress(value["zstd"]) if "zstd" in value else value["data"]
+    return np.frombuffer(data, np.dtype(value["dtype"])).reshape(value["shape"]).copy()  # writable, as np.load's
+
+
+def _decode_field(key: str, value: Any) -> Any:
+    if key == "frame":
+        return decode_frame(value)
+    if key in (CAMERA_LABELS_FIELD, CAMERA_DEPTH_FIELD):
+        return decode_member(CAMERA_LABELS if key == CAMERA_LABELS_FIELD else CAMERA_DEPTH, value)
+    if key == "expert":
+        return {**value, "waypoints_m": _unarray(value["waypoints_m"])}
+    if isinstance(value, dict) and "dtype" in value:
+        return _unarray(value)
+    return value
 
 
 def _png(image: np.ndarray) -> bytes:
@@ -147,7 +206,8 @@ def _png(image: np.ndarray) -> bytes:
 
 
 def decode_member(name: str, data: bytes) -> Any:
-    """A member's value: arrays for .npy (BEV included), dicts for .json, a Frame for frame.bin."""
+    """An old-layout member's value (and the camera's PNGs in either layout): arrays for .npy
+    (BEV included), dicts for .json, a Frame for frame.bin."""
     try:
         if name.endswith(BEV_SUFFIX):
             return np.load(io.BytesIO(_decompressor.decompress(data)), allow_pickle=False)

@@ -127,7 +127,7 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
 
     from datagen.dataset import GeneratedDataset, collate_samples
     from datagen.manifest import read_manifest
-    from datagen.samples import BOX_COLUMNS, decode_member
+    from datagen.samples import BOX_COLUMNS, decode_sample
     from datagen.shards import iter_shard
     from priboot.bev.config import preset
     from priboot.bev.render import BevRenderer
@@ -151,9 +151,10 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
     bev = np.concatenate(bevs)
     for i in (0, len(written) // 2, len(written) - 1):  # every member decodes to what was written
         key, members = written[i]
-        np.testing.assert_array_equal(bev[i], decode_member("bev_default.npy.zst", members["bev_default.npy.zst"]))
+        stored = decode_sample(members)
+        np.testing.assert_array_equal(bev[i], stored["bev_default"])
         sample = data[i]
-        assert sample["frame"] == decode_member("frame.bin", members["frame.bin"])
+        assert sample["frame"] == stored["frame"]
         assert sample["meta"]["step"] == sample["frame"].step and sample["boxes"].shape == (
             len(sample["frame"].actors), len(BOX_COLUMNS))  # fmt: skip
     # The stored BEV is lossless: the first route's Frames, rendered again in order, give it back.
@@ -163,6 +164,80 @@ def test_dataloader_reads_exactly_what_was_written(small_dataset, grid_town):
     )
     for i in range(route.frames):
         np.testing.assert_array_equal(drive.push(data[i]["frame"]), bev[i])
+
+
+def _legacy_members(sample: dict) -> dict[str, bytes]:
+    """A sample as priboot wrote it before one member a sample (abd2472): one member a field."""
+    import io
+
+    import zstandard
+
+    from logs.codec import encode_frame
+
+    def npy(array: np.ndarray) -> bytes:
+        buffer = io.BytesIO()
+        np.save(buffer, array)
+        return buffer.getvalue()
+
+    expert = {**sample["expert"], "waypoints_m": sample["expert"]["waypoints_m"].tolist()}
+    return {"meta.json": orjson.dumps(sample["meta"]),
+            "bev_default.npy.zst": zstandard.ZstdCompressor(level=3).compress(npy(sample["bev_default"])),
+            "measurements.npy": npy(sample["measurements"]), "expert.json": orjson.dumps(expert),
+            "boxes.npy": npy(sample["boxes"]), "signals.json": orjson.dumps(sample["signals"]),
+            "frame.bin": encode_frame(sample["frame"])}  # fmt: skip
+
+
+def test_a_dataset_in_the_old_layout_one_member_a_field_reads_the_same(small_dataset, tmp_path):
+    from datagen.dataset import GeneratedDataset
+    from datagen.manifest import read_manifest
+    from datagen.shards import RouteShardWriter
+
+    out, _ = small_dataset
+    new = GeneratedDataset(out)
+    old_root = tmp_path / "old"
+    shutil.copytree(out, old_root, ignore=shutil.ignore_patterns("shards"))
+    i = 0
+    for record in read_manifest(out).kept:
+        writer = RouteShardWriter(old_root / "shards", record.id, SMALL.store.frames_per_shard)
+        for _ in range(record.frames):
+            writer.add(new.samples[i][1].key, _legacy_members(new[i]))
+            i += 1
+        assert writer.commit() == list(record.shards)
+    old = GeneratedDataset(old_root)
+    assert len(old) == len(new) == i
+    assert "meta.json" in old.samples[0][1].members and "mp" in new.samples[0][1].members
+    for k in (0, len(new) // 2, len(new) - 1):
+        a, b = old[k], new[k]
+        assert a.keys() == b.keys()
+        for field in a:
+            if isinstance(a[field], np.ndarray):
+                np.testing.assert_array_equal(a[field], b[field])
+                assert a[field].dtype == b[field].dtype
+            elif field == "expert":
+                np.testing.assert_array_equal(a[field]["waypoints_m"], b[field]["waypoints_m"])
+                assert {**a[field], "waypoints_m": 0} == {**b[field], "waypoints_m": 0}
+            else:
+                assert a[field] == b[field], field
+    picked = GeneratedDataset(old_root, fields=("measurements",))[0]
+    assert set(picked) == {"key", "meta", "measurements"}
+
+
+def test_a_damaged_sample_is_an_error_naming_its_shard_and_key(small_dataset, tmp_path):
+    from datagen.dataset import GeneratedDataset
+
+    out, _ = small_dataset
+    root = tmp_path / "copy"
+    shutil.copytree(out, root)
+    data = GeneratedDataset(root)
+    shard, sample = data.samples[3]
+    offset, size = sample.members["mp"]
+    with open(data.shards[shard], "r+b") as f:  # the same size, so the index still matches
+        f.seek(offset)
+        f.write(b"\xc1" * size)  # 0xc1: never used in msgpack
+    data = GeneratedDataset(root)
+    with pytest.raises(PribootError, match=rf"{data.shards[shard].name}: {sample.key}\.member mp: not a msgpack"):
+        data[3]
+    assert data[4]["key"] != sample.key  # the rest still reads
 
 
 @pytest.mark.slow

@@ -250,6 +250,8 @@ def test_the_opposite_lane_is_not_outside_the_route_lanes_during_an_obstacle_sce
 def test_a_dataset_job_places_its_scenario_kinds_and_every_frame_says_which_is_under_way(tmp_path):
     import tarfile
 
+    import msgpack
+
     from datagen.generate import run_job
     from datagen.job import JobSpec, RouteSpec, StoreSpec
 
@@ -262,8 +264,8 @@ def test_a_dataset_job_places_its_scenario_kinds_and_every_frame_says_which_is_u
     for shard in sorted((tmp_path / "data" / "shards").glob("*.tar")):
         with tarfile.open(shard) as tar:
             for member in tar.getmembers():
-                if member.name.endswith("meta.json"):
-                    seen.add(json.loads(tar.extractfile(member).read())["scenario"])
+                if member.name.endswith(".mp"):  # as WebDataset's msgpack decoder reads a sample
+                    seen.add(msgpack.unpackb(tar.extractfile(member).read())["meta"]["scenario"])
     assert seen == {"", "HardBreakRoute"}
 
 

@@ -14,7 +14,7 @@ from datagen.manifest import MANIFEST, read_manifest
 from datagen.records import RouteRecord
 from datagen.rosbag.bag import check_bag_paths
 from datagen.rosbag.export import ExpertStep, ExportOptions, ExportSummary, export_drive
-from datagen.samples import decode_member
+from datagen.samples import decode_sample
 from datagen.shards import SHARDS_DIR, iter_shard
 from logs.errors import PribootError
 from logs.frame import Frame
@@ -34,12 +34,16 @@ def _route_samples(
 ) -> Iterator[tuple[Frame, ExpertStep | None]]:
     for shard in record.shards:
         for key, members in iter_shard(root / SHARDS_DIR / shard):
-            if "frame.bin" not in members:
-                raise PribootError(f"{root}: sample {key} has no frame.bin")
-            frame = decode_member("frame.bin", members["frame.bin"])
+            try:
+                sample = decode_sample(members, {"frame", "expert"})
+            except PribootError as exc:
+                raise PribootError(f"{root}: sample {key}: {exc}") from None
+            if "frame" not in sample:
+                raise PribootError(f"{root}: sample {key} has no frame (store.fields lacks 'frame')")
+            frame = sample["frame"]
             step = None
-            if "expert.json" in members:
-                expert = decode_member("expert.json", members["expert.json"])
+            if "expert" in sample:
+                expert = sample["expert"]
                 command = expert["command"]
                 step = ExpertStep(
                     waypoints_m=np.asarray(expert["waypoints_m"], float),

@@ -14,7 +14,7 @@ import numpy as np
 
 from datagen.manifest import MANIFEST, read_manifest
 from datagen.records import Manifest, RouteRecord
-from datagen.samples import decode_member
+from datagen.samples import BEV_PREFIX, decode_sample
 from datagen.shards import SHARDS_DIR, iter_shard, shard_size_problem
 from logs.errors import PribootError
 from logs.json_file import read_json
@@ -98,16 +98,17 @@ def _stored_samples(root: Path, record: RouteRecord) -> Iterator[dict[str, bytes
 
 def dataset_clip(root: Path, record: RouteRecord, preset_name: str) -> ClipSource:
     """A clip from a dataset's stored BEV of `preset_name` (the very rasters it stores)."""
-    member = f"bev_{preset_name}.npy.zst"
+    field = BEV_PREFIX + preset_name
     config = preset(preset_name)
 
     def clip(windows: Sequence[tuple[float, float]]) -> tuple[list[Clip], BevConfig]:
         clips: list[Clip] = [[] for _ in windows]
         for members in _stored_samples(root, record):
-            time_s = float(decode_member("meta.json", members["meta.json"])["time_s"])
+            sample = decode_sample(members, {field})
+            time_s = float(sample["meta"]["time_s"])
             inside = _windows_of(time_s, windows)
-            if inside and member in members:
-                raster = decode_member(member, members[member])
+            if inside and field in sample:
+                raster = sample[field]
                 for k in inside:
                     clips[k].append((time_s, raster))
         return clips, config
