@@ -95,3 +95,46 @@ def test_empty_density_has_no_background_traffic(grid_town, grid_routes):
 def test_unknown_density_is_refused(grid_town, grid_routes):
     with pytest.raises(PribootError, match="unknown density 'rush'"):
         Route(**{**grid_routes[0].__dict__, "density": "rush"})
+
+
+def _background_distances_m(world: World) -> np.ndarray:
+    xy = world._ego_xy()
+    ids = [v for v in libsumo.vehicle.getIDList() if v != EGO_ID]
+    points = [libsumo.vehicle.getPosition(v) for v in ids] + [libsumo.person.getPosition(p)
+                                                              for p in libsumo.person.getIDList()]  # fmt: skip
+    return np.hypot(*(np.array(points).reshape(-1, 2) - xy).T)
+
+
+def test_a_town_populated_whole_keeps_the_densitys_count_over_all_its_road(grid_town, grid_routes):
+    with World(grid_town, grid_routes[0], EgoDriver.SUMO) as world:
+        assert world._disc is None  # 8.9 km of road: a small town
+        km = grid_town.total_road_length_m / 1000.0
+        assert (world._target_vehicles, world._target_pedestrians) == (round(5 * km), round(6 * km))
+
+
+def test_a_big_network_keeps_its_traffic_on_a_disc_around_the_ego_at_the_densitys_rate(grid_town, grid_routes):
+    from priboot.sim.population import REMOVAL_MARGIN_M
+
+    config = WorldConfig(whole_network_max_km=0.0, population_radius_m=150.0)  # grid as if it were a city
+    radius_m = config.population_radius_m
+    with World(grid_town, grid_routes[1], EgoDriver.SUMO, config) as world:
+        assert world._disc is not None
+        whole = round(5 * grid_town.total_road_length_m / 1000.0)
+        counts = []
+        for step in range(600):
+            world.step()
+            if world.ego_arrived:
+                break
+            if step % 10 == 9:  # just after a top-up: nothing is left beyond the disc and its margin
+                assert _background_distances_m(world).max(initial=0.0) <= radius_m + REMOVAL_MARGIN_M + 15.0
+                km = world._disc.road_km(world._ego_xy())
+                counts.append((libsumo.vehicle.getIDCount() - 1, round(5 * km)))
+        assert step > 300
+        vehicles, targets = np.array(counts).T
+        assert targets.max() < whole  # the disc holds less road than the town ...
+        assert np.all(vehicles <= targets + 3) and np.mean(vehicles) >= 0.7 * np.mean(targets)  # ... at its rate
+
+
+def test_a_population_disc_inside_the_frame_radius_is_refused():
+    with pytest.raises(PribootError, match="population_radius_m must exceed frame_radius_m"):
+        WorldConfig(population_radius_m=50.0)

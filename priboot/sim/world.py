@@ -40,6 +40,7 @@ from priboot.map.route_path import RoutePath, build_route_path
 from priboot.map.town import Town
 from priboot.scenarios.director import ScenarioDirector
 from priboot.sim.drivers import DriverProfile
+from priboot.sim.population import PopulationDisc, populated_whole
 from priboot.sim.routes import Route, validate_route
 from priboot.sim.stage import EGO_ID, SumoStage
 from priboot.sim.sumo_actors import actors_from_sumo
@@ -121,6 +122,11 @@ class WorldConfig:
     # can deadlock (a car that entered on a late yellow, an emergency vehicle that ran a red),
     # and a red light never holds a car this long. The ego is never removed.
     stuck_removal_s: float = 90.0
+    # A network with more road than this is not populated whole: its background traffic lives on
+    # a disc of population_radius_m around the ego (priboot.sim.population). Every synthetic
+    # town (4-21 km) and the smaller real networks are populated whole.
+    whole_network_max_km: float = 25.0
+    population_radius_m: float = 400.0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
 
     def __post_init__(self) -> None:
@@ -130,6 +136,11 @@ class WorldConfig:
             raise PribootError("frame_radius_m must be positive")
         if self.warmup_s < 0 or self.lane_change_duration_s < 0:
             raise PribootError("warmup_s and lane_change_duration_s must be >= 0")
+        if not self.population_radius_m > self.frame_radius_m:
+            raise PribootError(f"population_radius_m must exceed frame_radius_m ({self.frame_radius_m}), "
+                               f"got {self.population_radius_m}")  # fmt: skip
+        if not self.whole_network_max_km >= 0:
+            raise PribootError(f"whole_network_max_km must be >= 0, got {self.whole_network_max_km}")
 
 
 _active_world: World | None = None
@@ -179,10 +190,10 @@ class World:
         self._ego_inserted = False
         self._tmp = tempfile.TemporaryDirectory(prefix="priboot-world-")
         self._tls_ids = sorted(set(town.signal_stop_lines.tls_ids.tolist()))
-        density = DENSITIES[route.density]
-        km = town.total_road_length_m / 1000.0
-        self._target_vehicles = int(round(density.vehicles_per_km * km))
-        self._target_pedestrians = int(round(density.pedestrians_per_km * km))
+        self._density = DENSITIES[route.density]
+        self._disc = (None if populated_whole(town, self.config.whole_network_max_km) else
+                      PopulationDisc(town, self.config.population_radius_m, self.config.spawn_clearance_m))  # fmt: skip
+        self._target_vehicles, self._target_pedestrians = self._targets()
         self._spawn_edges = self._spawn_candidates()
         self.stage = SumoStage(self.config.step_length_s, lambda: self.time_s)
         self.scenarios = ScenarioDirector(route.scenarios, town, self.path, self.stage)
@@ -255,23 +266,59 @@ class World:
             for vclass, edges in by_class.items()
         }
 
-    def _spawn_edges_for(self, vclass: str, initial: bool) -> list[str]:
-        """Start edges for a new actor; after the ego departs, only those far from it."""
+    def _targets(self) -> tuple[int, int]:
+        """How many background vehicles and pedestrians the world keeps: the density's per-km
+        rates over the whole network, or over the road on the disc around the ego."""
+        km = self.town.total_road_length_m / 1000.0 if self._disc is None else self._disc.road_km(self._ego_xy())
+        return int(round(self._density.vehicles_per_km * km)), int(round(self._density.pedestrians_per_km * km))
+
+    def _ego_xy(self) -> np.ndarray:
+        """Where the ego is (SUMO's front bumper), or will depart before it has."""
+        if not self._ego_inserted:
+            return self.path.polyline_m[0]
+        return np.asarray(self._ego_sumo[tc.VAR_POSITION])
+
+    def _spawn_edges_for(self, vclass: str, initial: bool) -> tuple[list[str], list[str]]:
+        """Start edges and destination edges for a new actor. Starts: after the ego departs,
+        only those far from it (on a disc-populated network, in the disc's outer half);
+        destinations: anywhere, or within the disc."""
         edges, starts = self._spawn_edges.get(vclass, ([], np.zeros((0, 2))))
-        if initial or not self._ego_inserted or not edges:
-            return edges
-        ego_xy = np.asarray(self._ego_sumo[tc.VAR_POSITION])
-        far = np.sum((starts - ego_xy) ** 2, axis=1) > self.config.spawn_clearance_m**2
-        return [e for e, ok in zip(edges, far.tolist(), strict=True) if ok] or edges
+        if not edges or (self._disc is None and (initial or not self._ego_inserted)):
+            return edges, edges
+        xy = self._ego_xy()
+        if self._disc is not None:
+            inside = self._disc.within(starts, xy)
+            destinations = [e for e, ok in zip(edges, inside.tolist(), strict=True) if ok]
+            band = inside if initial or not self._ego_inserted else self._disc.spawn_band(starts, xy)
+            return [e for e, ok in zip(edges, band.tolist(), strict=True) if ok], destinations
+        far = np.sum((starts - xy) ** 2, axis=1) > self.config.spawn_clearance_m**2
+        kept = [e for e, ok in zip(edges, far.tolist(), strict=True) if ok] or edges
+        return kept, kept
+
+    @staticmethod
+    def _trip(rng: np.random.Generator, origins: list[str], destinations: list[str]) -> tuple[str, str] | None:
+        """An origin and a different destination edge, or None."""
+        if origins is destinations:  # the whole network's draw (so its worlds stay as they were)
+            if len(origins) < 2:
+                return None
+            a, b = (origins[i] for i in rng.choice(len(origins), 2, replace=False))
+            return a, b
+        if not origins or not destinations:
+            return None
+        a, b = origins[int(rng.integers(len(origins)))], destinations[int(rng.integers(len(destinations)))]
+        return (a, b) if a != b else None
 
     def _add_vehicle(self, initial: bool) -> None:
         shares = np.array([t.share for t in VEHICLE_TYPES])
         vtype = VEHICLE_TYPES[int(self.rng.choice(len(VEHICLE_TYPES), p=shares / shares.sum()))]
-        edges = self._spawn_edges_for(vtype.vclass, initial)
-        if len(edges) < 2:
+        origins, destinations = self._spawn_edges_for(vtype.vclass, initial)
+        if len(origins) < 2:
             return
         for _ in range(5):
-            a, b = (edges[i] for i in self.rng.choice(len(edges), 2, replace=False))
+            trip = self._trip(self.rng, origins, destinations)
+            if trip is None:
+                continue
+            a, b = trip
             found = libsumo.simulation.findRoute(a, b, vType=vtype.id)
             if found.edges:
                 break
@@ -289,10 +336,11 @@ class World:
             return
 
     def _add_pedestrian(self, initial: bool) -> None:
-        edges = self._spawn_edges_for("pedestrian", initial)
-        if len(edges) < 2:
+        origins, destinations = self._spawn_edges_for("pedestrian", initial)
+        trip = self._trip(self.rng, origins, destinations)
+        if trip is None:
             return
-        a, b = (edges[i] for i in self.rng.choice(len(edges), 2, replace=False))
+        a, b = trip
         stages = libsumo.simulation.findIntermodalRoute(a, b, modes="", vType=PEDESTRIAN_TYPE)
         if not stages:
             return
@@ -316,7 +364,25 @@ class World:
             if libsumo.vehicle.getWaitingTime(vid) >= self.config.stuck_removal_s:
                 libsumo.vehicle.remove(vid)
 
+    def _remove_left_behind(self) -> None:
+        """On a disc-populated network: remove the background actors the ego has left behind."""
+        assert self._disc is not None
+        xy = self._ego_xy()
+        keep = {EGO_ID, *self.stage.actor_ids}
+        vehicles = [v for v in libsumo.vehicle.getIDList() if v not in keep]
+        far = self._disc.left_behind(np.array([libsumo.vehicle.getPosition(v) for v in vehicles]).reshape(-1, 2), xy)
+        for vid in (v for v, gone in zip(vehicles, far.tolist(), strict=True) if gone):
+            libsumo.vehicle.remove(vid)
+        people = [p for p in libsumo.person.getIDList() if p not in keep]
+        far = self._disc.left_behind(np.array([libsumo.person.getPosition(p) for p in people]).reshape(-1, 2), xy)
+        for pid in (p for p, gone in zip(people, far.tolist(), strict=True) if gone):
+            libsumo.person.remove(pid)
+
     def _populate(self, initial: bool) -> None:
+        if self._disc is not None:
+            if self._ego_inserted:
+                self._remove_left_behind()
+            self._target_vehicles, self._target_pedestrians = self._targets()
         vehicles = libsumo.vehicle.getIDCount() + len(libsumo.simulation.getPendingVehicles())
         vehicles -= int(self._ego_inserted)
         for _ in range(max(0, self._target_vehicles - vehicles)):
