@@ -5,6 +5,9 @@ and the Gymnasium environment's steps/s with and without the expert in info.
 
 `--transport-only` serves a constant action instead of running the network: what the server's
 loop, msgpack and ZeroMQ allow on this machine, the bound on serving whatever the runtime.
+`--act-frame`: each client streams the Frames of a recorded dense drive (tests/fixtures,
+654 Frames, ~1 KB each) in its own session and the server renders the BEV (`act_frame`).
+`--bev-encoding bits`: `act` sends the bit-packed BEV (what a client on another machine sends).
 
 The server runs as `priboot serve` in its own process (CPU inference, --threads
 threads, --runtime); the clients are threads of one other process, each a synchronous trainer with one
@@ -32,20 +35,42 @@ def _observation(seed: int) -> tuple[np.ndarray, np.ndarray]:
     return bev, straight_road_measurement(5.0)
 
 
-def load(address: str, clients: int, seconds: float) -> tuple[float, float, float, float]:
+def _recorded_drive() -> tuple[str, list[str], float, list]:
+    from pathlib import Path
+
+    from logs.mcap_log import read_log
+    from priboot.map.log_town import route_edges
+
+    path = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bev_drive.mcap"
+    meta, frames = read_log(path)
+    edges, start_m = route_edges(meta, path)
+    return meta.town, list(edges), start_m, frames
+
+
+def load(address: str, clients: int, seconds: float, act_frame: bool = False,
+         bev_encoding: str = "auto") -> tuple[float, float, float, float]:  # fmt: skip
     latencies: list[list[float]] = [[] for _ in range(clients)]
     start = threading.Barrier(clients + 1)
     stop_at = [0.0]
+    drive = _recorded_drive() if act_frame else None
 
     def trainer(i: int) -> None:
         bev, meas = _observation(i)
-        with ExpertClient(address, timeout_s=30) as client:
-            client.act(bev, meas)
+        with ExpertClient(address, timeout_s=30, bev_encoding=bev_encoding) as client:
+            if drive is not None:
+                town, edges, start_m, frames = drive
+                offset = 37 * i  # the clients are at different places of the drive
+                ask = lambda k: client.act_frame(f"c{i}", town, edges, start_m, frames[(offset + k) % len(frames)])  # noqa: E731
+            else:
+                ask = lambda k: client.act(bev, meas)  # noqa: E731
+            ask(0)
             start.wait()
+            k = 1
             while time.perf_counter() < stop_at[0]:
                 t = time.perf_counter()
-                client.act(bev, meas)
+                ask(k)
                 latencies[i].append(time.perf_counter() - t)
+                k += 1
 
     threads = [threading.Thread(target=trainer, args=(i,)) for i in range(clients)]
     for t in threads:
@@ -105,6 +130,8 @@ def main() -> None:
     parser.add_argument("--env-steps", type=int, default=600)
     parser.add_argument("--runtime", default=None, help="the server's --runtime (default: priboot serve's)")
     parser.add_argument("--transport-only", action="store_true", help="a constant action instead of the network")
+    parser.add_argument("--act-frame", action="store_true", help="clients send Frames; the server renders the BEV")
+    parser.add_argument("--bev-encoding", default="auto", help="how act sends the BEV: auto, raw, bits")
     args = parser.parse_args()
     cmd = [sys.executable, "-m", "priboot", "serve", "--port", "0", "--threads", str(args.threads),
            "--max-batch", str(args.max_batch)] + (["--runtime", args.runtime] if args.runtime else [])  # fmt: skip
@@ -116,7 +143,7 @@ def main() -> None:
         address = line.split(" on ")[1].split(";")[0]
         print(f"server: {line.strip()}")
         for clients in (int(c) for c in args.clients.split(",")):
-            rate, p50, p99, batch = load(address, clients, args.seconds)
+            rate, p50, p99, batch = load(address, clients, args.seconds, args.act_frame, args.bev_encoding)
             print(f"{clients:3d} clients: {rate:7.0f} actions/s  p50 {p50:6.2f} ms  p99 {p99:6.2f} ms  "
                   f"mean batch {batch:.1f}")  # fmt: skip
     finally:

@@ -84,6 +84,36 @@ def test_frames_rasterised_by_the_server_give_the_experts_own_actions(server, gr
             client.act_frame("episode-2", "grid", list(route.edges), route.start_offset_m, far)
 
 
+def test_the_bit_packed_bev_is_lossless_and_a_version_1_raw_bev_is_served_the_same(server, policy):
+    from priboot.serve.protocol import pack_bev, unpack_bev
+
+    bev, meas = observation(3)
+    bev[15, 10:20, 10:40] = 80  # the traffic-light channel's green and yellow: graded, not 0/255
+    bev[15, 30:40, 10:40] = 170
+    bev[1, 50:60] = 120
+    fields = pack_bev(bev)
+    assert sorted(fields["bev_levels"]) == ["1", "15"] and len(fields["bev_bits"]) == bev.size // 8
+    np.testing.assert_array_equal(unpack_bev({"v": SCHEMA_VERSION, **fields}, bev.shape), bev)
+    expected = policy.act(bev[None], meas[None])[0]
+    with ExpertClient(server.address, bev_encoding="bits") as client:
+        assert ExpertClient(server.address).bev_encoding == "raw"  # loopback: copying beats packing
+        assert ExpertClient("tcp://10.0.0.7:7701").bev_encoding == "bits"  # a link between machines
+        packed = client.act(bev, meas)
+        raw = client.request({"v": 1, "id": 3, "op": "act", "bev": bev.tobytes(), "bev_shape": list(bev.shape),
+                              "measurements": meas.tobytes()})  # fmt: skip
+        assert raw["ok"] and packed.steer == raw["command"]["steer"] == expected.command.steer
+        np.testing.assert_array_equal(packed.waypoints_m, np.frombuffer(raw["waypoints_m"], "<f4").reshape(-1, 2))
+        for request, message in (
+            ({**fields, "bev_bits": b"\x00" * 10}, "bev_bits has 10 bytes"),
+            ({**fields, "bev_levels": {"99": b""}}, "bev_levels: '99' is not a channel index"),
+            ({**fields, "bev_levels": {"1": b"\x00" * 5}}, "bev_levels[1] has 5 bytes"),
+        ):
+            reply = client.request(_request(**request, measurements=meas.tobytes()))
+            assert reply["ok"] is False and message in reply["error"], (message, reply)
+        reply = client.request({**_request(**fields, measurements=meas.tobytes()), "v": 1})
+        assert reply["ok"] is False and "field 'bev'" in reply["error"]  # bits came with version 2
+
+
 def test_32_concurrent_clients_all_get_their_answers_batched(server, policy):
     expected = {seed: policy.act(*(x[None] for x in observation(seed)))[0] for seed in range(32)}
     results: dict[int, list] = {}

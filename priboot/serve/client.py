@@ -47,14 +47,28 @@ def _as_bev_u8(bev: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(array)
 
 
+BEV_ENCODINGS = ("auto", "raw", "bits")
+_LOCAL_HOSTS = ("tcp://127.", "tcp://localhost:", "tcp://[::1]:", "ipc://", "inproc://")
+
+
 class ExpertClient:
     """Requests time out after `timeout_s`; the socket is then replaced (a fresh connection)
-    and the request is sent again up to `retries` times before a PribootError."""
+    and the request is sent again up to `retries` times before a PribootError.
 
-    def __init__(self, address: str, timeout_s: float = 5.0, retries: int = 1) -> None:
+    `bev_encoding`: how `act` sends the BEV. "raw" (331 KB for `default`), "bits" (bit-packed,
+    ~62 KB, lossless: protocol version 2), or "auto": raw to a server on this machine, where
+    copying is cheaper than packing (measured: 2,670 against 1,951 actions/s through the
+    transport alone, 32 clients), bits to another machine, where the link is the bound (a
+    1 Gbit/s link carries ~370 raw BEVs a second)."""
+
+    def __init__(self, address: str, timeout_s: float = 5.0, retries: int = 1, bev_encoding: str = "auto") -> None:
         if not address.startswith(("tcp://", "ipc://", "inproc://")):
             raise PribootError(f"expert server address must look like tcp://HOST:PORT, got {address!r}")
-        self.address, self.timeout_s, self.retries = address, timeout_s, retries
+        if bev_encoding not in BEV_ENCODINGS:
+            raise PribootError(f"bev_encoding must be one of {', '.join(BEV_ENCODINGS)}, got {bev_encoding!r}")
+        if bev_encoding == "auto":
+            bev_encoding = "raw" if address.startswith(_LOCAL_HOSTS) else "bits"
+        self.address, self.timeout_s, self.retries, self.bev_encoding = address, timeout_s, retries, bev_encoding
         self._context = zmq.Context.instance()
         self._ids = itertools.count(1)
         self._socket: zmq.Socket | None = None
@@ -100,11 +114,17 @@ class ExpertClient:
         return self._checked({"v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "info"})
 
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> ExpertReply:
+        """The expert's decision for a BEV (C, H, W) and measurements (the BEV sent as
+        `bev_encoding` says)."""
         request_id = next(self._ids)
         bev_u8 = _as_bev_u8(bev_u8)
+        if bev_u8.ndim != 3:
+            raise PribootError(f"the BEV must be (C, H, W), got shape {bev_u8.shape}; nothing was sent")
+        bev = (wire.pack_bev(bev_u8) if self.bev_encoding == "bits" else
+               {"bev": bev_u8.tobytes(), "bev_shape": list(bev_u8.shape)})  # fmt: skip
         return self._parse(self._checked({
-            "v": wire.SCHEMA_VERSION, "id": request_id, "op": "act", "bev": bev_u8.tobytes(),
-            "bev_shape": list(bev_u8.shape), "measurements": np.ascontiguousarray(measurement, "<f4").tobytes(),
+            "v": wire.SCHEMA_VERSION, "id": request_id, "op": "act", **bev,
+            "measurements": np.ascontiguousarray(measurement, "<f4").tobytes(),
         }))  # fmt: skip
 
     def act_frame(self, session: str, town: str, edges: list[str], start_offset_m: float, frame: Frame) -> ExpertReply:

@@ -4,7 +4,10 @@ a ROUTER). Published in priboot/serve/protocol.md; nothing is ever pickled.
 Requests carry "v" (SCHEMA_VERSION), "id" (any int, echoed) and "op":
   "info"       -> model hash, BEV config, measurement size, batching settings and statistics
   "act"        "bev": bin (C*H*W uint8, C order), "bev_shape": [C, H, W],
-               "measurements": bin (M float32, little-endian)
+               "measurements": bin (M float32, little-endian); since version 2, instead of "bev",
+               "bev_bits" (the BEV's nonzero pixels, np.packbits in C order: 8x fewer bytes) and
+               "bev_levels" {channel index as str: its C*H bytes}, the channels with values
+               other than 0 and 255 (`pack_bev` writes both; what ExpertClient.act sends)
   "act_frame"  "session": str, "town": str, "route": {"edges": [str], "start_offset_m": float},
                "frame": bin (a logs.codec Frame: JSON). The server rasterises with a history
                per session (send a session's frames in order; a new session per episode).
@@ -23,7 +26,8 @@ import numpy as np
 
 from logs.errors import PribootError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2 added act's bit-packed BEV; version 1 requests are served as before
+ACCEPTED_VERSIONS = (1, 2)
 DEFAULT_PORT = 7701
 DEFAULT_MAX_BATCH = 32  # observations per network call at most
 DEFAULT_MAX_WAIT_MS = 2.0  # longest a request waits for a batch
@@ -81,8 +85,8 @@ def field(message: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> A
 
 def check_header(message: dict[str, Any]) -> tuple[int, str]:
     version = message.get("v")
-    if version != SCHEMA_VERSION:
-        raise ProtocolError(f"schema version {shown(version)} is not {SCHEMA_VERSION}")
+    if version not in ACCEPTED_VERSIONS or isinstance(version, bool):
+        raise ProtocolError(f"schema version {shown(version)} is not one of {', '.join(map(str, ACCEPTED_VERSIONS))}")
     request_id = field(message, "id", int)
     op = message.get("op")
     if op not in OPS:
@@ -98,9 +102,13 @@ def observation(
     bev_shape = field(message, "bev_shape", list)
     if tuple(bev_shape) != shape:
         raise ProtocolError(f"bev_shape {shown(bev_shape)} is not the model's {list(shape)}")
-    bev = field(message, "bev", bytes)
-    if len(bev) != shape[0] * shape[1] * shape[2]:
-        raise ProtocolError(f"bev has {len(bev)} bytes, expected {shape[0] * shape[1] * shape[2]}")
+    if "bev_bits" in message and message.get("v") != 1:
+        bev = unpack_bev(message, shape)
+    else:
+        raw = field(message, "bev", bytes)
+        if len(raw) != shape[0] * shape[1] * shape[2]:
+            raise ProtocolError(f"bev has {len(raw)} bytes, expected {shape[0] * shape[1] * shape[2]}")
+        bev = np.frombuffer(raw, np.uint8).reshape(shape)
     meas = field(message, "measurements", bytes)
     if len(meas) != 4 * measurement_size:
         raise ProtocolError(
@@ -109,7 +117,33 @@ def observation(
     m = np.frombuffer(meas, "<f4")
     if not np.all(np.isfinite(m)):
         raise ProtocolError("measurements must be finite")
-    return np.frombuffer(bev, np.uint8).reshape(shape), m
+    return bev, m
+
+
+def pack_bev(bev: np.ndarray) -> dict[str, Any]:
+    """The act fields of a (C, H, W) uint8 BEV, bit-packed: every channel's nonzero pixels as
+    bits, and the few channels whose values are not only 0 and 255 (the traffic-light states,
+    a preset's graded channels) as they are. Lossless: `unpack_bev` gives the same array."""
+    graded = np.flatnonzero(((bev != 0) & (bev != 255)).any(axis=(1, 2)))
+    return {"bev_bits": np.packbits(bev != 0).tobytes(), "bev_shape": list(bev.shape),
+            "bev_levels": {str(c): bev[c].tobytes() for c in graded.tolist()}}  # fmt: skip
+
+
+def unpack_bev(message: dict[str, Any], shape: tuple[int, int, int]) -> np.ndarray:
+    """The BEV of `pack_bev`'s fields, checked against the model's shape."""
+    c, h, w = shape
+    bits = field(message, "bev_bits", bytes)
+    if len(bits) != (c * h * w + 7) // 8:
+        raise ProtocolError(f"bev_bits has {len(bits)} bytes, expected {(c * h * w + 7) // 8} for {list(shape)}")
+    bev = np.unpackbits(np.frombuffer(bits, np.uint8), count=c * h * w).reshape(shape)
+    bev *= 255
+    for key, plane in field(message, "bev_levels", dict).items():
+        if not (isinstance(key, str) and key.isdigit() and int(key) < c and isinstance(plane, bytes)):
+            raise ProtocolError(f"bev_levels: {shown(key)} is not a channel index below {c} with bytes")
+        if len(plane) != h * w:
+            raise ProtocolError(f"bev_levels[{key}] has {len(plane)} bytes, expected {h * w}")
+        bev[int(key)] = np.frombuffer(plane, np.uint8).reshape(h, w)
+    return bev
 
 
 def error_reply(request_id: int | None, message: str) -> bytes:
