@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import argparse
-import io
 import shutil
 import tempfile
 import time
@@ -27,7 +26,6 @@ from torch.utils.data import DataLoader
 from datagen.dataset import GeneratedDataset, collate_samples
 from datagen.generate import run_job
 from datagen.job import JobSpec
-from datagen.samples import _npy
 
 
 def _mosaic(r: np.ndarray) -> np.ndarray:
@@ -58,7 +56,8 @@ def codecs(rasters: list[np.ndarray]) -> None:
         return _unmosaic(cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED), c, h, w)
 
     cases = {
-        "zstd-3 .npy (stored)": (lambda r: zc.compress(_npy(r)), lambda b: np.load(io.BytesIO(zd.decompress(b)))),
+        "zstd-3 raw (stored)": (lambda r: zc.compress(np.ascontiguousarray(r).data),
+                                lambda b: np.frombuffer(zd.decompress(b), np.uint8).reshape(c, h, w)),
         "PNG mosaic, level 1": (png(1), png_decode),
         "PNG mosaic, level 9": (png(9), png_decode),
     }

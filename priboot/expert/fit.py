@@ -53,7 +53,8 @@ class SampleDataset(Dataset):
 
 def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
     weight = batch.weight
-    pred_path, pred_speed, pred_profile = model.forward_training(batch.bev_u8, batch.measurements)
+    bev = batch.bev_u8.contiguous(memory_format=torch.channels_last)  # as fit's weights (see there)
+    pred_path, pred_speed, pred_profile = model.forward_training(bev, batch.measurements)
     path_err = (pred_path - batch.path_offsets_m).abs().mean(dim=1)
     speed_err = (pred_speed - batch.speed_profile_mps[:, TARGET_SPEED_INDEX]).abs()
     per_sample = path_err + speed_weight * speed_err
@@ -98,7 +99,11 @@ def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig
         lr: float, history: History, generator: torch.Generator, label: str,
         run: FitRun | None = None) -> dict:  # fmt: skip
     """Epochs with early stopping; returns the best state dict (by validation loss). With `run`,
-    the progress is saved after every epoch and at the end, and an unfinished fit goes on."""
+    the progress is saved after every epoch and at the end, and an unfinished fit goes on.
+    The convolutions run channels-last, inputs and weights (1.2-1.6x the samples/s of NCHW on
+    2 threads, measured; the same function to float rounding). bf16 autocast was measured 6x
+    slower on a CPU without AMX and is not used."""
+    model.to(memory_format=torch.channels_last)
     drop_last = len(train) > args.batch_size
     dataset = SampleDataset(train, bev)
     # the shuffle draws from `generator` once per epoch and nothing else does, so a resumed fit
