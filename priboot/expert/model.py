@@ -13,7 +13,7 @@ into the path it steers along (priboot.expert.path), so the network cannot cut a
 mistake: a zero offset is the centre line itself.
 
 With the `default` preset (16 x 144 x 144) it has about 1.0 M parameters, costs about 30 M
-multiply-adds a sample, and trains at about 290 samples/s on 2 CPU cores (BENCHMARKS.md).
+multiply-adds a sample, and trains at about 290-300 samples/s on 2 CPU cores, channels-last (BENCHMARKS.md).
 """
 
 from __future__ import annotations
