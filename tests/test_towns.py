@@ -116,6 +116,26 @@ def test_footprint_query_is_vectorised_and_sees_a_car_leave_the_road(grid_town):
     np.testing.assert_array_equal(fraction, one_by_one)  # the batch is the same query, each pose alone
 
 
+def test_a_large_drivable_raster_is_kept_on_disk_and_a_damaged_copy_is_drawn_again(grid_town, monkeypatch, tmp_path):
+    import priboot.map.drivable as drivable
+
+    monkeypatch.setenv("PRIBOOT_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(drivable, "DISK_CACHE_ABOVE_BYTES", 0)  # grid's 1 MB raster counts as large
+    drawn = Town.load("grid").drivable_area
+    (cached,) = (tmp_path / "drivable").iterdir()
+    assert grid_town.network_hash[:16] in cached.name
+    np.testing.assert_array_equal(drawn.bits, grid_town.drivable_area.bits)  # the same as drawn in memory
+    monkeypatch.setattr(drivable.DrivableArea, "__init__", lambda *a: pytest.fail("drawn, not read from disk"))
+    read = Town.load("grid").drivable_area
+    np.testing.assert_array_equal(read.bits, drawn.bits)
+    assert read.shape_px == drawn.shape_px and np.array_equal(read.origin_m, drawn.origin_m)
+    assert read.contains(np.array([[1e6, 1e6]])).tolist() == [False]
+    monkeypatch.undo()
+    monkeypatch.setenv("PRIBOOT_CACHE_DIR", str(tmp_path))
+    cached.write_bytes(cached.read_bytes()[:1000])  # cut short
+    np.testing.assert_array_equal(Town.load("grid").drivable_area.bits, drawn.bits)
+
+
 def test_unknown_town_lists_the_known_ones():
     with pytest.raises(PribootError, match="unknown town 'atlantis'; known towns: arterial, grid"):
         network_path("atlantis")

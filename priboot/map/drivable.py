@@ -8,18 +8,27 @@ half a cell of it (`touched_spans`), less the walking areas' cells by the same r
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import io
+import zipfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
+from logs.atomic import write_atomically
 from priboot.map.scanline import fill_spans, rows_slice, spans_by_row, touched_spans
+from priboot.paths import cache_dir
 
 TILE_PX = 4096  # multiple of 8, so tiles pack into whole bytes
 # Cells are sampled half a cell toward -x, -y of the cell `contains` maps a point to (0.1 m at
 # 0.2 m cells): the convention every score so far was computed with, kept so that none moves.
 SAMPLE_SHIFT_PX = 0.5
+# A raster this large is kept on disk (it takes seconds to draw: 20 s for a 590 km city, 0.4 s
+# to read back); smaller ones are drawn in well under a second and are not.
+DISK_CACHE_ABOVE_BYTES = 4 << 20
+RASTER_VERSION = 1  # bump when the raster a town's polygons give changes
 
 
 @dataclass(frozen=True)
@@ -59,6 +68,14 @@ class DrivableArea:
                     fill_spans(tile, layer_spans, value, (x0, y0))
                 self.bits[y0 : y0 + tile.shape[0], x0 // 8 : (x0 + tile.shape[1]) // 8] = np.packbits(tile, axis=1)
 
+    @classmethod
+    def from_bits(cls, bits: np.ndarray, origin_m: np.ndarray, resolution_m: float) -> DrivableArea:
+        """The area of an already drawn raster (`bits`: rows of packed cells)."""
+        area = cls.__new__(cls)
+        area.bits, area.origin_m, area.resolution_m = bits, np.asarray(origin_m, float), float(resolution_m)
+        area.shape_px = (bits.shape[0], bits.shape[1] * 8)
+        return area
+
     @property
     def memory_bytes(self) -> int:
         return self.bits.nbytes
@@ -89,6 +106,25 @@ class DrivableArea:
         c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
         world = np.stack([pose[:, :1] + c * local_x - s * local_y, pose[:, 1:2] + s * local_x + c * local_y], -1)
         return self.contains(world).mean(axis=1)
+
+
+def cached_drivable_area(name: str, network_hash: str, build: Callable[[], DrivableArea]) -> DrivableArea:
+    """A town's area from the disk cache (keyed by its network's sha256), else `build()`, kept
+    on disk when large. A damaged or unreadable cache file is drawn again."""
+    path = cache_dir() / "drivable" / f"{name.replace('/', '_')}-{network_hash[:16]}-v{RASTER_VERSION}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as data:
+                return DrivableArea.from_bits(data["bits"], data["origin_m"], float(data["resolution_m"]))
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # numpy checks the CRC-32s
+            pass
+    area = build()
+    if area.memory_bytes > DISK_CACHE_ABOVE_BYTES:
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, bits=area.bits, origin_m=area.origin_m, resolution_m=area.resolution_m)
+        with contextlib.suppress(OSError):  # a read-only or full cache: the next process draws it again
+            write_atomically(path, buffer.getvalue())
+    return area
 
 
 @lru_cache(maxsize=64)

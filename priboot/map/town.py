@@ -17,7 +17,7 @@ import numpy as np
 import sumolib
 
 from logs.errors import PribootError
-from priboot.map.drivable import AreaLayers, DrivableArea
+from priboot.map.drivable import AreaLayers, DrivableArea, cached_drivable_area
 from priboot.map.lane_index import LaneIndex
 
 VEHICLE_FUNCTIONS = ("", "internal")  # sumolib: "" = normal lane
@@ -357,7 +357,8 @@ class Town:
 
     @cached_property
     def drivable_area(self) -> DrivableArea:
-        return DrivableArea(self.drivable_layers(), self.bounds_m)
+        return cached_drivable_area(self.name, self.network_hash,
+                                    lambda: DrivableArea(self.drivable_layers(), self.bounds_m))  # fmt: skip
 
     @property
     def total_road_length_m(self) -> float:
