@@ -44,7 +44,6 @@ if TYPE_CHECKING:
 
 CAMERA_LABELS = "camera_labels.png"  # (H, W) uint8 priboot.camera.config.Semantic
 CAMERA_DEPTH = "camera_depth.png"  # (H, W) uint16 centimetres; read back as float32 metres
-CAMERA_LABELS_FIELD, CAMERA_DEPTH_FIELD = "camera_labels", "camera_depth"
 DEPTH_MAX_M = 655.0  # what 16 bits of centimetres hold
 BOX_COLUMNS = ("actor_class", "x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "blue_light")
 BEV_PREFIX = "bev_"
@@ -54,10 +53,6 @@ SAMPLE_FORMAT = 2  # the map's "format"; the old layout had no map
 _ZSTD_LEVEL = 3
 _compressor = zstandard.ZstdCompressor(level=_ZSTD_LEVEL)
 _decompressor = zstandard.ZstdDecompressor()
-
-
-def bev_member(preset: str) -> str:
-    return f"{BEV_PREFIX}{preset}{BEV_SUFFIX}"
 
 
 def _command(command: SpeedSteer | None) -> dict | None:
@@ -84,9 +79,10 @@ def ego_frame_boxes(frame: Frame) -> np.ndarray:
     return out
 
 
-def _array(array: np.ndarray, dtype: str) -> dict[str, Any]:
+def _array(array: np.ndarray, dtype: str, compressed: bool = False) -> dict[str, Any]:
     array = np.ascontiguousarray(array, dtype)
-    return {"dtype": array.dtype.str, "shape": list(array.shape), "data": array.tobytes()}
+    data = {"zstd": _compressor.compress(array.data)} if compressed else {"data": array.tobytes()}
+    return {"dtype": array.dtype.str, "shape": list(array.shape), **data}
 
 
 def encode_sample(
@@ -109,9 +105,7 @@ def encode_sample(
                                        "command": _command(command), "scenario": scenario}}  # fmt: skip
     if "bev" in fields:
         for preset, raster in bev.items():
-            raster = np.ascontiguousarray(raster, np.uint8)
-            sample[BEV_PREFIX + preset] = {"dtype": raster.dtype.str, "shape": list(raster.shape),
-                                           "zstd": _compressor.compress(raster.data)}  # fmt: skip
+            sample[BEV_PREFIX + preset] = _array(raster, np.uint8, compressed=True)
     if "measurements" in fields and measurement is not None:
         sample["measurements"] = _array(measurement, np.float32)
     if "expert" in fields and expert is not None:
@@ -189,8 +183,8 @@ def _unarray(value: dict[str, Any]) -> np.ndarray:
 def _decode_field(key: str, value: Any) -> Any:
     if key == "frame":
         return decode_frame(value)
-    if key in (CAMERA_LABELS_FIELD, CAMERA_DEPTH_FIELD):
-        return decode_member(CAMERA_LABELS if key == CAMERA_LABELS_FIELD else CAMERA_DEPTH, value)
+    if key in ("camera_labels", "camera_depth"):  # PNGs, as the old layout's members
+        return decode_member(f"{key}.png", value)
     if key == "expert":
         return {**value, "waypoints_m": _unarray(value["waypoints_m"])}
     if isinstance(value, dict) and "dtype" in value:

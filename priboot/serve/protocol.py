@@ -6,7 +6,7 @@ Requests carry "v" (SCHEMA_VERSION), "id" (any int, echoed) and "op":
   "act"        "bev": bin (C*H*W uint8, C order), "bev_shape": [C, H, W],
                "measurements": bin (M float32, little-endian); since version 2, instead of "bev",
                "bev_bits" (the BEV's nonzero pixels, np.packbits in C order: 8x fewer bytes) and
-               "bev_levels" {channel index as str: its C*H bytes}, the channels with values
+               "bev_levels" {channel index as str: its H*W bytes}, the channels with values
                other than 0 and 255 (`pack_bev` writes both; what ExpertClient.act sends)
   "act_frame"  "session": str, "town": str, "route": {"edges": [str], "start_offset_m": float},
                "frame": bin (a logs.codec Frame: JSON). The server rasterises with a history

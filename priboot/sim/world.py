@@ -195,6 +195,7 @@ class World:
                       PopulationDisc(town, self.config.population_radius_m, self.config.spawn_clearance_m))  # fmt: skip
         self._target_vehicles, self._target_pedestrians = self._targets()
         self._spawn_edges = self._spawn_candidates()
+        self._spawn_choice: dict[tuple[str, bool], tuple[list[str], list[str]]] = {}  # of this top-up
         self.stage = SumoStage(self.config.step_length_s, lambda: self.time_s)
         self.scenarios = ScenarioDirector(route.scenarios, town, self.path, self.stage)
         _active_world = self
@@ -281,7 +282,14 @@ class World:
     def _spawn_edges_for(self, vclass: str, initial: bool) -> tuple[list[str], list[str]]:
         """Start edges and destination edges for a new actor. Starts: after the ego departs,
         only those far from it (on a disc-populated network, in the disc's outer half);
-        destinations: anywhere, or within the disc."""
+        destinations: anywhere, or within the disc. Chosen once a top-up (the ego stands still
+        between its actors)."""
+        key = (vclass, initial)
+        if key not in self._spawn_choice:
+            self._spawn_choice[key] = self._choose_spawn_edges(vclass, initial)
+        return self._spawn_choice[key]
+
+    def _choose_spawn_edges(self, vclass: str, initial: bool) -> tuple[list[str], list[str]]:
         edges, starts = self._spawn_edges.get(vclass, ([], np.zeros((0, 2))))
         if not edges or (self._disc is None and (initial or not self._ego_inserted)):
             return edges, edges
@@ -379,6 +387,7 @@ class World:
             libsumo.person.remove(pid)
 
     def _populate(self, initial: bool) -> None:
+        self._spawn_choice.clear()
         if self._disc is not None:
             if self._ego_inserted:
                 self._remove_left_behind()
