@@ -223,6 +223,8 @@ def test_a_dataset_in_the_old_layout_one_member_a_field_reads_the_same(small_dat
 
 
 def test_a_damaged_sample_is_an_error_naming_its_shard_and_key(small_dataset, tmp_path):
+    import msgpack
+
     from datagen.dataset import GeneratedDataset
 
     out, _ = small_dataset
@@ -238,6 +240,11 @@ def test_a_damaged_sample_is_an_error_naming_its_shard_and_key(small_dataset, tm
     with pytest.raises(PribootError, match=rf"{data.shards[shard].name}: {sample.key}\.member mp: not a msgpack"):
         data[3]
     assert data[4]["key"] != sample.key  # the rest still reads
+    from datagen.samples import decode_sample
+
+    future = msgpack.packb({"format": 3, "meta": {}})
+    with pytest.raises(PribootError, match="sample format 3, this priboot reads 2"):
+        decode_sample({"mp": future})
 
 
 @pytest.mark.slow

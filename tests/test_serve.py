@@ -98,6 +98,8 @@ def test_the_bit_packed_bev_is_lossless_and_a_version_1_raw_bev_is_served_the_sa
     with ExpertClient(server.address, bev_encoding="bits") as client:
         assert ExpertClient(server.address).bev_encoding == "raw"  # loopback: copying beats packing
         assert ExpertClient("tcp://10.0.0.7:7701").bev_encoding == "bits"  # a link between machines
+        with pytest.raises(PribootError, match="bev_encoding must be one of auto, raw, bits, got 'png'"):
+            ExpertClient(server.address, bev_encoding="png")
         packed = client.act(bev, meas)
         raw = client.request({"v": 1, "id": 3, "op": "act", "bev": bev.tobytes(), "bev_shape": list(bev.shape),
                               "measurements": meas.tobytes()})  # fmt: skip
