@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 from datagen.backends import make_backend
 from datagen.job import JobSpec
+from datagen.leftovers import job_parts, orphan_shards
 from datagen.manifest import (
     RECORDS_DIR,
     DatasetLock,
@@ -24,7 +25,7 @@ from datagen.manifest import (
     write_manifest,
 )
 from datagen.records import Manifest, RouteRecord
-from datagen.shards import SHARDS_DIR, orphan_shards, remove_parts
+from datagen.shards import SHARDS_DIR
 from datagen.tasks import RouteTask, plan_tasks
 from priboot.sim.agent_file import is_agent_spec, load_agent
 
@@ -57,13 +58,14 @@ def run_job(job: JobSpec, backend: str = "local", address: str | None = None, pr
         check_writable([out])
         claim_directory(out, job, fingerprint)
         check_writable([out / SHARDS_DIR, out / RECORDS_DIR])
-        for directory in (out, out / SHARDS_DIR, out / RECORDS_DIR):  # what a killed run was writing
-            remove_parts(directory)
+        route_ids = [t.id for t in tasks]
+        for part in job_parts(out, route_ids):  # what a killed run was writing (only this job's names)
+            part.unlink(missing_ok=True)
         records = DatasetRecords(out, job, fingerprint, tasks)
         # Shards no done route's record names (a job stopped between a route's shards and its
         # record) would sit beside the route's redo: twice the space. They go first.
         kept = {name for r in records.records.values() if r.done for name in r.shards}
-        for orphan in orphan_shards(out / SHARDS_DIR, kept):
+        for orphan in orphan_shards(out / SHARDS_DIR, route_ids, kept):
             orphan.unlink(missing_ok=True)
         # Longest routes first: the last routes to finish are short ones, so workers idle less.
         pending = deque(sorted((t for t in tasks if not records.is_done(t)), key=lambda t: -t.length_m))

@@ -33,6 +33,7 @@ from logs.errors import PribootError
 MANIFEST = "manifest.json"
 
 RECORDS_DIR = "routes"  # a dataset directory's route records, one JSON each
+PROBE_PREFIX = ".write-probe-"  # check_writable's probe files (datagen.leftovers knows them)
 
 
 class DatasetLock:
@@ -79,7 +80,7 @@ def check_writable(directories: Sequence[Path]) -> None:
     for directory in directories:
         try:
             directory.mkdir(parents=True, exist_ok=True)
-            fd, probe = tempfile.mkstemp(dir=directory, prefix=".write-probe-", suffix=PART_SUFFIX)
+            fd, probe = tempfile.mkstemp(dir=directory, prefix=PROBE_PREFIX, suffix=PART_SUFFIX)
             os.close(fd)
             os.unlink(probe)
         except OSError as exc:

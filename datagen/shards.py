@@ -179,24 +179,6 @@ class RouteShardWriter:
             self._part(name).unlink(missing_ok=True)
 
 
-def remove_parts(directory: Path) -> int:
-    """Delete the `.part` files a killed run left; returns how many there were."""
-    parts = list(directory.glob(f"*{PART_SUFFIX}")) if directory.is_dir() else []  # hidden ones too
-    for path in parts:
-        path.unlink(missing_ok=True)
-    return len(parts)
-
-
-def orphan_shards(directory: Path, kept: set[str]) -> list[Path]:
-    """The whole shards (and their indexes) in `directory` that no kept route's record names:
-    what a job stopped between a route's shards and its record (a full disk, a kill) leaves."""
-    if not directory.is_dir():
-        return []
-    return sorted(p for p in directory.iterdir()
-                  if p.name.endswith((SHARD_SUFFIX, SHARD_SUFFIX + INDEX_SUFFIX))
-                  and p.name.removesuffix(INDEX_SUFFIX) not in kept)  # fmt: skip
-
-
 @dataclass(frozen=True)
 class SampleIndex:
     """Where one sample's members lie in its shard: member field -> (offset, size)."""

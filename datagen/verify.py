@@ -8,9 +8,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from datagen.leftovers import job_parts, orphan_shards
 from datagen.manifest import read_manifest, read_record, record_problems
 from datagen.records import RouteStatus
-from datagen.shards import PART_SUFFIX, SHARDS_DIR, index_shard, orphan_shards, scan_shard
+from datagen.shards import SHARDS_DIR, index_shard, scan_shard
 from logs.errors import PribootError
 
 
@@ -75,9 +76,10 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
     if report.frames != manifest.frames:
         report.problems.append(f"the manifest counts {manifest.frames} frames, the shards hold {report.frames}")
     named = {name for r in manifest.routes for name in _recorded_shards(directory, r.id)}
-    for orphan in orphan_shards(directory / SHARDS_DIR, named):
+    route_ids = [r.id for r in manifest.routes]
+    for orphan in orphan_shards(directory / SHARDS_DIR, route_ids, named):
         report.problems.append(f"{orphan.relative_to(directory)}: no kept route's record names it (an orphan of a "
                                "stopped job; the next run of the job deletes it)")  # fmt: skip
-    for part in sorted(directory.rglob(f"*{PART_SUFFIX}")):
+    for part in job_parts(directory, route_ids):
         report.problems.append(f"{part.relative_to(directory)}: a partly written file (the next run deletes it)")
     return report

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import tempfile
 import zipfile
 from pathlib import Path
@@ -26,6 +27,17 @@ def write_atomically(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+# mkstemp's names: prefix, 8 characters of its alphabet, suffix (CPython's tempfile)
+_TEMPORARY = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}\.part")
+
+
+def temporary_target(name: str) -> str | None:
+    """The file name a `write_atomically` temporary called `name` was writing, or None when
+    `name` is not one: a resume deletes only temporaries of the names it writes itself."""
+    match = _TEMPORARY.fullmatch(name)
+    return match["target"] if match else None
 
 
 def file_sha256(path: Path) -> str:

@@ -4,7 +4,7 @@
 - `--overwrite` replaces only what the command itself writes: an existing file or directory
   must be recognised as one of its own kind (a PNG, a priboot log, a results file, a ROS bag, ...)
   before it is replaced; anything else is left alone, with a one-line error.
-- An output is never one of the command's own inputs.
+- An output is never one of the command's own inputs, nor a directory holding one.
 - An output never lies under a file, and a link is never followed to replace what it points at.
 
 Each kind of output says what it is and how to recognise one (`OutputKind`, defined beside the
@@ -55,13 +55,15 @@ class OutputKind:
     directory: bool | None = False
 
 
-def _same_path(a: Path, b: Path) -> bool:
+def _covers(output: Path, given: Path) -> bool:
+    """Whether writing `output` would replace the input `given`: the same file, or a directory
+    that holds it (a bag or frames directory replaced whole)."""
     try:
-        if a.exists() and b.exists():
-            return os.path.samefile(a, b)
+        if output.exists() and given.exists() and os.path.samefile(output, given):
+            return True
     except OSError:
         pass
-    return a.resolve() == b.resolve()
+    return given.resolve().is_relative_to(output.resolve())
 
 
 def _file_above(path: Path) -> Path | None:
@@ -79,8 +81,10 @@ def claim_output(
     PribootError naming the path (and the option that gave it) otherwise. Nothing is written."""
     path = Path(path)
     for given in inputs:
-        if _same_path(path, Path(given)):
-            raise PribootError(f"{option} {path} is this command's own input; write the output to another path")
+        if _covers(path, Path(given)):
+            what = "is" if _covers(Path(given), path) else "holds"
+            raise PribootError(f"{option} {path} {what} this command's own input {given}; write the output to "
+                               "another path")
     blocker = _file_above(path)
     if blocker is not None:
         raise PribootError(f"{option} {path}: {blocker} is a file, not a directory")

@@ -610,7 +610,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
         from logs.outputs import claim_outputs
 
         claim_outputs((args.log_dir / route_file_name(r.id, LOG_SUFFIX) for r in routes), LOG, args.overwrite,
-                      option="--log-dir")  # fmt: skip
+                      [] if args.routes is None else [args.routes], option="--log-dir")  # fmt: skip
     scored, teleports = [], 0
     for route in tqdm(routes, desc=f"driving ({agent.name})", unit="route", disable=len(routes) < 2):
         town = cached_town(towns, route.town)
@@ -1009,14 +1009,17 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     config = _agent_config(args.agent_config, agents)
     sensors = {name: tuple(make_agent(name, agent_argument(name, args.checkpoint or "", config) or None).sensors)
                for name in agents}  # fmt: skip
+    suite_file = Path(args.suite) if args.suite.endswith(".json") else None
     if args.report:
         from logs.outputs import claim_output
+        from priboot.benchmark.run import benchmark_inputs
         from priboot.report.html_report import REPORT, default_report_path
 
-        claim_output(default_report_path(args.out), REPORT, args.overwrite)
+        inputs = [*([suite_file] if suite_file else []), *benchmark_inputs(agents, args.checkpoint or "", config)]
+        claim_output(default_report_path(args.out), REPORT, args.overwrite, inputs)
     report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
                        sensors, not args.no_progress, keep_logs=args.report, overwrite=args.overwrite,
-                       agent_config=config)  # fmt: skip
+                       agent_config=config, suite_file=suite_file)  # fmt: skip
     print(report_table(report))
     where = args.out if len(agents) == 1 else args.out / "<agent>"
     print(f"wrote {where}/<condition>.json and {where}/summary.json")

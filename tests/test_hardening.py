@@ -32,20 +32,6 @@ def one_line_error(capsys) -> str:
 
 
 @pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory):
-    """One short route, BEV and measurements stored: every dataset surface, in seconds."""
-    from datagen.generate import run_job
-    from datagen.job import JobSpec, RouteSpec, StoreSpec
-
-    out = tmp_path_factory.mktemp("tiny") / "data"
-    job = JobSpec(out=str(out), workers=1, routes=RouteSpec(towns=("grid",), densities=("regular",), seeds=(3,),
-                                                             count=1, min_length_m=150.0),
-                  store=StoreSpec(fields=("bev", "measurements", "expert"), frames_per_shard=100))  # fmt: skip
-    run_job(job, "inline", progress=False)
-    return out, job
-
-
-@pytest.fixture(scope="module")
 def results_file(tmp_path_factory):
     """A results file of one scored drive (the blind agent), with its log beside it."""
     where = tmp_path_factory.mktemp("results")
@@ -502,16 +488,17 @@ def test_verify_lists_orphan_shards_and_resume_removes_them_first(tiny_dataset, 
     data = tmp_path / "data"
     shutil.copytree(source, data)
     shard = next((data / "shards").glob("*.tar"))
-    for suffix in ("", ".idx"):  # a whole-looking shard and index that no record names
-        shutil.copy(Path(f"{shard}{suffix}"), data / "shards" / f"orphan-000.tar{suffix}")
+    orphan = shard.name.replace("-000.tar", "-097.tar")  # a shard name of the job's route that no record names
+    for suffix in ("", ".idx"):  # a whole-looking shard and index
+        shutil.copy(Path(f"{shard}{suffix}"), data / "shards" / f"{orphan}{suffix}")
     assert main(["dataset", "verify", str(data), "--no-progress"]) == 2
     out = capsys.readouterr().out
-    assert "shards/orphan-000.tar: no kept route's record names it" in out
-    assert "shards/orphan-000.tar.idx" in out
+    assert f"shards/{orphan}: no kept route's record names it" in out
+    assert f"shards/{orphan}.idx" in out
     from dataclasses import replace
 
     report = run_job(replace(job, out=str(data)), "inline", progress=False)
-    assert report.ran == 0 and not list((data / "shards").glob("orphan*"))
+    assert report.ran == 0 and not list((data / "shards").glob("*-097.tar*"))
     assert main(["dataset", "verify", str(data), "--no-progress"]) == 0
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -102,3 +103,38 @@ def test_a_bad_checkpoint_or_dataset_is_one_line_naming_it(tmp_path, capsys):
     assert not (tmp_path / "s.pt").exists()
     with pytest.raises(ValueError, match="bogus.pt: not a student checkpoint"):
         student.Student().setup(str(bogus))  # what --agent-config hands it: the agent loader reports it
+
+
+def test_the_student_replaces_only_its_own_outputs(tmp_path, untrained, tiny_dataset, capsys):
+    student = _student_module()
+    data, _ = tiny_dataset
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes")
+    dataset = tmp_path / "ds"
+    shutil.copytree(data, dataset)
+    manifest = (dataset / "manifest.json").read_bytes()
+    picture = tmp_path / "old.curves.png"
+    picture.write_bytes(b"not a picture")
+    for out in (notes, dataset / "manifest.json", tmp_path / "old.pt"):  # a text, a dataset's manifest, a non-PNG
+        sys.argv = ["student.py", "train", "--data", str(dataset), "--out", str(out), "--overwrite"]
+        with pytest.raises(SystemExit) as exit_:
+            student.main()
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2 and err.count("\n") == 1 and "--overwrite replaces only" in err, err
+    assert notes.read_text() == "my notes" and (dataset / "manifest.json").read_bytes() == manifest
+    assert picture.read_bytes() == b"not a picture"
+    curves = untrained.with_name("untrained.curves.png")
+    history = {"train loss": [1.0], "validation loss": [1.0], "stages": [[0, "offline"]]}
+    checkpoint = tmp_path / "with-history.pt"
+    torch.save({"model": torch.load(untrained, weights_only=True)["model"], "history": history}, checkpoint)
+    sys.argv = ["student.py", "curves", str(checkpoint)]
+    student.main()  # a new picture: written
+    drawn = checkpoint.with_name("with-history.curves.png")
+    first = drawn.read_bytes()
+    drawn.write_bytes(first[:-1] + b"x")  # still a PNG by its magic: replaced only with --overwrite
+    with pytest.raises(SystemExit) as exit_:
+        student.main()
+    assert exit_.value.code == 2 and "already exists" in capsys.readouterr().err
+    sys.argv = ["student.py", "curves", str(checkpoint), "--overwrite"]
+    student.main()
+    assert drawn.read_bytes() == first and not curves.exists()

@@ -27,6 +27,7 @@ its target speed; the expert's own controllers turn them into a command.
 from __future__ import annotations
 
 import argparse
+import io
 import math
 import time
 from pathlib import Path
@@ -37,7 +38,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from datagen.dataset import GeneratedDataset
+from logs.atomic import write_atomically
 from logs.errors import PribootError
+from logs.outputs import PNG, OutputKind, claim_output, starts_with
 from priboot.camera.config import Semantic
 from priboot.camera.render import SemanticCamera
 from priboot.expert.curves import curves_picture
@@ -112,6 +115,24 @@ def load_checkpoint(path: str | Path) -> dict:
     return checkpoint
 
 
+def is_student_checkpoint(path: Path) -> bool:
+    """Whether `path` is a checkpoint `train` wrote (what --overwrite may replace)."""
+    if not starts_with(path, b"PK\x03\x04"):  # torch.save's zip: anything else is not read at all
+        return False
+    try:
+        load_checkpoint(path)
+    except ValueError:
+        return False
+    return True
+
+
+CHECKPOINT = OutputKind("a student checkpoint", lambda p: p.is_file() and is_student_checkpoint(p))
+
+
+def curves_path(checkpoint: Path) -> Path:
+    return checkpoint.with_name(f"{checkpoint.stem}.curves.png")
+
+
 def train(args: argparse.Namespace) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
@@ -160,9 +181,9 @@ def train(args: argparse.Namespace) -> None:
         history["path L1 (cm)"].append(100 * path_l1)  # centimetres: on the losses' scale in one picture
         history["speed L1 (m/s)"].append(speed_l1)
     out = Path(args.out)
-    part = out.with_name(f".{out.name}.part")  # written whole, then renamed: a cut-off run leaves no half file
-    torch.save({"model": model.state_dict(), "samples": n, "data": args.data, "history": history}, part)
-    part.replace(out)
+    buffer = io.BytesIO()
+    torch.save({"model": model.state_dict(), "samples": n, "data": args.data, "history": history}, buffer)
+    write_atomically(out, buffer.getvalue())  # whole, then renamed: a cut-off run leaves no half file
     curves = write_curves(history, out)
     print(f"wrote {out} and its training curves {curves}")
 
@@ -174,7 +195,7 @@ def write_curves(history: dict[str, list], checkpoint: Path) -> Path:
     markers = [(int(epoch), label) for epoch, label in history["stages"]]
     title = f"{checkpoint.name}: losses per epoch (validation: held-out frames of each stage's data)"
     picture = curves_picture(series, title, markers)
-    path = checkpoint.with_name(f"{checkpoint.stem}.curves.png")
+    path = curves_path(checkpoint)
     write_png(path, picture)
     return path
 
@@ -228,9 +249,11 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
-    t.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    t.add_argument("--overwrite", action="store_true",
+                   help="replace --out and its curves picture if they exist (only a student checkpoint and a PNG)")
     c = sub.add_parser("curves", help="draw a checkpoint's training curves again: <checkpoint>.curves.png")
     c.add_argument("checkpoint")
+    c.add_argument("--overwrite", action="store_true", help="replace the picture if it exists")
     args = parser.parse_args()
     try:
         run(parser, args)
@@ -243,12 +266,15 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         history = load_checkpoint(args.checkpoint).get("history")
         if history is None:
             parser.error(f"{args.checkpoint} holds no training history (written before the student kept one)")
+        claim_output(curves_path(Path(args.checkpoint)), PNG, args.overwrite, [Path(args.checkpoint)], "curves")
         print(f"wrote {write_curves(history, Path(args.checkpoint))}")
         return
     if not math.isfinite(args.lr) or args.epochs < 1:
         parser.error("--lr must be finite and --epochs >= 1")
-    if Path(args.out).exists() and not args.overwrite:
-        parser.error(f"--out {args.out} already exists; pass --overwrite to replace it")
+    # priboot's one overwrite policy (logs.outputs): every output checked before any training
+    out, inputs = Path(args.out), [Path(d) for d in args.data.split(",")] + ([Path(args.init)] if args.init else [])
+    claim_output(out, CHECKPOINT, args.overwrite, inputs)
+    claim_output(curves_path(out), PNG, args.overwrite, inputs, "--out's curves")
     train(args)
 
 

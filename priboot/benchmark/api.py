@@ -63,5 +63,6 @@ def benchmark_agent(
         raise PribootError(f"agent_config: no such file: {agent_config}")
     sensors = load_agent(spec, config or None).sensors
     chosen = suite if isinstance(suite, Suite) else load_suite(suite)
+    suite_file = Path(suite) if isinstance(suite, str) and suite.endswith(".json") else None
     return run_suite(chosen, (spec,), "", Path(out), workers, fresh_autopilot, {spec: sensors}, progress,
-                     keep_logs=keep_logs, overwrite=overwrite, agent_config=config)  # fmt: skip
+                     keep_logs=keep_logs, overwrite=overwrite, agent_config=config, suite_file=suite_file)  # fmt: skip

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import os
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -27,7 +27,7 @@ from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suite
 from priboot.report.table import format_table
-from priboot.sim.agent_file import agent_label, is_agent_spec
+from priboot.sim.agent_file import agent_files, agent_label, is_agent_spec
 from priboot.sim.agents import agent_argument, takes_checkpoint
 from priboot.sim.processes import die_with_parent
 from priboot.sim.routes import Route, route_file_name, route_from_dict, route_to_dict
@@ -184,18 +184,26 @@ def drive_conditions(
 
 
 def claim_benchmark_outputs(
-    suite: Suite, agents: tuple[str, ...], out: Path, keep_logs: bool, overwrite: bool
+    suite: Suite, agents: tuple[str, ...], out: Path, keep_logs: bool, overwrite: bool, inputs: Sequence[Path] = (),
 ) -> None:  # fmt: skip
     """Every file a run writes into `out` is new, or (with `overwrite`) one of a benchmark's own
-    (`logs.outputs`): checked before the first route is driven."""
-    claim_output(out / SUITE_FILE, SUITE_FILE_KIND, overwrite)
+    (`logs.outputs`), and none is one of its `inputs` (the suite's file, agent files, configs,
+    the checkpoint): checked before the first route is driven."""
+    given = list(inputs)
+    claim_output(out / SUITE_FILE, SUITE_FILE_KIND, overwrite, given)
     for agent in agents:
         where = agent_out(out, agents, agent)
-        claim_output(where / SUMMARY_FILE, SUMMARY, overwrite)
-        claim_outputs((where / f"{c.name}.json" for c in suite.conditions), RESULTS, overwrite)
+        claim_output(where / SUMMARY_FILE, SUMMARY, overwrite, given)
+        claim_outputs((where / f"{c.name}.json" for c in suite.conditions), RESULTS, overwrite, given)
         if keep_logs:
             logs = (condition_log(where / "logs", c.name, r) for c in suite.conditions for r in c.routes)
-            claim_outputs(logs, LOG, overwrite)
+            claim_outputs(logs, LOG, overwrite, given)
+
+
+def benchmark_inputs(agents: tuple[str, ...], checkpoint: str, agent_config: str) -> list[Path]:
+    """The files a run reads besides the suite: user agents' files, their config, the checkpoint."""
+    files = [p for a in agents if is_agent_spec(a) for p in agent_files(a, agent_config or None)]
+    return [*files, *([Path(checkpoint)] if checkpoint else [])]
 
 
 def condition_log(logs_dir: Path, condition: str, route: Route) -> Path:
@@ -207,7 +215,7 @@ def condition_log(logs_dir: Path, condition: str, route: Route) -> Path:
 def run_suite(
     suite: Suite, agents: tuple[str, ...], checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
     sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True, keep_logs: bool = False,
-    overwrite: bool = False, agent_config: str = "",
+    overwrite: bool = False, agent_config: str = "", suite_file: Path | None = None,
 ) -> BenchmarkReport:  # fmt: skip
     """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
     agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
@@ -219,8 +227,9 @@ def run_suite(
     report's clips are rendered from). Existing outputs are refused unless `overwrite`, and then
     only a benchmark's own files are replaced (`claim_benchmark_outputs`). A user's agent
     (`path/to/agent.py:Name`, priboot.sim.agent_file) is made with `agent_config`; its files go
-    into `out/<Name>/`."""
-    claim_benchmark_outputs(suite, agents, out, keep_logs, overwrite)
+    into `out/<Name>/`. `suite_file`: the file the suite was read from (never written over)."""
+    inputs = [*([suite_file] if suite_file is not None else []), *benchmark_inputs(agents, checkpoint, agent_config)]
+    claim_benchmark_outputs(suite, agents, out, keep_logs, overwrite, inputs)
     need_autopilot = "autopilot" not in agents and (
         fresh_autopilot or any(c.autopilot is None for c in suite.conditions)
     )
