@@ -4,8 +4,10 @@ back is checked against what the code expects of it (dtype, shape, range, fittin
 
 from __future__ import annotations
 
+import json
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 from priboot.cli import main
 
@@ -51,3 +53,70 @@ def test_verify_reports_the_jobs_leftovers_not_the_users_files(tiny_dataset, tmp
     assert main(["dataset", "verify", str(data), "--no-progress"]) == 2
     out = capsys.readouterr().out
     assert f"{route}-098.tar.part: a partly written file" in out and "notes.part" not in out
+
+
+def test_a_benchmark_never_writes_over_its_own_suite_file_or_agent_config(tmp_path, grid_routes, capsys):
+    from priboot.benchmark.suite import Condition, Suite, save_suite
+
+    suite = Suite("mine", 1, "a user's suite", (Condition("one", "two grid routes", tuple(grid_routes[:2])),))
+    path = tmp_path / "suite.json"
+    save_suite(suite, path)
+    data = json.loads(path.read_text())
+    data["my_notes"] = "kept"  # a key priboot does not know: a rewrite would drop it
+    path.write_text(json.dumps(data))
+    before = path.read_bytes()
+    args = ["benchmark", "--agent", "blind", "--suite", str(path), "--out", str(tmp_path), "--overwrite",
+            "--no-progress"]
+    assert main(args) == 2
+    assert "is this command's own input" in capsys.readouterr().err
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["suite.json"]
+    config = tmp_path / "elsewhere" / "one.json"  # an agent's config named like the condition's results file
+    config.parent.mkdir()
+    config.write_text("{}")
+    agent = f"{Path(__file__).parents[1] / 'examples' / 'my_agent.py'}:CarefulFollower"
+    args = ["benchmark", "--agent", agent, "--agent-config", str(config), "--suite", str(path), "--out",
+            str(config.parent), "--overwrite", "--no-progress"]  # fmt: skip
+    assert main(args) == 2 and config.read_text() == "{}"
+    assert "is this command's own input" in capsys.readouterr().err
+
+
+class _Payload:
+    """A pickle that creates a file when it is loaded (what a hostile state file would do)."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = target
+
+    def __reduce__(self):
+        return (Path.write_text, (self.target, "ran"))
+
+
+def test_a_training_state_is_loaded_without_running_its_code(tmp_path):
+    import numpy as np
+    import pytest
+    import torch
+
+    from logs.errors import PribootError
+    from priboot.expert.resume import FitProgress, Progress, TrainingState, restore_random_states
+
+    state = TrainingState(tmp_path / "e.pt", {"args": {"lr": 1e-3}, "logs": []})
+    model = torch.nn.Linear(3, 2)
+    optimizer = torch.optim.AdamW(model.parameters())
+    model(torch.ones(1, 3)).sum().backward()
+    optimizer.step()
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: 0.5**epoch)
+    generator = torch.Generator().manual_seed(4)
+    np.random.seed(7)
+    from priboot.expert.resume import random_states
+
+    fit = FitProgress(1, model.state_dict(), optimizer.state_dict(), scheduler.state_dict(), model.state_dict(), 0.5, 0)
+    state.save(Progress(0, False, model.state_dict(), {"train": [1.0]}, random_states(generator), fit))
+    draws = (np.random.rand(3), torch.rand(2, generator=generator))
+    loaded = state.load()  # weights_only=True: what a run writes loads that way
+    restore_random_states(loaded.random_states, generator)
+    assert np.array_equal(np.random.rand(3), draws[0]) and torch.equal(torch.rand(2, generator=generator), draws[1])
+    assert loaded.fit is not None and loaded.fit.epochs_done == 1
+    target = tmp_path / "pwned.txt"
+    torch.save({"version": 4, "payload": _Payload(target)}, state.dir / "progress.pt")
+    with pytest.raises(PribootError, match="holds objects other than tensors"):
+        state.load()
+    assert not target.exists()

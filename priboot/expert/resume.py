@@ -39,7 +39,7 @@ if TYPE_CHECKING:
     from priboot.expert.fit import History
     from priboot.expert.train_args import TrainArgs
 
-STATE_VERSION = 3  # 2: path offsets (priboot.expert.path) instead of waypoints; 3: speed profiles
+STATE_VERSION = 4  # 2: path offsets (priboot.expert.path) instead of waypoints; 3: speed profiles; 4: weights_only
 _NOT_FINGERPRINTED = ("out", "threads", "render_workers", "rounds", "round_scenarios", "resume")
 
 
@@ -78,15 +78,34 @@ class Progress:
 
 
 def random_states(generator: torch.Generator) -> dict[str, Any]:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-            "generator": generator.get_state()}  # fmt: skip
+    """Every random state as tensors and plain values, so that the state loads with
+    `weights_only=True` (numpy's key array becomes a tensor)."""
+    name, keys, position, has_gauss, gauss = np.random.get_state()
+    return {"torch": torch.get_rng_state(), "python": random.getstate(), "generator": generator.get_state(),
+            "numpy": [str(name), torch.from_numpy(keys.astype(np.int64)), int(position), int(has_gauss),
+                      float(gauss)]}  # fmt: skip
 
 
 def restore_random_states(states: dict[str, Any], generator: torch.Generator) -> None:
     torch.set_rng_state(states["torch"])
-    np.random.set_state(states["numpy"])
+    name, keys, position, has_gauss, gauss = states["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), position, has_gauss, gauss))
     random.setstate(states["python"])
     generator.set_state(states["generator"])
+
+
+def _loadable(value: Any) -> Any:
+    """`value` with numpy scalars and arrays made Python values and tensors: what
+    `torch.load(weights_only=True)` reads back (tuples stay tuples, for random.setstate)."""
+    if isinstance(value, dict):
+        return {k: _loadable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(_loadable(v) for v in value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(value.copy())
+    return value
 
 
 class TrainingState:
@@ -105,7 +124,7 @@ class TrainingState:
         progress.fingerprint = self.fingerprint
         self.dir.mkdir(parents=True, exist_ok=True)
         buffer = io.BytesIO()
-        torch.save({"version": STATE_VERSION, **asdict(progress)}, buffer)
+        torch.save(_loadable({"version": STATE_VERSION, **asdict(progress)}), buffer)
         write_atomically(self.dir / "progress.pt", buffer.getvalue())
 
     def load(self) -> Progress:
@@ -115,10 +134,13 @@ class TrainingState:
         damage = zip_damage(path)
         if damage is not None:
             raise PribootError(f"training state {path} is damaged: {damage}; train without --resume to start afresh")
-        try:
-            # the state holds numpy's random state (arrays, tuples): it is this run's own file
-            data = torch.load(path, map_location="cpu", weights_only=False)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as exc:
+        try:  # tensors and plain values only: a state file is bytes anyone could have put there
+            data = torch.load(path, map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError:
+            raise PribootError(f"training state {path} holds objects other than tensors and plain values (not "
+                               "written by this priboot); refused unread, since loading it could run code: train "
+                               "without --resume to start afresh") from None  # fmt: skip
+        except (RuntimeError, EOFError, ValueError, OSError) as exc:
             raise PribootError(f"training state {path} cannot be read: {str(exc).splitlines()[0]}") from None
         if not isinstance(data, dict) or data.get("version") != STATE_VERSION:
             raise PribootError(f"training state {path} is not a version-{STATE_VERSION} priboot training state")
