@@ -28,8 +28,10 @@ import torch
 from torch.utils.data import Dataset
 
 from datagen.manifest import read_manifest
+from datagen.records import Manifest
 from datagen.samples import SAMPLE_MEMBER, decode_sample, member_field, sample_fields
-from datagen.shards import SHARDS_DIR, SampleIndex, index_shard
+from datagen.schema import OPEN, SampleSchema, learned_schema
+from datagen.shards import SHARDS_DIR, SampleIndex, index_shard, iter_shard
 from logs.errors import PribootError
 
 
@@ -50,13 +52,17 @@ class GeneratedDataset(Dataset):
                 self.samples.extend((len(self.shards) - 1, s) for s in index_shard(path))
         self._files: dict[int, Any] = {}
         self._pid = os.getpid()
-        if self.fields is not None and self.samples:
-            present = set(sample_fields(self._members(0)))
-            missing = self.fields - present
-            if missing:
-                raise PribootError(
-                    f"{self.root}: no field {', '.join(sorted(missing))}; stored: {', '.join(sorted(present))}"
-                )
+        self.schema = self.manifest.schema or OPEN
+        if self.samples:
+            if self.fields is not None:
+                present = set(sample_fields(self._members(0)))
+                missing = self.fields - present
+                if missing:
+                    raise PribootError(
+                        f"{self.root}: no field {', '.join(sorted(missing))}; stored: {', '.join(sorted(present))}"
+                    )
+            if self.manifest.schema is None:  # a manifest from before schemas: its first sample says
+                self.schema = learned_schema(self[0])
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -88,12 +94,24 @@ class GeneratedDataset(Dataset):
             raise IndexError(f"sample {index} of {len(self)}")
         shard, sample = self.samples[index]
         try:
-            return {"key": sample.key, **decode_sample(self._members(index, self.fields), self.fields)}
+            return {"key": sample.key, **decode_sample(self._members(index, self.fields), self.fields, self.schema)}
         except PribootError as exc:
             raise PribootError(f"shard {self.shards[shard]}: {sample.key}.{exc}") from None
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_files": {}}
+
+
+def dataset_schema(root: Path, manifest: Manifest) -> SampleSchema:
+    """What the dataset's samples hold (`datagen.schema`): the manifest's, or for a manifest
+    written before schemas were kept, what its first stored sample holds."""
+    if manifest.schema is not None:
+        return manifest.schema
+    for record in manifest.kept:
+        for name in record.shards:
+            for _, members in iter_shard(root / SHARDS_DIR / name):
+                return learned_schema(decode_sample(members))
+    return OPEN
 
 
 def collate_samples(batch: list[dict[str, Any]]) -> dict[str, Any]:

@@ -25,6 +25,7 @@ import orjson
 from datagen.job import JobSpec, job_toml
 from datagen.records import Manifest, RouteRecord, RouteStatus
 from datagen.samples import BOX_COLUMNS
+from datagen.schema import job_schema
 from datagen.shards import PART_SUFFIX, SHARD_SUFFIX, SHARDS_DIR, shard_problem
 from datagen.tasks import RouteTask
 from logs.atomic import write_atomically
@@ -196,6 +197,7 @@ class DatasetRecords:
             every_n_steps=store.every_n_steps,
             box_columns=tuple(BOX_COLUMNS),
             routes=tuple(self.records.get(t.id) or task_record(t) for t in self.tasks),
+            schema=job_schema(tuple(store.fields), tuple(store.bev_presets), len(BOX_COLUMNS)),
         )
 
 

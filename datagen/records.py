@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields
 from enum import StrEnum
 from typing import Any
 
+from datagen.schema import SampleSchema
 from datagen.shards import SHARD_SUFFIX, ShardDigest
 from datagen.tasks import RouteTask
 from logs.errors import PribootError
@@ -168,6 +169,7 @@ class Manifest:
     every_n_steps: int
     box_columns: tuple[str, ...]
     routes: tuple[RouteRecord, ...] = field(default_factory=tuple)
+    schema: SampleSchema | None = None  # what each field's arrays are (None: a manifest from before it was kept)
 
     @property
     def kept(self) -> tuple[RouteRecord, ...]:
@@ -188,6 +190,7 @@ class Manifest:
             "bev_presets": list(self.bev_presets), "every_n_steps": self.every_n_steps,
             "box_columns": list(self.box_columns), "frames": self.frames, "shards": list(self.shards),
             "routes": [r.to_dict() for r in self.routes],
+            **({"sample_schema": self.schema.to_dict()} if self.schema is not None else {}),
         }  # fmt: skip
 
     @classmethod
@@ -206,6 +209,7 @@ class Manifest:
                 every_n_steps=int(data["every_n_steps"]),
                 box_columns=tuple(str(c) for c in data["box_columns"]),
                 routes=tuple(RouteRecord.from_dict(r, f"{where}: route #{i}") for i, r in enumerate(routes)),
+                schema=SampleSchema.from_dict(data["sample_schema"], where) if "sample_schema" in data else None,
             )
         except KeyError as exc:
             raise PribootError(f"{where}: the manifest lacks {exc.args[0]!r}") from None

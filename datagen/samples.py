@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import io
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -34,6 +35,17 @@ import numpy as np
 import orjson
 import zstandard
 
+from datagen.schema import (
+    BEV_PREFIX,
+    MAX_ARRAY_BYTES,
+    OPEN,
+    WAYPOINTS,
+    ArraySpec,
+    SampleSchema,
+    check_finite,
+    check_png_header,
+    checked_array,
+)
 from logs.codec import decode_frame, encode_frame
 from logs.errors import PribootError
 from logs.frame import Frame
@@ -46,7 +58,6 @@ CAMERA_LABELS = "camera_labels.png"  # (H, W) uint8 priboot.camera.config.Semant
 CAMERA_DEPTH = "camera_depth.png"  # (H, W) uint16 centimetres; read back as float32 metres
 DEPTH_MAX_M = 655.0  # what 16 bits of centimetres hold
 BOX_COLUMNS = ("actor_class", "x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "blue_light")
-BEV_PREFIX = "bev_"
 BEV_SUFFIX = ".npy.zst"  # the BEV member of the old layout, one member a field
 SAMPLE_MEMBER = "mp"  # the one member of a sample: WebDataset's `mp` decoder unpacks it
 SAMPLE_FORMAT = 2  # the map's "format"; the old layout had no map
@@ -143,26 +154,40 @@ def member_field(member: str) -> str:
     return member.split(".", 1)[0]
 
 
-def decode_sample(members: dict[str, bytes], fields: set[str] | None = None) -> dict[str, Any]:
+def decode_sample(
+    members: dict[str, bytes], fields: set[str] | None = None, schema: SampleSchema = OPEN
+) -> dict[str, Any]:  # fmt: skip
     """A sample's fields (field key -> value: arrays, dicts, a Frame for "frame") from its
-    members, in either layout; `fields` picks which ("meta" always comes). Raises PribootError
-    naming the member that cannot be decoded."""
+    members, in either layout; `fields` picks which ("meta" always comes). Every array is
+    checked against `schema` (the manifest's: `datagen.schema`) before it is decompressed or
+    allocated, label values for finiteness, and "meta" must be there. Raises PribootError
+    naming the field that is not what the dataset stores."""
     if SAMPLE_MEMBER not in members:
-        return {member_field(m): decode_member(m, data) for m, data in members.items()
-                if fields is None or member_field(m) in fields or member_field(m) == "meta"}  # fmt: skip
-    sample = _unpack(members[SAMPLE_MEMBER])
-    if sample.get("format") != SAMPLE_FORMAT:
-        raise PribootError(f"member {SAMPLE_MEMBER}: sample format {sample.get('format')!r}, "
-                           f"this priboot reads {SAMPLE_FORMAT}")  # fmt: skip
-    out: dict[str, Any] = {}
-    for key, value in sample.items():
-        if key == "format" or (fields is not None and key not in fields and key != "meta"):
-            continue
-        try:
-            out[key] = _decode_field(key, value)
-        except (ValueError, TypeError, KeyError, zstandard.ZstdError) as exc:
-            raise PribootError(f"{SAMPLE_MEMBER}: field {key} cannot be decoded ({exc})") from None
+        out = {member_field(m): decode_member(m, data, schema) for m, data in members.items()
+               if fields is None or member_field(m) in fields or member_field(m) == "meta"}  # fmt: skip
+        for key in ("meta", "expert"):
+            if key in out:
+                out[key] = _checked(key, out[key], lambda v, k=key: _DICT_FIELDS[k](v, schema))
+    else:
+        sample = _unpack(members[SAMPLE_MEMBER])
+        if sample.get("format") != SAMPLE_FORMAT:
+            raise PribootError(f"member {SAMPLE_MEMBER}: sample format {sample.get('format')!r}, "
+                               f"this priboot reads {SAMPLE_FORMAT}")  # fmt: skip
+        out = {}
+        for key, value in sample.items():
+            if key == "format" or (fields is not None and key not in fields and key != "meta"):
+                continue
+            out[key] = _checked(key, value, lambda v, k=key: _decode_field(k, v, schema))
+    if "meta" not in out:
+        raise PribootError("the sample has no meta (route, step, time_s): not a sample priboot wrote")
     return out
+
+
+def _checked(key: str, value: Any, decode: Callable[[Any], Any]) -> Any:
+    try:
+        return decode(value)
+    except (ValueError, TypeError, KeyError, AttributeError, zstandard.ZstdError) as exc:
+        raise PribootError(f"{SAMPLE_MEMBER}: field {key} cannot be decoded ({exc})") from None
 
 
 def _unpack(data: bytes) -> dict[str, Any]:
@@ -175,20 +200,64 @@ def _unpack(data: bytes) -> dict[str, Any]:
     return sample
 
 
-def _unarray(value: dict[str, Any]) -> np.ndarray:
-    data = _decompressor.decompress(value["zstd"]) if "zstd" in value else value["data"]
-    return np.frombuffer(data, np.dtype(value["dtype"])).reshape(value["shape"]).copy()  # writable, as np.load's
+def _finite(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{what} must be a finite number, got {value!r}")
+    return float(value)
 
 
-def _decode_field(key: str, value: Any) -> Any:
+def _checked_command(value: Any) -> dict | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise ValueError(f"a command must be a map, got {type(value).__name__}")
+    return {**value, **{k: _finite(value.get(k), k) for k in ("target_speed_mps", "steer")}}
+
+
+def _checked_meta(value: Any, schema: SampleSchema) -> dict:
+    if not isinstance(value, dict):
+        raise ValueError(f"meta must be a map, got {type(value).__name__}")
+    step = value.get("step")
+    if not isinstance(value.get("route"), str) or isinstance(step, bool) or not isinstance(step, int) or step < 0:
+        raise ValueError(f"meta needs a route id and a step >= 0, got {value.get('route')!r}, {step!r}")
+    time_s = _finite(value.get("time_s"), "time_s")
+    return {**value, "time_s": time_s, "command": _checked_command(value.get("command"))}
+
+
+def _checked_expert(value: Any, schema: SampleSchema) -> dict:
+    """The expert's label: waypoints_m of the schema's shape, a finite target speed, a command."""
+    if not isinstance(value, dict):
+        raise ValueError(f"the expert label must be a map, got {type(value).__name__}")
+    spec = schema.spec(WAYPOINTS)
+    assert spec is not None
+    waypoints = value.get("waypoints_m")
+    if isinstance(waypoints, dict):
+        array = checked_array(waypoints, spec)
+    else:  # the old layout's JSON lists
+        array = np.asarray(waypoints, np.float64)
+        spec.byte_count(array.dtype.str, list(array.shape))
+        check_finite(array, spec)
+    return {**value, "waypoints_m": array, "target_speed_mps": _finite(value.get("target_speed_mps"), "target speed"),
+            "command": _checked_command(value.get("command"))}  # fmt: skip
+
+
+_DICT_FIELDS = {"meta": _checked_meta, "expert": _checked_expert}
+
+
+def _decode_field(key: str, value: Any, schema: SampleSchema) -> Any:
     if key == "frame":
+        if not isinstance(value, bytes):
+            raise ValueError("a frame must be bytes")
         return decode_frame(value)
     if key in ("camera_labels", "camera_depth"):  # PNGs, as the old layout's members
-        return decode_member(f"{key}.png", value)
-    if key == "expert":
-        return {**value, "waypoints_m": _unarray(value["waypoints_m"])}
+        return decode_member(f"{key}.png", value, schema)
+    if key in _DICT_FIELDS:
+        return _DICT_FIELDS[key](value, schema)
+    spec = schema.spec(key)
+    if spec is not None:
+        return checked_array(value, spec)
     if isinstance(value, dict) and "dtype" in value:
-        return _unarray(value)
+        raise ValueError("an array field this priboot does not store")
     return value
 
 
@@ -199,19 +268,24 @@ def _png(image: np.ndarray) -> bytes:
     return encoded.tobytes()
 
 
-def decode_member(name: str, data: bytes) -> Any:
+def decode_member(name: str, data: bytes, schema: SampleSchema = OPEN) -> Any:
     """An old-layout member's value (and the camera's PNGs in either layout): arrays for .npy
-    (BEV included), dicts for .json, a Frame for frame.bin."""
+    (BEV included), dicts for .json, a Frame for frame.bin; arrays checked against `schema`."""
+    spec = schema.spec(member_field(name))
     try:
         if name.endswith(BEV_SUFFIX):
-            return np.load(io.BytesIO(_decompressor.decompress(data)), allow_pickle=False)
+            assert spec is not None
+            return _npy(_decompress_at_most(data, _most_bytes(spec) + _NPY_HEADER_MAX), spec)
         if name.endswith(".npy"):
-            return np.load(io.BytesIO(data), allow_pickle=False)
+            return _npy(data, spec)
         if name.endswith(".json"):
             return orjson.loads(data)
         if name == "frame.bin":
             return decode_frame(data)
         if name.endswith(".png"):
+            if spec is None:
+                raise ValueError("not a picture this priboot stores")
+            check_png_header(data, spec)
             image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
             if image is None:
                 raise ValueError("not a PNG")
@@ -219,3 +293,39 @@ def decode_member(name: str, data: bytes) -> Any:
     except (ValueError, OSError, zstandard.ZstdError, orjson.JSONDecodeError) as exc:
         raise PribootError(f"member {name}: cannot be decoded ({exc})") from None
     raise PribootError(f"member {name}: unknown kind")
+
+
+_NPY_HEADER_MAX = 1 << 16  # a .npy header is at most 64 KiB (format 2.0)
+
+
+def _most_bytes(spec: ArraySpec) -> int:
+    """The most bytes an array of `spec` can hold."""
+    if None in spec.shape:
+        return MAX_ARRAY_BYTES
+    return math.prod(d for d in spec.shape if d is not None) * np.dtype(spec.dtype).itemsize
+
+
+def _decompress_at_most(data: bytes, limit: int) -> bytes:
+    with zstandard.ZstdDecompressor().stream_reader(data) as reader:
+        out = reader.read(limit + 1)
+    if len(out) > limit:
+        raise ValueError(f"its zstd frame expands past {limit} bytes")
+    return out
+
+
+def _npy(data: bytes, spec: ArraySpec | None) -> np.ndarray:
+    """A .npy file's array, its header checked against `spec` and against the bytes it holds
+    before numpy allocates what the header claims."""
+    f = io.BytesIO(data)
+    version = np.lib.format.read_magic(f)
+    read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, fortran, dtype = read_header(f)
+    if dtype.hasobject or fortran:
+        raise ValueError("not a plain C-order array")
+    size = (spec or ArraySpec(dtype.str, (None,) * len(shape))).byte_count(dtype.str, list(shape))
+    if len(data) - f.tell() != size:
+        raise ValueError(f"it holds {len(data) - f.tell()} bytes of data, its header says {size}")
+    array = np.frombuffer(data, dtype, offset=f.tell()).reshape(shape).copy()
+    if spec is not None:
+        check_finite(array, spec)
+    return array

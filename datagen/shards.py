@@ -197,14 +197,20 @@ def _read_index(path: Path) -> list[SampleIndex] | None:
     """The shard's sidecar index, or None when it is missing, damaged (its CRC-32) or does not
     match the tar: the reader then scans the tar's headers instead."""
     try:
-        index = orjson.loads((path.parent / f"{path.name}{INDEX_SUFFIX}").read_bytes())
-        if index.get("format") != INDEX_FORMAT or index.get("bytes") != path.stat().st_size:
+        index_path = path.parent / f"{path.name}{INDEX_SUFFIX}"
+        tar_bytes = path.stat().st_size
+        if index_path.stat().st_size > tar_bytes + _BLOCK:  # an index is far smaller than its tar: read no more
+            return None
+        index = orjson.loads(index_path.read_bytes())
+        if index.get("format") != INDEX_FORMAT or index.get("bytes") != tar_bytes:
             return None
         if "crc32" in index and index["crc32"] != _index_crc(index):
             return None
         layouts = index["layouts"]
         samples = [SampleIndex(key, {m: (o, n) for m, o, n in zip(layouts[layout], offsets, sizes, strict=True)})
                    for key, layout, offsets, sizes in index["samples"]]  # fmt: skip
+        if not all(_member_fits(o, n, tar_bytes) for sample in samples for o, n in sample.members.values()):
+            return None  # an index that points outside its tar is not believed (the scan then reads the headers)
         with open(path, "rb") as f:  # the first and last samples' headers must name what the index says
             for sample in (samples[0], samples[-1]) if samples else ():
                 member, (offset, _) = next(iter(sample.members.items()))
@@ -214,6 +220,12 @@ def _read_index(path: Path) -> list[SampleIndex] | None:
         return samples
     except (OSError, orjson.JSONDecodeError, KeyError, TypeError, ValueError, IndexError, AttributeError):
         return None
+
+
+def _member_fits(offset: object, size: object, file_bytes: int) -> bool:
+    """Whether a member at `offset` of `size` bytes lies after a header, inside the file."""
+    plain = all(isinstance(v, int) and not isinstance(v, bool) for v in (offset, size))
+    return plain and offset >= _BLOCK and size >= 0 and offset + size <= file_bytes  # type: ignore[operator]
 
 
 def index_shard(path: Path) -> list[SampleIndex]:
@@ -228,11 +240,14 @@ def scan_shard(path: Path) -> list[SampleIndex]:
     """The samples of a shard, in order, from its tar headers (no member is read)."""
     samples: list[SampleIndex] = []
     try:
+        size = path.stat().st_size
         with tarfile.open(path, mode="r:") as tar:
             for info in tar:
                 if not info.isfile():
                     continue
                 key, _, field_name = info.name.partition(".")
+                if not _member_fits(info.offset_data, info.size, size):
+                    raise PribootError(f"shard {path}: member {info.name} runs past the end of the file")
                 if not samples or samples[-1].key != key:
                     samples.append(SampleIndex(key, {}))
                 samples[-1].members[field_name] = (info.offset_data, info.size)

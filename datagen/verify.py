@@ -8,10 +8,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from datagen.dataset import dataset_schema
 from datagen.leftovers import job_parts, orphan_shards
 from datagen.manifest import read_manifest, read_record, record_problems
 from datagen.records import RouteStatus
-from datagen.shards import SHARDS_DIR, index_shard, scan_shard
+from datagen.samples import decode_sample
+from datagen.schema import SampleSchema
+from datagen.shards import SHARDS_DIR, index_shard, iter_shard, scan_shard
 from logs.errors import PribootError
 
 
@@ -37,11 +40,14 @@ def _recorded_shards(directory: Path, route_id: str) -> tuple[str, ...]:
     return record.shards if record.status == RouteStatus.COMPLETED else ()
 
 
-def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
+def verify_dataset(directory: Path, progress: bool = True, deep: bool = False) -> VerifyReport:
     """Every kept route: its record agrees with the manifest; its shards are the bytes it wrote
     (size and sha256), readable tars whose sidecar index agrees with their headers, and hold
-    the frames the record counts. Left-over `.part` files are reported too."""
+    the frames the record counts. Left-over `.part` files of the job are reported too. `deep`:
+    every sample is decoded as well, against the dataset's schema (dtypes, shapes, sizes before
+    decompression, finite labels): the bytes a route wrote can still be bytes no reader accepts."""
     manifest = read_manifest(directory)
+    schema = dataset_schema(directory, manifest) if deep else None
     report = VerifyReport()
     for route in tqdm(manifest.kept, desc="verifying", unit="route", disable=not progress):
         report.routes += 1
@@ -70,6 +76,8 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
             if index_shard(shard) != samples:
                 report.problems.append(f"route {rid}: {name}.idx does not describe {name}")
             frames += len(samples)
+            if schema is not None:
+                report.problems += [f"route {rid}: {problem}" for problem in _sample_problems(shard, schema)]
         report.frames += frames
         if frames != record.frames:
             report.problems.append(f"route {rid}: its shards hold {frames} frames, its record says {record.frames}")
@@ -83,3 +91,20 @@ def verify_dataset(directory: Path, progress: bool = True) -> VerifyReport:
     for part in job_parts(directory, route_ids):
         report.problems.append(f"{part.relative_to(directory)}: a partly written file (the next run deletes it)")
     return report
+
+
+SAMPLE_PROBLEMS_SHOWN = 3  # per shard: the rest are counted
+
+
+def _sample_problems(shard: Path, schema: SampleSchema) -> list[str]:
+    """Why samples of `shard` cannot be read, the first few by key and the rest counted."""
+    problems = []
+    for key, members in iter_shard(shard):
+        try:
+            decode_sample(members, None, schema)
+        except PribootError as exc:
+            problems.append(f"{shard.name}: {key}.{exc}")
+    shown = problems[:SAMPLE_PROBLEMS_SHOWN]
+    if len(problems) > len(shown):
+        shown.append(f"{shard.name}: {len(problems) - len(shown)} more samples cannot be read")
+    return shown

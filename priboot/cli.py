@@ -406,6 +406,9 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
         "the routes with damaged shards.",
     )  # fmt: skip
     verify.add_argument("dir", type=Path, help="a directory written by priboot generate")
+    verify.add_argument("--deep", action="store_true",
+                        help="decode every sample too, against the dataset's schema (dtypes, shapes, sizes, finite "
+                             "labels): slower, catches samples that no reader would accept")  # fmt: skip
     verify.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -949,7 +952,7 @@ def cmd_dataset(args: argparse.Namespace) -> None:
     from datagen.records import RouteStatus
 
     if args.dataset_command == "verify":
-        _verify_dataset(args.dir, not args.no_progress)
+        _verify_dataset(args.dir, not args.no_progress, args.deep)
         return
     from datagen.report import dataset_table, score_distribution_picture
 
@@ -973,10 +976,10 @@ def cmd_dataset(args: argparse.Namespace) -> None:
         print(f"wrote {args.plot}")
 
 
-def _verify_dataset(directory: Path, progress: bool) -> None:
+def _verify_dataset(directory: Path, progress: bool, deep: bool = False) -> None:
     from datagen.verify import verify_dataset
 
-    report = verify_dataset(directory, progress)
+    report = verify_dataset(directory, progress, deep)
     for problem in report.problems:
         print(f"problem: {problem}")
     verdict = "OK" if report.ok else f"{len(report.problems)} problems"

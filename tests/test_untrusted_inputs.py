@@ -5,9 +5,13 @@ back is checked against what the code expects of it (dtype, shape, range, fittin
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
+import pytest
 
 from priboot.cli import main
 
@@ -91,8 +95,6 @@ class _Payload:
 
 
 def test_a_training_state_is_loaded_without_running_its_code(tmp_path):
-    import numpy as np
-    import pytest
     import torch
 
     from logs.errors import PribootError
@@ -120,3 +122,137 @@ def test_a_training_state_is_loaded_without_running_its_code(tmp_path):
     with pytest.raises(PribootError, match="holds objects other than tensors"):
         state.load()
     assert not target.exists()
+
+
+# ---- a dataset is untrusted bytes: read as its manifest says it was written ----------------
+def _forged(tiny_dataset, tmp_path, mutate, sample_index: int = 5) -> Path:
+    """A copy of the tiny dataset whose sample `sample_index` is rewritten by `mutate` (its msgpack
+    map in, a map out), with the route's record and the manifest updated to the new shards'
+    digests: a dataset that `dataset verify` finds whole, as a forger would make it."""
+    import msgpack
+
+    from datagen.manifest import read_manifest, read_record, write_manifest, write_record
+    from datagen.shards import SHARDS_DIR, RouteShardWriter, iter_shard
+
+    source, job = tiny_dataset
+    root = tmp_path / "forged"
+    shutil.copytree(source, root)
+    manifest = read_manifest(root)
+    (record,) = manifest.kept
+    samples = [s for name in record.shards for s in iter_shard(root / SHARDS_DIR / name)]
+    for name in record.shards:
+        (root / SHARDS_DIR / name).unlink()
+        (root / SHARDS_DIR / f"{name}.idx").unlink()
+    writer = RouteShardWriter(root / SHARDS_DIR, record.id, job.store.frames_per_shard)
+    for i, (key, members) in enumerate(samples):
+        if i == sample_index:
+            members = {"mp": msgpack.packb(mutate(msgpack.unpackb(members["mp"])), use_bin_type=True)}
+        writer.add(key, members)
+    assert writer.commit() == list(record.shards)
+    forged = replace(read_record(root, record.id), shard_digests=tuple(writer.digests), bytes=writer.bytes)
+    write_record(root, forged)
+    write_manifest(root, replace(manifest, routes=(forged,)))
+    return root
+
+
+def _bev_bomb(sample, content_size: bool = True):
+    import zstandard
+
+    field = sample["bev_default"]
+    declared = bytes(zstandard.ZstdDecompressor().decompress(field["zstd"]))
+    bomb = zstandard.ZstdCompressor(level=1, write_content_size=content_size).compress(b"\0" * (64 << 20))
+    assert len(bomb) < len(declared) + 4096  # small on disk
+    return {**sample, "bev_default": {**field, "zstd": bomb}}
+
+
+def _bev_permuted(sample):
+    field = sample["bev_default"]
+    c, h, w = field["shape"]
+    return {**sample, "bev_default": {**field, "shape": [h, w, c]}}
+
+
+def _measurements_big_endian(sample):
+    import numpy as np
+
+    values = np.frombuffer(sample["measurements"]["data"], "<f4").astype(">f4")
+    return {**sample, "measurements": {**sample["measurements"], "dtype": ">f4", "data": values.tobytes()}}
+
+
+def _no_meta(sample):
+    return {k: v for k, v in sample.items() if k != "meta"}
+
+
+def _waypoints_reshaped(sample):
+    waypoints = sample["expert"]["waypoints_m"]
+    return {**sample, "expert": {**sample["expert"], "waypoints_m": {**waypoints, "shape": [5, 4]}}}
+
+
+def _nan_target_speed(sample):
+    return {**sample, "expert": {**sample["expert"], "target_speed_mps": float("nan")}}
+
+
+def _nan_measurement(sample):
+    import numpy as np
+
+    values = np.frombuffer(sample["measurements"]["data"], "<f4").copy()
+    values[0] = np.nan
+    return {**sample, "measurements": {**sample["measurements"], "data": values.tobytes()}}
+
+
+FORGERIES = {
+    "zstd bomb": (_bev_bomb, "bev_default .*expands to 67108864 bytes"),
+    "zstd bomb, no size in its frame": (lambda s: _bev_bomb(s, False), "bev_default .*expands to more"),
+    "permuted BEV": (_bev_permuted, r"bev_default .*shape \[\d+, \d+, 16\], the dataset stores \[16,"),
+    "big-endian measurements": (_measurements_big_endian, "measurements .*dtype '>f4', the dataset stores '<f4'"),
+    "no meta": (_no_meta, "has no meta"),
+    "waypoints of another shape": (_waypoints_reshaped, r"expert .*shape \[5, 4\], the dataset stores \[10, 2\]"),
+    "NaN target speed": (_nan_target_speed, "expert .*target speed must be a finite number, got nan"),
+    "NaN measurement": (_nan_measurement, "measurements .*NaN or infinite"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FORGERIES))
+def test_a_forged_sample_is_one_line_naming_shard_and_key_and_verify_deep_finds_it(name, tiny_dataset, tmp_path,
+                                                                                  capsys):  # fmt: skip
+    from datagen.dataset import GeneratedDataset
+    from logs.errors import PribootError
+
+    mutate, message = FORGERIES[name]
+    root = _forged(tiny_dataset, tmp_path, mutate)
+    data = GeneratedDataset(root)
+    data[4]  # the samples around it read
+    shard, sample = data.samples[5]
+    with pytest.raises(PribootError, match=rf"{data.shards[shard].name}: {sample.key}\..*{message}"):
+        data[5]
+    assert main(["dataset", "verify", str(root), "--no-progress"]) == 0  # the bytes are the ones its record names
+    capsys.readouterr()
+    assert main(["dataset", "verify", str(root), "--deep", "--no-progress"]) == 2
+    out = capsys.readouterr().out
+    assert re.search(rf"problem: route .*{sample.key}\..*{message}", out), out
+
+
+def test_a_report_of_a_dataset_with_a_zstd_bomb_is_one_line(tiny_dataset, tmp_path, capsys):
+    root = _forged(tiny_dataset, tmp_path, _bev_bomb, sample_index=0)
+    assert main(["report", str(root), "--out", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err
+    assert "expands to 67108864 bytes" in err and "Traceback" not in err
+    assert not (tmp_path / "r.html").exists()
+
+
+def test_an_index_that_points_past_its_tar_is_not_believed(tiny_dataset, tmp_path):
+    import orjson
+
+    from datagen.dataset import GeneratedDataset
+    from datagen.shards import _index_crc
+
+    source, _ = tiny_dataset
+    root = tmp_path / "data"
+    shutil.copytree(source, root)
+    expected = GeneratedDataset(root)[3]
+    index_path = next((root / "shards").glob("*-000.tar.idx"))
+    index = orjson.loads(index_path.read_bytes())
+    index["samples"][3][3][0] = 1 << 40  # a member of a terabyte
+    index["crc32"] = _index_crc(index)
+    index_path.write_bytes(orjson.dumps(index))
+    again = GeneratedDataset(root)[3]  # the tar's own headers are read instead
+    assert again["key"] == expected["key"] and np.array_equal(again["measurements"], expected["measurements"])

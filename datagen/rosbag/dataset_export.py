@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from datagen.dataset import dataset_schema
 from datagen.manifest import MANIFEST, read_manifest
 from datagen.records import RouteRecord
 from datagen.rosbag.bag import check_bag_paths
 from datagen.rosbag.export import ExpertStep, ExportOptions, ExportSummary, export_drive
 from datagen.samples import decode_sample
+from datagen.schema import SampleSchema
 from datagen.shards import SHARDS_DIR, iter_shard
 from logs.errors import PribootError
 from logs.frame import Frame
@@ -30,12 +32,12 @@ def is_dataset(path: Path) -> bool:
 
 
 def _route_samples(
-    root: Path, record: RouteRecord, vehicle: VehicleParams
+    root: Path, record: RouteRecord, vehicle: VehicleParams, schema: SampleSchema
 ) -> Iterator[tuple[Frame, ExpertStep | None]]:
     for shard in record.shards:
         for key, members in iter_shard(root / SHARDS_DIR / shard):
             try:
-                sample = decode_sample(members, {"frame", "expert"})
+                sample = decode_sample(members, {"frame", "expert"}, schema)
             except PribootError as exc:
                 raise PribootError(f"{root}: sample {key}: {exc}") from None
             if "frame" not in sample:
@@ -45,6 +47,8 @@ def _route_samples(
             if "expert" in sample:
                 expert = sample["expert"]
                 command = expert["command"]
+                if command is None:
+                    raise PribootError(f"{root}: sample {key}: its expert label has no command")
                 step = ExpertStep(
                     waypoints_m=np.asarray(expert["waypoints_m"], float),
                     steer_rad=float(command["steer"]) * vehicle.max_steer_rad,
@@ -87,12 +91,13 @@ def export_dataset(root: Path, out: Path, options: ExportOptions) -> list[Export
     out.mkdir(parents=True, exist_ok=True)
     towns: dict[str, Town] = {}
     vehicle, config = VehicleParams(), WorldConfig()
+    schema = dataset_schema(root, manifest)
     done = []
     for record, bag in tqdm(plan, desc="exporting", unit="route", disable=len(plan) < 2):
         route = record.route
         town = cached_town(towns, route.town)
         meta = drive_metadata(town, route, manifest.agent, config, "generated")
-        drive = _Lockstep(_route_samples(root, record, vehicle))
+        drive = _Lockstep(_route_samples(root, record, vehicle, schema))
         try:
             done.append(export_drive(drive.frames(), meta, town, bag, options,
                                      experts=drive.experts() if "expert" in manifest.fields else None,

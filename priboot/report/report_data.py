@@ -12,9 +12,11 @@ from typing import Any
 
 import numpy as np
 
+from datagen.dataset import dataset_schema
 from datagen.manifest import MANIFEST, read_manifest
 from datagen.records import Manifest, RouteRecord
 from datagen.samples import BEV_PREFIX, decode_sample
+from datagen.schema import SampleSchema
 from datagen.shards import SHARDS_DIR, iter_shard, shard_size_problem
 from logs.errors import PribootError
 from logs.json_file import read_json
@@ -96,15 +98,16 @@ def _stored_samples(root: Path, record: RouteRecord) -> Iterator[dict[str, bytes
             yield members
 
 
-def dataset_clip(root: Path, record: RouteRecord, preset_name: str) -> ClipSource:
-    """A clip from a dataset's stored BEV of `preset_name` (the very rasters it stores)."""
+def dataset_clip(root: Path, record: RouteRecord, preset_name: str, schema: SampleSchema) -> ClipSource:
+    """A clip from a dataset's stored BEV of `preset_name` (the very rasters it stores; each
+    checked against the dataset's `schema` before it is decompressed)."""
     field = BEV_PREFIX + preset_name
     config = preset(preset_name)
 
     def clip(windows: Sequence[tuple[float, float]]) -> tuple[list[Clip], BevConfig]:
         clips: list[Clip] = [[] for _ in windows]
         for members in _stored_samples(root, record):
-            sample = decode_sample(members, {field})
+            sample = decode_sample(members, {field}, schema)
             time_s = float(sample["meta"]["time_s"])
             inside = _windows_of(time_s, windows)
             if inside and field in sample:
@@ -128,6 +131,7 @@ def _dataset(root: Path) -> ReportData:
             if problem:
                 raise PribootError(f"{root}: route {record.id}: {problem}; run priboot dataset verify {root}")
     bev = manifest.bev_presets[0] if manifest.bev_presets else None
+    schema = dataset_schema(root, manifest)
     routes = []
     for r in manifest.routes:
         s = r.score
@@ -136,7 +140,7 @@ def _dataset(root: Path) -> ReportData:
             ds=None if s is None else s.ds, rc=None if s is None else s.rc, irs=None if s is None else s.irs,
             km=0.0 if s is None else s.km, status=r.status.value, events=[] if s is None else list(s.events),
             town_source=r.route.town, edges=r.route.edges, start_offset_m=r.route.start_offset_m,
-            clip=dataset_clip(root, r, bev) if bev and r.frames else None, error=r.error,
+            clip=dataset_clip(root, r, bev, schema) if bev and r.frames else None, error=r.error,
         ))  # fmt: skip
     job = root / "job.toml"
     provenance = job.read_text() if job.is_file() else "(no job.toml in the dataset directory)"
