@@ -195,6 +195,7 @@ class Frame:
 MAX_COORDINATE_M = 1e7  # 10,000 km: any real network lies within it
 MAX_EXTENT_M = 30.0  # the longest road vehicle (an articulated bus or a long truck)
 MAX_SPEED_MPS = 100.0
+MAX_YAW_RAD = 4 * math.pi  # headings are wrapped to (-pi, pi]; SUMO's angles converted give at most 3 pi / 2
 
 
 def frame_problem(frame: Frame) -> str | None:
@@ -205,6 +206,9 @@ def frame_problem(frame: Frame) -> str | None:
     values = [ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps, ego.accel_mps2, ego.yaw_rate_radps, ego.steer_rad]
     if not all(math.isfinite(v) for v in values) or max(abs(ego.x_m), abs(ego.y_m)) > MAX_COORDINATE_M:
         return "the ego's pose, speed, acceleration, yaw rate and steer must be finite, within 10,000 km of the origin"
+    if abs(ego.yaw_rad) > MAX_YAW_RAD or abs(ego.yaw_rate_radps) > 100.0:
+        return (f"the ego's yaw {ego.yaw_rad:g} rad or yaw rate {ego.yaw_rate_radps:g} rad/s is not a heading "
+                "(|yaw| <= 4 pi, |yaw rate| <= 100 rad/s)")  # fmt: skip
     if abs(ego.speed_mps) > MAX_SPEED_MPS or abs(ego.accel_mps2) > 50.0 or abs(ego.steer_rad) > math.pi / 2:
         return (f"the ego's speed {ego.speed_mps:g} m/s, acceleration {ego.accel_mps2:g} m/s^2 or steer "
                 f"{ego.steer_rad:g} rad is beyond any road vehicle's")  # fmt: skip
@@ -216,6 +220,8 @@ def frame_problem(frame: Frame) -> str | None:
             return "every actor's pose and velocity must be finite"
         if np.abs(actors.pose[:, :2]).max() > MAX_COORDINATE_M or np.abs(actors.velocity_mps).max() > MAX_SPEED_MPS:
             return "an actor lies beyond 10,000 km of the origin or moves faster than any road user"
+        if np.abs(actors.pose[:, 2]).max() > MAX_YAW_RAD:
+            return "an actor's yaw is not a heading (|yaw| <= 4 pi)"
         if not ((actors.extent_m > 0.0) & (actors.extent_m <= MAX_EXTENT_M)).all():
             return f"every actor's length and width must be within (0, {MAX_EXTENT_M:g}] m"
     route = frame.route

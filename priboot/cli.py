@@ -413,7 +413,7 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:
-    from priboot.serve.protocol import DEFAULT_MAX_BATCH, DEFAULT_MAX_WAIT_MS, DEFAULT_PORT
+    from priboot.serve.protocol import DEFAULT_MAX_BATCH, DEFAULT_MAX_CLIENTS, DEFAULT_MAX_WAIT_MS, DEFAULT_PORT
 
     serve = sub.add_parser(
         "serve",
@@ -431,6 +431,9 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--max-wait-ms", type=float, default=DEFAULT_MAX_WAIT_MS,
                        help=f"longest a request waits for a batch (default {DEFAULT_MAX_WAIT_MS:g})")  # fmt: skip
     serve.add_argument("--threads", type=int, default=2, help="inference threads (default 2)")
+    serve.add_argument("--max-clients", type=int, default=DEFAULT_MAX_CLIENTS,
+                       help=f"connections at once (default {DEFAULT_MAX_CLIENTS}); more are refused at their "
+                            "handshake: it bounds the memory that requests take (protocol.md)")  # fmt: skip
     serve.add_argument(
         "--runtime", choices=RUNTIMES, default=None,
         help=f"where the network runs (default {DEFAULT_RUNTIME}; openvino-int8: int8 convolutions, several "
@@ -1052,7 +1055,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
     towns = tuple(t for t in args.towns.split(",") if t)
     server = make_server(
         args.checkpoint, args.host, args.port, args.max_batch, args.max_wait_ms, args.threads, towns,
-        runtime=args.runtime, calibration=args.calibration,
+        runtime=args.runtime, calibration=args.calibration, max_clients=args.max_clients,
     )  # fmt: skip
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())

@@ -471,7 +471,7 @@ def test_every_error_answer_carries_the_requests_id(server):
     from priboot.serve.client import ExpertClient
 
     with ExpertClient(server.address, timeout_s=10.0) as client:
-        too_large = wire.pack({"v": 1, "id": 4242, "op": "act", "bev": b"\0" * (5 << 20)})
+        too_large = wire.pack({"v": 1, "id": 4242, "op": "act", "bev": b"\0" * (server.max_request_bytes + 1)})
         long_session = wire.pack({"v": 1, "id": 4343, "op": "end_session", "session": "s" * (1 << 20)})
         for payload, request_id in ((too_large, 4242), (long_session, 4343)):
             reply = client.request(payload)

@@ -156,7 +156,7 @@ def test_malformed_requests_get_errors_and_the_server_goes_on(server):
         (pack(_request(**{**good, "bev": b"\x00" * 100})), "bev has 100 bytes"),
         (pack(_request(**{**good, "measurements": np.zeros(3, np.float32).tobytes()})), "measurements has 12 bytes"),
         (pack(_request(**{**good, "measurements": np.full(MEASUREMENT_SIZE, np.nan, np.float32).tobytes()})), "finite"),
-        (pack(_request(**{**good, "bev": b"\x00" * (5 << 20)})), "over the limit"),
+        (pack(_request(**{**good, "bev": b"\x00" * (server.max_request_bytes + 1)})), "over the limit"),
         (
             pack(
                 {
@@ -204,8 +204,9 @@ def test_hostile_requests_get_short_errors_the_served_towns_only_and_never_nan(s
     frame_request = {**_request(op="act_frame"), "session": "s", "frame": b"{}",
                      "route": {"edges": ["a"], "start_offset_m": 0.0}}  # fmt: skip
     with ExpertClient(server.address) as client:
-        for request in (_request(op="x" * (3 << 20)), {**_request(**good), "v": "v" * (3 << 20)},
-                        {**_request(**good), "bev_shape": ["s" * (3 << 20)]}):  # fmt: skip
+        long = 200_000  # over the 64 KiB a string field may have, within a request
+        for request in (_request(op="x" * long), {**_request(**good), "v": "v" * long},
+                        {**_request(**good), "bev_shape": ["s" * long]}):  # fmt: skip
             reply = client.request(pack(request))
             assert reply["ok"] is False and len(reply["error"]) <= 300 and len(pack(reply)) < 1024
         # act_frame opens no file a client names: a real file, a missing one and a spelling of a

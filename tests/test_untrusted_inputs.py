@@ -256,3 +256,158 @@ def test_an_index_that_points_past_its_tar_is_not_believed(tiny_dataset, tmp_pat
     index_path.write_bytes(orjson.dumps(index))
     again = GeneratedDataset(root)[3]  # the tar's own headers are read instead
     assert again["key"] == expected["key"] and np.array_equal(again["measurements"], expected["measurements"])
+
+
+# ---- the server's memory is bounded: its connections, and the bytes each may buffer ----------
+def _zmtp_peer(address: str):
+    """A raw TCP peer that speaks ZMTP 3.0 (NULL) as far as the READY command: a client that can
+    then send part of a message frame and stop, which no ZeroMQ socket would do."""
+    import socket
+
+    host, port = address.removeprefix("tcp://").rsplit(":", 1)
+    peer = socket.create_connection((host, int(port)), timeout=5)
+    peer.sendall(b"\xff" + bytes(8) + b"\x7f" + b"\x03\x00" + b"NULL".ljust(20, b"\0") + b"\0" + bytes(31))
+    ready = b"\x05READY" + b"\x0bSocket-Type" + (6).to_bytes(4, "big") + b"DEALER"
+    peer.sendall(b"\x04" + bytes([len(ready)]) + ready)
+    return peer
+
+
+def _rss_bytes() -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    raise AssertionError("no VmRSS")
+
+
+def _served(max_clients: int):
+    import threading
+
+    from priboot.serve.server import make_server
+
+    server = make_server(None, "127.0.0.1", 0, max_batch=8, max_wait_ms=1.0, threads=1, max_clients=max_clients)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    return server, thread
+
+
+def test_half_sent_frames_cannot_grow_the_servers_memory(tmp_path):
+    import contextlib
+    import time
+
+    from priboot.serve.client import ExpertClient
+
+    server, thread = _served(max_clients=32)
+    try:
+        before = _rss_bytes()
+        peers = []
+        for _ in range(20):  # each declares a 16 MiB frame and sends 4 MiB of it
+            peer = _zmtp_peer(server.address)
+            with contextlib.suppress(OSError):  # the server may drop it while it sends
+                peer.sendall(b"\x02" + (16 << 20).to_bytes(8, "big") + b"\0" * (4 << 20))
+            peers.append(peer)
+        time.sleep(0.5)
+        grown = _rss_bytes() - before
+        assert grown < 20 << 20, f"{grown / 2**20:.0f} MiB buffered for 20 half-sent frames"
+        for peer in peers:
+            peer.close()
+        with ExpertClient(server.address) as client:
+            info = client.info()  # still serving; its limits are in info
+            assert info["max_message_bytes"] == 2 * info["max_request_bytes"] < 2 << 20
+    finally:
+        server.stop()
+        thread.join(10)
+
+
+def test_a_server_takes_at_most_max_clients_and_says_so(tmp_path):
+    import numpy as np
+
+    from logs.errors import PribootError
+    from priboot.expert.features import straight_road_measurement
+    from priboot.serve.client import ExpertClient
+
+    server, thread = _served(max_clients=2)
+    try:
+        first, second = ExpertClient(server.address), ExpertClient(server.address)
+        assert first.info()["clients"] >= 1 and second.info()["max_clients"] == 2
+        with ExpertClient(server.address, timeout_s=1.0, retries=0) as third:
+            with pytest.raises(PribootError, match="refused this client.*--max-clients"):
+                third.info()
+        first.close()
+        with ExpertClient(server.address, timeout_s=5.0) as later:  # a place came free
+            bev = np.zeros((16, 144, 144), np.uint8)
+            assert later.act(bev, straight_road_measurement(5.0)).waypoints_m.shape[1] == 2
+            assert later.info()["refused_clients"] >= 1
+        second.close()
+    finally:
+        server.stop()
+        thread.join(10)
+
+
+def test_the_server_refuses_a_yaw_that_is_no_heading_and_a_command_that_is_not_one_hot(grid_town):
+    from logs.errors import PribootError
+    from logs.mcap_log import LogReader, read_log
+    from priboot.expert.features import LAYOUT, straight_road_measurement
+    from priboot.serve.client import ExpertClient
+
+    fixture = Path(__file__).parent / "fixtures" / "bev_drive.mcap"
+    _, frames = read_log(fixture)
+    with LogReader(fixture) as reader:
+        route = reader.metadata.route
+    frame = frames[40]
+    server, thread = _served(max_clients=4)
+    try:
+        with ExpertClient(server.address) as client:
+            for yaw in (1e308, -40.0):
+                spun = replace(frame, ego=replace(frame.ego, yaw_rad=yaw))
+                with pytest.raises(PribootError, match="yaw .* is not a heading"):
+                    client.act_frame("s", "grid", route["edges"], route["start_offset_m"], spun)
+            bev = np.zeros((16, 144, 144), np.uint8)
+            for command in ([0.5, 0.5, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0]):
+                meas = straight_road_measurement(5.0)
+                meas[LAYOUT.command_start :] = command
+                with pytest.raises(PribootError, match="must be one-hot"):
+                    client.act(bev, meas)
+            assert client.act(bev, straight_road_measurement(5.0, command=2)).waypoints_m.shape[1] == 2
+    finally:
+        server.stop()
+        thread.join(10)
+
+
+def test_an_int8_calibration_must_show_roads_and_fit_its_declared_sizes(tmp_path):
+    import zipfile
+
+    from logs.errors import PribootError
+    from priboot.expert.checkpoint import load_checkpoint
+    from priboot.expert.features import straight_road_measurement
+    from priboot.expert.runtime import load_calibration, save_calibration
+
+    model, _, _ = load_checkpoint(None)
+    meas = np.stack([straight_road_measurement(5.0)] * 4)
+    empty = tmp_path / "empty.calibration.npz"
+    save_calibration(empty, np.zeros((4, 16, 144, 144), np.uint8), meas)
+    with pytest.raises(PribootError, match="4 of its 4 BEVs show no road"):
+        load_calibration(empty, model.config)
+    bev = np.zeros((4, 16, 144, 144), np.uint8)
+    bev[:, 0, 60:90, :] = 255  # a road across every picture
+    bad_command = meas.copy()
+    bad_command[2, -4:] = 0.25
+    off = tmp_path / "off.calibration.npz"
+    save_calibration(off, bev, bad_command)
+    with pytest.raises(PribootError, match="observation 2: .*one-hot"):
+        load_calibration(off, model.config)
+    good = tmp_path / "good.calibration.npz"
+    save_calibration(good, bev, meas)
+    assert load_calibration(good, model.config)[0].shape == bev.shape
+    # a member whose .npy header claims a terabyte: refused before numpy allocates it
+    header = np.lib.format.header_data_from_array_1_0(np.zeros(1, np.uint8))
+    header["shape"] = (1 << 40,)
+    bomb = tmp_path / "bomb.calibration.npz"
+    with zipfile.ZipFile(bomb, "w") as archive:
+        import io
+
+        npy = io.BytesIO()
+        np.lib.format.write_array_header_1_0(npy, header)
+        archive.writestr("bev_u8.npy", npy.getvalue() + b"\0" * 16)
+        archive.writestr("measurements.npy", b"")
+    with pytest.raises(PribootError, match="claims 1099511627776 bytes"):
+        load_calibration(bomb, model.config)

@@ -8,7 +8,6 @@ content hash and the static part of the config (resolution and kinds).
 from __future__ import annotations
 
 import io
-import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
+from logs.npz import NPZ_ERRORS, read_npz
 from priboot.bev.config import BROKEN_MARKING, BevConfig
 from priboot.bev.polygon_fill import fill_polygons
 from priboot.map.geometry import dashes
@@ -30,6 +30,7 @@ _MARKING_WIDTH_M = 0.15
 _MARGIN_M = 60.0
 TILE_PX = 512
 TILED_ABOVE_BYTES = 96 * 1024 * 1024  # a grid larger than this is drawn in tiles, on demand
+MAX_CACHED_BYTES = TILED_ABOVE_BYTES + (1 << 20)  # larger grids are tiled, never cached: a file claiming more: unread
 MAX_TILES = 48  # per town and config: 48 x 512 x 512 x 8 planes = 100 MB at most
 # Static layers per (network hash, config digest), for the process: immutable once built and keyed
 # by content, so renderers of one town and config share one copy instead of holding several
@@ -251,12 +252,12 @@ def static_layers(
     layers = None
     if use_disk and path.is_file():
         try:
-            with np.load(path) as data:
-                layers = StaticLayers(
-                    data["image"], tuple(data["kinds"].tolist()), data["origin_m"], float(data["pixels_per_m"])
-                )
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # numpy checks the members' CRC-32s
-            layers = None  # a damaged cache file is rebuilt below
+            data = read_npz(path, ("image", "kinds", "origin_m", "pixels_per_m"), MAX_CACHED_BYTES)
+            layers = StaticLayers(
+                data["image"], tuple(data["kinds"].tolist()), data["origin_m"], float(data["pixels_per_m"])
+            )
+        except NPZ_ERRORS:  # damaged (read_npz checks the members' CRC-32s) or not ours
+            layers = None  # rebuilt below
     if layers is None:
         layers = StaticLayers.render(town, config)
         if use_disk:

@@ -73,7 +73,7 @@ class MeasurementLayout:
     def range_problem(self, measurement: np.ndarray) -> str | None:
         """Why a measurement vector (from the wire, say) cannot come from a road vehicle, or None:
         |speed| <= MAX_SPEED_MPS, |front-wheel angle| <= pi/2 rad, |acceleration| <= 50 m/s^2,
-        route points within ROUTE_POINT_RANGE_M of the ego, the command's slots within 0-1 (protocol.md)."""
+        route points within ROUTE_POINT_RANGE_M of the ego, the command one-hot (protocol.md)."""
         m = np.asarray(measurement, np.float64)
         if m.shape != (self.size,) or not np.isfinite(m).all():
             return f"measurements must be {self.size} finite numbers"
@@ -87,9 +87,9 @@ class MeasurementLayout:
         if np.abs(points).max() > ROUTE_POINT_RANGE_M:
             return f"measurements: a route point lies beyond {ROUTE_POINT_RANGE_M:g} m of the ego"
         command = m[self.command_start : self.size]
-        if not ((command >= 0.0) & (command <= 1.0)).all():
+        if not (np.isin(command, (0.0, 1.0)).all() and command.sum() == 1.0):
             return (f"measurements: the navigation command's slots ({self.command_start}-{self.size - 1}) "
-                    "must be within 0-1 (one-hot)")  # fmt: skip
+                    f"must be one-hot (one 1, the rest 0), got {command.tolist()}")  # fmt: skip
         return None
 
 

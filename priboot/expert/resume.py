@@ -23,7 +23,6 @@ from __future__ import annotations
 import io
 import pickle
 import random
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,12 +32,16 @@ import torch
 
 from logs.atomic import write_atomically, zip_damage
 from logs.errors import PribootError
+from logs.npz import NPZ_ERRORS, read_npz
 from priboot.expert.samples import Samples
 
 if TYPE_CHECKING:
     from priboot.expert.fit import History
     from priboot.expert.train_args import TrainArgs
 
+ROUND_ARRAYS = ("rasters", "raster_lengths", "measurements", "path_offsets", "speed_profile", "weight", "perturbed",
+                "perturbation")  # fmt: skip
+MAX_ROUND_BYTES = 4 << 30  # a round of 8 routes is ~100 MB
 STATE_VERSION = 4  # 2: path offsets (priboot.expert.path) instead of waypoints; 3: speed profiles; 4: weights_only
 _NOT_FINGERPRINTED = ("out", "threads", "render_workers", "rounds", "round_scenarios", "resume")
 
@@ -175,13 +178,15 @@ class TrainingState:
         if not path.is_file():
             return None
         try:
-            with np.load(path, allow_pickle=False) as data:
-                blob, lengths = data["rasters"].tobytes(), data["raster_lengths"]
-                ends = np.cumsum(lengths)
-                rasters = [blob[e - n : e] for e, n in zip(ends.tolist(), lengths.tolist(), strict=True)]
-                return Samples(rasters, data["measurements"], data["path_offsets"], data["speed_profile"],
-                               data["weight"], data["perturbed"], data["perturbation"])  # fmt: skip
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+            data = read_npz(path, ROUND_ARRAYS, MAX_ROUND_BYTES)
+            blob, lengths = data["rasters"].tobytes(), data["raster_lengths"]
+            if lengths.ndim != 1 or (lengths < 0).any() or int(lengths.sum()) != len(blob):
+                raise ValueError("its raster lengths do not add up to its rasters")
+            ends = np.cumsum(lengths)
+            rasters = [blob[e - n : e] for e, n in zip(ends.tolist(), lengths.tolist(), strict=True)]
+            return Samples(rasters, data["measurements"], data["path_offsets"], data["speed_profile"],
+                           data["weight"], data["perturbed"], data["perturbation"])  # fmt: skip
+        except NPZ_ERRORS as exc:
             raise PribootError(
                 f"round samples {path} cannot be read ({exc}); delete it to drive the round again"
             ) from None

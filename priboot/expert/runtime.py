@@ -36,8 +36,10 @@ import torch
 
 from logs.atomic import write_atomically
 from logs.errors import PribootError
+from logs.npz import NPZ_ERRORS, read_npz
 from logs.outputs import OutputKind
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
+from priboot.expert.features import LAYOUT
 from priboot.expert.model import ExpertNet, ModelConfig, check_inputs
 from priboot.paths import cache_dir
 
@@ -154,6 +156,7 @@ class OnnxRuntime:
 
 CALIBRATION_BATCH = 8
 CALIBRATION_OBSERVATIONS = 128  # what `priboot train` writes beside a checkpoint
+MAX_CALIBRATION_BYTES = 1 << 30  # 128 observations of the default BEV are 42 MB
 
 
 def calibration_path(checkpoint: Path) -> Path:
@@ -185,12 +188,10 @@ def load_calibration(path: Path | str, config: ModelConfig) -> tuple[np.ndarray,
     network's input shapes."""
     path = Path(path)
     try:
-        with np.load(path) as data:
-            bev, meas = (
-                np.ascontiguousarray(data["bev_u8"], np.uint8),
-                np.ascontiguousarray(data["measurements"], np.float32),
-            )
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # missing, cut short, not an npz
+        data = read_npz(path, ("bev_u8", "measurements"), MAX_CALIBRATION_BYTES)
+        bev = np.ascontiguousarray(data["bev_u8"], np.uint8)
+        meas = np.ascontiguousarray(data["measurements"], np.float32)
+    except NPZ_ERRORS as exc:  # missing, cut short, not an npz, a member larger than it holds
         raise PribootError(f"calibration {path}: not an .npz of bev_u8 and measurements ({exc})") from None
     try:
         check_inputs(config, bev.shape, meas.shape)
@@ -200,6 +201,15 @@ def load_calibration(path: Path | str, config: ModelConfig) -> tuple[np.ndarray,
         raise PribootError(f"calibration {path}: holds no observations; the int8 calibration needs at least one")
     if not np.isfinite(meas).all():
         raise PribootError(f"calibration {path}: its measurements hold NaN or infinite values")
+    problems = [(i, p) for i, row in enumerate(meas) if (p := LAYOUT.range_problem(row)) is not None]
+    if problems:
+        raise PribootError(f"calibration {path}: observation {problems[0][0]}: {problems[0][1]}")
+    # int8 ranges calibrated on empty rasters drive off float (an all-zero set: 0.9 m, 3.4 m/s):
+    # every observation must show road (the first channel of every preset: drivable or road)
+    roadless = np.flatnonzero(~bev[:, 0].reshape(len(bev), -1).any(axis=1))
+    if len(roadless):
+        raise PribootError(f"calibration {path}: {len(roadless)} of its {len(bev)} BEVs show no road (observation "
+                           f"{roadless[0]}); calibrate on observations of drives (priboot train writes them)")
     return bev, meas
 
 

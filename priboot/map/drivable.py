@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -18,6 +17,7 @@ from functools import lru_cache
 import numpy as np
 
 from logs.atomic import write_atomically
+from logs.npz import NPZ_ERRORS, read_npz
 from priboot.map.scanline import fill_spans, rows_slice, spans_by_row, touched_spans
 from priboot.paths import cache_dir
 
@@ -28,6 +28,7 @@ SAMPLE_SHIFT_PX = 0.5
 # A raster this large is kept on disk (it takes seconds to draw: 20 s for a 590 km city, 0.4 s
 # to read back); smaller ones are drawn in well under a second and are not.
 DISK_CACHE_ABOVE_BYTES = 4 << 20
+MAX_CACHED_BYTES = 2 << 30  # a cache file claiming more is not read (the 590 km city's raster is 81 MB)
 RASTER_VERSION = 1  # bump when the raster a town's polygons give changes
 
 
@@ -114,9 +115,9 @@ def cached_drivable_area(name: str, network_hash: str, build: Callable[[], Driva
     path = cache_dir() / "drivable" / f"{name.replace('/', '_')}-{network_hash[:16]}-v{RASTER_VERSION}.npz"
     if path.is_file():
         try:
-            with np.load(path) as data:
-                return DrivableArea.from_bits(data["bits"], data["origin_m"], float(data["resolution_m"]))
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # numpy checks the CRC-32s
+            data = read_npz(path, ("bits", "origin_m", "resolution_m"), MAX_CACHED_BYTES)
+            return DrivableArea.from_bits(data["bits"], data["origin_m"], float(data["resolution_m"]))
+        except NPZ_ERRORS:  # damaged (read_npz checks the CRC-32s) or not ours: drawn again
             pass
     area = build()
     if area.memory_bytes > DISK_CACHE_ABOVE_BYTES:

@@ -72,22 +72,34 @@ class ExpertClient:
         self._context = zmq.Context.instance()
         self._ids = itertools.count(1)
         self._socket: zmq.Socket | None = None
+        self._monitor: zmq.Socket
+        self.max_message_bytes: int | None = None  # the server's (its info), learnt before the first observation
         self._connect()
 
     def _connect(self) -> None:
-        if self._socket is not None:
-            self._socket.close(linger=0)
+        self._close_socket()
         self._socket = self._context.socket(zmq.DEALER)
         self._socket.setsockopt(zmq.LINGER, 0)
+        self._monitor = self._socket.get_monitor_socket(zmq.EVENT_HANDSHAKE_FAILED_AUTH)
         self._socket.connect(self.address)
+
+    def _close_socket(self) -> None:
+        if self._socket is not None:
+            self._socket.disable_monitor()
+            self._monitor.close(linger=0)
+            self._socket.close(linger=0)
+            self._socket = None
+
+    def _refused(self) -> bool:
+        """Whether the server refused this connection at its handshake (it serves no more clients)."""
+        return bool(self._monitor.poll(0))
 
     def request(self, message: dict[str, Any] | bytes) -> dict[str, Any]:
         """Send one request (a map, or packed bytes with their own id) and return the reply map."""
         payload = wire.pack(message) if isinstance(message, dict) else message
-        if len(payload) > wire.MAX_MESSAGE_BYTES:  # the server's ZeroMQ would drop the connection unanswered
-            raise PribootError(
-                f"request of {len(payload)} bytes is over the server's limit of {wire.MAX_MESSAGE_BYTES}; not sent"
-            )
+        limit = self.max_message_bytes or wire.MAX_MESSAGE_BYTES
+        if len(payload) > limit:  # the server's ZeroMQ would drop the connection unanswered
+            raise PribootError(f"request of {len(payload)} bytes is over the server's limit of {limit}; not sent")
         request_id = message.get("id") if isinstance(message, dict) else None
         for _ in range(self.retries + 1):
             assert self._socket is not None
@@ -101,6 +113,9 @@ class ExpertClient:
                     return reply
                 if reply.get("id") is None and reply.get("ok") is False:
                     return reply  # the server could not read this request's id: its error is this request's
+            if self._refused():
+                raise PribootError(f"the expert server at {self.address} refused this client: it serves as many "
+                                   "clients as it takes (--max-clients); close some, or start it with more")
             self._connect()  # the server may have restarted: a fresh connection for the next try
         raise PribootError(f"the expert server at {self.address} did not answer within {self.timeout_s:g} s")
 
@@ -111,11 +126,20 @@ class ExpertClient:
         return reply
 
     def info(self) -> dict[str, Any]:
-        return self._checked({"v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "info"})
+        info = self._checked({"v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "info"})
+        limit = info.get("max_message_bytes")
+        self.max_message_bytes = limit if isinstance(limit, int) and limit > 0 else wire.MAX_MESSAGE_BYTES
+        return info
+
+    def _learn_limits(self) -> None:
+        """The server's message limit, once: a larger request would be dropped unanswered."""
+        if self.max_message_bytes is None:
+            self.info()
 
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> ExpertReply:
         """The expert's decision for a BEV (C, H, W) and measurements (the BEV sent as
         `bev_encoding` says)."""
+        self._learn_limits()
         request_id = next(self._ids)
         bev_u8 = _as_bev_u8(bev_u8)
         if bev_u8.ndim != 3:
@@ -129,6 +153,7 @@ class ExpertClient:
 
     def act_frame(self, session: str, town: str, edges: list[str], start_offset_m: float, frame: Frame) -> ExpertReply:
         """The server rasterises `frame` (send a session's frames in order: history channels)."""
+        self._learn_limits()
         return self._parse(self._checked({
             "v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "act_frame", "session": session, "town": town,
             "route": {"edges": list(edges), "start_offset_m": float(start_offset_m)}, "frame": encode_frame(frame),
@@ -151,9 +176,7 @@ class ExpertClient:
             raise PribootError(f"expert server: malformed reply ({exc})") from None
 
     def close(self) -> None:
-        if self._socket is not None:
-            self._socket.close(linger=0)
-            self._socket = None
+        self._close_socket()
 
     def __enter__(self) -> ExpertClient:
         return self

@@ -31,10 +31,19 @@ ACCEPTED_VERSIONS = (1, 2)
 DEFAULT_PORT = 7701
 DEFAULT_MAX_BATCH = 32  # observations per network call at most
 DEFAULT_MAX_WAIT_MS = 2.0  # longest a request waits for a batch
-MAX_REQUEST_BYTES = 4 * 1024 * 1024  # larger requests get an error reply ...
-MAX_MESSAGE_BYTES = 4 * MAX_REQUEST_BYTES  # ... up to this; beyond it ZeroMQ drops the connection unanswered
+MAX_REQUEST_BYTES = 4 * 1024 * 1024  # the most any server answers; the client refuses to send more than ...
+MAX_MESSAGE_BYTES = 4 * MAX_REQUEST_BYTES  # ... this. A server's own limits (`info`) follow its model:
+REQUEST_MARGIN_BYTES = 256 * 1024  # beside the raw BEV: the other fields, a frame of ~4,000 actors
 MAX_ERROR_CHARS = 300
 MAX_QUEUED_REPLIES = 64  # per client; replies are at most a few KB, so a queue is bounded in bytes
+QUEUED_REQUESTS = 2  # whole requests buffered per client (a trainer has one out at a time; then TCP waits)
+DEFAULT_MAX_CLIENTS = 64  # connections at once; more are refused at their handshake
+
+
+def request_limit_bytes(bev_shape: tuple[int, int, int]) -> int:
+    """The largest request a server of a model with this BEV answers: the raw BEV and a margin,
+    within MAX_REQUEST_BYTES (up to twice it, an error reply; beyond, the connection is dropped)."""
+    return min(MAX_REQUEST_BYTES, bev_shape[0] * bev_shape[1] * bev_shape[2] + REQUEST_MARGIN_BYTES)
 OPS = ("info", "act", "act_frame", "end_session")
 
 

@@ -29,6 +29,7 @@ from priboot.expert.policy import ExpertPolicy
 from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.serve import protocol as wire
+from priboot.serve.gate import ConnectionGate
 from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
 from priboot.sim.routes import Route, validate_route
 from priboot.towns import recipe_names
@@ -62,29 +63,43 @@ class _Pending:
 
 
 class ExpertServer:
+    """What the server holds in memory is bounded (protocol.md, "Limits"): at most `max_clients`
+    connections (more are refused at their handshake), each with at most
+    `wire.QUEUED_REQUESTS` whole requests and one partly received message of at most
+    `max_message_bytes` buffered; `max_request_bytes` (default: the model's raw BEV plus
+    `wire.REQUEST_MARGIN_BYTES`) is the largest request answered, and up to twice that an
+    error reply still comes."""
+
     def __init__(
         self, policy: ExpertPolicy, address: str, max_batch: int = wire.DEFAULT_MAX_BATCH,
-        max_wait_ms: float = wire.DEFAULT_MAX_WAIT_MS,
-        max_request_bytes: int = wire.MAX_REQUEST_BYTES, model_hash: str = "",
+        max_wait_ms: float = wire.DEFAULT_MAX_WAIT_MS, max_request_bytes: int | None = None, model_hash: str = "",
+        max_clients: int = wire.DEFAULT_MAX_CLIENTS,
     ) -> None:  # fmt: skip
         if max_batch < 1 or not 0 <= max_wait_ms < math.inf:
             raise PribootError(f"max_batch must be >= 1 and max_wait_ms >= 0, got {max_batch}, {max_wait_ms}")
+        if max_clients < 1:
+            raise PribootError(f"max_clients must be >= 1, got {max_clients}")
         self.policy, self.max_batch, self.max_wait_s = policy, max_batch, max_wait_ms / 1000.0
-        self.max_request_bytes = max_request_bytes
         self.model_hash = model_hash
         c = policy.model.config
         self.bev_shape = (c.channels, c.height_px, c.width_px)
+        self.max_request_bytes = max_request_bytes or wire.request_limit_bytes(self.bev_shape)
+        self.max_message_bytes = 2 * self.max_request_bytes
         self.stats = BatchStats()
         self.stopping = Event()
-        self._context = zmq.Context.instance()
+        self._context = zmq.Context()  # its own: the gate's ZAP endpoint is one per context
         self._socket = self._context.socket(zmq.ROUTER)
         self._socket.setsockopt(zmq.LINGER, 0)
-        self._socket.setsockopt(zmq.MAXMSGSIZE, 4 * max_request_bytes)  # beyond this zmq drops the peer
+        self._socket.setsockopt(zmq.MAXMSGSIZE, self.max_message_bytes)  # beyond this zmq drops the peer
         self._socket.setsockopt(zmq.SNDHWM, wire.MAX_QUEUED_REPLIES)  # a client that never reads: replies dropped
+        self._socket.setsockopt(zmq.RCVHWM, wire.QUEUED_REQUESTS)  # a client that sends ahead: it waits
+        self.gate = ConnectionGate(self._context, self._socket, max_clients)
         try:
             self._socket.bind(address)
         except zmq.ZMQError as exc:
+            self.gate.stop()
             self._socket.close()
+            self._context.term()
             raise PribootError(f"cannot listen on {address}: {exc}") from None
         self.address = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self._pending: list[_Pending] = []
@@ -97,6 +112,7 @@ class ExpertServer:
     def serve_forever(self) -> None:
         poller = zmq.Poller()
         poller.register(self._socket, zmq.POLLIN)
+        self.gate.start()
         try:
             while not self.stopping.is_set():
                 timeout_ms = 100.0
@@ -109,7 +125,14 @@ class ExpertServer:
             while self._pending:  # answer what was accepted before stopping
                 self._run_batch()
         finally:
+            self.close()
+
+    def close(self) -> None:
+        """Release the port and the gate (serve_forever does it when it stops)."""
+        if not self._socket.closed:
+            self.gate.stop()
             self._socket.close()
+            self._context.term()
 
     def _batch_due(self) -> bool:
         """Full, or every client active in the last second is waiting (a trainer has one
@@ -265,7 +288,9 @@ class ExpertServer:
             "schema": SCHEMA_VERSION, "model": self.model_hash, "bev_config": self.policy.bev_config.to_dict(),
             "bev_shape": list(self.bev_shape), "measurement_size": MEASUREMENT_SIZE,
             "max_batch": self.max_batch, "max_wait_ms": self.max_wait_s * 1000.0, "stats": self.stats.to_dict(),
-            "towns": sorted(self._towns),
+            "towns": sorted(self._towns), "max_request_bytes": self.max_request_bytes,
+            "max_message_bytes": self.max_message_bytes, "max_clients": self.gate.max_clients,
+            "clients": self.gate.clients, "refused_clients": self.gate.refused,
         }  # fmt: skip
 
 
@@ -280,6 +305,7 @@ def _check_measurements(measurement: np.ndarray) -> None:
 def make_server(
     checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int,
     towns: tuple[str, ...] = (), runtime: str | None = None, calibration: str | None = None,
+    max_clients: int = wire.DEFAULT_MAX_CLIENTS,
 ) -> ExpertServer:  # fmt: skip
     """A server listening on host:port; `towns` are loaded now rather than on the first
     act_frame that names them (a town takes seconds to load, which would stall every client)."""
@@ -292,8 +318,9 @@ def make_server(
     torch.set_num_threads(threads)
     policy = ExpertPolicy.load(checkpoint, runtime=runtime, calibration=calibration)
     loaded = {name: Town.load(name) for name in towns}
-    server = ExpertServer(
-        policy, f"tcp://{host}:{port}", max_batch, max_wait_ms, model_hash=checkpoint_sha256(checkpoint)[:16]
-    )
+    if max_clients < 1:
+        raise PribootError(f"--max-clients must be >= 1, got {max_clients}")
+    server = ExpertServer(policy, f"tcp://{host}:{port}", max_batch, max_wait_ms,
+                          model_hash=checkpoint_sha256(checkpoint)[:16], max_clients=max_clients)  # fmt: skip
     server.preload(loaded)
     return server
