@@ -84,7 +84,7 @@ def check_checkpoint(job: JobSpec) -> None:
 
         load_checkpoint(job.checkpoint or None)
     if is_agent_spec(job.agent):  # a user's agent file loads and makes an agent, here, once
-        load_agent(job.agent, job.agent_config or None)
+        load_agent(job.agent, job.agent_config or None, job.agent_timeout_s)
 
 
 def _run(

@@ -20,6 +20,7 @@ from logs.errors import PribootError
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
 from priboot.scenarios import KINDS
 from priboot.sim.agent_file import agent_files, is_agent_spec, resolve_agent_spec
+from priboot.sim.agent_guard import DEFAULT_AGENT_TIMEOUT_S
 from priboot.towns import absolute_town
 
 FIELDS = ("bev", "measurements", "expert", "boxes", "signals", "frame", "camera", "lidar")
@@ -78,6 +79,9 @@ class JobSpec:
         "blind or idle; or your own: path/to/agent.py:Name or package.module:Name",
     )
     agent_config: str = _doc("", "a file handed to your own agent's setup(config_path); \"\" is none")
+    agent_timeout_s: float = _doc(
+        DEFAULT_AGENT_TIMEOUT_S, "your own agent's wall-clock limit a call (load, reset, act): past it the route fails",
+    )
     checkpoint: str = _doc("", 'the expert\'s checkpoint (.pt); "" is the shipped one')
     workers: int = _doc(2, "worker processes, one SUMO world each (with --backend ray: routes in flight)")
     retries: int = _doc(2, "extra tries for a route whose world fails, before it is marked failed")
@@ -106,9 +110,9 @@ class JobSpec:
 
     def fingerprint(self) -> str:
         """What makes two jobs write the same dataset: everything but where and how fast (out,
-        workers, retries), plus the checkpoint's bytes (a retrained expert is another job)."""
+        workers, retries, the agent's time limit), plus the checkpoint's bytes (a retrained expert is another job)."""
         data = self.to_dict()
-        for key in ("out", "workers", "retries"):
+        for key in ("out", "workers", "retries", "agent_timeout_s"):
             data.pop(key)
         if not data["routes"].get("scenarios"):
             data["routes"].pop("scenarios", None)  # a job from before scenarios keeps its fingerprint (it resumes)
@@ -161,6 +165,8 @@ def validate_job(job: JobSpec, where: str) -> None:
         raise _fail(where, "checkpoint", f"names no file: {job.checkpoint}")
     if job.workers < 1:
         raise _fail(where, "workers", f"must be >= 1, got {job.workers}")
+    if not 0 < job.agent_timeout_s < float("inf"):
+        raise _fail(where, "agent_timeout_s", f"must be a number of seconds > 0, got {job.agent_timeout_s}")
     if job.retries < 0:
         raise _fail(where, "retries", f"must be >= 0, got {job.retries}")
     if not 0.0 <= job.min_ds <= 100.0:

@@ -129,7 +129,7 @@ def generate_route(task: RouteTask, job: JobSpec, out_dir: str, attempt: int = 1
     try:
         state = worker_state()
         town = state.town(task.route.town)
-        agent = state.agent(job.agent, agent_argument(job.agent, job.checkpoint, job.agent_config))
+        agent = state.agent(job.agent, agent_argument(job.agent, job.checkpoint, job.agent_config), job.agent_timeout_s)
         labelled = job.agent != "expert" and "expert" in job.store.fields
         labeller = state.agent("expert", job.checkpoint) if labelled else None
         storing = StoringAgent(task, job, agent, labeller, writer)

@@ -97,6 +97,12 @@ def _add_scenarios(sub: argparse._SubParsersAction) -> None:
     ssub.add_parser("list", help="each kind: its names, what happens, its timeout and parameters")
 
 
+def _add_agent_timeout(parser: argparse.ArgumentParser, past_it: str, default: float | None = 30.0) -> None:
+    parser.add_argument("--agent-timeout-s", type=float, default=default, metavar="S",
+                        help=f"your own agent's wall-clock limit for each call (its loading, reset, act), in "
+                             f"seconds (default 30); past it, {past_it}")  # fmt: skip
+
+
 def _add_drive(sub: argparse._SubParsersAction) -> None:
     drive = sub.add_parser(
         "drive",
@@ -109,6 +115,7 @@ def _add_drive(sub: argparse._SubParsersAction) -> None:
                        "blind); or your own: path/to/agent.py:Name or package.module:Name")  # fmt: skip
     drive.add_argument("--agent-config", default=None, metavar="FILE",
                        help="handed to your own agent's setup(config_path)")  # fmt: skip
+    _add_agent_timeout(drive, "the drive stops with an error naming the call and the step")
     drive.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     drive.add_argument("--log-dir", type=Path, default=None, help="also write a log (.mcap) of each drive here")
     drive.add_argument("--routes", type=Path, default=None, help="route-set JSON file")
@@ -310,6 +317,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
                        "path/to/agent.py:Name or package.module:Name (files in --out/<Name>/)")  # fmt: skip
     bench.add_argument("--agent-config", default=None, metavar="FILE",
                        help="handed to your own agent's setup(config_path), in every worker")  # fmt: skip
+    _add_agent_timeout(bench, "the route is left out of the figures as failed, and the run goes on")
     bench.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
     bench.add_argument("--suite", default="small", help="a shipped suite name (small, standard) or a suite .json")
     bench.add_argument("--out", type=Path, required=True, help="directory for the results files and summary.json")
@@ -367,6 +375,8 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
                           "package.module:Name")  # fmt: skip
     generate.add_argument("--agent-config", default=None, metavar="FILE",
                           help="handed to your own agent's setup(config_path) (overrides agent_config)")  # fmt: skip
+    _add_agent_timeout(generate, "the route fails with that reason and the job goes on (overrides agent_timeout_s)",
+                       default=None)  # fmt: skip
     generate.add_argument("--workers", type=int, default=None, help="worker processes (overrides the job's workers)")
     generate.add_argument(
         "--seeds",
@@ -595,6 +605,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
     from logs.mcap_log import LOG_SUFFIX
     from metrics.results import score_outcome
     from priboot.map.town import Town, cached_town
+    from priboot.sim.agent_guard import check_timeout
     from priboot.sim.agents import make_agent, takes_checkpoint
     from priboot.sim.recorder import record_drive
     from priboot.sim.routes import load_routes, route_file_name, sample_routes
@@ -603,7 +614,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
     rules = _scoring_rules(args)
     _claim_scoring_outputs(args, inputs=[] if args.routes is None else [args.routes])
     name, agent_file = _agent_and_file(args.agent, args.checkpoint, args.agent_config)
-    agent = make_agent(name, agent_file)
+    agent = make_agent(name, agent_file, check_timeout(args.agent_timeout_s))
     towns: dict[str, Town] = {}
     if args.routes is not None:
         routes = load_routes(args.routes)
@@ -932,7 +943,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
         return
     job = load_job(args.job) if args.job is not None else JobSpec()
     overrides = {"out": args.out, "workers": args.workers, "min_ds": args.min_ds, "agent": args.agent,
-                 "agent_config": args.agent_config}  # fmt: skip
+                 "agent_config": args.agent_config, "agent_timeout_s": args.agent_timeout_s}  # fmt: skip
     job = replace(job, **{k: v for k, v in overrides.items() if v is not None})
     if args.seeds is not None:
         job = replace(job, routes=replace(job.routes, seeds=args.seeds))  # checked as a job file's seeds are
@@ -996,6 +1007,7 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     from priboot.benchmark.run import report_table, run_suite
     from priboot.benchmark.suite import load_suite
     from priboot.sim.agent_file import agent_label, is_agent_spec, resolve_agent_spec
+    from priboot.sim.agent_guard import check_timeout
     from priboot.sim.agents import agent_argument, make_agent, takes_checkpoint
 
     if args.workers < 1:
@@ -1013,8 +1025,9 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     if args.checkpoint is not None and not any(takes_checkpoint(a) for a in agents):
         raise PribootError(f"--checkpoint is for the expert agent, not {', '.join(agents)}")
     config = _agent_config(args.agent_config, agents)
-    sensors = {name: tuple(make_agent(name, agent_argument(name, args.checkpoint or "", config) or None).sensors)
-               for name in agents}  # fmt: skip
+    timeout_s = check_timeout(args.agent_timeout_s)
+    sensors = {name: tuple(make_agent(name, agent_argument(name, args.checkpoint or "", config) or None,
+                                      timeout_s).sensors) for name in agents}  # fmt: skip
     suite_file = Path(args.suite) if args.suite.endswith(".json") else None
     if args.report:
         from logs.outputs import claim_output
@@ -1025,7 +1038,7 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
         claim_output(default_report_path(args.out), REPORT, args.overwrite, inputs)
     report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
                        sensors, not args.no_progress, keep_logs=args.report, overwrite=args.overwrite,
-                       agent_config=config, suite_file=suite_file)  # fmt: skip
+                       agent_config=config, suite_file=suite_file, agent_timeout_s=timeout_s)  # fmt: skip
     print(report_table(report))
     where = args.out if len(agents) == 1 else args.out / "<agent>"
     print(f"wrote {where}/<condition>.json and {where}/summary.json")

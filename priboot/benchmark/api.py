@@ -23,6 +23,7 @@ from logs.errors import PribootError
 from priboot.benchmark.run import BenchmarkReport, run_suite
 from priboot.benchmark.suite import Suite, load_suite
 from priboot.sim.agent_file import load_agent
+from priboot.sim.agent_guard import DEFAULT_AGENT_TIMEOUT_S
 
 
 def factory_spec(factory: Callable[[], Any]) -> str:
@@ -50,6 +51,7 @@ def benchmark_agent(
     progress: bool = True,
     overwrite: bool = False,
     keep_logs: bool = False,
+    agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S,
 ) -> BenchmarkReport:
     """Drive every route of `suite` (a shipped name or a Suite) with the agent the factory
     makes, in `workers` processes, score each (lb2), write the results files and summary.json
@@ -61,8 +63,9 @@ def benchmark_agent(
     config = str(Path(agent_config).resolve()) if agent_config else ""
     if config and not Path(config).is_file():
         raise PribootError(f"agent_config: no such file: {agent_config}")
-    sensors = load_agent(spec, config or None).sensors
+    sensors = load_agent(spec, config or None, agent_timeout_s).sensors
     chosen = suite if isinstance(suite, Suite) else load_suite(suite)
     suite_file = Path(suite) if isinstance(suite, str) and suite.endswith(".json") else None
     return run_suite(chosen, (spec,), "", Path(out), workers, fresh_autopilot, {spec: sensors}, progress,
-                     keep_logs=keep_logs, overwrite=overwrite, agent_config=config, suite_file=suite_file)  # fmt: skip
+                     keep_logs=keep_logs, overwrite=overwrite, agent_config=config, suite_file=suite_file,
+                     agent_timeout_s=agent_timeout_s)  # fmt: skip

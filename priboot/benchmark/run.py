@@ -5,6 +5,7 @@ condition and one table per condition beside the autopilot's figures."""
 from __future__ import annotations
 
 import os
+import sys
 from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -18,6 +19,7 @@ import orjson
 from tqdm import tqdm
 
 from logs.atomic import write_atomically
+from logs.errors import PribootError
 from logs.json_file import json_kind
 from logs.mcap_log import LOG, LOG_SUFFIX
 from logs.outputs import check_file_name, claim_output, claim_outputs
@@ -28,6 +30,7 @@ from metrics.scores import DEFAULT_IRS_LAMBDA
 from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suite
 from priboot.report.table import format_table
 from priboot.sim.agent_file import agent_files, agent_label, is_agent_spec
+from priboot.sim.agent_guard import DEFAULT_AGENT_TIMEOUT_S
 from priboot.sim.agents import agent_argument, takes_checkpoint
 from priboot.sim.processes import die_with_parent
 from priboot.sim.routes import Route, route_file_name, route_from_dict, route_to_dict
@@ -47,7 +50,7 @@ class BenchmarkReport:
     autopilot: dict[str, dict[str, Any] | None]  # condition -> the autopilot's (stored or fresh)
 
 
-def _drive(job: tuple[str, str, str, dict, str]) -> tuple[str, str, ScoredRoute]:
+def _drive(job: tuple[str, str, str, dict, str, float]) -> tuple[str, str, ScoredRoute]:
     import torch
 
     from priboot.sim.recorder import record_drive
@@ -55,11 +58,11 @@ def _drive(job: tuple[str, str, str, dict, str]) -> tuple[str, str, ScoredRoute]
     from priboot.sim.worker_state import worker_state
 
     torch.set_num_threads(1)  # the same arithmetic in every worker
-    condition, agent_name, agent_file, route_dict, log = job  # agent_file: make_agent's (agent_argument)
+    condition, agent_name, agent_file, route_dict, log, agent_timeout_s = job  # agent_file: make_agent's
     route = route_from_dict(route_dict)
     state = worker_state()
     town = state.town(route.town)
-    agent = state.agent(agent_name, agent_file)
+    agent = state.agent(agent_name, agent_file, agent_timeout_s)
     result = record_drive(town, route, agent, Path(log)) if log else drive_route(town, route, agent)
     scored = score_outcome(result.outcome, rule_set(RULES), DEFAULT_IRS_LAMBDA, result.duration_system_s,
                            Path(log).name if log else "", agent=agent_name)  # fmt: skip
@@ -116,9 +119,11 @@ def _drive_batch(
     drive: Callable[[tuple], tuple],
     scored: dict[int, ScoredRoute],
     bar: tqdm,
+    failed: dict[int, str],
 ) -> tuple[list[int], list[int]]:
-    """Drive jobs `batch` with `width` at a time into `scored`; if a worker dies, stop and return
-    (the jobs in flight then, the jobs not started), else ([], [])."""
+    """Drive jobs `batch` with `width` at a time into `scored` (a drive that fails with a
+    PribootError, a user agent's AgentError above all, into `failed` with its line); if a worker
+    dies, stop and return (the jobs in flight then, the jobs not started), else ([], [])."""
     todo, in_flight = list(batch), {}
     with ProcessPoolExecutor(max_workers=width, mp_context=get_context("spawn"), initializer=die_with_parent,
                              initargs=(os.getpid(),)) as pool:  # fmt: skip
@@ -129,7 +134,10 @@ def _drive_batch(
             done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
             try:
                 for future in done:
-                    scored[in_flight[future]] = future.result()[2]
+                    try:
+                        scored[in_flight[future]] = future.result()[2]
+                    except PribootError as exc:
+                        failed[in_flight[future]] = str(exc)
                     del in_flight[future]
                     bar.update()
             except BrokenProcessPool:
@@ -147,6 +155,7 @@ def drive_conditions(
     drive: Callable[[tuple], tuple] | None = None,
     log_dirs: dict[str, Path] | None = None,
     agent_config: str = "",
+    agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S,
 ) -> dict[tuple[str, str], list[ScoredRoute]]:
     """(condition, agent) -> scored routes, in the suite's route order. A route whose worker
     process dies (SUMO itself crashed) is driven again alone; if it crashes alone it is left out
@@ -158,24 +167,32 @@ def drive_conditions(
         where = (log_dirs or {}).get(agent)
         return str(condition_log(where, condition, route)) if where is not None else ""
 
-    jobs = [(c.name, a, agent_argument(a, checkpoint, agent_config), route_to_dict(r), log_path(a, c.name, r))
-            for c in conditions for r in c.routes for a in agents]  # fmt: skip
+    jobs = [(c.name, a, agent_argument(a, checkpoint, agent_config), route_to_dict(r), log_path(a, c.name, r),
+             agent_timeout_s) for c in conditions for r in c.routes for a in agents]  # fmt: skip
     scored: dict[int, ScoredRoute] = {}
+    failed: dict[int, str] = {}
     bar = tqdm(total=len(jobs), desc="benchmark", unit="route", disable=not progress)
     queue, suspects = list(range(len(jobs))), []
     while queue or suspects:
         if not suspects:
-            suspects, queue = _drive_batch(queue, workers, jobs, drive or _drive, scored, bar)
+            suspects, queue = _drive_batch(queue, workers, jobs, drive or _drive, scored, bar, failed)
             continue
         i = suspects.pop(0)  # after a crash, the routes that were in flight run one at a time
-        if _drive_batch([i], 1, jobs, drive or _drive, scored, bar)[0]:
-            condition, agent, _, route, _ = jobs[i]
+        if _drive_batch([i], 1, jobs, drive or _drive, scored, bar, failed)[0]:
+            condition, agent, _, route, *_ = jobs[i]
             if crashed is not None:
                 crashed.append({"condition": condition, "agent": agent, "route": route["id"], "town": route["town"]})
             tqdm.write(f"priboot: route {route['id']} ({route['town']}, {agent}) crashed its worker process "
-                       "(SUMO itself); left out of the figures")  # fmt: skip
+                       "(SUMO itself); left out of the figures", file=sys.stderr)  # fmt: skip
             bar.update()
     bar.close()
+    for i, error in sorted(failed.items()):
+        condition, agent, _, route, *_ = jobs[i]
+        if crashed is not None:
+            crashed.append({"condition": condition, "agent": agent, "route": route["id"], "town": route["town"],
+                            "error": error})  # fmt: skip
+        tqdm.write(f"priboot: route {route['id']} ({route['town']}, {agent_label(agent)}) failed, left out of the "
+                   f"figures: {error}", file=sys.stderr)  # fmt: skip
     driven: dict[tuple[str, str], list[ScoredRoute]] = {(c.name, a): [] for c in conditions for a in agents}
     for i, (condition, agent, *_) in enumerate(jobs):
         if i in scored:
@@ -216,6 +233,7 @@ def run_suite(
     suite: Suite, agents: tuple[str, ...], checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
     sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True, keep_logs: bool = False,
     overwrite: bool = False, agent_config: str = "", suite_file: Path | None = None,
+    agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S,
 ) -> BenchmarkReport:  # fmt: skip
     """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
     agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
@@ -237,7 +255,7 @@ def run_suite(
     crashed: list[dict[str, str]] = []
     log_dirs = {a: agent_out(out, agents, a) / "logs" for a in agents} if keep_logs else None
     driven = drive_conditions(suite.conditions, driving, checkpoint, workers, progress, crashed, log_dirs=log_dirs,
-                              agent_config=agent_config)  # fmt: skip
+                              agent_config=agent_config, agent_timeout_s=agent_timeout_s)  # fmt: skip
     reference: dict[str, dict[str, Any] | None] = {}
     for condition in suite.conditions:
         if "autopilot" in driving:
@@ -307,7 +325,7 @@ def report_table(report: BenchmarkReport) -> str:
             if f is None:
                 continue
             per_km = ", ".join(f"{short[k]} {v:.2f}" for k, v in sorted(f.get("per_km", {}).items())) or "-"
-            routes = f"{f['routes']}" + (f" (+{f['crashed']} crashed)" if f.get("crashed") else "")
+            routes = f"{f['routes']}" + (f" (+{f['crashed']} failed)" if f.get("crashed") else "")
             rows.append([name, who, routes, f"{f['ds']:.1f}", f"{f['rc']:.1f}", f"{f['irs']:.1f}",
                          f"{f['km']:.1f}", per_km])  # fmt: skip
     title = f"suite {report.suite.name} v{report.suite.suite_version}, rules {RULES}"

@@ -19,7 +19,6 @@ import importlib
 import importlib.util
 import re
 import sys
-import traceback
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +26,7 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
+from priboot.sim.agent_guard import DEFAULT_AGENT_TIMEOUT_S, AgentError, check_timeout, checked_command, guarded
 from priboot.sim.vehicle import Command, EgoDriver
 
 _SPEC = re.compile(r"(?P<source>[^:]+):(?P<entry>[A-Za-z_][A-Za-z0-9_.]*)")
@@ -76,11 +76,11 @@ def agent_files(spec: str, config: str | None) -> list[Path]:
     return [p for p in (*files, *([Path(config)] if config else [])) if p.is_file()]
 
 
-def _module(spec: str) -> Any:
+def _module(spec: str, timeout_s: float) -> Any:
     source, _ = _parts(spec)
     try:
         if not _is_file(source):
-            return importlib.import_module(source)
+            return guarded(repr(spec), f"importing {source}", timeout_s, None, importlib.import_module, source)
         path = Path(source)
         if not path.is_file():
             raise PribootError(f"agent {spec!r}: no such file: {source}")
@@ -94,26 +94,17 @@ def _module(spec: str) -> Any:
         module = importlib.util.module_from_spec(found)
         sys.modules[name] = module
         try:
-            found.loader.exec_module(module)
+            guarded(repr(spec), f"loading {source}", timeout_s, str(path), found.loader.exec_module, module)
         except BaseException:
             del sys.modules[name]
             raise
         return module
-    except PribootError:
+    except AgentError as exc:
+        if isinstance(exc.__context__, SyntaxError):  # a file that does not parse: where, as Python says it
+            error = exc.__context__
+            raise AgentError(f"agent {spec!r}: loading {source} failed: SyntaxError: {error.msg} "
+                             f"({error.filename}:{error.lineno})") from None  # fmt: skip
         raise
-    except Exception as exc:  # the user's file: whatever it raises, one line naming it and where
-        raise PribootError(f"agent {spec!r}: loading {source} failed: {_where(exc)}") from exc
-
-
-def _where(exc: BaseException) -> str:
-    """`Type: message (file:line)` of the innermost frame of the user's code."""
-    if isinstance(exc, SyntaxError):
-        return f"SyntaxError: {exc.msg} ({exc.filename}:{exc.lineno})"
-    frames = traceback.extract_tb(exc.__traceback__)
-    theirs = [f for f in frames if "importlib" not in f.filename and f.filename != __file__]
-    inner = theirs[-1] if theirs else None
-    at = f" ({inner.filename}:{inner.lineno})" if inner is not None else ""
-    return f"{type(exc).__name__}: {exc}{at}".replace("\n", " ")
 
 
 class LoadedAgent:
@@ -124,9 +115,11 @@ class LoadedAgent:
     driver: EgoDriver
     sensors: tuple[str, ...]
 
-    def __init__(self, spec: str, inner: Any) -> None:
-        self.spec, self.inner = spec, inner
+    def __init__(self, spec: str, inner: Any, timeout_s: float = DEFAULT_AGENT_TIMEOUT_S) -> None:
+        self.spec, self.inner, self.timeout_s = spec, inner, timeout_s
         self.name = agent_label(spec)
+        source, _ = _parts(spec)
+        self.source = source if _is_file(source) else None
         driver = getattr(inner, "driver", EgoDriver.EXTERNAL)
         if isinstance(driver, str):
             try:
@@ -140,21 +133,30 @@ class LoadedAgent:
         if isinstance(sensors, str) or not all(isinstance(s, str) for s in sensors):
             raise PribootError(f"agent {spec!r}: sensors must be a sequence of names, got {sensors!r}")
         self.sensors = tuple(sensors)
-        if hasattr(inner, "attach_world"):
-            self.attach_world = inner.attach_world
+        if callable(getattr(inner, "attach_world", None)):
+            self.attach_world = self._attach_world
+
+    def _call(self, call: str, fn: Any, *args: Any) -> Any:
+        return guarded(repr(self.spec), call, self.timeout_s, self.source, fn, *args)
+
+    def _attach_world(self, world: Any) -> None:
+        self._call("attach_world", self.inner.attach_world, world)
 
     def reset(self, town: Town, path: RoutePath) -> None:
-        self.inner.reset(town, path)
+        self._call("reset", self.inner.reset, town, path)
 
     def act(self, frame: Frame) -> Command | None:
-        return self.inner.act(frame)
+        command = self._call(f"act at step {frame.step}", self.inner.act, frame)
+        return checked_command(repr(self.spec), frame.step, command, self.driver is EgoDriver.EXTERNAL)
 
 
-def load_agent(spec: str, config: str | None = None) -> LoadedAgent:
+def load_agent(spec: str, config: str | None = None, timeout_s: float = DEFAULT_AGENT_TIMEOUT_S) -> LoadedAgent:
     """The agent `spec` names, made and set up with `config`; PribootError (one line) for a
-    file that does not load, an entry point it lacks, one that fails or makes no agent."""
-    _, entry = _parts(spec)
-    module = _module(spec)
+    file that does not load, an entry point it lacks, one that fails, exits, blocks past
+    `timeout_s` (each call) or makes no agent (priboot.sim.agent_guard)."""
+    source, entry = _parts(spec)
+    timeout_s = check_timeout(timeout_s)
+    module = _module(spec, timeout_s)
     factory: Any = module
     for part in entry.split("."):
         factory = getattr(factory, part, None)
@@ -162,19 +164,14 @@ def load_agent(spec: str, config: str | None = None) -> LoadedAgent:
             raise PribootError(f"agent {spec!r}: {entry!r} is not defined there")
     if not callable(factory):
         raise PribootError(f"agent {spec!r}: {entry!r} is not a class or function")
-    try:
-        inner = factory()
-    except Exception as exc:
-        raise PribootError(f"agent {spec!r}: {entry}() failed: {_where(exc)}") from exc
+    file = source if _is_file(source) else None
+    inner = guarded(repr(spec), f"{entry}()", timeout_s, file, factory)
     missing = [m for m in ("reset", "act") if not callable(getattr(inner, m, None))]
     if missing:
         raise PribootError(f"agent {spec!r}: {entry}() made no agent (it lacks {' and '.join(missing)})")
     setup = getattr(inner, "setup", None)
     if callable(setup):
-        try:
-            setup(config)
-        except Exception as exc:
-            raise PribootError(f"agent {spec!r}: setup({config!r}) failed: {_where(exc)}") from exc
+        guarded(repr(spec), f"setup({config!r})", timeout_s, file, setup, config)
     elif config:
         raise PribootError(f"agent {spec!r}: --agent-config given, but the agent has no setup(config_path)")
-    return LoadedAgent(spec, inner)
+    return LoadedAgent(spec, inner, timeout_s)

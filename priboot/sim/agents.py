@@ -10,6 +10,7 @@ from logs.frame import Frame
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.agent_file import DEFAULT_SENSORS, is_agent_spec, load_agent
+from priboot.sim.agent_guard import DEFAULT_AGENT_TIMEOUT_S
 from priboot.sim.sensors import EXPERT_SENSORS, PRIVILEGED_SENSORS
 from priboot.sim.split_agent import SplitAgent, split_halves
 from priboot.sim.vehicle import Command, EgoDriver, SpeedSteer, VehicleParams, pure_pursuit_steer
@@ -124,12 +125,13 @@ def agent_argument(name: str, checkpoint: str, agent_config: str) -> str:
     return checkpoint if takes_checkpoint(name) else agent_config if is_agent_spec(name) else ""
 
 
-def make_agent(name: str, checkpoint: str | None = None) -> Agent:
+def make_agent(name: str, checkpoint: str | None = None, agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S) -> Agent:
     """An agent by name (a split driver `speed=A+path=B` too, priboot.sim.split_agent), or a
     user's agent `path/to/agent.py:Name` / `package.module:Name` (priboot.sim.agent_file);
-    `checkpoint` is the expert's (default: the shipped one), or the user agent's config."""
+    `checkpoint` is the expert's (default: the shipped one), or the user agent's config, whose
+    every call runs under `agent_timeout_s` (priboot.sim.agent_guard)."""
     if is_agent_spec(name):
-        return load_agent(name, checkpoint or None)
+        return load_agent(name, checkpoint or None, agent_timeout_s)
     halves = split_halves(name)
     if halves is not None:
         speed, path = (make_agent(half, checkpoint if half == "expert" else None) for half in halves)

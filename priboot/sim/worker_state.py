@@ -15,6 +15,7 @@ from typing import Any
 from priboot.bev.config import preset
 from priboot.bev.render import BevRenderer
 from priboot.map.town import Town, cached_town
+from priboot.sim.agent_guard import DEFAULT_AGENT_TIMEOUT_S
 from priboot.sim.agents import make_agent
 
 
@@ -22,23 +23,24 @@ from priboot.sim.agents import make_agent
 class WorkerState:
     pid: int = field(default_factory=os.getpid)
     towns: dict[str, Town] = field(default_factory=dict)
-    agents: dict[tuple[str, str], Any] = field(default_factory=dict)
+    agents: dict[tuple[str, str, float], Any] = field(default_factory=dict)
     renderers: dict[tuple[str, str], BevRenderer] = field(default_factory=dict)
     sensors: dict[tuple[str, str], Any] = field(default_factory=dict)  # (network hash, kind): camera, scanner
 
     def town(self, source: str) -> Town:
         return cached_town(self.towns, source)
 
-    def agent(self, name: str, checkpoint: str) -> Any:
-        """The process's agent `name` ("" checkpoint: the shipped one). An expert's torch runs
-        on one thread: the same arithmetic in every worker, so outputs are byte-identical."""
-        key = (name, checkpoint)
+    def agent(self, name: str, checkpoint: str, agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S) -> Any:
+        """The process's agent `name` ("" checkpoint: the shipped one; a user's agent's calls
+        limited to `agent_timeout_s` each). An expert's torch runs on one thread: the same
+        arithmetic in every worker, so outputs are byte-identical."""
+        key = (name, checkpoint, agent_timeout_s)
         if key not in self.agents:
             if name == "expert":
                 import torch
 
                 torch.set_num_threads(1)
-            self.agents[key] = make_agent(name, checkpoint or None)
+            self.agents[key] = make_agent(name, checkpoint or None, agent_timeout_s)
         return self.agents[key]
 
     def camera(self, town: Town) -> Any:

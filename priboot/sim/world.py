@@ -24,7 +24,7 @@ import contextlib
 import math
 import sys
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -150,6 +150,14 @@ _WARNED_NO_SIDEWALKS: set[str] = set()  # towns whose lack of sidewalks was said
 def world_is_open() -> bool:
     """Whether this process already runs a World (libsumo allows one)."""
     return _active_world is not None
+
+
+
+def _finite_command(command: Any) -> bool:
+    try:
+        return all(math.isfinite(v) for v in astuple(command))
+    except TypeError:  # not a dataclass of numbers
+        return False
 
 
 class World:
@@ -482,6 +490,9 @@ class World:
         if self.driver is EgoDriver.EXTERNAL:
             if command is None:
                 raise PribootError("an externally driven ego needs a command every step")
+            if not _finite_command(command):
+                raise PribootError(f"step {self.step_count}: the command {command} is not finite numbers; the ego is "
+                                   "never driven by NaN (max(low, min(high, nan)) is full lock)")  # fmt: skip
             assert self._bicycle is not None
             self._last_ego_yaw = self._bicycle.yaw_rad
             self._bicycle = step_bicycle(self.config.vehicle, self._bicycle, command, dt)
