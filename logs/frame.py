@@ -192,6 +192,7 @@ class Frame:
         return isinstance(other, Frame) and _arrays_equal(self, other)
 
 
+SCENARIO_ACTOR_PREFIX = "scenario"  # a scenario's actors are `scenario<index>-<role>` in Frames: the scorer sees them
 MAX_COORDINATE_M = 1e7  # 10,000 km: any real network lies within it
 MAX_EXTENT_M = 30.0  # the longest road vehicle (an articulated bus or a long truck)
 MAX_SPEED_MPS = 100.0

@@ -11,6 +11,7 @@ without reading the whole file.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import struct
@@ -42,6 +43,13 @@ _FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, record length, summary start, summa
 _CHUNK_BYTES = 256 * 1024  # small enough that seeking decompresses little, big enough to compress well
 
 
+METADATA_DIGEST = "sha256"  # in the metadata record: of the other keys and values
+
+
+def _record_digest(record: dict[str, str]) -> str:
+    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+
+
 @dataclass(frozen=True)
 class LogMetadata:
     """What a log says about its drive. `route` is the route-set entry (see priboot.sim.routes)."""
@@ -59,11 +67,17 @@ class LogMetadata:
     schema_version: int = SCHEMA_VERSION
 
     def to_record(self) -> dict[str, str]:
-        """MCAP metadata values are strings: scalars as text, mappings as JSON."""
-        return {k: json.dumps(v) if isinstance(v, dict) else str(v) for k, v in asdict(self).items()}
+        """MCAP metadata values are strings: scalars as text, mappings as JSON; and the sha256
+        of them all, which a reader checks (MCAP's CRCs do not cover metadata a tool rewrites)."""
+        record = {k: json.dumps(v) if isinstance(v, dict) else str(v) for k, v in asdict(self).items()}
+        return {**record, METADATA_DIGEST: _record_digest(record)}
 
     @classmethod
     def from_record(cls, record: dict[str, str], path: Path) -> LogMetadata:
+        digest = record.get(METADATA_DIGEST)  # logs written before it carry none and are read as they are
+        if digest is not None and digest != _record_digest({k: v for k, v in record.items() if k != METADATA_DIGEST}):
+            raise PribootError(f"{path}: the log's metadata is not what was written (its sha256 does not match: "
+                               "edited or damaged); priboot does not score, render or export it")  # fmt: skip
         try:
             return cls(
                 town=record["town"],

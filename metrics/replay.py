@@ -10,8 +10,7 @@ from metrics.context import scenario_spans
 from metrics.monitor import RouteMonitor
 from metrics.results import ScoredRoute, score_outcome
 from metrics.rules import RuleSet
-from priboot.map.log_town import route_edges, town_for_log
-from priboot.map.route_path import build_route_path
+from priboot.map.log_town import route_edges, route_path_for_log, town_for_log
 from priboot.map.town import Town
 
 
@@ -22,10 +21,10 @@ def score_log(path: Path | str, rules: RuleSet, irs_lambda: float, towns: dict[s
     with LogReader(path) as reader:
         meta = reader.metadata
         town = town_for_log(meta, path, towns)
-        edges, start_m = route_edges(meta, path)
+        edges, _ = route_edges(meta, path)
         monitor = RouteMonitor(
             town,
-            build_route_path(town, edges, start_m),
+            route_path_for_log(town, meta, path),
             str(meta.route.get("id", path.stem)),
             edges,
             rules.min_speed_reference,

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from logs.frame import Frame
+import numpy as np
+
+from logs.frame import SCENARIO_ACTOR_PREFIX, Frame
 from metrics.context import Detector, RouteContext
 from metrics.events import Infraction, InfractionKind
 
@@ -18,17 +20,19 @@ from metrics.events import Infraction, InfractionKind
 @dataclass(frozen=True)
 class ScenarioResult:
     """How one scenario of a drive went: when the ego reached its trigger and its clearing point
-    (None: never), and whether it timed out."""
+    (None: never), whether it timed out, and whether any of its actors ever showed in the Frames
+    (`scenario<index>-...`: a scenario that was never staged is not passed, however the ego drove)."""
 
     index: int
     kind: str
     triggered_s: float | None
     cleared_s: float | None
     timed_out: bool
+    staged: bool = True
 
     @property
     def passed(self) -> bool:
-        return self.cleared_s is not None and not self.timed_out
+        return self.cleared_s is not None and not self.timed_out and self.staged
 
 
 class ScenarioTimeouts(Detector):
@@ -38,10 +42,16 @@ class ScenarioTimeouts(Detector):
         self._cleared_s: dict[int, float] = {}
         self._timed_out: set[int] = set()
         self._done: set[int] = set()
+        self._staged: set[int] = set()  # scenarios whose actors a Frame showed
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         events = []
         progress_m = frame.route.distance_along_m
+        if self.context.scenarios and len(frame.actors):
+            for actor_id in frame.actors.ids[np.char.startswith(frame.actors.ids, SCENARIO_ACTOR_PREFIX)]:
+                index = str(actor_id)[len(SCENARIO_ACTOR_PREFIX) :].partition("-")[0]
+                if index.isdigit():
+                    self._staged.add(int(index))
         for span in self.context.scenarios:
             if span.index in self._done:
                 continue
@@ -74,5 +84,6 @@ class ScenarioTimeouts(Detector):
             timed_out = s.index in self._timed_out
             if cleared is None and not timed_out and s.index in self._started_s and completed_at_s is not None:
                 cleared = completed_at_s
-            results.append(ScenarioResult(s.index, s.kind, self._started_s.get(s.index), cleared, timed_out))
+            results.append(ScenarioResult(s.index, s.kind, self._started_s.get(s.index), cleared, timed_out,
+                                          s.index in self._staged))  # fmt: skip
         return tuple(results)

@@ -608,7 +608,7 @@ def cmd_drive(args: argparse.Namespace) -> None:
     from priboot.sim.agent_guard import check_timeout
     from priboot.sim.agents import make_agent, takes_checkpoint
     from priboot.sim.recorder import record_drive
-    from priboot.sim.routes import load_routes, route_file_name, sample_routes
+    from priboot.sim.routes import load_routes, route_file_name, sample_routes, validate_route
     from priboot.sim.runner import drive_route
 
     rules = _scoring_rules(args)
@@ -618,6 +618,8 @@ def cmd_drive(args: argparse.Namespace) -> None:
     towns: dict[str, Town] = {}
     if args.routes is not None:
         routes = load_routes(args.routes)
+        for route in routes:  # before any is driven: an edge, a link or a scenario that does not fit
+            validate_route(cached_town(towns, route.town), route)
     else:
         town = Town.load(args.town or DEFAULT_TOWN)
         towns[town.source] = town
@@ -1029,6 +1031,10 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
     sensors = {name: tuple(make_agent(name, agent_argument(name, args.checkpoint or "", config) or None,
                                       timeout_s).sensors) for name in agents}  # fmt: skip
     suite_file = Path(args.suite) if args.suite.endswith(".json") else None
+    if suite_file is not None:  # a suite of the user's: its routes checked as a route file's are (shipped: tested)
+        from priboot.benchmark.suite import validate_suite_routes
+
+        validate_suite_routes(suite)
     if args.report:
         from logs.outputs import claim_output
         from priboot.benchmark.run import benchmark_inputs

@@ -411,3 +411,187 @@ def test_an_int8_calibration_must_show_roads_and_fit_its_declared_sizes(tmp_path
         archive.writestr("measurements.npy", b"")
     with pytest.raises(PribootError, match="claims 1099511627776 bytes"):
         load_calibration(bomb, model.config)
+
+
+# ---- a scenario is checked against its route; a name has one spelling; ids are unique ------
+@pytest.fixture(scope="module")
+def scenario_route(grid_town):
+    from priboot.scenarios.placement import place_scenarios
+    from priboot.sim.routes import route_to_dict, sample_routes
+
+    routes = sample_routes(grid_town, 4, min_length_m=350.0, seed=11, density="regular")
+    placed = place_scenarios(grid_town, routes, ["Accident", "HardBreakRoute"], seed=11)
+    route = next(r for r in placed if {s.kind for s in r.scenarios} == {"Accident", "HardBreakRoute"})
+    return route_to_dict(route)
+
+
+def _route_file(tmp_path, route: dict) -> Path:
+    path = tmp_path / "routes.json"
+    path.write_text(json.dumps({"format": "priboot-routes", "version": 2, "routes": [route]}))
+    return path
+
+
+def _scenario(route: dict, kind: str) -> dict:
+    return next(s for s in route["scenarios"] if s["kind"] == kind)
+
+
+SCENARIO_FORGERIES = {
+    "an accident 1e9 m ahead": (
+        lambda r: {**r, "scenarios": [{**_scenario(r, "Accident"), "params": {"distance_m": 1e9},
+                                       "clear_m": _scenario(r, "Accident")["clear_m"]}]},
+        "before its scene is passed",
+    ),
+    "an accident 1e9 m ahead, cleared with it": (
+        lambda r: {**r, "scenarios": [{k: v for k, v in _scenario(r, "Accident").items() if k != "clear_m"}
+                                      | {"params": {"distance_m": 1e9}}]},
+        "beyond the route's end",
+    ),
+    "a trigger where the kind has no room": (
+        lambda r: {**r, "scenarios": [{**_scenario(r, "Accident"), "trigger_m": 0.0, "clear_m":
+                                       _scenario(r, "Accident")["clear_m"] - _scenario(r, "Accident")["trigger_m"]}]},
+        "has no room at trigger_m 0.0",
+    ),
+    "1,000 hard brakes at 10.000-10.999 m": (
+        lambda r: {**r, "scenarios": [{"kind": "HardBreakRoute", "trigger_m": 10.0 + i / 1000} for i in range(1000)]},
+        "overlap",
+    ),
+    "the same scenario twice": (lambda r: {**r, "scenarios": [_scenario(r, "HardBreakRoute")] * 2}, "overlap"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIO_FORGERIES))
+def test_a_scenario_must_fit_its_route(name, scenario_route, tmp_path, capsys):
+    forge, message = SCENARIO_FORGERIES[name]
+    good = _route_file(tmp_path, scenario_route)
+    assert main(["routes", "check", str(good)]) == 0
+    capsys.readouterr()
+    bad = _route_file(tmp_path, forge(scenario_route))
+    for args in (["routes", "check", str(bad)], ["drive", "--routes", str(bad), "--out", str(tmp_path / "r.json")]):
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err and scenario_route["id"] in err, err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_a_scenario_whose_actors_never_showed_is_not_passed(grid_town):
+    from logs.mcap_log import LogReader, read_log
+    from metrics.context import scenario_spans
+    from metrics.monitor import RouteMonitor
+    from priboot.map.log_town import route_edges
+    from priboot.map.route_path import build_route_path
+
+    fixture = Path(__file__).parent / "fixtures" / "bev_drive.mcap"
+    _, frames = read_log(fixture)
+    with LogReader(fixture) as reader:
+        meta = reader.metadata
+    edges, start_m = route_edges(meta, fixture)
+    route = {**meta.route, "scenarios": [{"kind": "HardBreakRoute", "trigger_m": 5.0, "clear_m": 40.0,
+                                          "timeout_s": 600.0, "params": {}}]}  # fmt: skip
+
+    def outcome(frames_seen):
+        monitor = RouteMonitor(grid_town, build_route_path(grid_town, edges, start_m), "r", edges, "leaderboard",
+                               scenario_spans(route))  # fmt: skip
+        for frame in frames_seen:
+            monitor.update(frame)
+        return monitor.finish().scenarios[0]
+
+    unstaged = outcome(frames)
+    assert unstaged.cleared_s is not None and not unstaged.timed_out and not unstaged.passed
+    with_leader = [replace(f, actors=replace(f.actors, ids=np.array(["scenario0-leader"] + f.actors.ids.tolist()[1:])))
+                   if i == 60 and len(f.actors) else f for i, f in enumerate(frames)]  # fmt: skip
+    assert any(len(f.actors) for f in frames[60:61]) and outcome(with_leader).passed
+
+
+def test_a_suite_condition_refuses_a_route_id_twice_and_a_user_suite_is_validated(tmp_path, grid_routes, capsys):
+    from priboot.benchmark.suite import Condition, Suite, save_suite
+
+    same_id = replace(grid_routes[1], id=grid_routes[0].id)
+    twice = Suite("mine", 1, "", (Condition("one", "", (grid_routes[0], same_id)),))
+    path = tmp_path / "twice.json"
+    save_suite(twice, path)
+    assert main(["benchmark", "--agent", "blind", "--suite", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert f"route id {grid_routes[0].id!r} appears twice" in capsys.readouterr().err
+    broken = Suite("mine", 1, "", (Condition("one", "", (replace(grid_routes[0], edges=("nowhere",)),)),))
+    save_suite(broken, path)
+    assert main(["benchmark", "--agent", "blind", "--suite", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "condition 'one': route" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("name", ["gen:grid:01", "gen:grid:001", "gen:grid:00-03", "gen:grid:+1"])
+def test_a_generated_town_has_one_spelling(name, capsys):
+    from logs.errors import PribootError
+    from priboot.towns.generated import expand_town_names, parse_generated
+
+    with pytest.raises(PribootError, match="must be gen:<family>:<seed>, the seed without leading zeros"):
+        parse_generated(expand_town_names((name,))[0])
+    assert parse_generated("gen:grid:0") == ("grid", 0) and parse_generated("gen:grid:10") == ("grid", 10)
+    assert expand_town_names(("gen:grid:9-11",)) == ("gen:grid:9", "gen:grid:10", "gen:grid:11")
+
+
+@pytest.mark.slow
+def test_the_shipped_suites_routes_hold_in_their_towns():
+    from priboot.benchmark.suite import load_suite, suite_names, validate_suite_routes
+
+    for name in suite_names():
+        validate_suite_routes(load_suite(name))
+
+
+# ---- a log's metadata carries its sha256; a route that its town does not hold is one line ----
+def _rewritten_log(source: Path, out: Path, change) -> Path:
+    """`source` written again with its priboot.log metadata record changed by `change` (a dict
+    in, a dict out), every other record as it was: what editing the file with a tool gives."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(source, "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        messages = list(reader.iter_messages())
+    with open(out, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile=header.profile, library=header.library)
+        schemas, channels = {}, {}
+        for schema, channel, message in messages:
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas[schema.id])  # fmt: skip
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
+                               message.sequence)  # fmt: skip
+        for name, record in metadata.items():
+            writer.add_metadata(name, change(record) if name == "priboot.log" else record)
+        writer.finish()
+    return out
+
+
+def test_a_log_whose_metadata_was_edited_is_refused_and_a_foreign_edge_is_one_line(tmp_path, capsys):
+    from logs.mcap_log import LogReader, read_log, write_log
+
+    fixture = Path(__file__).parent / "fixtures" / "bev_drive.mcap"
+    meta, frames = read_log(fixture)
+    log = write_log(tmp_path / "drive.mcap", meta, frames)  # written now: its metadata carries its sha256
+    with LogReader(log) as reader:
+        assert reader.metadata == meta
+
+    def moved_start(record):
+        return {**record, "route": json.dumps({**json.loads(record["route"]), "start_offset_m": 9.0})}
+
+    edited = _rewritten_log(log, tmp_path / "edited.mcap", moved_start)
+    assert main(["score", str(edited), "--out", str(tmp_path / "s.json")]) == 2
+    assert "its sha256 does not match" in capsys.readouterr().err
+
+    def foreign_edge(record):  # a log of before the checksum (none), whose route names an edge of no town
+        route = json.loads(record["route"])
+        plain = {k: v for k, v in record.items() if k != "sha256"}
+        return {**plain, "route": json.dumps({**route, "edges": ["no-such-edge", *route["edges"][1:]]})}
+
+    foreign = _rewritten_log(log, tmp_path / "foreign.mcap", foreign_edge)
+    commands = [["score", str(foreign), "--out", str(tmp_path / "s.json")],
+                ["logs", "foxglove", str(foreign), "--out", str(tmp_path / "f.mcap")],
+                ["export", "rosbag", str(foreign), "--out", str(tmp_path / "bag"), "--no-bev"]]  # fmt: skip
+    for args in commands:
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert "names edge 'no-such-edge'" in err and "Traceback" not in err, (args, err)

@@ -24,7 +24,8 @@ from logs.errors import PribootError
 from logs.json_file import json_kind, read_json
 from logs.outputs import check_file_name
 from metrics.events import InfractionKind
-from priboot.sim.routes import Route, route_from_dict, route_to_dict
+from priboot.map.town import Town, cached_town
+from priboot.sim.routes import Route, route_from_dict, route_to_dict, validate_route
 
 SUITE_DIR = Path(__file__).parent / "suites"
 FORMAT, VERSION = "priboot-suite", 1
@@ -122,7 +123,25 @@ def load_suite(name_or_path: str) -> Suite:
     names = [c.name for c in suite.conditions]
     if not conditions or len(set(names)) != len(names) or not all(c.routes for c in conditions):
         raise PribootError(f"suite file {path}: conditions must be named uniquely and hold routes")
+    for c in conditions:  # a route's id names its log and its record: a second one would write over the first
+        seen: set[str] = set()
+        for route in c.routes:
+            if route.id in seen:
+                raise PribootError(f"suite file {path}: condition {c.name!r}: route id {route.id!r} appears twice")
+            seen.add(route.id)
     return suite
+
+
+def validate_suite_routes(suite: Suite, progress: bool = False) -> None:
+    """Every route of the suite holds in its town (edges, links, scenarios that fit: the checks
+    of a route file, priboot.sim.routes.validate_route); one line naming condition and route."""
+    towns: dict[str, Town] = {}
+    for c in suite.conditions:
+        for route in c.routes:
+            try:
+                validate_route(cached_town(towns, route.town), route)
+            except PribootError as exc:
+                raise PribootError(f"suite {suite.name!r}: condition {c.name!r}: {exc}") from None
 
 
 def save_suite(suite: Suite, path: Path) -> None:

@@ -46,5 +46,17 @@ def route_edges(meta: LogMetadata, path: Path) -> tuple[tuple[str, ...], float]:
 
 
 def route_path_for_log(town: Town, meta: LogMetadata, path: Path) -> RoutePath:
+    """The log's route in `town`: its edges there, one after another, its start on the first."""
     edges, start_m = route_edges(meta, path)
+    unknown = [e for e in edges if e not in town.edge_lanes]
+    if unknown:
+        raise PribootError(f"{path}: the log's route names edge {unknown[0]!r}, which town {town.name!r} does not have")
+    broken = [(a, b) for a, b in zip(edges, edges[1:], strict=False) if b not in town.successors.get(a, {})]
+    if broken:
+        a, b = broken[0]
+        raise PribootError(f"{path}: the log's route is broken: edge {a!r} does not lead to {b!r}")
+    first_m = town.lanes[town.edge_lanes[edges[0]][0]].length_m
+    if not 0.0 <= start_m < first_m:
+        raise PribootError(f"{path}: the log's route starts {start_m:g} m along its first edge, which is "
+                           f"{first_m:.1f} m long")  # fmt: skip
     return build_route_path(town, edges, start_m)

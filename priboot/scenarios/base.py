@@ -22,7 +22,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from logs.errors import PribootError
-from logs.frame import EgoState
+from logs.frame import SCENARIO_ACTOR_PREFIX, EgoState
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
@@ -339,7 +339,7 @@ class ScenarioKind:
         raise NotImplementedError
 
     def actor_name(self, role: str) -> str:
-        return f"scenario{self.index}-{role}"
+        return f"{SCENARIO_ACTOR_PREFIX}{self.index}-{role}"
 
     def start(self, ego: EgoState, progress_m: float) -> None:
         raise NotImplementedError

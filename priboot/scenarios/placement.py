@@ -8,7 +8,7 @@ from typing import Protocol
 import numpy as np
 
 from logs.errors import PribootError
-from priboot.map.route_path import build_route_path
+from priboot.map.route_path import RoutePath, build_route_path
 from priboot.map.town import Town
 from priboot.scenarios import KINDS
 from priboot.scenarios.base import ScenarioSpec
@@ -73,3 +73,40 @@ def place_scenarios(
             "(try more or longer routes, or another town)"
         )
     return placed_routes
+
+
+TRIGGER_TOLERANCE_M = 2.5  # half the trigger scan's step (scan_trigger_points): a file's trigger is one of them
+
+
+def scenarios_problem(town: Town, path: RoutePath, specs: tuple[ScenarioSpec, ...]) -> str | None:
+    """Why `specs` cannot stand on the route `path` of `town`, or None: each kind must have room
+    at its trigger with its parameters (the very test `routes sample` places them by), clear no
+    earlier than its scene is passed and before the route ends, and no two may overlap. A
+    scenario that fits no route (an Accident 1e9 m ahead) would stage nothing and still count
+    as passed; two at one place would double the penalty."""
+    for spec in specs:
+        kind = KINDS[spec.kind]
+        params = kind.parse_params(spec.params)
+        scene_m = spec.trigger_m + kind.clear_after_m(params)
+        if spec.clear_m > path.length_m:
+            return (f"scenario {spec.kind!r} clears at {spec.clear_m:.1f} m, beyond the route's end "
+                    f"({path.length_m:.1f} m)")  # fmt: skip
+        if spec.clear_m + 1e-6 < scene_m:
+            return (f"scenario {spec.kind!r} clears at {spec.clear_m:.1f} m, before its scene is passed "
+                    f"({scene_m:.1f} m with its parameters)")  # fmt: skip
+        points = kind.trigger_points(town, path, params)
+        if not any(abs(p - spec.trigger_m) <= TRIGGER_TOLERANCE_M for p in points):
+            room = f"it has room at {_shown_points(points)}" if points else "it has room nowhere on this route"
+            return (f"scenario {spec.kind!r} has no room at trigger_m {spec.trigger_m:.1f} with its parameters "
+                    f"{spec.params}; {room}")  # fmt: skip
+    ordered = sorted(specs, key=lambda s: s.trigger_m)
+    for first, second in zip(ordered, ordered[1:], strict=False):
+        if second.trigger_m < first.clear_m:
+            return (f"scenarios {first.kind!r} ({first.trigger_m:.1f}-{first.clear_m:.1f} m) and {second.kind!r} "
+                    f"({second.trigger_m:.1f}-{second.clear_m:.1f} m) overlap")  # fmt: skip
+    return None
+
+
+def _shown_points(points: list[float]) -> str:
+    shown = ", ".join(f"{p:.0f}" for p in points[:6])
+    return f"{shown}{', ...' if len(points) > 6 else ''} m"

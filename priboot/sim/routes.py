@@ -41,6 +41,7 @@ from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED
 from priboot.scenarios.base import ScenarioSpec
+from priboot.scenarios.placement import scenarios_problem
 from priboot.scenarios.spec import scenario_from_dict
 from priboot.sim.traffic import DENSITIES
 
@@ -92,7 +93,8 @@ def route_file_name(route_id: object, suffix: str = "") -> str:
 
 
 def validate_route(town: Town, route: Route) -> None:
-    """Every edge exists and carries cars, and each edge connects to the next."""
+    """Every edge exists and carries cars, each edge connects to the next, and the scenarios fit
+    the route (priboot.scenarios.placement.scenarios_problem)."""
     for edge in route.edges:
         if edge not in town.edge_function:
             raise PribootError(f"route {route.id!r}: edge {edge!r} is not in town {town.name!r}")
@@ -106,11 +108,9 @@ def validate_route(town: Town, route: Route) -> None:
         raise PribootError(f"route {route.id!r}: start_offset_m {route.start_offset_m} is beyond its first edge "
                            f"{route.edges[0]!r} ({first_m:.1f} m long)")  # fmt: skip
     if route.scenarios:
-        length_m = build_route_path(town, route.edges, route.start_offset_m).length_m
-        for spec in route.scenarios:
-            if spec.clear_m > length_m:
-                raise PribootError(f"route {route.id!r}: scenario {spec.kind!r} clears at {spec.clear_m:.1f} m, "
-                                   f"beyond the route's end ({length_m:.1f} m)")  # fmt: skip
+        problem = scenarios_problem(town, build_route_path(town, route.edges, route.start_offset_m), route.scenarios)
+        if problem is not None:
+            raise PribootError(f"route {route.id!r}: {problem}")
 
 
 ROUTE_KEYS = {"id", "town", "edges", "start_offset_m", "density", "seed", "scenarios"}

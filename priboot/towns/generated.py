@@ -32,8 +32,9 @@ GENERATOR_VERSION = "1"
 FAMILIES = ("grid", "irregular", "radial", "arterial", "curved", "oneway")
 MAX_SEED = 2**31 - 1
 SPEEDS_MPS = (8.33, 11.11, 13.89, 16.67, 19.44)  # 30, 40, 50, 60, 70 km/h
-_NAME = re.compile(r"^gen:([a-z]+):(\d+)$")
-_RANGE = re.compile(r"^gen:([a-z]+):(\d+)-(\d+)$")
+_SEED = r"(0|[1-9]\d*)"  # one spelling a seed: gen:grid:01 is not a second name of gen:grid:1
+_NAME = re.compile(rf"^gen:([a-z]+):{_SEED}$")
+_RANGE = re.compile(rf"^gen:([a-z]+):{_SEED}-{_SEED}$")
 
 
 @dataclass(frozen=True)
@@ -57,8 +58,8 @@ def parse_generated(town: str) -> tuple[str, int]:
     """(family, seed) of a `gen:<family>:<seed>` name, or a one-line error."""
     match = _NAME.match(town)
     if match is None:
-        raise PribootError(f"generated town {town!r} must be gen:<family>:<seed>, e.g. gen:irregular:17; "
-                           f"families: {', '.join(FAMILIES)}")  # fmt: skip
+        raise PribootError(f"generated town {town!r} must be gen:<family>:<seed>, the seed without leading zeros, "
+                           f"e.g. gen:irregular:17; families: {', '.join(FAMILIES)}")  # fmt: skip
     family, seed = match.group(1), int(match.group(2))
     if family not in FAMILIES:
         raise PribootError(f"unknown generated-town family {family!r} in {town!r}; families: {', '.join(FAMILIES)}")
