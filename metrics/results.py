@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,11 +66,22 @@ class ScoredRoute:
     agent: str = ""  # who drove, when known
 
 
+_REPETITION = re.compile(r"^(?P<route>.+)_rep(?P<k>\d+)$")  # a repeated drive (priboot.benchmark.repetitions)
+
+
 def route_scenario_ids(route_ids: Sequence[str]) -> list[str]:
-    """Leaderboard ids: RouteScenario_<position>_rep<n-th time this route id appears>."""
+    """Leaderboard ids: RouteScenario_<route's index>_rep<repetition>. A route id `X_rep<k>` is
+    repetition k of route X (the index of X's first record); any other id is its own route,
+    repeated as often as it appears."""
+    index_of: dict[str, int] = {}
     seen: dict[str, int] = {}
     ids = []
     for i, route_id in enumerate(route_ids):
+        match = _REPETITION.match(route_id)
+        if match is not None:
+            index = index_of.setdefault(match["route"], i)
+            ids.append(f"RouteScenario_{index}_rep{int(match['k'])}")
+            continue
         rep = seen.get(route_id, 0)
         seen[route_id] = rep + 1
         ids.append(f"RouteScenario_{i}_rep{rep}")

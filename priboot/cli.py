@@ -319,7 +319,13 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
                        help="handed to your own agent's setup(config_path), in every worker")  # fmt: skip
     _add_agent_timeout(bench, "the route is left out of the figures as failed, and the run goes on")
     bench.add_argument("--checkpoint", default=None, help="the expert's checkpoint (default: the shipped one)")
-    bench.add_argument("--suite", default="small", help="a shipped suite name (small, standard) or a suite .json")
+    bench.add_argument("--suite", default="small",
+                       help="a shipped suite (small: a quick look; validation: for ranking levers and ship decisions; "
+                            "standard: the test, driven once at the end; scenarios) or a suite .json")  # fmt: skip
+    bench.add_argument("--repetitions", type=int, default=1, metavar="N",
+                       help="drive each route N times with other traffic seeds (the leaderboard's --repetitions; "
+                            "N > 1 drives the autopilot too): the table gives each condition's spread over the "
+                            "repetitions and every driver's paired difference with its standard error")  # fmt: skip
     bench.add_argument("--out", type=Path, required=True, help="directory for the results files and summary.json")
     bench.add_argument("--workers", type=int, default=2, help="worker processes, one SUMO world each (default 2)")
     bench.add_argument("--fresh-autopilot", action="store_true", help="drive the autopilot too, not its stored figures")
@@ -1014,6 +1020,9 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
 
     if args.workers < 1:
         raise PribootError(f"--workers must be >= 1, got {args.workers}")
+    from priboot.benchmark.repetitions import check_repetitions
+
+    check_repetitions(args.repetitions)
     suite = load_suite(args.suite)
     names = [n.strip() for given in (args.agent or ["expert"]) for n in given.split(",") if n.strip()]
     agents = tuple(dict.fromkeys(resolve_agent_spec(n) if is_agent_spec(n) else n for n in names))
@@ -1044,7 +1053,8 @@ def cmd_benchmark(args: argparse.Namespace) -> None:
         claim_output(default_report_path(args.out), REPORT, args.overwrite, inputs)
     report = run_suite(suite, agents, args.checkpoint or "", args.out, args.workers, args.fresh_autopilot,
                        sensors, not args.no_progress, keep_logs=args.report, overwrite=args.overwrite,
-                       agent_config=config, suite_file=suite_file, agent_timeout_s=timeout_s)  # fmt: skip
+                       agent_config=config, suite_file=suite_file, agent_timeout_s=timeout_s,
+                       repetitions=args.repetitions)  # fmt: skip
     print(report_table(report))
     where = args.out if len(agents) == 1 else args.out / "<agent>"
     print(f"wrote {where}/<condition>.json and {where}/summary.json")

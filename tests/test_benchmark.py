@@ -42,8 +42,9 @@ def test_a_suite_is_driven_and_written_per_condition_beside_the_autopilot(tmp_pa
     save_suite(suite, path)
     out = tmp_path / "out"
     assert main(["benchmark", "--agent", "blind", "--suite", str(path), "--out", str(out), "--no-progress"]) == 0
-    printed = capsys.readouterr().out
+    printed, paired = capsys.readouterr().out.split("\n\npaired DS differences")
     assert "suite tiny v3" in printed and printed.count("blind") == 2 and printed.count("autopilot") == 2
+    assert "blind - autopilot" in paired  # both drove: the driver-by-driver difference is printed too
     summary = json.loads((out / "summary.json").read_text())
     assert summary["autopilot"] == "fresh" and summary["conditions"]["one"]["routes"] == 2
     for name, n in (("one", 2), ("two", 1)):
@@ -155,3 +156,51 @@ def test_a_route_that_crashes_its_worker_is_left_out_and_the_run_goes_on(grid_ro
     driven = drive_conditions((Condition("c", "", routes),), ("blind",), "", 2, False, crashed, crash_on_second_route)
     assert [s.outcome.route_id for s in driven[("c", "blind")]] == ["r0", "r2"]
     assert crashed == [{"condition": "c", "agent": "blind", "route": "r1", "town": routes[1].town}]
+
+
+@pytest.mark.slow
+def test_repetitions_drive_each_route_with_other_seeds_and_pair_the_drivers(tmp_path, grid_routes, capsys):
+    from dataclasses import replace
+
+    from priboot.benchmark.repetitions import repetition_seed
+    from priboot.benchmark.suite import Condition, Suite, save_suite
+
+    routes = tuple(replace(r, id=f"r{i}") for i, r in enumerate(grid_routes[:2]))
+    suite = tmp_path / "tiny.json"
+    save_suite(Suite("tiny", 1, "", (Condition("one", "", routes),)), suite)
+    out = tmp_path / "out"
+    args = ["benchmark", "--agent", "blind", "--suite", str(suite), "--out", str(out), "--repetitions", "2",
+            "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "2 repetitions" in printed and "blind - autopilot" in printed
+    results = json.loads((out / "one.json").read_text())
+    records = results["_checkpoint"]["records"]
+    assert [r["priboot_route_id"] for r in records] == ["r0_rep0", "r0_rep1", "r1_rep0", "r1_rep1"]
+    assert [r["route_id"] for r in records] == ["RouteScenario_0_rep0", "RouteScenario_0_rep1", "RouteScenario_2_rep0",
+                                                "RouteScenario_2_rep1"]  # the leaderboard's: route index, repetition
+    from priboot.sim.routes import route_from_dict
+
+    driven = {r["id"]: route_from_dict(r) for c in json.loads((out / "suite.json").read_text())["conditions"]
+              for r in c["routes"]}  # fmt: skip
+    assert driven["r0_rep0"].seed == routes[0].seed and driven["r0_rep1"].seed == repetition_seed(routes[0].seed, 1)
+    assert driven["r0_rep1"].seed != routes[0].seed
+    summary = json.loads((out / "summary.json").read_text())
+    one = summary["conditions"]["one"]
+    assert one["routes"] == 4 and one["repetitions"] == 2 and len(one["ds_by_repetition"]) == 2
+    assert one["ds"] == pytest.approx(sum(one["ds_by_repetition"]) / 2, abs=0.02)
+    paired = summary["paired"]["autopilot"]
+    assert paired["one"]["pairs"] == 4 and paired["suite"]["pairs"] == 4
+    auto = summary["autopilot_conditions"]["one"]
+    assert paired["one"]["mean"] == pytest.approx(one["ds"] - auto["ds"], abs=0.02)
+
+
+def test_bad_repetitions_and_a_suite_without_routes_are_one_line(tmp_path, capsys):
+    for value in ("0", "-2"):
+        assert main(["benchmark", "--repetitions", value, "--out", str(tmp_path / "o")]) == 2
+        assert "--repetitions must be a whole number >= 1" in capsys.readouterr().err
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"format": "priboot-suite", "version": 1, "name": "empty", "suite_version": 1,
+                                 "conditions": [{"name": "one", "routes": []}]}))  # fmt: skip
+    assert main(["benchmark", "--suite", str(empty), "--out", str(tmp_path / "o")]) == 2
+    assert "hold routes" in capsys.readouterr().err and not (tmp_path / "o").exists()

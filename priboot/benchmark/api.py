@@ -52,6 +52,7 @@ def benchmark_agent(
     overwrite: bool = False,
     keep_logs: bool = False,
     agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S,
+    repetitions: int = 1,
 ) -> BenchmarkReport:
     """Drive every route of `suite` (a shipped name or a Suite) with the agent the factory
     makes, in `workers` processes, score each (lb2), write the results files and summary.json
@@ -68,4 +69,4 @@ def benchmark_agent(
     suite_file = Path(suite) if isinstance(suite, str) and suite.endswith(".json") else None
     return run_suite(chosen, (spec,), "", Path(out), workers, fresh_autopilot, {spec: sensors}, progress,
                      keep_logs=keep_logs, overwrite=overwrite, agent_config=config, suite_file=suite_file,
-                     agent_timeout_s=agent_timeout_s)  # fmt: skip
+                     agent_timeout_s=agent_timeout_s, repetitions=repetitions)  # fmt: skip

@@ -10,7 +10,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ from metrics.events import InfractionKind
 from metrics.results import RESULTS, ScoredRoute, score_outcome, write_results
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
+from priboot.benchmark.repetitions import paired_difference, repeated, repetition_figures
 from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suite
 from priboot.report.table import format_table
 from priboot.sim.agent_file import agent_files, agent_label, is_agent_spec
@@ -48,6 +49,8 @@ class BenchmarkReport:
     agents: tuple[str, ...]
     figures: dict[str, dict[str, dict[str, Any]]]  # agent -> condition -> its figures
     autopilot: dict[str, dict[str, Any] | None]  # condition -> the autopilot's (stored or fresh)
+    # agent -> reference driver -> condition (and "suite": every drive) -> DS difference mean, se, pairs
+    paired: dict[str, dict[str, dict[str, dict[str, float]]]] = field(default_factory=dict)
 
 
 def _drive(job: tuple[str, str, str, dict, str, float]) -> tuple[str, str, ScoredRoute]:
@@ -82,6 +85,7 @@ def figures(scored: list[ScoredRoute]) -> dict[str, Any]:
         "km": round(km, 3),
         "per_km": {k.value: round(counts[k.value] / max(km, 1e-3), 3) for k in InfractionKind if counts[k.value]},
         **({"scenarios": kinds} if (kinds := scenario_figures(scored)) else {}),
+        **repetition_figures(scored),
     }
 
 
@@ -233,9 +237,10 @@ def run_suite(
     suite: Suite, agents: tuple[str, ...], checkpoint: str, out: Path, workers: int = 2, fresh_autopilot: bool = False,
     sensors: dict[str, tuple[str, ...]] | None = None, progress: bool = True, keep_logs: bool = False,
     overwrite: bool = False, agent_config: str = "", suite_file: Path | None = None,
-    agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S,
+    agent_timeout_s: float = DEFAULT_AGENT_TIMEOUT_S, repetitions: int = 1,
 ) -> BenchmarkReport:  # fmt: skip
-    """Drive the suite with each of `agents` (on the same routes and traffic, in one pool). One
+    """Drive the suite with each of `agents` (on the same routes and traffic, in one pool), each
+    route `repetitions` times with other traffic seeds (priboot.benchmark.repetitions). One
     agent writes `out/<condition>.json` (leaderboard results) and `out/summary.json`; several write
     the same into `out/<agent>/` each, and `out/suite.json` is the suite driven (so the output
     says its routes whatever later becomes of the suite's name or file). The autopilot's figures
@@ -245,7 +250,10 @@ def run_suite(
     report's clips are rendered from). Existing outputs are refused unless `overwrite`, and then
     only a benchmark's own files are replaced (`claim_benchmark_outputs`). A user's agent
     (`path/to/agent.py:Name`, priboot.sim.agent_file) is made with `agent_config`; its files go
-    into `out/<Name>/`. `suite_file`: the file the suite was read from (never written over)."""
+    into `out/<Name>/`. `suite_file`: the file the suite was read from (never written over).
+    Each agent's DS is compared drive by drive with the autopilot's (when driven) and the first
+    agent's: `BenchmarkReport.paired` and each summary's `paired`."""
+    suite = replace(suite, conditions=repeated(suite.conditions, repetitions))
     inputs = [*([suite_file] if suite_file is not None else []), *benchmark_inputs(agents, checkpoint, agent_config)]
     claim_benchmark_outputs(suite, agents, out, keep_logs, overwrite, inputs)
     need_autopilot = "autopilot" not in agents and (
@@ -264,14 +272,38 @@ def run_suite(
             reference[condition.name] = condition.autopilot
     out.mkdir(parents=True, exist_ok=True)
     save_suite(suite, out / SUITE_FILE)
+    paired = paired_against(suite, driving, driven)
     results = {}
     for agent in agents:
         where = agent_out(out, agents, agent)
         agent_sensors = (sensors or {}).get(agent, ())
         used = agent_argument(agent, checkpoint, agent_config)
         results[agent] = _write_agent(suite, agent, used, where, driven, crashed, reference, need_autopilot,
-                                      agent_sensors)  # fmt: skip
-    return BenchmarkReport(suite, agents, results, reference)
+                                      agent_sensors, paired.get(agent, {}))  # fmt: skip
+    return BenchmarkReport(suite, agents, results, reference, paired)
+
+
+def paired_against(
+    suite: Suite, driving: tuple[str, ...], driven: dict[tuple[str, str], list[ScoredRoute]]
+) -> dict[str, dict[str, dict[str, dict[str, float]]]]:  # fmt: skip
+    """Each driver's DS minus the autopilot's and the first driver's, drive by drive on the same
+    routes and seeds, per condition and over the whole suite."""
+    references = [r for r in ("autopilot", driving[0]) if r in driving]
+    out: dict[str, dict[str, dict[str, dict[str, float]]]] = {}
+    for agent in driving:
+        for reference in dict.fromkeys(references):
+            if reference == agent:
+                continue
+            rows = {}
+            for c in suite.conditions:
+                diff = paired_difference(driven[(c.name, agent)], driven[(c.name, reference)])
+                if diff is not None:
+                    rows[c.name] = diff
+            every = paired_difference([s for c in suite.conditions for s in driven[(c.name, agent)]],
+                                      [s for c in suite.conditions for s in driven[(c.name, reference)]])  # fmt: skip
+            if every is not None:
+                out.setdefault(agent, {})[agent_label(reference)] = {**rows, "suite": every}
+    return out
 
 
 def agent_out(out: Path, agents: tuple[str, ...], agent: str) -> Path:
@@ -283,7 +315,7 @@ def agent_out(out: Path, agents: tuple[str, ...], agent: str) -> Path:
 def _write_agent(
     suite: Suite, agent: str, agent_file: str, out: Path, driven: dict[tuple[str, str], list[ScoredRoute]],
     crashed: list[dict[str, str]], reference: dict[str, dict[str, Any] | None], fresh_autopilot: bool,
-    sensors: tuple[str, ...],
+    sensors: tuple[str, ...], paired: dict[str, dict[str, dict[str, float]]],
 ) -> dict[str, dict[str, Any]]:  # fmt: skip
     """One agent's results file per condition and its summary.json into `out`; its figures.
     `agent_file`: what it was made with (agent_argument: a checkpoint or a user agent's config)."""
@@ -304,7 +336,7 @@ def _write_agent(
     summary = {"suite": suite.name, "suite_version": suite.suite_version, "agent": agent,
                "checkpoint": "", **made_with, "rules": RULES,
                "autopilot": "fresh" if fresh_autopilot or agent == "autopilot" else "stored", "conditions": results,
-               "autopilot_conditions": reference,
+               "autopilot_conditions": reference, "paired": paired,
                "crashed": [c for c in crashed if c["agent"] == agent]}  # fmt: skip
     write_atomically(out / SUMMARY_FILE, orjson.dumps(summary, option=orjson.OPT_INDENT_2))
     return results
@@ -326,11 +358,29 @@ def report_table(report: BenchmarkReport) -> str:
                 continue
             per_km = ", ".join(f"{short[k]} {v:.2f}" for k, v in sorted(f.get("per_km", {}).items())) or "-"
             routes = f"{f['routes']}" + (f" (+{f['crashed']} failed)" if f.get("crashed") else "")
-            rows.append([name, who, routes, f"{f['ds']:.1f}", f"{f['rc']:.1f}", f"{f['irs']:.1f}",
-                         f"{f['km']:.1f}", per_km])  # fmt: skip
+            ds = f"{f['ds']:.1f}" + (f" +-{f['ds_spread']:.1f}" if "ds_spread" in f else "")
+            rows.append([name, who, routes, ds, f"{f['rc']:.1f}", f"{f['irs']:.1f}", f"{f['km']:.1f}", per_km])
+    repetitions = max((f.get("repetitions", 1) for f in every), default=1)
     title = f"suite {report.suite.name} v{report.suite.suite_version}, rules {RULES}"
+    if repetitions > 1:
+        title += f", {repetitions} repetitions (routes counts drives; DS +- the spread of the repetitions' means)"
     table = title + "\n" + format_table(["condition", "driver", "routes", "DS", "RC", "IRS", "km", "per km"], rows)
-    return table + scenario_table(report)
+    return table + scenario_table(report) + paired_table(report)
+
+
+def paired_table(report: BenchmarkReport) -> str:
+    """Each driver's DS minus a reference's, drive by drive (same routes and seeds): the mean
+    and its standard error per condition and over the suite; "" when nothing is paired."""
+    rows = []
+    names = [c.name for c in report.suite.conditions] + ["suite"]
+    for agent, by_reference in report.paired.items():
+        for reference, by_condition in by_reference.items():
+            cells = [f"{d['mean']:+.1f} +-{d['se']:.1f}" if (d := by_condition.get(n)) else "-" for n in names]
+            rows.append([f"{agent_label(agent)} - {reference}", *cells])
+    if not rows:
+        return ""
+    return ("\n\npaired DS differences (mean +- standard error over the drives both made)\n"
+            + format_table(["drivers", *names], rows))  # fmt: skip
 
 
 def scenario_table(report: BenchmarkReport) -> str:
