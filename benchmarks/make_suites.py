@@ -1,7 +1,7 @@
 """Build the shipped benchmark suites (priboot/benchmark/suites/*.json): sample each
 condition's routes with fixed seeds, drive them with SUMO's driver and store its figures.
 
-    python benchmarks/make_suites.py [--suites small,standard,scenarios] [--workers 2] [--refigure] [--kinds K,...]
+    python benchmarks/make_suites.py [--suites small,standard,validation,scenarios] [--workers 2] [--refigure]
 
 Run it only to change a suite, and bump SUITE_VERSION: results of different versions do not
 compare. `--refigure` keeps each suite's routes as shipped and drives the autopilot again (a
@@ -37,7 +37,12 @@ TRAINING_TOWNS = ("grid", "arterial", "spider")
 SIZES = {  # routes per training town, unseen town, generated towns per family, per held-out network
     "small": (2, 3, 1, 1),
     "standard": (15, 20, 4, 10),
+    "validation": (15, 20, 4, 10),
 }
+# (route seeds from, generated towns from): the validation suite has routes, traffic and generated
+# towns of its own, apart from the standard suite's (the test) and from every seed training draws
+# (logs 100-105, a round r of training seed s: s * 1000 + r, generated towns below 1000)
+SEEDS = {"small": (7000, 1000), "standard": (7000, 1000), "validation": (9_100_000, 2000)}
 SCENARIO_TOWNS = ("grid", "arterial", "spider", "random")
 SCENARIO_ROUTES = (2, 1)  # per kind: routes on each built-in town, on each generated family's town
 SCENARIO_ROUTE_M = 300.0
@@ -57,6 +62,9 @@ WHAT = {
     "small": "quick check (~5 min on 2 cores with the expert): 23 routes over every condition",
     "standard": "the full suite: 154 routes; training towns at regular and dense, an unseen built-in town, "
     "24 generated towns of 6 families, 2 held-out real networks",
+    "validation": "the standard suite's five conditions on routes, traffic seeds and generated towns of its own "
+    "(154 routes): rank levers and take ship decisions here, with --repetitions 2 (308 drives a driver); "
+    "the standard suite is the test",
 }
 
 
@@ -116,19 +124,21 @@ def build(name: str, workers: int, kinds: set[str] | None = None) -> Suite:
     if name == "scenarios":
         return build_scenarios(workers, kinds)
     per_town, unseen, per_family, per_network = SIZES[name]
-    train = [r for k, town in enumerate(TRAINING_TOWNS) for r in _routes(town, per_town, 7001 + k)]
-    generated = [r for k, family in enumerate(FAMILIES) for seed in range(1000, 1000 + per_family)
-                 for r in _routes(f"gen:{family}:{seed}", 1, 7100 + k, 300.0)]  # fmt: skip
+    base, towns_from = SEEDS[name]
+    train = [r for k, town in enumerate(TRAINING_TOWNS) for r in _routes(town, per_town, base + 1 + k)]
+    generated = [r for k, family in enumerate(FAMILIES) for seed in range(towns_from, towns_from + per_family)
+                 for r in _routes(f"gen:{family}:{seed}", 1, base + 100 + k, 300.0)]  # fmt: skip
     conditions = [
         Condition("train-towns-regular", f"unseen routes on the training towns ({', '.join(TRAINING_TOWNS)}), regular",
                   tuple(train)),
         Condition("train-towns-dense", "the same routes and traffic seeds at dense",
                   tuple(replace(r, density="dense") for r in train)),
         Condition("unseen-town-random", "the built-in town no training data came from",
-                  tuple(_routes("random", unseen, 7050))),
-        Condition("generated-towns", f"{len(generated)} generated towns, seeds 1000+, a route each", tuple(generated)),
+                  tuple(_routes("random", unseen, base + 50))),
+        Condition("generated-towns", f"{len(generated)} generated towns, seeds {towns_from}+, a route each",
+                  tuple(generated)),
         Condition("held-out-real-networks", f"real networks kept out of training: {', '.join(HELD_OUT)}",
-                  tuple(r for k, n in enumerate(HELD_OUT) for r in _routes(f"sumo:{n}", per_network, 7200 + k))),
+                  tuple(r for k, n in enumerate(HELD_OUT) for r in _routes(f"sumo:{n}", per_network, base + 200 + k))),
     ]  # fmt: skip
     return with_autopilot(Suite(name, SUITE_VERSION, WHAT[name], tuple(conditions)), workers)
 

@@ -354,7 +354,8 @@ def test_the_speed_profile_head_learns_in_training_and_leaves_what_drives_unchan
     profile = torch.tensor([[4.0, 3.0, 2.0, 1.0]] * 3)
     batch = TrainingBatch(bev, meas, torch.zeros(3, PATH_POINTS), profile, torch.ones(3))
     total, path_l1, speed_l1 = loss_terms(model, batch, 1.0)
-    offsets, speed, predicted_profile = model.forward_training(bev, meas)
+    offsets, speed, predicted_profile, classes = model.forward_training(bev, meas)
+    assert classes is None
     aux = (predicted_profile - profile).abs().mean()
     assert float(speed_l1) == pytest.approx(float((speed - profile[:, TARGET_SPEED_INDEX]).abs().mean()), rel=1e-5)
     assert float(total) == pytest.approx(float(path_l1 + speed_l1 + aux), rel=1e-5)  # the profile is in the loss
@@ -437,3 +438,45 @@ def test_a_resumed_run_may_add_rounds_and_scenario_kinds_but_not_change_what_it_
     assert fingerprint(replace(args, rounds=9, round_scenarios="Accident,StaticCutIn"), ["abc"]) == same
     assert fingerprint(replace(args, lr=args.lr * 2), ["abc"]) != same
     assert fingerprint(args, ["abd"]) != same
+
+
+def test_a_speed_classes_head_brakes_by_class_and_drives_through_every_runtime(tmp_path):
+    from priboot.expert.checkpoint import load_checkpoint, save_checkpoint
+    from priboot.expert.fit import TrainingBatch, loss_terms
+    from priboot.expert.model import SPEED_CLASSES_MPS, decode_speed_classes, speed_class_targets
+    from priboot.expert.runtime import make_runtime
+
+    centres = torch.tensor(SPEED_CLASSES_MPS)
+    assert speed_class_targets(torch.tensor([0.0, 0.9, 1.1, 3.4, 3.6, 30.0]), centres).tolist() == [0, 0, 1, 1, 2, 6]
+    k = len(SPEED_CLASSES_MPS)
+    logits = torch.full((3, k), -9.0)
+    logits[0, 0] = 5.0  # brake: stop, whatever the residuals say
+    logits[1, 0], logits[1, 3] = 0.0, 0.1  # brake a little less likely than 8 m/s: 8 m/s and its residual
+    logits[2, 2] = logits[2, 3] = 3.0  # 5 and 8 m/s equally likely: their blend
+    residuals = torch.zeros(3, k)
+    residuals[1, 3] = 0.5
+    decoded = decode_speed_classes(logits, residuals, centres)
+    assert decoded[0] == 0.0 and decoded[1] == pytest.approx(8.5, abs=1e-3)
+    assert decoded[2] == pytest.approx(6.5, abs=1e-3)
+    torch.manual_seed(0)
+    config = ModelConfig(len(BEV.channels), *BEV.size_px, MEASUREMENT_SIZE, PATH_POINTS, speed_classes=True)
+    model = ExpertNet(config)
+    bev = torch.randint(0, 255, (4, len(BEV.channels), *BEV.size_px), dtype=torch.uint8)
+    meas = torch.rand(4, MEASUREMENT_SIZE)
+    profile = torch.tensor([[0.0, 0.0, 0.0, 0.0], [6.0, 6.0, 6.0, 6.0], [9.0] * 4, [12.0] * 4])
+    batch = TrainingBatch(bev, meas, torch.zeros(4, PATH_POINTS), profile, torch.ones(4))
+    total, _, speed_l1 = loss_terms(model, batch, 1.0)
+    total.backward()
+    assert model.speed_head.weight.grad.abs().sum() > 0 and float(speed_l1) > 0
+    saved = tmp_path / "classes.pt"
+    save_checkpoint(saved, model, BEV, {})
+    again, _, _ = load_checkpoint(saved)
+    assert again.config.speed_classes
+    again.eval()
+    with torch.no_grad():
+        reference = again(bev, meas)[1].numpy()
+    from priboot.expert.model import for_inference
+
+    for name in ("torch", "onnxruntime"):
+        runtime = make_runtime(for_inference(again), name)
+        np.testing.assert_allclose(runtime(bev.numpy(), meas.numpy())[1], reference, atol=1e-3)

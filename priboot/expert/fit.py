@@ -14,11 +14,12 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset, RandomSampler
 from tqdm import tqdm
 
 from priboot.bev.config import BevConfig
-from priboot.expert.model import ExpertNet
+from priboot.expert.model import ExpertNet, speed_class_targets
 from priboot.expert.resume import FitProgress, Progress, TrainingState, history_dict, random_states
 from priboot.expert.samples import TARGET_SPEED_INDEX, Samples, decompress_raster
 from priboot.expert.train_args import TrainArgs
@@ -54,10 +55,18 @@ class SampleDataset(Dataset):
 def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
     weight = batch.weight
     bev = batch.bev_u8.contiguous(memory_format=torch.channels_last)  # as fit's weights (see there)
-    pred_path, pred_speed, pred_profile = model.forward_training(bev, batch.measurements)
+    pred_path, pred_speed, pred_profile, classes = model.forward_training(bev, batch.measurements)
     path_err = (pred_path - batch.path_offsets_m).abs().mean(dim=1)
-    speed_err = (pred_speed - batch.speed_profile_mps[:, TARGET_SPEED_INDEX]).abs()
-    per_sample = path_err + speed_weight * speed_err
+    target = batch.speed_profile_mps[:, TARGET_SPEED_INDEX]
+    speed_err = (pred_speed - target).abs()
+    if classes is None:
+        per_sample = path_err + speed_weight * speed_err
+    else:  # cross-entropy of the class (the brake class below 1 m/s) + L1 of the true class's residual
+        logits, residuals = classes
+        centres = model.speed_centres_mps
+        true = speed_class_targets(target, centres)
+        residual_err = (residuals.gather(1, true[:, None]).squeeze(1) - (target - centres[true])).abs()
+        per_sample = path_err + speed_weight * (F.cross_entropy(logits, true, reduction="none") + residual_err)
     if pred_profile is not None:  # the auxiliary head: the whole profile, weighed as the target speed
         per_sample = per_sample + speed_weight * (pred_profile - batch.speed_profile_mps).abs().mean(dim=1)
     total = (per_sample * weight).sum() / weight.sum()

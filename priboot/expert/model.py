@@ -28,6 +28,11 @@ from logs.errors import PribootError
 
 OFFSET_SCALE_M = 1.0  # outputs are learned in these units
 SPEED_SCALE_MPS = 10.0
+# The target speed as classes plus a residual (TransFuser++'s 0/2/5/8 m/s, on to this project's
+# 50-70 km/h): class 0 is the brake class, a target below STOP_CLASS_BELOW_MPS. A regression of a
+# target that is zero only for a moment averages the stop away; a class says it.
+SPEED_CLASSES_MPS = (0.0, 2.0, 5.0, 8.0, 11.0, 14.0, 17.0)
+STOP_CLASS_BELOW_MPS = 1.0  # the policy's STOP_BELOW_MPS: what it drives as a stop anyway
 
 
 @dataclass(frozen=True)
@@ -43,6 +48,9 @@ class ModelConfig:
     # > 0: an auxiliary head learns the speeds at priboot.expert.samples' SPEED_PROFILE_TIMES_S
     # (training only; what drives is the target-speed head). 0 in checkpoints from before it.
     speed_profile_points: int = 0
+    # True: the target speed as SPEED_CLASSES_MPS plus a residual each (a brake class), not one
+    # regression; False in checkpoints from before it
+    speed_classes: bool = False
 
     def __post_init__(self) -> None:
         if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.path_points) < 1:
@@ -99,7 +107,9 @@ class ExpertNet(nn.Module):
             nn.Linear(config.hidden + config.measurement_hidden, config.hidden), nn.ReLU(inplace=True)
         )
         self.path_head = nn.Linear(config.hidden, config.path_points)
-        self.speed_head = nn.Linear(config.hidden, 1)
+        classes = len(SPEED_CLASSES_MPS)
+        self.speed_head = nn.Linear(config.hidden, 2 * classes if config.speed_classes else 1)
+        self.register_buffer("speed_centres_mps", torch.tensor(SPEED_CLASSES_MPS), persistent=False)
         if config.speed_profile_points:
             self.speed_profile_head = nn.Linear(config.hidden, config.speed_profile_points)
 
@@ -114,15 +124,43 @@ class ExpertNet(nn.Module):
         return self._driving_heads(self._features(bev_u8, measurements))
 
     def _driving_heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.path_head(h) * OFFSET_SCALE_M, self.speed_head(h).squeeze(1) * SPEED_SCALE_MPS
+        speed = self.speed_head(h)
+        if self.config.speed_classes:
+            return self.path_head(h) * OFFSET_SCALE_M, decode_speed_classes(*self._class_outputs(speed),
+                                                                            self.speed_centres_mps)  # fmt: skip
+        return self.path_head(h) * OFFSET_SCALE_M, speed.squeeze(1) * SPEED_SCALE_MPS
+
+    def _class_outputs(self, speed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(class logits (B, K), each class's residual (B, K) m/s) of the speed head."""
+        k = len(SPEED_CLASSES_MPS)
+        return speed[:, :k], speed[:, k:] * (0.1 * SPEED_SCALE_MPS)
 
     def forward_training(
         self, bev_u8: torch.Tensor, measurements: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """`forward`'s outputs and the auxiliary speed profile (B, P) m/s (None without its head)."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
+        """`forward`'s outputs, the auxiliary speed profile (B, P) m/s (None without its head)
+        and, for a classes head, its logits and residuals (`_class_outputs`; None otherwise)."""
         h = self._features(bev_u8, measurements)
         profile = self.speed_profile_head(h) * SPEED_SCALE_MPS if self.config.speed_profile_points else None
-        return *self._driving_heads(h), profile
+        classes = self._class_outputs(self.speed_head(h)) if self.config.speed_classes else None
+        return *self._driving_heads(h), profile, classes
+
+
+def decode_speed_classes(logits: torch.Tensor, residuals: torch.Tensor, centres_mps: torch.Tensor) -> torch.Tensor:
+    """The target speed (B,) m/s of a classes head: 0 where the brake class is at least as likely
+    as all others together, else the moving classes' centres plus residuals, blended by their
+    probabilities (a blend over the brake class too would average the stop away again)."""
+    p = torch.softmax(logits, dim=1)
+    moving = p[:, 1:]
+    speed = (moving * (centres_mps[1:] + residuals[:, 1:])).sum(dim=1) / moving.sum(dim=1).clamp_min(1e-6)
+    return torch.where(p[:, 0] >= 0.5, torch.zeros_like(speed), speed.clamp_min(0.0))
+
+
+def speed_class_targets(target_mps: torch.Tensor, centres_mps: torch.Tensor) -> torch.Tensor:
+    """(B,) the class of each target speed: the brake class below STOP_CLASS_BELOW_MPS, else the
+    nearest moving centre."""
+    nearest = (target_mps[:, None] - centres_mps[None, 1:]).abs().argmin(dim=1) + 1
+    return torch.where(target_mps < STOP_CLASS_BELOW_MPS, torch.zeros_like(nearest), nearest)
 
 
 def for_inference(model: ExpertNet) -> ExpertNet:

@@ -100,7 +100,7 @@ def train(args: TrainArgs) -> dict:
         raise PribootError(f"the logs in {args.logs} gave no samples (too short? at least 2.5 s each)")
     profile_points = len(SPEED_PROFILE_TIMES_S) if args.speed_profile else 0
     config = ModelConfig(len(bev.channels), *bev.size_px, MEASUREMENT_SIZE, PATH_POINTS,
-                         speed_profile_points=profile_points)  # fmt: skip
+                         speed_profile_points=profile_points, speed_classes=args.speed_classes)  # fmt: skip
     model = ExpertNet(config)
     tqdm.write(f"model: {parameter_count(model) / 1e6:.2f} M parameters, {multiply_adds_per_sample(model) / 1e6:.1f} M "
                f"multiply-adds per sample; {len(train_samples)} training and {len(val_samples)} validation samples "

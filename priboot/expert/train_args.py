@@ -48,6 +48,8 @@ class TrainArgs:
     val_fraction: float = 0.15  # share of logs held out (at least one)
     speed_loss_weight: float = 1.0
     speed_profile: bool = option(False, "an auxiliary head learns the speeds 0.5-2 s ahead (training only)")
+    speed_classes: bool = option(False, "the target speed as classes (0 a brake class, 2, 5, ... 17 m/s) plus a "
+                                 "residual each, instead of one regression")  # fmt: skip
     round_routes: int = option(12, "routes the expert drives per bootstrapping round")
     round_epochs: int = option(3, "epochs per round")
     round_density: str = "regular"
