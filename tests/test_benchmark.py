@@ -204,3 +204,26 @@ def test_bad_repetitions_and_a_suite_without_routes_are_one_line(tmp_path, capsy
                                  "conditions": [{"name": "one", "routes": []}]}))  # fmt: skip
     assert main(["benchmark", "--suite", str(empty), "--out", str(tmp_path / "o")]) == 2
     assert "hold routes" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_the_validation_suite_is_the_standard_suites_twin_on_routes_and_seeds_of_its_own():
+    """Levers are ranked on `validation`; `standard` is the test: the two share their conditions
+    and sizes, and no route, traffic seed or generated town."""
+    validation, standard = load_suite("validation"), load_suite("standard")
+    assert [c.name for c in validation.conditions] == [c.name for c in standard.conditions]
+    assert [len(c.routes) for c in validation.conditions] == [len(c.routes) for c in standard.conditions]
+    assert all(c.autopilot is not None for c in validation.conditions)
+
+    def drives(suite):
+        return {(r.town, r.edges, r.start_offset_m, r.seed) for c in suite.conditions for r in c.routes}
+
+    assert not drives(validation) & drives(standard)
+    assert not {r.seed for c in validation.conditions for r in c.routes} & {
+        r.seed for c in standard.conditions for r in c.routes}  # fmt: skip
+    generated = {r.town for c in validation.conditions for r in c.routes if r.town.startswith("gen:")}
+    assert generated and all(int(t.rsplit(":", 1)[1]) >= 2000 for t in generated)  # training: below 1000
+    assert not generated & {r.town for c in standard.conditions for r in c.routes}
+    training_seeds = {*range(100, 106), 200, *(s * 1000 + r for s in range(10) for r in range(1, 10))}
+    assert not {r.seed for c in validation.conditions for r in c.routes} & training_seeds
+    # the paired difference this suite is sized for: ~300 drives at --repetitions 2
+    assert 2 * sum(len(c.routes) for c in validation.conditions) >= 300
