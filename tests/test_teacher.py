@@ -218,3 +218,21 @@ def test_a_stop_link_without_foes_does_not_hold_the_ego_once_it_has_halted(grid_
     assert labeller._gate_distance(frame, s + 2.3) is None
     world.next_link = lambda: NextLink(lane, "s", False, True)  # a foe is coming: wait
     assert labeller._gate_distance(frame, s + 2.3) == pytest.approx(1.0 - STOP_LINE_MARGIN_M)
+
+
+def test_a_label_says_which_rare_moment_it_is_made_at_and_rounds_weigh_those_up():
+    import numpy as np
+
+    from priboot.expert.bootstrap import moment_shares
+    from priboot.expert.labels import _moment
+
+    assert _moment(None, None, [], None, 10.0) == ""
+    assert _moment(12.0, None, [], None, 10.0) == "stop"
+    assert _moment(45.0, None, [], None, 10.0) == ""  # a stop far ahead is plain driving yet
+    leader = (15.0, 4.0)
+    assert _moment(None, leader, [leader], None, 10.0) == "leader"  # slower, closing
+    assert _moment(None, (15.0, 10.0), [(15.0, 10.0)], None, 10.0) == ""  # keeping pace
+    assert _moment(None, leader, [leader, (8.0, 0.0)], None, 10.0) == "pedestrian"
+    weights = np.array([1.0, 1.0, 4.0, 4.0], np.float32)
+    shares = moment_shares(["", "", "stop", "scenario"], weights)
+    assert shares["plain"] == {"samples": 0.5, "weight": 0.2} and shares["stop"]["weight"] == 0.4

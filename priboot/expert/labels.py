@@ -145,6 +145,7 @@ class DriverModelLabeller:
         self._gate_closed_since: float | None = None
         self._curve_limit_mps = curve_speed_limits(path)
         self._route_internal_lanes = _internal_lanes(town, movements)
+        self.moment = ""  # the last label's rare moment (MOMENTS), "" for plain driving
 
     def _route_lines(self, lines: StopLines, movements: set[tuple[str, str]]) -> tuple[np.ndarray, np.ndarray]:
         rows = [
@@ -547,10 +548,31 @@ class DriverModelLabeller:
             else:
                 obstacles.append((gap, speed))
         stop_d = min(stops) if stops else None
+        self.moment = _moment(stop_d, leader, obstacles, detour, v0)
         times_a, speeds_a, _ = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
         profile = np.interp(np.array(SPEED_PROFILE_TIMES_S), times_a, speeds_a).astype(np.float32)
         line = None if detour is None else detour.offset_at(s + np.asarray(ROUTE_DISTANCES_M))
         return recovery_offsets(frame.route.lateral_offset_m, v0, line), profile
+
+
+MOMENTS = ("stop", "leader", "pedestrian", "detour")  # what a label can be made at, beside plain driving
+MOMENT_AHEAD_M = 30.0  # a stop or a slower leader this close makes the label a moment's
+
+
+def _moment(
+    stop_m: float | None, leader: tuple[float, float] | None, obstacles: list[tuple[float, float]],
+    detour: Detour | None, speed_mps: float,
+) -> str:  # fmt: skip
+    """Which rare moment a label is made at: a place to stand within MOMENT_AHEAD_M (stop line,
+    red light, yield, a standing leader), a pedestrian the driver model slows for, a slower
+    leader closing within it, a detour; "" for plain driving."""
+    if stop_m is not None and stop_m <= MOMENT_AHEAD_M:
+        return "stop"
+    if len(obstacles) > (1 if leader is not None and leader in obstacles else 0):
+        return "pedestrian"
+    if leader is not None and leader[0] <= MOMENT_AHEAD_M and leader[1] < speed_mps - 0.5:
+        return "leader"
+    return "detour" if detour is not None else ""
 
 
 def creep_wait_m(entry_m: float, conflicts_m: list[float]) -> float:

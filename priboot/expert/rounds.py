@@ -12,7 +12,7 @@ from tqdm import tqdm
 from metrics.results import score_outcome
 from metrics.rules import rule_set
 from priboot.bev.config import BevConfig
-from priboot.expert.bootstrap import rollout
+from priboot.expert.bootstrap import moment_shares, rollout
 from priboot.expert.fit import FitRun, History, fit
 from priboot.expert.model import ExpertNet
 from priboot.expert.policy import ExpertAgent, ExpertPolicy
@@ -88,11 +88,12 @@ def bootstrap_rounds(
         policy = ExpertPolicy(model, bev)
         policy.stop_below_mps = ROUND_STOP_BELOW_MPS
         agent = ExpertAgent(policy=policy)
-        parts, scores, kinds = [], [], Counter()
+        parts, scores, kinds, moments = [], [], Counter(), []
         routes = round_routes(list(towns.values()), args, r)
         for town, route in tqdm(routes, desc=f"round {r}: expert drives", unit="route"):
-            result = rollout(town, route, agent, every=args.sample.every)
+            result = rollout(town, route, agent, every=args.sample.every, moment_weight=args.moment_weight)
             parts.append(result.samples)
+            moments += result.moments
             scored = score_outcome(result.outcome, rules, 1.0)
             scores.append((scored.score.driving_score, scored.score.route_completion_pct,
                            scored.score.infraction_rate_score))  # fmt: skip
@@ -100,13 +101,15 @@ def bootstrap_rounds(
         new = Samples.concat(parts)
         ds, rc, irs = (float(np.mean([s[i] for s in scores])) for i in range(3))
         met = Counter(spec.kind for _, route in routes for spec in route.scenarios)
+        shares = moment_shares(moments, new.weight)
         report = {"round": r, "routes": len(routes), "ds": ds, "rc": rc, "irs": irs, "infractions": dict(kinds),
-                  "new_samples": len(new), "scenarios": dict(met)}  # fmt: skip
+                  "new_samples": len(new), "scenarios": dict(met), "moments": shares}  # fmt: skip
         history.rounds.append(report)
         tqdm.write(
             f"round {r}: the expert drove {len(routes)} routes ({sum(met.values())} scenarios): DS {ds:.1f}, "
             f"RC {rc:.1f}, IRS {irs:.1f}, infractions {dict(kinds) or 'none'}; {len(new)} labelled samples join "
-            "the training set"
+            "the training set; share of samples / of the loss's weight: "
+            + ", ".join(f"{k} {v['samples']:.1%} / {v['weight']:.1%}" for k, v in shares.items())
         )
         train_samples = Samples.concat([train_samples, new])
         history.markers.append((len(history.train), f"round {r}"))

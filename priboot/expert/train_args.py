@@ -55,6 +55,9 @@ class TrainArgs:
     round_density: str = "regular"
     round_scenarios: str = option("", "scenario kinds (comma-separated, priboot scenarios list) placed on the "
                                    "rounds' routes where they have room")  # fmt: skip
+    moment_weight: float = option(1.0, "loss weight of the rounds' samples at rare moments: a stop within 30 m, "
+                                  "a slower leader closing, a pedestrian, a detour, a scenario's stretch (1: as the "
+                                  "rest)")  # fmt: skip
     threads: int = option(2, "torch threads")
     render_workers: int = 2
     sample: SampleConfig = field(default_factory=SampleConfig)
@@ -68,5 +71,7 @@ class TrainArgs:
             raise PribootError(f"rounds must be >= 0, got {self.rounds}")
         if self.round_scenarios:
             parse_kinds(self.round_scenarios)  # a one-line error naming an unknown kind
+        if not 0.0 < self.moment_weight < 1e3:
+            raise PribootError(f"moment-weight must lie in (0, 1000), got {self.moment_weight}")
         if not 0.0 < self.val_fraction < 1.0:
             raise PribootError(f"val-fraction must lie in (0, 1), got {self.val_fraction}")
