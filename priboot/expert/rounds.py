@@ -25,10 +25,6 @@ from priboot.sim.routes import Route, sample_routes
 
 ROUND_ROUTE_LENGTH_M = 400.0
 
-# The stop floor the rounds' expert drives with: the one the shipped checkpoint was trained with
-# (the deployed floor, policy.STOP_BELOW_MPS, was raised to 1.0 after that training, measured on
-# it), so the README's commands still reproduce the checkpoint; a retrain may move both together.
-ROUND_STOP_BELOW_MPS = 0.5
 
 
 def round_route_counts(n_towns: int, routes: int, round_number: int) -> list[int]:
@@ -86,7 +82,7 @@ def bootstrap_rounds(
             continue
         model.eval()
         policy = ExpertPolicy(model, bev)
-        policy.stop_below_mps = ROUND_STOP_BELOW_MPS
+        policy.stop_below_mps = args.round_stop_below_mps
         agent = ExpertAgent(policy=policy)
         parts, scores, kinds, moments = [], [], Counter(), []
         routes = round_routes(list(towns.values()), args, r)

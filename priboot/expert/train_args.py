@@ -58,6 +58,10 @@ class TrainArgs:
     moment_weight: float = option(1.0, "loss weight of the rounds' samples at rare moments: a stop within 30 m, "
                                   "a slower leader closing, a pedestrian, a detour, a scenario's stretch (1: as the "
                                   "rest)")  # fmt: skip
+    # 0.5: the floor the shipped checkpoint was trained with (the deployed one, policy.STOP_BELOW_MPS,
+    # was raised to 1.0 after that training, measured on it); the README's commands reproduce it
+    round_stop_below_mps: float = option(0.5, "the rounds' expert stands below this target speed (the deployed "
+                                         "policy's floor is 1.0)")  # fmt: skip
     threads: int = option(2, "torch threads")
     render_workers: int = 2
     sample: SampleConfig = field(default_factory=SampleConfig)
@@ -71,6 +75,8 @@ class TrainArgs:
             raise PribootError(f"rounds must be >= 0, got {self.rounds}")
         if self.round_scenarios:
             parse_kinds(self.round_scenarios)  # a one-line error naming an unknown kind
+        if not 0.0 <= self.round_stop_below_mps <= 5.0:
+            raise PribootError(f"round-stop-below-mps must lie in [0, 5], got {self.round_stop_below_mps}")
         if not 0.0 < self.moment_weight < 1e3:
             raise PribootError(f"moment-weight must lie in (0, 1000), got {self.moment_weight}")
         if not 0.0 < self.val_fraction < 1.0:
