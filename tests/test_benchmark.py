@@ -167,7 +167,8 @@ def test_repetitions_drive_each_route_with_other_seeds_and_pair_the_drivers(tmp_
 
     routes = tuple(replace(r, id=f"r{i}") for i, r in enumerate(grid_routes[:2]))
     suite = tmp_path / "tiny.json"
-    save_suite(Suite("tiny", 1, "", (Condition("one", "", routes),)), suite)
+    dense = tuple(replace(r, density="dense") for r in routes)  # conditions share route ids, as the suites' do
+    save_suite(Suite("tiny", 1, "", (Condition("one", "", routes), Condition("two", "", dense))), suite)
     out = tmp_path / "out"
     args = ["benchmark", "--agent", "blind", "--suite", str(suite), "--out", str(out), "--repetitions", "2",
             "--no-progress"]  # fmt: skip
@@ -190,9 +191,11 @@ def test_repetitions_drive_each_route_with_other_seeds_and_pair_the_drivers(tmp_
     assert one["routes"] == 4 and one["repetitions"] == 2 and len(one["ds_by_repetition"]) == 2
     assert one["ds"] == pytest.approx(sum(one["ds_by_repetition"]) / 2, abs=0.02)
     paired = summary["paired"]["autopilot"]
-    assert paired["one"]["pairs"] == 4 and paired["suite"]["pairs"] == 4
-    auto = summary["autopilot_conditions"]["one"]
-    assert paired["one"]["mean"] == pytest.approx(one["ds"] - auto["ds"], abs=0.02)
+    assert paired["one"]["pairs"] == paired["two"]["pairs"] == 4 and paired["suite"]["pairs"] == 8
+    for name in ("one", "two"):  # paired within each condition: the difference of its means
+        theirs, auto = summary["conditions"][name], summary["autopilot_conditions"][name]
+        assert paired[name]["mean"] == pytest.approx(theirs["ds"] - auto["ds"], abs=0.02)
+    assert paired["suite"]["mean"] == pytest.approx((paired["one"]["mean"] + paired["two"]["mean"]) / 2, abs=0.02)
 
 
 def test_bad_repetitions_and_a_suite_without_routes_are_one_line(tmp_path, capsys):

@@ -74,11 +74,15 @@ def repetition_figures(scored: list[ScoredRoute]) -> dict[str, object]:
             "ds_spread": round(_sd(means), 2), "ds_se": round(_sd(every) / math.sqrt(len(every)), 2)}  # fmt: skip
 
 
-def paired_difference(a: list[ScoredRoute], b: list[ScoredRoute]) -> dict[str, float] | None:
-    """DS of `a` minus DS of `b` on the drives both made (same route id: same route and seed):
-    the mean, its standard error and the number of pairs; None when they share none."""
+def paired_diffs(a: list[ScoredRoute], b: list[ScoredRoute]) -> list[float]:
+    """DS of `a` minus DS of `b`, drive by drive, on the drives both made of one condition (the
+    same route id: the same route and seed; a route left out of either is left out)."""
     theirs = {s.outcome.route_id: s.score.driving_score for s in b}
-    diffs = [s.score.driving_score - theirs[s.outcome.route_id] for s in a if s.outcome.route_id in theirs]
+    return [s.score.driving_score - theirs[s.outcome.route_id] for s in a if s.outcome.route_id in theirs]
+
+
+def difference_figures(diffs: list[float]) -> dict[str, float] | None:
+    """The mean of paired differences, its standard error and the number of pairs (None: none)."""
     if not diffs:
         return None
     return {"mean": round(sum(diffs) / len(diffs), 2), "se": round(_sd(diffs) / math.sqrt(len(diffs)), 2),

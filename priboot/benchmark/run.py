@@ -27,7 +27,7 @@ from metrics.events import InfractionKind
 from metrics.results import RESULTS, ScoredRoute, score_outcome, write_results
 from metrics.rules import rule_set
 from metrics.scores import DEFAULT_IRS_LAMBDA
-from priboot.benchmark.repetitions import paired_difference, repeated, repetition_figures
+from priboot.benchmark.repetitions import difference_figures, paired_diffs, repeated, repetition_figures
 from priboot.benchmark.suite import SUITE_FILE_KIND, Condition, Suite, save_suite
 from priboot.report.table import format_table
 from priboot.sim.agent_file import agent_files, agent_label, is_agent_spec
@@ -287,20 +287,18 @@ def paired_against(
     suite: Suite, driving: tuple[str, ...], driven: dict[tuple[str, str], list[ScoredRoute]]
 ) -> dict[str, dict[str, dict[str, dict[str, float]]]]:  # fmt: skip
     """Each driver's DS minus the autopilot's and the first driver's, drive by drive on the same
-    routes and seeds, per condition and over the whole suite."""
+    routes and seeds (conditions share route ids, so pairs are made within a condition), per
+    condition and over the whole suite."""
     references = [r for r in ("autopilot", driving[0]) if r in driving]
     out: dict[str, dict[str, dict[str, dict[str, float]]]] = {}
-    for agent in driving:
+    for agent in (a for a in driving if a != "autopilot"):
         for reference in dict.fromkeys(references):
             if reference == agent:
                 continue
-            rows = {}
-            for c in suite.conditions:
-                diff = paired_difference(driven[(c.name, agent)], driven[(c.name, reference)])
-                if diff is not None:
-                    rows[c.name] = diff
-            every = paired_difference([s for c in suite.conditions for s in driven[(c.name, agent)]],
-                                      [s for c in suite.conditions for s in driven[(c.name, reference)]])  # fmt: skip
+            by_condition = {c.name: paired_diffs(driven[(c.name, agent)], driven[(c.name, reference)])
+                            for c in suite.conditions}  # fmt: skip
+            rows = {name: f for name, diffs in by_condition.items() if (f := difference_figures(diffs))}
+            every = difference_figures([d for diffs in by_condition.values() for d in diffs])
             if every is not None:
                 out.setdefault(agent, {})[agent_label(reference)] = {**rows, "suite": every}
     return out
