@@ -228,6 +228,7 @@ def test_a_label_says_which_rare_moment_it_is_made_at_and_rounds_weigh_those_up(
 
     assert _moment(None, None, [], None, 10.0) == ""
     assert _moment(12.0, None, [], None, 10.0) == "stop"
+    assert _moment(3.0, None, [], None, 0.0) == ""  # standing at it
     assert _moment(45.0, None, [], None, 10.0) == ""  # a stop far ahead is plain driving yet
     leader = (15.0, 4.0)
     assert _moment(None, leader, [leader], None, 10.0) == "leader"  # slower, closing

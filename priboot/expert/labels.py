@@ -557,6 +557,7 @@ class DriverModelLabeller:
 
 MOMENTS = ("stop", "leader", "pedestrian", "detour")  # what a label can be made at, beside plain driving
 MOMENT_AHEAD_M = 30.0  # a stop or a slower leader this close makes the label a moment's
+MOMENT_MOVING_MPS = 0.5  # standing at a stop is not a rare moment (a blocked expert stands for minutes)
 
 
 def _moment(
@@ -564,9 +565,10 @@ def _moment(
     detour: Detour | None, speed_mps: float,
 ) -> str:  # fmt: skip
     """Which rare moment a label is made at: a place to stand within MOMENT_AHEAD_M (stop line,
-    red light, yield, a standing leader), a pedestrian the driver model slows for, a slower
-    leader closing within it, a detour; "" for plain driving."""
-    if stop_m is not None and stop_m <= MOMENT_AHEAD_M:
+    red light, yield, a standing leader) approached faster than MOMENT_MOVING_MPS, a pedestrian
+    the driver model slows for, a slower leader closing within it, a detour; "" for plain
+    driving (standing at a stop included: round 1 of a training spent half its samples so)."""
+    if stop_m is not None and stop_m <= MOMENT_AHEAD_M and speed_mps > MOMENT_MOVING_MPS:
         return "stop"
     if len(obstacles) > (1 if leader is not None and leader in obstacles else 0):
         return "pedestrian"
