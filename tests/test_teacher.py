@@ -223,7 +223,7 @@ def test_a_stop_link_without_foes_does_not_hold_the_ego_once_it_has_halted(grid_
 def test_a_label_says_which_rare_moment_it_is_made_at_and_rounds_weigh_those_up():
     import numpy as np
 
-    from priboot.expert.bootstrap import moment_shares
+    from priboot.expert.bootstrap import moment_shares, sample_moment
     from priboot.expert.labels import _moment
 
     assert _moment(None, None, [], None, 10.0) == ""
@@ -234,6 +234,13 @@ def test_a_label_says_which_rare_moment_it_is_made_at_and_rounds_weigh_those_up(
     assert _moment(None, leader, [leader], None, 10.0) == "leader"  # slower, closing
     assert _moment(None, (15.0, 10.0), [(15.0, 10.0)], None, 10.0) == ""  # keeping pace
     assert _moment(None, leader, [leader, (8.0, 0.0)], None, 10.0) == "pedestrian"
+    flat = np.zeros(10, np.float32)
+    assert sample_moment("stop", False, 6.0, 4.0, flat) == "stop"  # approaching it
+    assert sample_moment("stop", True, 0.0, 0.0, flat) == ""  # standing at it, as the teacher would
+    assert sample_moment("", True, 0.0, 3.0, flat) == "start"  # the teacher says go (a detour to begin)
+    assert sample_moment("", False, 8.0, 5.0, flat) == "brake"
+    assert sample_moment("", True, 5.0, 5.0, np.full(10, 1.2, np.float32)) == "detour"
+    assert sample_moment("", True, 5.0, 5.0, flat) == "scenario" and sample_moment("", False, 5.0, 5.0, flat) == ""
     weights = np.array([1.0, 1.0, 4.0, 4.0], np.float32)
     shares = moment_shares(["", "", "stop", "scenario"], weights)
     assert shares["plain"] == {"samples": 0.5, "weight": 0.2} and shares["stop"]["weight"] == 0.4

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from metrics.monitor import RouteMonitor, RouteOutcome
-from priboot.expert.labels import DriverModelLabeller
+from priboot.expert.labels import MOMENT_MOVING_MPS, DriverModelLabeller
 from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import ExpertAgent
-from priboot.expert.samples import SPEED_PROFILE_TIMES_S, Samples, compress_raster
+from priboot.expert.samples import SPEED_PROFILE_TIMES_S, TARGET_SPEED_INDEX, Samples, compress_raster
 from priboot.map.town import Town
 from priboot.scenarios.base import active_kind
 from priboot.sim.routes import Route
@@ -27,7 +27,7 @@ from priboot.sim.world import World, WorldConfig
 class Rollout:
     outcome: RouteOutcome
     samples: Samples
-    moments: tuple[str, ...] = ()  # per sample: its rare moment (labels.MOMENTS, "scenario") or ""
+    moments: tuple[str, ...] = ()  # per sample: its rare moment (sample_moment) or ""
 
 
 def rollout(
@@ -35,8 +35,7 @@ def rollout(
     moment_weight: float = 1.0,
 ) -> Rollout:  # fmt: skip
     """The expert drives `route`; every `every`-th frame becomes a sample labelled by the driver
-    model. Samples at a rare moment (a stop within 30 m, a slower leader closing, a pedestrian it
-    slows for, a detour, or inside a scenario's stretch) weigh `moment_weight` in the loss."""
+    model. Samples at a rare moment (`sample_moment`) weigh `moment_weight` in the loss."""
     rasters, meas, offsets, speeds, moments = [], [], [], [], []
     with World(town, route, agent.driver, config) as world:
         agent.reset(town, world.path)
@@ -52,8 +51,9 @@ def rollout(
             if step % every == 0 and agent.last is not None:
                 path_offsets, speed_profile = labeller.label(frame)
                 raster, measurement, _ = agent.last
-                in_scenario = active_kind(route.scenarios, frame.route.distance_along_m)
-                moments.append("scenario" if in_scenario else labeller.moment)
+                in_scenario = bool(active_kind(route.scenarios, frame.route.distance_along_m))
+                moments.append(sample_moment(labeller.moment, in_scenario, frame.ego.speed_mps,
+                                             float(speed_profile[TARGET_SPEED_INDEX]), path_offsets))  # fmt: skip
                 rasters.append(compress_raster(raster))
                 meas.append(measurement)
                 offsets.append(path_offsets)
@@ -73,6 +73,31 @@ def rollout(
         np.zeros((n, 2), np.float32),
     )
     return Rollout(monitor.finish(), samples, tuple(moments))
+
+
+CORRECTION_MPS = 1.0  # a label this far from the car's speed is the teacher correcting it
+DETOUR_OFFSET_M = 0.5  # a path this far off the centre line: a detour (or a recovery)
+
+
+def sample_moment(context: str, in_scenario: bool, speed_mps: float, target_mps: float, offsets_m: np.ndarray) -> str:
+    """The rare moment a round's sample is made at, or "" for plain driving:
+    - moving (over labels.MOMENT_MOVING_MPS), what the teacher's label is about: a stop ahead, a
+      slower leader closing, a pedestrian, a detour (`labels.MOMENTS`);
+    - "start" / "brake": the label's target speed CORRECTION_MPS above or below the car's (the
+      teacher saying go where the expert stands or crawls, or slow where it does not);
+    - "detour": the labelled path DETOUR_OFFSET_M or more off the centre line;
+    - "scenario": moving in a scenario's stretch.
+    Standing still where the teacher stands too is plain: a blocked expert stands for minutes."""
+    moving = speed_mps > MOMENT_MOVING_MPS
+    if context and moving:
+        return context
+    if target_mps - speed_mps > CORRECTION_MPS:
+        return "start"
+    if speed_mps - target_mps > CORRECTION_MPS:
+        return "brake"
+    if float(np.abs(offsets_m).max(initial=0.0)) >= DETOUR_OFFSET_M:
+        return "detour"
+    return "scenario" if in_scenario and moving else ""
 
 
 def moment_shares(moments: list[str], weights: np.ndarray) -> dict[str, dict[str, float]]:

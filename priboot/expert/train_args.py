@@ -55,9 +55,9 @@ class TrainArgs:
     round_density: str = "regular"
     round_scenarios: str = option("", "scenario kinds (comma-separated, priboot scenarios list) placed on the "
                                    "rounds' routes where they have room")  # fmt: skip
-    moment_weight: float = option(1.0, "loss weight of the rounds' samples at rare moments: a stop within 30 m, "
-                                  "a slower leader closing, a pedestrian, a detour, a scenario's stretch (1: as the "
-                                  "rest)")  # fmt: skip
+    moment_weight: float = option(1.0, "loss weight of the rounds' samples at rare moments: approaching a stop, "
+                                  "a slower leader, a pedestrian; the teacher's speed 1 m/s off the car's; a detour; "
+                                  "moving in a scenario's stretch (1: as the rest)")  # fmt: skip
     # 0.5: the floor the shipped checkpoint was trained with (the deployed one, policy.STOP_BELOW_MPS,
     # was raised to 1.0 after that training, measured on it); the README's commands reproduce it
     round_stop_below_mps: float = option(0.5, "the rounds' expert stands below this target speed (the deployed "
