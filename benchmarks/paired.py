@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from priboot.report.table import format_table
@@ -61,7 +62,15 @@ def main() -> None:
     parser.add_argument("--names", default="A,B", help="what to call the two runs in the table")
     args = parser.parse_args()
     name_a, name_b = (args.names.split(",") + ["A", "B"])[:2]
-    rows = paired_rows(drive_scores(args.a), drive_scores(args.b))
+    scores = []
+    for folder in (args.a, args.b):
+        found = drive_scores(folder) if folder.is_dir() else {}
+        if not found:
+            sys.exit(f"paired: {folder} holds no benchmark results files (<condition>.json of one agent)")
+        scores.append(found)
+    rows = paired_rows(*scores)
+    if not rows:
+        sys.exit(f"paired: {args.a} and {args.b} share no drives (same suite and repetitions?)")
     print(format_table(["condition", "pairs", f"DS {name_a}", f"DS {name_b}", f"{name_a} - {name_b}", "se",
                         "beyond 2 se"], rows))  # fmt: skip
 

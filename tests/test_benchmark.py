@@ -230,3 +230,28 @@ def test_the_validation_suite_is_the_standard_suites_twin_on_routes_and_seeds_of
     assert not {r.seed for c in validation.conditions for r in c.routes} & training_seeds
     # the paired difference this suite is sized for: ~300 drives at --repetitions 2
     assert 2 * sum(len(c.routes) for c in validation.conditions) >= 300
+
+
+def _results_file(folder, condition: str, ds_by_route: dict[str, float]) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    records = [{"priboot_route_id": r, "scores": {"score_composed": ds}} for r, ds in ds_by_route.items()]
+    (folder / f"{condition}.json").write_text(json.dumps({"_checkpoint": {"records": records}}))
+
+
+def test_paired_compares_two_runs_drive_by_drive_and_refuses_a_folder_without_results(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "paired.py"
+    _results_file(tmp_path / "lever", "regular", {"a_rep0": 80.0, "a_rep1": 90.0, "b_rep0": 70.0})
+    _results_file(tmp_path / "base", "regular", {"a_rep0": 70.0, "a_rep1": 86.0, "b_rep0": 70.0, "c_rep0": 5.0})
+    run = subprocess.run([sys.executable, str(script), str(tmp_path / "lever"), str(tmp_path / "base"),
+                          "--names", "lever,base"], capture_output=True, text=True, check=True)  # fmt: skip
+    regular = next(line.split() for line in run.stdout.splitlines() if line.startswith("regular"))
+    # only the three drives both made: differences +10, +4, 0
+    assert regular[1:5] == ["3", "80.0", "75.3", "+4.67"]
+    missing = subprocess.run([sys.executable, str(script), str(tmp_path / "nothing"), str(tmp_path / "base")],
+                             capture_output=True, text=True)  # fmt: skip
+    assert missing.returncode != 0 and "nothing holds no benchmark results" in missing.stderr.strip()
+    assert len(missing.stderr.strip().splitlines()) == 1
