@@ -150,6 +150,19 @@ def test_the_exported_graph_is_cached_and_a_damaged_cache_is_rebuilt(recorded, p
     assert graph.read_bytes().startswith(b"\x08")  # a protobuf ModelProto again
 
 
+def test_a_cached_graph_is_not_used_once_the_networks_code_changes(recorded, tmp_path, monkeypatch):
+    from priboot.expert import runtime
+    from priboot.paths import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    ExpertPolicy.load(runtime="onnxruntime")
+    assert len(list((tmp_path / "onnx").glob("expert-*.onnx"))) == 1
+    source = runtime._network_source
+    monkeypatch.setattr(runtime, "_network_source", lambda model: source(model) + b"# an edited forward pass")
+    ExpertPolicy.load(runtime="onnxruntime")
+    assert len(list((tmp_path / "onnx").glob("expert-*.onnx"))) == 2  # exported again, not taken from the cache
+
+
 def test_the_int8_graph_is_cached_and_a_damaged_one_is_quantized_again(recorded, tmp_path, monkeypatch):
     pytest.importorskip("openvino", reason="the openvino-int8 runtime is an extra: pip install 'priboot[openvino]'")
     from priboot.paths import CACHE_ENV

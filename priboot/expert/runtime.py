@@ -67,10 +67,19 @@ class TorchRuntime:
         return offsets.numpy(), speed.numpy()
 
 
+def _network_source(model: ExpertNet) -> bytes:
+    """The code an exported graph is traced from: the network's module and this exporter. A graph
+    keyed by weights alone outlived an edit of the forward pass (a speed decode changed in the
+    code drove as before, from the cache)."""
+    files = (sys.modules[type(model).__module__].__file__, __file__)
+    return b"".join(Path(f).read_bytes() for f in files if f)
+
+
 def _graph_key(model: ExpertNet, *inputs: bytes) -> str:
-    """What names an exported graph: the network (config and weights), the exporter, and any
-    further inputs (int8's calibration observations)."""
+    """What names an exported graph: the network (config, weights and code), the exporter, and
+    any further inputs (int8's calibration observations)."""
     key = hashlib.sha256(repr((model.config, torch.__version__, EXPORT_VERSION)).encode())
+    key.update(_network_source(model))
     for name, tensor in model.state_dict().items():
         key.update(name.encode())
         key.update(tensor.detach().cpu().contiguous().numpy().tobytes())
