@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
+from priboot.benchmark.repetitions import difference_figures
 from priboot.report.table import format_table
 
 
@@ -44,14 +44,13 @@ def paired_rows(a: dict[str, dict[str, float]], b: dict[str, dict[str, float]]) 
             every += diffs
             a_ds = sum(a[condition][r] for r in shared) / max(len(shared), 1)
             b_ds = sum(b[condition][r] for r in shared) / max(len(shared), 1)
-        n = len(diffs)
-        if n == 0:
+        figures = difference_figures(diffs)  # the benchmark's own paired figures
+        if figures is None:
             continue
-        mean = sum(diffs) / n
-        sd = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1)) if n > 1 else 0.0
-        se = sd / math.sqrt(n)
-        rows.append([condition, str(n), "-" if a_ds is None else f"{a_ds:.1f}", "-" if b_ds is None else f"{b_ds:.1f}",
-                     f"{mean:+.2f}", f"{se:.2f}", "yes" if abs(mean) > 2 * se else "no"])  # fmt: skip
+        mean, se = figures["mean"], figures["se"]
+        rows.append([condition, str(figures["pairs"]), "-" if a_ds is None else f"{a_ds:.1f}",
+                     "-" if b_ds is None else f"{b_ds:.1f}", f"{mean:+.2f}", f"{se:.2f}",
+                     "yes" if abs(mean) > 2 * se else "no"])  # fmt: skip
     return rows
 
 
