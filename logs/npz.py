@@ -14,13 +14,17 @@ import numpy as np
 NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)  # what read_npz raises for bad bytes
 
 
-def read_npz(path: Path | str, names: Iterable[str], max_bytes: int) -> dict[str, np.ndarray]:
-    """The arrays `names` of the .npz at `path`, at most `max_bytes` of them in all. Raises one
-    of NPZ_ERRORS (KeyError: a member is missing) for a file that is not such an archive."""
+def read_npz(
+    path: Path | str, names: Iterable[str], max_bytes: int, optional: Iterable[str] = ()
+) -> dict[str, np.ndarray]:
+    """The arrays `names` of the .npz at `path` (and those of `optional` it holds), at most
+    `max_bytes` of them in all. Raises one of NPZ_ERRORS (KeyError: a member is missing) for a
+    file that is not such an archive."""
     out: dict[str, np.ndarray] = {}
     total = 0
     with zipfile.ZipFile(path) as archive:
-        for name in names:
+        present = set(archive.namelist())
+        for name in [*names, *(n for n in optional if f"{n}.npy" in present)]:
             info = archive.getinfo(f"{name}.npy")
             total += info.file_size
             if total > max_bytes:

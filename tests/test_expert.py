@@ -315,6 +315,7 @@ def test_a_run_cut_in_a_bootstrapping_round_resumes_without_driving_it_again(tmp
     assert len(record["curves"]["train"]) == 1 + 2  # behaviour cloning's epoch, the round's two
     round_samples = resume.TrainingState(args.out, {}).load_round(1)  # the labeller's profiles, kept
     assert round_samples.speed_profile.shape == (len(round_samples), 4) and round_samples.speed_profile.max() > 0
+    assert round_samples.stop_m.shape == (len(round_samples),) and not np.isnan(round_samples.stop_m).all()
 
 
 def test_bad_checkpoints_get_clear_errors(tmp_path):
@@ -352,10 +353,10 @@ def test_the_speed_profile_head_learns_in_training_and_leaves_what_drives_unchan
     bev = torch.randint(0, 255, (3, len(BEV.channels), *BEV.size_px), dtype=torch.uint8)
     meas = torch.rand(3, MEASUREMENT_SIZE)
     profile = torch.tensor([[4.0, 3.0, 2.0, 1.0]] * 3)
-    batch = TrainingBatch(bev, meas, torch.zeros(3, PATH_POINTS), profile, torch.ones(3))
+    batch = TrainingBatch(bev, meas, torch.zeros(3, PATH_POINTS), profile, torch.ones(3), torch.full((3,), torch.nan))
     total, path_l1, speed_l1 = loss_terms(model, batch, 1.0)
-    offsets, speed, predicted_profile, classes = model.forward_training(bev, meas)
-    assert classes is None
+    offsets, speed, predicted_profile, classes, stop = model.forward_training(bev, meas)
+    assert classes is None and stop is None
     aux = (predicted_profile - profile).abs().mean()
     assert float(speed_l1) == pytest.approx(float((speed - profile[:, TARGET_SPEED_INDEX]).abs().mean()), rel=1e-5)
     assert float(total) == pytest.approx(float(path_l1 + speed_l1 + aux), rel=1e-5)  # the profile is in the loss
@@ -464,7 +465,7 @@ def test_a_speed_classes_head_brakes_by_class_and_drives_through_every_runtime(t
     bev = torch.randint(0, 255, (4, len(BEV.channels), *BEV.size_px), dtype=torch.uint8)
     meas = torch.rand(4, MEASUREMENT_SIZE)
     profile = torch.tensor([[0.0, 0.0, 0.0, 0.0], [6.0, 6.0, 6.0, 6.0], [9.0] * 4, [12.0] * 4])
-    batch = TrainingBatch(bev, meas, torch.zeros(4, PATH_POINTS), profile, torch.ones(4))
+    batch = TrainingBatch(bev, meas, torch.zeros(4, PATH_POINTS), profile, torch.ones(4), torch.full((4,), torch.nan))
     total, _, speed_l1 = loss_terms(model, batch, 1.0)
     total.backward()
     assert model.speed_head.weight.grad.abs().sum() > 0 and float(speed_l1) > 0

@@ -36,7 +36,7 @@ def rollout(
 ) -> Rollout:  # fmt: skip
     """The expert drives `route`; every `every`-th frame becomes a sample labelled by the driver
     model. Samples at a rare moment (`sample_moment`) weigh `moment_weight` in the loss."""
-    rasters, meas, offsets, speeds, moments = [], [], [], [], []
+    rasters, meas, offsets, speeds, moments, stops = [], [], [], [], [], []
     with World(town, route, agent.driver, config) as world:
         agent.reset(town, world.path)
         labeller = DriverModelLabeller(world, town, world.path)
@@ -58,6 +58,7 @@ def rollout(
                 meas.append(measurement)
                 offsets.append(path_offsets)
                 speeds.append(speed_profile)
+                stops.append(labeller.stop_m)
             world.step(command)
             step += 1
             if world.ego_arrived:
@@ -71,6 +72,7 @@ def rollout(
         np.array([moment_weight if m else 1.0 for m in moments], np.float32).reshape(n),
         np.zeros(n, bool),
         np.zeros((n, 2), np.float32),
+        np.array(stops, np.float32).reshape(n),
     )
     return Rollout(monitor.finish(), samples, tuple(moments))
 

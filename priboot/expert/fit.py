@@ -19,7 +19,7 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler
 from tqdm import tqdm
 
 from priboot.bev.config import BevConfig
-from priboot.expert.model import ExpertNet, speed_class_targets
+from priboot.expert.model import STOP_POINT_SCALE_M, ExpertNet, speed_class_targets
 from priboot.expert.resume import FitProgress, Progress, TrainingState, history_dict, random_states
 from priboot.expert.samples import TARGET_SPEED_INDEX, Samples, decompress_raster
 from priboot.expert.train_args import TrainArgs
@@ -33,6 +33,7 @@ class TrainingBatch(NamedTuple):
     path_offsets_m: torch.Tensor  # (B, K) lateral offsets from the route's centre line
     speed_profile_mps: torch.Tensor  # (B, P) speeds at SPEED_PROFILE_TIMES_S ahead
     weight: torch.Tensor  # (B,) the sample's weight in the loss
+    stop_m: torch.Tensor  # (B,) the stop point m ahead, NO_STOP_M, or NaN (no label)
 
 
 class SampleDataset(Dataset):
@@ -49,13 +50,13 @@ class SampleDataset(Dataset):
         raster = decompress_raster(s.rasters[i], self.bev).copy()
         return TrainingBatch(torch.from_numpy(raster), torch.from_numpy(s.measurements[i]),
                              torch.from_numpy(s.path_offsets[i]), torch.from_numpy(s.speed_profile[i]),
-                             torch.tensor(s.weight[i]))  # fmt: skip
+                             torch.tensor(s.weight[i]), torch.tensor(s.stop_m[i]))  # fmt: skip
 
 
 def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
     weight = batch.weight
     bev = batch.bev_u8.contiguous(memory_format=torch.channels_last)  # as fit's weights (see there)
-    pred_path, pred_speed, pred_profile, classes = model.forward_training(bev, batch.measurements)
+    pred_path, pred_speed, pred_profile, classes, stop = model.forward_training(bev, batch.measurements)
     path_err = (pred_path - batch.path_offsets_m).abs().mean(dim=1)
     target = batch.speed_profile_mps[:, TARGET_SPEED_INDEX]
     speed_err = (pred_speed - target).abs()
@@ -69,8 +70,20 @@ def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> t
         per_sample = path_err + speed_weight * (F.cross_entropy(logits, true, reduction="none") + residual_err)
     if pred_profile is not None:  # the auxiliary head: the whole profile, weighed as the target speed
         per_sample = per_sample + speed_weight * (pred_profile - batch.speed_profile_mps).abs().mean(dim=1)
+    if stop is not None:
+        per_sample = per_sample + speed_weight * stop_point_loss(*stop, batch.stop_m)
     total = (per_sample * weight).sum() / weight.sum()
     return total, (path_err * weight).sum() / weight.sum(), (speed_err * weight).sum() / weight.sum()
+
+
+def stop_point_loss(logit: torch.Tensor, predicted_m: torch.Tensor, label_m: torch.Tensor) -> torch.Tensor:
+    """(B,) the stop-point head's loss: the cross-entropy of whether the car must stand, plus
+    the L1 of where (in STOP_POINT_SCALE_M) where it must; 0 for samples without a label."""
+    known = ~torch.isnan(label_m)
+    must_stand = (label_m >= 0.0) & known
+    bce = F.binary_cross_entropy_with_logits(logit, must_stand.float(), reduction="none")
+    where = (predicted_m - label_m.nan_to_num(0.0)).abs() / STOP_POINT_SCALE_M
+    return torch.where(known, bce, 0.0) + torch.where(must_stand, where, 0.0)
 
 
 @dataclass

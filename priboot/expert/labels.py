@@ -47,7 +47,13 @@ from priboot.expert.detour import WAIT_BACK_M, Detour, find_detour, line_blocked
 from priboot.expert.foe_forecast import first_meeting_s, forecast_times_s
 from priboot.expert.make_way import make_way
 from priboot.expert.path import ROUTE_DISTANCES_M, recovery_offsets
-from priboot.expert.samples import SPEED_PROFILE_TIMES_S
+from priboot.expert.samples import (
+    NO_STOP_M,
+    SPEED_PROFILE_TIMES_S,
+    STANDING_MPS,
+    STOP_LABEL_MOVING_MPS,
+    STOP_RANGE_M,
+)
 from priboot.map.geometry import project_onto_polyline
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.town import StopLines, Town
@@ -146,6 +152,7 @@ class DriverModelLabeller:
         self._curve_limit_mps = curve_speed_limits(path)
         self._route_internal_lanes = _internal_lanes(town, movements)
         self.moment = ""  # the last label's rare moment (MOMENTS), "" for plain driving
+        self.stop_m = math.nan  # the last label's stop point (stop_point_m)
 
     def _route_lines(self, lines: StopLines, movements: set[tuple[str, str]]) -> tuple[np.ndarray, np.ndarray]:
         rows = [
@@ -549,6 +556,7 @@ class DriverModelLabeller:
                 obstacles.append((gap, speed))
         stop_d = min(stops) if stops else None
         self.moment = _moment(stop_d, leader, obstacles, detour, v0)
+        self.stop_m = stop_point_m(stop_d, obstacles, v0)
         times_a, speeds_a, _ = self._roll(v0, limits, stop_d, obstacles, LABEL_HORIZON_S)
         profile = np.interp(np.array(SPEED_PROFILE_TIMES_S), times_a, speeds_a).astype(np.float32)
         line = None if detour is None else detour.offset_at(s + np.asarray(ROUTE_DISTANCES_M))
@@ -575,6 +583,17 @@ def _moment(
     if leader is not None and leader[0] <= MOMENT_AHEAD_M and leader[1] < speed_mps - 0.5:
         return "leader"
     return "detour" if detour is not None else ""
+
+
+def stop_point_m(stop_m: float | None, obstacles: list[tuple[float, float]], speed_mps: float) -> float:
+    """The stop point of a label, as a log's samples have it (samples.hindsight_stop_m): how far
+    ahead the driver model means to stand (a stop line, a yield, a closed gate, a standing
+    leader's or pedestrian's gap), within STOP_RANGE_M; NO_STOP_M without one; NaN standing."""
+    if speed_mps <= STOP_LABEL_MOVING_MPS:
+        return math.nan
+    points = [gap for gap, speed in obstacles if speed < STANDING_MPS] + ([stop_m] if stop_m is not None else [])
+    nearest = max(0.0, min(points)) if points else math.inf
+    return nearest if nearest <= STOP_RANGE_M else NO_STOP_M
 
 
 def creep_wait_m(entry_m: float, conflicts_m: list[float]) -> float:

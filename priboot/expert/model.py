@@ -7,6 +7,8 @@ path's lateral offsets from the route's centre line and a target speed.
     concat -> 256 -> path offsets (K,) in metres (+ left of the centre line, at
       priboot.expert.path's PATH_DISTANCES_M) and target speed (m/s)
             [-> speed profile (P,) m/s: training only, an auxiliary head (speed_profile_points)]
+            [-> stop point: whether the car must stand within samples.STOP_RANGE_M, and where
+                (stop_point); the target speed is then at most the one that stands there]
 
 The policy composes the offsets with the route's centre line (carried in the measurements)
 into the path it steers along (priboot.expert.path), so the network cannot cut a corner by
@@ -25,6 +27,8 @@ import torch
 from torch import nn
 
 from logs.errors import PribootError
+from priboot.expert.features import LAYOUT
+from priboot.expert.samples import STOP_LABEL_MOVING_MPS, TARGET_SPEED_AHEAD_S
 
 OFFSET_SCALE_M = 1.0  # outputs are learned in these units
 SPEED_SCALE_MPS = 10.0
@@ -33,6 +37,8 @@ SPEED_SCALE_MPS = 10.0
 # target that is zero only for a moment averages the stop away; a class says it.
 SPEED_CLASSES_MPS = (0.0, 2.0, 5.0, 8.0, 11.0, 14.0, 17.0)
 STOP_CLASS_BELOW_MPS = 1.0  # the policy's STOP_BELOW_MPS: what it drives as a stop anyway
+STOP_POINT_SCALE_M = 10.0
+STOP_POINT_STAND_M = 0.3  # a stop point this near: stand now
 
 
 @dataclass(frozen=True)
@@ -51,6 +57,10 @@ class ModelConfig:
     # True: the target speed as SPEED_CLASSES_MPS plus a residual each (a brake class), not one
     # regression; False in checkpoints from before it
     speed_classes: bool = False
+    # True: a stop-point head (the distance to where the car must stand, if it must within
+    # STOP_RANGE_M); the target speed is capped by the braking that stands there
+    # (cap_at_stop_point). False in checkpoints from before it
+    stop_point: bool = False
 
     def __post_init__(self) -> None:
         if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.path_points) < 1:
@@ -112,6 +122,8 @@ class ExpertNet(nn.Module):
         self.register_buffer("speed_centres_mps", torch.tensor(SPEED_CLASSES_MPS), persistent=False)
         if config.speed_profile_points:
             self.speed_profile_head = nn.Linear(config.hidden, config.speed_profile_points)
+        if config.stop_point:
+            self.stop_head = nn.Linear(config.hidden, 2)
 
     def _features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
         check_inputs(self.config, tuple(bev_u8.shape), tuple(measurements.shape))
@@ -121,7 +133,16 @@ class ExpertNet(nn.Module):
     def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns the path's lateral
         offsets (B, K) m and the target speed (B,) m/s."""
-        return self._driving_heads(self._features(bev_u8, measurements))
+        h = self._features(bev_u8, measurements)
+        offsets, speed = self._driving_heads(h)
+        if self.config.stop_point:
+            speed = cap_at_stop_point(speed, *self._stop_outputs(h), measurements[:, 0] * LAYOUT.speed_scale_mps)
+        return offsets, speed
+
+    def _stop_outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the logit that the car must stand within STOP_RANGE_M (B,), where, m ahead (B,))."""
+        out = self.stop_head(h)
+        return out[:, 0], out[:, 1] * STOP_POINT_SCALE_M
 
     def _driving_heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         speed = self.speed_head(h)
@@ -137,13 +158,17 @@ class ExpertNet(nn.Module):
 
     def forward_training(
         self, bev_u8: torch.Tensor, measurements: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
-        """`forward`'s outputs, the auxiliary speed profile (B, P) m/s (None without its head)
-        and, for a classes head, its logits and residuals (`_class_outputs`; None otherwise)."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None,
+               tuple[torch.Tensor, torch.Tensor] | None]:  # fmt: skip
+        """The path offsets and the speed head's target speed (uncapped by a stop point), the
+        auxiliary speed profile (B, P) m/s (None without its head), for a classes head its
+        logits and residuals (`_class_outputs`; None otherwise), and for a stop-point head its
+        logit and distance (`_stop_outputs`; None otherwise)."""
         h = self._features(bev_u8, measurements)
         profile = self.speed_profile_head(h) * SPEED_SCALE_MPS if self.config.speed_profile_points else None
         classes = self._class_outputs(self.speed_head(h)) if self.config.speed_classes else None
-        return *self._driving_heads(h), profile, classes
+        stop = self._stop_outputs(h) if self.config.stop_point else None
+        return *self._driving_heads(h), profile, classes, stop
 
 
 def decode_speed_classes(logits: torch.Tensor, residuals: torch.Tensor, centres_mps: torch.Tensor) -> torch.Tensor:
@@ -154,6 +179,21 @@ def decode_speed_classes(logits: torch.Tensor, residuals: torch.Tensor, centres_
     moving = p[:, 1:]
     speed = (moving * (centres_mps[1:] + residuals[:, 1:])).sum(dim=1) / moving.sum(dim=1).clamp_min(1e-6)
     return torch.where(p[:, 0] >= 0.5, torch.zeros_like(speed), speed.clamp_min(0.0))
+
+
+def cap_at_stop_point(
+    target_mps: torch.Tensor, stop_logit: torch.Tensor, stop_m: torch.Tensor, speed_mps: torch.Tensor
+) -> torch.Tensor:
+    """The target speed no higher than the one TARGET_SPEED_AHEAD_S into a steady braking that
+    stands at the stop point (the labeller's law: the speed a second ahead), where the head says
+    the car must stand (logit > 0) and the car is moving (a standing car's stop point is not
+    learned: when to go is the target speed's business)."""
+    v = speed_mps.clamp_min(0.0)
+    room = (stop_m - STOP_POINT_STAND_M).clamp_min(1e-3)
+    braking = (v - v * v / (2.0 * room) * TARGET_SPEED_AHEAD_S).clamp_min(0.0)
+    braking = torch.where(stop_m <= STOP_POINT_STAND_M, torch.zeros_like(braking), braking)
+    applies = (stop_logit > 0.0) & (v > STOP_LABEL_MOVING_MPS)
+    return torch.where(applies, torch.minimum(target_mps, braking), target_mps)
 
 
 def speed_class_targets(target_mps: torch.Tensor, centres_mps: torch.Tensor) -> torch.Tensor:

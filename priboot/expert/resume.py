@@ -170,6 +170,7 @@ class TrainingState:
             buffer, rasters=np.frombuffer(b"".join(samples.rasters), np.uint8), raster_lengths=lengths,
             measurements=samples.measurements, path_offsets=samples.path_offsets, speed_profile=samples.speed_profile,
             weight=samples.weight, perturbed=samples.perturbed, perturbation=samples.perturbation,
+            stop_m=samples.stop_m,
         )  # fmt: skip
         write_atomically(self.round_path(r), buffer.getvalue())
 
@@ -178,14 +179,20 @@ class TrainingState:
         if not path.is_file():
             return None
         try:
-            data = read_npz(path, ROUND_ARRAYS, MAX_ROUND_BYTES)
+            data = read_npz(path, ROUND_ARRAYS, MAX_ROUND_BYTES, optional=("stop_m",))
+            n = len(data["weight"])
+            # a round from before the stop point's label has none (NaN: not learned from)
+            stops = data.get("stop_m", np.full(n, np.nan, np.float32))
+            if stops.shape != (n,):
+                raise ValueError(f"its stop points are {stops.shape}, for {n} samples")
             blob, lengths = data["rasters"].tobytes(), data["raster_lengths"]
             if lengths.ndim != 1 or (lengths < 0).any() or int(lengths.sum()) != len(blob):
                 raise ValueError("its raster lengths do not add up to its rasters")
             ends = np.cumsum(lengths)
             rasters = [blob[e - n : e] for e, n in zip(ends.tolist(), lengths.tolist(), strict=True)]
             return Samples(rasters, data["measurements"], data["path_offsets"], data["speed_profile"],
-                           data["weight"], data["perturbed"], data["perturbation"])  # fmt: skip
+                           data["weight"], data["perturbed"], data["perturbation"],
+                           stops)  # fmt: skip
         except NPZ_ERRORS as exc:
             raise PribootError(
                 f"round samples {path} cannot be read ({exc}); delete it to drive the round again"

@@ -10,6 +10,11 @@ Targets, per sampled Frame:
   logged speed at every SPEED_PROFILE_TIMES_S (0.5-2 s); the target is one of them, and a
   network with a speed-profile head learns them all (ModelConfig.speed_profile_points).
 
+- the stop point (a stop-point head learns it, ModelConfig.stop_point): how far ahead the car
+  next stands, where it was moving (over STOP_LABEL_MOVING_MPS) and stands within STOP_RANGE_M
+  (NO_STOP_M where it drives on past that, NaN where the log ends first or the car stands now):
+  where the driver stopped, so that a stop is a place the network can see coming, not a moment.
+
 Off-distribution examples (ChauffeurNet-style): a share of the moving Frames also gets a copy
 seen from a perturbed pose (lateral offset uniform in +-lateral_m, heading uniform in
 +-heading_deg), the BEV re-rendered from there, its measurements from there, and the path label
@@ -43,6 +48,13 @@ TARGET_SPEED_AHEAD_S = 1.0
 # whole profile (the longitudinal supervision the time-indexed waypoints of layout v1 gave).
 SPEED_PROFILE_TIMES_S = (0.5, 1.0, 1.5, 2.0)
 TARGET_SPEED_INDEX = SPEED_PROFILE_TIMES_S.index(TARGET_SPEED_AHEAD_S)
+# The stop point's label (as the labeller's, priboot.expert.labels.stop_point_m): the distance
+# to where the car next stands (below STANDING_MPS), within STOP_RANGE_M of it; standing
+# samples have none (NaN): when to go again is the target speed's business.
+STOP_RANGE_M = 30.0
+NO_STOP_M = -1.0
+STANDING_MPS = 0.1
+STOP_LABEL_MOVING_MPS = 0.5
 
 
 @dataclass
@@ -56,6 +68,7 @@ class Samples:
     weight: np.ndarray  # (N,) float32
     perturbed: np.ndarray  # (N,) bool
     perturbation: np.ndarray  # (N, 2) float32: lateral offset m (+ left), heading offset rad; 0 if not perturbed
+    stop_m: np.ndarray  # (N,) float32: the stop point m ahead, NO_STOP_M, or NaN (no label)
 
     def __len__(self) -> int:
         return len(self.rasters)
@@ -69,7 +82,7 @@ class Samples:
     def empty(measurement_size: int) -> Samples:
         return Samples([], np.zeros((0, measurement_size), np.float32), np.zeros((0, PATH_POINTS), np.float32),
                        np.zeros((0, len(SPEED_PROFILE_TIMES_S)), np.float32), np.zeros(0, np.float32),
-                       np.zeros(0, bool), np.zeros((0, 2), np.float32))  # fmt: skip
+                       np.zeros(0, bool), np.zeros((0, 2), np.float32), np.zeros(0, np.float32))  # fmt: skip
 
     @staticmethod
     def concat(parts: list[Samples]) -> Samples:
@@ -81,6 +94,7 @@ class Samples:
             np.concatenate([p.weight for p in parts]),
             np.concatenate([p.perturbed for p in parts]),
             np.concatenate([p.perturbation for p in parts]),
+            np.concatenate([p.stop_m for p in parts]),
         )
 
 
@@ -101,13 +115,28 @@ def _speed_profile(frames: list[Frame], i: int, steps: list[int], target_step: i
     return [frames[min(i + k, len(frames) - 1)].ego.speed_mps for k in steps]
 
 
+def hindsight_stop_m(frames: list[Frame], i: int) -> float:
+    """How far ahead the driver of a log next stood after frame i (the stop point's label):
+    NaN where it stands at i or the log ends before it stood or drove STOP_RANGE_M on."""
+    if frames[i].ego.speed_mps <= STOP_LABEL_MOVING_MPS:
+        return math.nan
+    start = frames[i].route.distance_along_m
+    for later in frames[i + 1 :]:
+        travelled = later.route.distance_along_m - start
+        if travelled > STOP_RANGE_M:
+            return NO_STOP_M
+        if later.ego.speed_mps < STANDING_MPS:
+            return max(0.0, travelled)
+    return math.nan
+
+
 def samples_from_frames(
     frames: list[Frame], drive: BevDrive, route: RoutePath, config: SampleConfig, rng: np.random.Generator,
     step_length_s: float,
 ) -> Samples:  # fmt: skip
     """Samples of one drive, its frames fed in order to `drive` (a fresh one: history channels)."""
     speed_steps = [int(round(t / step_length_s)) for t in SPEED_PROFILE_TIMES_S]
-    rasters, meas, offsets, speeds, weights, perturbed, perturbation = [], [], [], [], [], [], []
+    rasters, meas, offsets, speeds, weights, perturbed, perturbation, stops = [], [], [], [], [], [], [], []
     for i, frame in enumerate(frames):
         raster = drive.push(frame)  # every frame, so history channels are right
         if i % config.every:
@@ -116,6 +145,7 @@ def samples_from_frames(
         if profile is None:
             continue
         ego = frame.ego
+        stop_m = hindsight_stop_m(frames, i)
         rasters.append(compress_raster(raster))
         meas.append(measurements(frame, route))
         offsets.append(recovery_offsets(frame.route.lateral_offset_m, ego.speed_mps))
@@ -123,6 +153,7 @@ def samples_from_frames(
         weights.append(1.0)
         perturbed.append(False)
         perturbation.append((0.0, 0.0))
+        stops.append(stop_m)
         if ego.speed_mps < config.min_speed_to_perturb_mps or rng.random() >= config.perturb_fraction:
             continue
         offset = float(rng.uniform(-config.lateral_m, config.lateral_m))
@@ -137,12 +168,13 @@ def samples_from_frames(
         weights.append(config.perturbed_weight)
         perturbed.append(True)
         perturbation.append((offset, dyaw))
+        stops.append(stop_m)  # its progress is within a metre of the frame's
     if not rasters:
         return Samples.empty(MEASUREMENT_SIZE)
     return Samples(rasters, np.array(meas, np.float32), np.array(offsets, np.float32),
                    np.array(speeds, np.float32).reshape(-1, len(SPEED_PROFILE_TIMES_S)),
                    np.array(weights, np.float32), np.array(perturbed, bool),
-                   np.array(perturbation, np.float32).reshape(-1, 2))  # fmt: skip
+                   np.array(perturbation, np.float32).reshape(-1, 2), np.array(stops, np.float32))  # fmt: skip
 
 
 def log_hash(path: Path) -> str:

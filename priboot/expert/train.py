@@ -100,7 +100,8 @@ def train(args: TrainArgs) -> dict:
         raise PribootError(f"the logs in {args.logs} gave no samples (too short? at least 2.5 s each)")
     profile_points = len(SPEED_PROFILE_TIMES_S) if args.speed_profile else 0
     config = ModelConfig(len(bev.channels), *bev.size_px, MEASUREMENT_SIZE, PATH_POINTS,
-                         speed_profile_points=profile_points, speed_classes=args.speed_classes)  # fmt: skip
+                         speed_profile_points=profile_points, speed_classes=args.speed_classes,
+                         stop_point=args.stop_point)  # fmt: skip
     model = ExpertNet(config)
     tqdm.write(f"model: {parameter_count(model) / 1e6:.2f} M parameters, {multiply_adds_per_sample(model) / 1e6:.1f} M "
                f"multiply-adds per sample; {len(train_samples)} training and {len(val_samples)} validation samples "
@@ -143,7 +144,8 @@ def train(args: TrainArgs) -> dict:
                    "val_speed_l1_mps": history.val_speed_mps}, "rounds": history.rounds,
     })  # fmt: skip
     _save_calibration(args.out, train_samples, bev)
-    terms = "path offsets m + speed m/s" + (" + speed profile m/s" if args.speed_profile else "")
+    terms = ("path offsets m + speed m/s" + (" + speed profile m/s" if args.speed_profile else "")
+             + (" + stop point" if args.stop_point else ""))  # fmt: skip
     picture = curves_picture({"train loss": history.train, "validation loss": history.val},
                              f"{args.out.name}: weighted L1 ({terms})", history.markers)  # fmt: skip
     write_png(args.out.with_suffix(".png"), picture)

@@ -50,6 +50,9 @@ class TrainArgs:
     speed_profile: bool = option(False, "an auxiliary head learns the speeds 0.5-2 s ahead (training only)")
     speed_classes: bool = option(False, "the target speed as classes (0 a brake class, 2, 5, ... 17 m/s) plus a "
                                  "residual each, instead of one regression")  # fmt: skip
+    stop_point: bool = option(False, "a stop-point head learns how far ahead the car must stand (a stop line, "
+                              "a yield, a standing leader), and caps the target speed by the braking that stands "
+                              "there")  # fmt: skip
     round_routes: int = option(12, "routes the expert drives per bootstrapping round")
     round_epochs: int = option(3, "epochs per round")
     round_density: str = "regular"
