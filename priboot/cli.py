@@ -221,7 +221,7 @@ def _add_scene_options(parser: argparse.ArgumentParser, flag_help: str | None) -
     if flag_help is not None:
         parser.add_argument("--foxglove", action="store_true", help=flag_help)
     parser.add_argument("--scene-bev", default="default", metavar="PRESET",
-                        help="BEV preset of /foxglove/bev (default, roach, priboot; 'none': no image)")  # fmt: skip
+                        help="BEV preset of /foxglove/bev ('priboot bev presets'; 'none': no image)")  # fmt: skip
 
 
 def _scene_bev(name: str) -> str | None:
@@ -239,11 +239,11 @@ def _add_bev(sub: argparse._SubParsersAction) -> None:
     bsub.add_parser("presets", help="the BEV presets: size, resolution, view and channels")
     render = bsub.add_parser("render", help="a colour video (and/or PNGs) of what a log's ego sees")
     _add_log_video_options(render)
-    render.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
+    render.add_argument("--preset", default="default", help="BEV preset (default, default-obstacles, roach, priboot)")
     show = bsub.add_parser("show", help="one BEV picture of a town at a pose (no traffic)")
     show.add_argument("--town", default=None, help="town name or network path (default grid)")
     show.add_argument("--at", required=True, help="X,Y,YAW: metres, metres, degrees counter-clockwise from east")
-    show.add_argument("--preset", default="default", help="BEV preset (default, roach, priboot)")
+    show.add_argument("--preset", default="default", help="BEV preset (default, default-obstacles, roach, priboot)")
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
     _add_overwrite(show, "--out (a PNG)")
 
@@ -294,7 +294,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         "--format", default="rosbag2-mcap", help="rosbag2-mcap (default), rosbag2-sqlite3 or rosbag1 (a .bag file)"
     )
     bag.add_argument("--out", type=Path, required=True, help="the bag (one log) or a directory of bags")
-    bag.add_argument("--preset", default="default", help="BEV preset of /bev/image (default, roach, priboot)")
+    bag.add_argument("--preset", default="default", help="BEV preset of /bev/image (priboot bev presets lists them)")
     bag.add_argument("--no-bev", action="store_true", help="leave out the BEV images (much faster, smaller bags)")
     bag.add_argument("--bev-channels", action="store_true", help="also one mono8 image per BEV channel")
     _add_overwrite(bag, "bags that already exist (only ROS bags: a directory holding anything else is refused)")

@@ -64,6 +64,25 @@ def test_a_box_lands_on_the_expected_pixels_heading_up(roach):
     assert 4 * ppm * 2 * ppm <= len(rows) <= (4 * ppm + 1) * (2 * ppm + 1)
 
 
+def test_a_cone_shows_in_the_static_obstacles_channel_and_a_car_does_not(grid_town):
+    renderer = BevRenderer(grid_town, preset("default-obstacles"))
+    config = renderer.config
+    x0, y0 = 300.0, 300.0
+    cone = world_from_ego(x0, y0, YAW, 10.0, 0.0)
+    car = world_from_ego(x0, y0, YAW, 20.0, 0.0)
+    frame = ego_at(x0, y0, YAW, actors=actors([(ActorClass.STATIC, *cone, 0.0, 0.5, 0.5),
+                                               (ActorClass.CAR, *car, YAW, 4.0, 2.0)]))  # fmt: skip
+    raster = renderer.render(frame)
+    ego_row, ego_col = config.ego_px
+    ppm = config.pixels_per_m
+    rows, cols = np.nonzero(channel(raster, config, "static_obstacles"))
+    assert len(rows) and abs(rows.mean() - (ego_row - 10 * ppm)) <= 1 and abs(cols.mean() - ego_col) <= 1
+    vehicles_rows, _ = np.nonzero(channel(raster, config, "vehicles"))
+    assert vehicles_rows.min() < ego_row - 17 * ppm  # the car is a vehicle, and only that
+    assert set(vehicles_rows.tolist()) >= set(rows.tolist())  # the cone stays in vehicles too, as in `default`
+    assert config.channel_names[:-1] == preset("default").channel_names
+
+
 def test_left_is_left_no_mirror_image(roach):
     x0, y0 = 300.0, 300.0
     lx, ly = world_from_ego(x0, y0, YAW, 0.0, 8.0)  # 8 m to the ego's left

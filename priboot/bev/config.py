@@ -17,7 +17,8 @@ STATIC_KINDS = ("drivable", "lane_markings", "sidewalks", "crossings", "stop_sig
 DYNAMIC_KINDS = (
     "route",
     "ego",
-    "vehicles",  # every wheeled actor but the ego: cars, trucks, buses, motorcycles, bicycles, emergency
+    "vehicles",  # every actor but the ego and pedestrians: cars, trucks, buses, motorcycles, bicycles, emergency, cones
+    "static_obstacles",  # a scenario's static props (traffic cones), apart from what moves, as PlanT keeps them
     "bicycles",
     "pedestrians",
     "emergency",  # emergency vehicles with the blue light on
@@ -149,6 +150,25 @@ PRESETS: dict[str, BevConfig] = {
             Channel("bicycles"),
             Channel("emergency"),
             Channel("tl_stop_lines"),
+        ),
+    ),
+    # `default` and a channel of the static obstacles alone (the expert issue's lever: in `default`
+    # a cone is a small square in the vehicles channel, on the route, like a car that will move)
+    "default-obstacles": BevConfig(
+        name="default-obstacles",
+        size_px=(144, 144),
+        pixels_per_m=3.0,
+        ego_px=(124.0, 72.0),
+        channels=(
+            *_STOP_MASKED_STATIC,
+            Channel("route"),
+            Channel("ego"),
+            *_history("vehicles", (-1.0, -0.5, 0.0)),
+            *_history("pedestrians", (-1.0, -0.5, 0.0)),
+            Channel("bicycles"),
+            Channel("emergency"),
+            Channel("tl_stop_lines"),
+            Channel("static_obstacles"),
         ),
     ),
     # Roach (Zhang et al. 2021): 192 x 192 at 5 px/m, ego 40 px above the bottom edge, 15 channels.

@@ -29,6 +29,7 @@ _SCALE = 1 << _SHIFT
 _PEDESTRIAN = int(ActorClass.PEDESTRIAN)
 _BICYCLE = int(ActorClass.BICYCLE)
 _EMERGENCY = int(ActorClass.EMERGENCY)
+_STATIC = int(ActorClass.STATIC)
 _TL_VALUE = np.zeros(len(SignalState), np.uint8)  # tl_stop_lines: Roach's green 80, yellow 170, red 255
 _TL_VALUE[[SignalState.GREEN_PRIORITY, SignalState.GREEN_YIELD, SignalState.GREEN_STOP]] = 80
 _TL_VALUE[SignalState.YELLOW] = 170
@@ -216,6 +217,7 @@ _ACTOR_KINDS = {
     "bicycles": lambda cls, actors: cls == _BICYCLE,
     "pedestrians": lambda cls, actors: cls == _PEDESTRIAN,
     "emergency": lambda cls, actors: (cls == _EMERGENCY) & actors.blue_light,
+    "static_obstacles": lambda cls, actors: cls == _STATIC,
 }
 
 

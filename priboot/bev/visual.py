@@ -22,6 +22,7 @@ KIND_COLOURS: dict[str, tuple[int, int, int]] = {
     "vehicles": (230, 170, 60),
     "bicycles": (0, 150, 255),
     "emergency": (255, 0, 160),
+    "static_obstacles": (0, 90, 255),
     "pedestrians": (60, 230, 60),
     "ego": (40, 40, 240),
 }
