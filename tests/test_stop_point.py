@@ -48,14 +48,14 @@ def test_the_labellers_stop_point_is_the_nearest_place_it_means_to_stand():
     assert stop_point_m(-0.4, [], 3.0) == 0.0
     assert stop_point_m(STOP_RANGE_M + 5.0, [], 8.0) == NO_STOP_M
     assert stop_point_m(None, [], 8.0) == NO_STOP_M
-    assert math.isnan(stop_point_m(3.0, [], 0.2))
+    assert math.isnan(stop_point_m(3.0, [], 0.05))
 
 
 def test_a_stop_point_caps_the_target_speed_by_the_braking_that_stands_there():
     target = torch.tensor([12.0, 12.0, 12.0, 12.0, 3.0])
     logit = torch.tensor([4.0, 4.0, -4.0, 4.0, 4.0])
     stop_m = torch.tensor([20.3, 0.1, 5.0, 2.3, 20.0])
-    speed = torch.tensor([10.0, 10.0, 10.0, 0.2, 4.0])
+    speed = torch.tensor([10.0, 10.0, 10.0, 0.05, 4.0])
     capped = cap_at_stop_point(target, logit, stop_m, speed).tolist()
     assert capped[0] == pytest.approx(10.0 - 100.0 / 40.0)  # a second into a steady 2.5 m/s^2 braking
     assert capped[1] == 0.0  # at the stop point: stand
@@ -74,7 +74,7 @@ def test_a_stop_point_head_learns_from_labelled_samples_only_and_drives_through_
     config = ModelConfig(len(BEV.channels), *BEV.size_px, MEASUREMENT_SIZE, PATH_POINTS, stop_point=True)
     model = ExpertNet(config)
     bev = torch.randint(0, 255, (3, len(BEV.channels), *BEV.size_px), dtype=torch.uint8)
-    meas = torch.from_numpy(np.stack([straight_road_measurement(v) for v in (8.0, 8.0, 0.0)]))
+    meas = torch.from_numpy(np.stack([straight_road_measurement(v) for v in (8.0, 8.0, 0.05)]))
     profile = torch.tensor([[6.0] * 4, [9.0] * 4, [0.0] * 4])
     unlabelled = TrainingBatch(bev, meas, torch.zeros(3, PATH_POINTS), profile, torch.ones(3),
                                torch.full((3,), torch.nan))  # fmt: skip

@@ -54,7 +54,10 @@ TARGET_SPEED_INDEX = SPEED_PROFILE_TIMES_S.index(TARGET_SPEED_AHEAD_S)
 STOP_RANGE_M = 30.0
 NO_STOP_M = -1.0
 STANDING_MPS = 0.1
-STOP_LABEL_MOVING_MPS = 0.5
+# The stop point is learned, and caps the speed, down to this speed: a stop sign is kept only
+# by standing (below STANDING_MPS at the line), so the cap must hold until the car stands, and
+# the car moving off again must be taught that the place is passed (not a stop again).
+STOP_LABEL_MOVING_MPS = 0.1
 
 
 @dataclass
