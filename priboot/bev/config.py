@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 from logs.errors import PribootError
 
@@ -152,25 +152,6 @@ PRESETS: dict[str, BevConfig] = {
             Channel("tl_stop_lines"),
         ),
     ),
-    # `default` and a channel of the static obstacles alone (the expert issue's lever: in `default`
-    # a cone is a small square in the vehicles channel, on the route, like a car that will move)
-    "default-obstacles": BevConfig(
-        name="default-obstacles",
-        size_px=(144, 144),
-        pixels_per_m=3.0,
-        ego_px=(124.0, 72.0),
-        channels=(
-            *_STOP_MASKED_STATIC,
-            Channel("route"),
-            Channel("ego"),
-            *_history("vehicles", (-1.0, -0.5, 0.0)),
-            *_history("pedestrians", (-1.0, -0.5, 0.0)),
-            Channel("bicycles"),
-            Channel("emergency"),
-            Channel("tl_stop_lines"),
-            Channel("static_obstacles"),
-        ),
-    ),
     # Roach (Zhang et al. 2021): 192 x 192 at 5 px/m, ego 40 px above the bottom edge, 15 channels.
     "roach": BevConfig(
         name="roach",
@@ -201,6 +182,14 @@ PRESETS: dict[str, BevConfig] = {
         ),
     ),
 }
+
+
+# `default` and a channel of the static obstacles alone (the expert issue's lever: in `default` a
+# cone is a small square in the vehicles channel, on the route, like a car that will move)
+PRESETS["default-obstacles"] = replace(
+    PRESETS["default"], name="default-obstacles",
+    channels=(*PRESETS["default"].channels, Channel("static_obstacles")),
+)  # fmt: skip
 
 
 def preset(name: str) -> BevConfig:
