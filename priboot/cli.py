@@ -239,11 +239,11 @@ def _add_bev(sub: argparse._SubParsersAction) -> None:
     bsub.add_parser("presets", help="the BEV presets: size, resolution, view and channels")
     render = bsub.add_parser("render", help="a colour video (and/or PNGs) of what a log's ego sees")
     _add_log_video_options(render)
-    render.add_argument("--preset", default="default", help="BEV preset (default, default-obstacles, roach, priboot)")
+    render.add_argument("--preset", default="default", help="BEV preset (priboot bev presets lists them)")
     show = bsub.add_parser("show", help="one BEV picture of a town at a pose (no traffic)")
     show.add_argument("--town", default=None, help="town name or network path (default grid)")
     show.add_argument("--at", required=True, help="X,Y,YAW: metres, metres, degrees counter-clockwise from east")
-    show.add_argument("--preset", default="default", help="BEV preset (default, default-obstacles, roach, priboot)")
+    show.add_argument("--preset", default="default", help="BEV preset (priboot bev presets lists them)")
     show.add_argument("--out", type=Path, required=True, help="PNG file to write")
     _add_overwrite(show, "--out (a PNG)")
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -24,6 +25,8 @@ from logs.frame import MAX_SPEED_MPS, Frame
 from priboot.expert.path import ROUTE_DISTANCES_M, route_points_ego
 from priboot.map.geometry import to_ego_frame, to_world_frame  # noqa: F401 - re-exported: the expert's frames
 from priboot.map.route_path import RoutePath
+
+_Batch = TypeVar("_Batch")  # a numpy array or a torch tensor: both slice and scale alike
 
 LAYOUT_VERSION = 2  # 1: route points at 10 and 25 m only (11 values), time-indexed waypoints
 FAR_TARGET_M = 25.0
@@ -63,6 +66,10 @@ class MeasurementLayout:
 
     def speed_mps(self, measurement: np.ndarray) -> float:
         return float(measurement[0]) * self.speed_scale_mps
+
+    def speeds_mps(self, measurements: _Batch) -> _Batch:
+        """(...,) the speeds of measurement vectors (..., size), numpy arrays or torch tensors."""
+        return measurements[..., 0] * self.speed_scale_mps
 
     def route_points(self, measurement: np.ndarray) -> np.ndarray:
         """(..., len(ROUTE_DISTANCES_M), 2) the route's centre-line points (ego frame, m) of

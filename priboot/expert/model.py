@@ -136,7 +136,7 @@ class ExpertNet(nn.Module):
         h = self._features(bev_u8, measurements)
         offsets, speed = self._driving_heads(h)
         if self.config.stop_point:
-            speed = cap_at_stop_point(speed, *self._stop_outputs(h), measurements[:, 0] * LAYOUT.speed_scale_mps)
+            speed = cap_at_stop_point(speed, *self._stop_outputs(h), LAYOUT.speeds_mps(measurements))
         return offsets, speed
 
     def _stop_outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

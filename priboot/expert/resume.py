@@ -180,11 +180,11 @@ class TrainingState:
             return None
         try:
             data = read_npz(path, ROUND_ARRAYS, MAX_ROUND_BYTES, optional=("stop_m",))
-            n = len(data["weight"])
+            count = len(data["weight"])
             # a round from before the stop point's label has none (NaN: not learned from)
-            stops = data.get("stop_m", np.full(n, np.nan, np.float32))
-            if stops.shape != (n,):
-                raise ValueError(f"its stop points are {stops.shape}, for {n} samples")
+            stops = data.get("stop_m", np.full(count, np.nan, np.float32))
+            if stops.shape != (count,):
+                raise ValueError(f"its stop points are {stops.shape}, for {count} samples")
             blob, lengths = data["rasters"].tobytes(), data["raster_lengths"]
             if lengths.ndim != 1 or (lengths < 0).any() or int(lengths.sum()) != len(blob):
                 raise ValueError("its raster lengths do not add up to its rasters")
