@@ -369,3 +369,37 @@ def test_a_parked_car_stands_off_the_lane_in_the_frames_then_pulls_out_in_front(
     assert seen[0][1] == 0.0 and offsets[0] > lane_half_m + 0.9  # parked: standing, wholly off the lane
     assert all(c == 0 for _, _, c in seen)  # a car in the Frames all along
     assert min(offsets) < 0.3 and max(s for _, s, _ in seen) > 5.0  # then in the lane, driven on by SUMO
+
+
+def test_a_scenario_car_placed_too_fast_for_the_junction_ahead_still_departs_no_faster_than_asked(grid_town):
+    """At a given speed SUMO drops a car for good where it could not brake for an unprioritised
+    junction ahead (a HardBreakRoute leader vanished so, and its scenario passed by itself): the
+    leader and the cutter depart as fast as is safe there, up to the speed asked."""
+    import libsumo
+
+    from priboot.sim.world import World
+
+    route = sample_routes(grid_town, 1, min_length_m=300.0, seed=3, density="empty")[0]
+    cars = [c for c in grid_town.connections if "passenger" in grid_town.lanes[c.from_lane].allowed
+            and grid_town.lanes[c.from_lane].edge_id not in route.edges]  # fmt: skip
+    stop = next(c for c in cars if c.state in ("w", "s"))
+    lane = grid_town.lanes[stop.from_lane]
+    edges = [lane.edge_id, grid_town.lanes[stop.to_lane].edge_id]
+    free = next(c for c in cars if c.from_lane != stop.from_lane)
+    free_lane = grid_town.lanes[free.from_lane]
+    with World(grid_town, route) as world:
+        world.step()
+        # 8 m before an all-way stop at 12 m/s: no car could brake for it
+        def add(name, lane_id, position_m, speed_mps, route_edges):
+            return world.stage.add_vehicle(name, lane_id, position_m, speed_mps, route_edges, slower_where_unsafe=True)
+
+        assert add("close", lane.id, lane.length_m - 8.0, 12.0, edges) == "close"
+        free_edges = [free_lane.edge_id, grid_town.lanes[free.to_lane].edge_id]
+        add("free", free_lane.id, 0.3 * free_lane.length_m, 4.0, free_edges)
+        world.step()
+        present = libsumo.vehicle.getIDList()
+        assert "close" in present and "free" in present
+        assert 0.0 < libsumo.vehicle.getSpeed("close") < 12.0  # SUMO's fastest safe speed there
+        assert libsumo.vehicle.getSpeed("free") == pytest.approx(4.0, abs=0.2)  # the speed asked, where safe
+        # once inserted, the cap is lifted: the car is SUMO's own again
+        assert libsumo.vehicle.getMaxSpeed("free") == libsumo.vehicletype.getMaxSpeed("car") > 4.0

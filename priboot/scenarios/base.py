@@ -87,10 +87,13 @@ class Stage(Protocol):
         speed_mps: float,
         route_edges: Sequence[str] = (),
         emergency: bool = False,
+        slower_where_unsafe: bool = False,
     ) -> str | None:
         """A car (or an emergency vehicle with its blue light on) on `lane_id`, `position_m` from
         its start (front bumper), driving `route_edges` (the lane's edge first; default: that
-        edge alone); None when SUMO refuses the place."""
+        edge alone); None when SUMO refuses the place. `slower_where_unsafe`: no faster than
+        `speed_mps` but as fast as SUMO finds safe there (a given speed too fast to brake for a
+        junction ahead and SUMO drops the car)."""
         ...
 
     def add_cone(self, name: str, lane_id: str, position_m: float) -> str | None:

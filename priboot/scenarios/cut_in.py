@@ -69,7 +69,9 @@ class StaticCutIn(ScenarioKind):
         limit = self.town.lanes[beside].speed_limit_mps
         speed = max(max(ego.speed_mps, limit) * self.params.speed_share, MIN_SPEED_MPS)
         edges = route_edges_from(self.town, self.path, place[0])
-        cutter = self.stage.add_vehicle(self.actor_name("cutter"), beside, place[1], speed, edges)
+        cutter = self.stage.add_vehicle(
+            self.actor_name("cutter"), beside, place[1], speed, edges, slower_where_unsafe=True
+        )
         if cutter is not None:
             self.actor_ids.append(cutter)
             self.stage.set_speed(cutter, speed)

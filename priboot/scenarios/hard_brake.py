@@ -49,7 +49,9 @@ class HardBreakRoute(ScenarioKind):
             return
         speed = max(ego.speed_mps, MIN_SPEED_MPS)
         edges = route_edges_from(self.town, self.path, place[0])
-        leader = self.stage.add_vehicle(self.actor_name("leader"), place[0], place[1], speed, edges)
+        leader = self.stage.add_vehicle(
+            self.actor_name("leader"), place[0], place[1], speed, edges, slower_where_unsafe=True
+        )
         if leader is not None:
             self.actor_ids.append(leader)
             self.stage.set_speed(leader, speed)

@@ -33,6 +33,8 @@ class SumoStage:
         # length, width) for the world's Frames
         self.parked: dict[str, tuple[float, float, float, float, float]] = {}
         self._routes = 0
+        # cars whose speed is capped until SUMO inserts them (add_vehicle): their own max speed
+        self._insertion_caps: dict[str, float] = {}
 
     @property
     def time_s(self) -> float:
@@ -47,21 +49,36 @@ class SumoStage:
         route_edges: Sequence[str] = (),
         emergency: bool = False,
         type_id: str = SCENARIO_VEHICLE_TYPE,
+        slower_where_unsafe: bool = False,
     ) -> str | None:
+        """A scenario's car, departing now at `speed_mps`. At a given speed SUMO drops a car for
+        good where it could not brake for a junction ahead; `slower_where_unsafe` departs it at
+        SUMO's fastest safe speed there instead, capped at `speed_mps` until it is inserted."""
         type_id = EMERGENCY_VEHICLE_TYPE if emergency else type_id
         edge, index = lane_id.rsplit("_", 1)
         route_id = f"r_{name}_{self._routes}"
         self._routes += 1
+        capped = slower_where_unsafe and speed_mps > 0.0
         try:
             libsumo.route.add(route_id, list(route_edges) or [edge])
             libsumo.vehicle.add(
-                name, route_id, typeID=type_id, depart="now", departLane=index,
-                departPos=f"{max(position_m, 0.1):.2f}", departSpeed=f"{max(speed_mps, 0.0):.2f}",
+                name, route_id, typeID=type_id, depart="now", departLane=index, departPos=f"{max(position_m, 0.1):.2f}",
+                departSpeed="max" if capped else f"{max(speed_mps, 0.0):.2f}",
             )  # fmt: skip
+            if capped:
+                self._insertion_caps[name] = libsumo.vehicletype.getMaxSpeed(type_id)
+                libsumo.vehicle.setMaxSpeed(name, speed_mps)
         except libsumo.TraCIException:
             return None
         self.actor_ids.add(name)
         return name
+
+    def settle_departures(self) -> None:
+        """After a simulation step: the cars SUMO has just inserted get their own max speed back."""
+        if self._insertion_caps:
+            for vehicle_id in set(libsumo.simulation.getDepartedIDList()) & self._insertion_caps.keys():
+                with contextlib.suppress(libsumo.TraCIException):
+                    libsumo.vehicle.setMaxSpeed(vehicle_id, self._insertion_caps.pop(vehicle_id))
 
     def add_cone(self, name: str, lane_id: str, position_m: float) -> str | None:
         cone = self.add_vehicle(name, lane_id, position_m, 0.0, type_id=CONE_TYPE)
@@ -193,5 +210,6 @@ class SumoStage:
                 libsumo.vehicle.remove(actor_id)
         self.actor_ids.discard(actor_id)
         self.held_ids.discard(actor_id)
+        self._insertion_caps.pop(actor_id, None)
         self.person_motion.pop(actor_id, None)
         self._person_xy.pop(actor_id, None)

@@ -504,6 +504,7 @@ class World:
             self._last_ego_yaw = self._sumo_ego_centre()[2]
         libsumo.simulation.step()
         self.step_count += 1
+        self.stage.settle_departures()
         if EGO_ID in libsumo.simulation.getStartingTeleportIDList():
             self.ego_teleports += 1
         if EGO_ID in libsumo.simulation.getArrivedIDList():
