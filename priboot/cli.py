@@ -837,10 +837,12 @@ def cmd_bev(args: argparse.Namespace) -> None:
         rows = []
         for config in PRESETS.values():
             v = config.view_m
+            people = f"{config.pedestrian_min_m:g}" if config.pedestrian_min_m else "to scale"
             rows.append([config.name, f"{config.size_px[0]}x{config.size_px[1]}", f"{config.pixels_per_m:g}",
-                         f"{v['ahead']:.1f}", f"{v['behind']:.1f}", f"{v['left']:.1f}", len(config.channels),
+                         f"{v['ahead']:.1f}", f"{v['behind']:.1f}", f"{v['left']:.1f}", people, len(config.channels),
                          ", ".join(config.channel_names)])  # fmt: skip
-        print(format_table(["preset", "HxW", "px/m", "ahead_m", "behind_m", "side_m", "C", "channels"], rows))
+        header = ["preset", "HxW", "px/m", "ahead_m", "behind_m", "side_m", "people_min_m", "C", "channels"]
+        print(format_table(header, rows))
         return
     config = preset(args.preset)
     if args.bev_command == "render":

@@ -83,6 +83,29 @@ def test_a_cone_shows_in_the_static_obstacles_channel_and_a_car_does_not(grid_to
     assert config.channel_names[:-1] == preset("default").channel_names
 
 
+def test_the_wide_pedestrians_preset_draws_a_person_at_least_a_metre_square_and_a_car_as_it_is(grid_town):
+    x0, y0 = 300.0, 300.0
+    person = world_from_ego(x0, y0, YAW, 10.0, 0.0)
+    car = world_from_ego(x0, y0, YAW, 20.0, 0.0)
+    frame = ego_at(x0, y0, YAW, actors=actors([(ActorClass.PEDESTRIAN, *person, YAW, 0.3, 0.5),
+                                               (ActorClass.CAR, *car, YAW, 4.0, 2.0)]))  # fmt: skip
+    drawn = {}
+    for name in ("default", "default-wide-pedestrians"):
+        renderer = BevRenderer(grid_town, preset(name))
+        raster = renderer.render(frame)
+        drawn[name] = (np.count_nonzero(channel(raster, renderer.config, "pedestrians")),
+                       np.count_nonzero(channel(raster, renderer.config, "vehicles")))  # fmt: skip
+    ppm = preset("default").pixels_per_m
+    assert drawn["default"][0] < (1.0 * ppm) ** 2 <= drawn["default-wide-pedestrians"][0] <= (1.0 * ppm + 1) ** 2
+    assert drawn["default"][1] == drawn["default-wide-pedestrians"][1]  # only people are widened
+    assert preset("default-wide-pedestrians").channel_names == preset("default").channel_names
+    # a config from before the field reads as drawn to scale; a bad width is refused, named
+    legacy = {k: v for k, v in preset("default-wide-pedestrians").to_dict().items() if k != "pedestrian_min_m"}
+    assert BevConfig.from_dict(legacy).pedestrian_min_m == 0.0
+    with pytest.raises(PribootError, match="pedestrian_min_m"):
+        dataclasses.replace(preset("default"), pedestrian_min_m=float("nan"))
+
+
 def test_left_is_left_no_mirror_image(roach):
     x0, y0 = 300.0, 300.0
     lx, ly = world_from_ego(x0, y0, YAW, 0.0, 8.0)  # 8 m to the ego's left

@@ -55,6 +55,8 @@ class BevConfig:
     channels: tuple[Channel, ...]
     route_width_m: float = 3.0
     stop_line_width_m: float = 0.6
+    # pedestrians drawn at least this long and wide: a person (0.3 x 0.5 m) is a few pixels at 3 px/m
+    pedestrian_min_m: float = 0.0
 
     def __post_init__(self) -> None:
         h, w = self.size_px
@@ -64,6 +66,8 @@ class BevConfig:
             raise PribootError(f"BEV config {self.name!r}: pixels_per_m must be positive")
         if not (0 <= self.ego_px[0] < h and 0 <= self.ego_px[1] < w):
             raise PribootError(f"BEV config {self.name!r}: ego_px {self.ego_px} lies outside the raster")
+        if not 0.0 <= self.pedestrian_min_m <= 5.0:  # also refuses NaN
+            raise PribootError(f"BEV config {self.name!r}: pedestrian_min_m must be 0-5 m, got {self.pedestrian_min_m}")
         if not self.channels:
             raise PribootError(f"BEV config {self.name!r}: no channels")
         for c in self.channels:
@@ -116,6 +120,7 @@ class BevConfig:
                 channels=tuple(Channel(**c) for c in data["channels"]),
                 route_width_m=float(data.get("route_width_m", 3.0)),
                 stop_line_width_m=float(data.get("stop_line_width_m", 0.6)),
+                pedestrian_min_m=float(data.get("pedestrian_min_m", 0.0)),  # configs from before it: 0
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise PribootError(f"malformed BEV config: {exc}") from None
@@ -190,6 +195,9 @@ PRESETS["default-obstacles"] = replace(
     PRESETS["default"], name="default-obstacles",
     channels=(*PRESETS["default"].channels, Channel("static_obstacles")),
 )  # fmt: skip
+# `default` with every pedestrian drawn at least 1 m x 1 m (3 x 3 px), the lever after the
+# expert hit people standing on crossings, 5 px each in `default` (BENCHMARKS.md, issue 42)
+PRESETS["default-wide-pedestrians"] = replace(PRESETS["default"], name="default-wide-pedestrians", pedestrian_min_m=1.0)
 
 
 def preset(name: str) -> BevConfig:

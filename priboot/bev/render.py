@@ -189,8 +189,12 @@ class _FrameGeometry:
 
     def __init__(self, renderer: BevRenderer, drive: BevDrive, frame: Frame) -> None:
         actors = frame.actors
-        self.corners_m = footprint_corners(actors.pose, actors.extent_m) if len(actors) else _NO_QUADS
         cls = actors.actor_class
+        extent_m = actors.extent_m
+        least_m = renderer.config.pedestrian_min_m
+        if least_m > 0.0 and len(actors):
+            extent_m = np.where((cls == _PEDESTRIAN)[:, None], np.maximum(extent_m, least_m), extent_m)
+        self.corners_m = footprint_corners(actors.pose, extent_m) if len(actors) else _NO_QUADS
         self.kind_rows = {kind: np.flatnonzero(select(cls, actors)) for kind, select in renderer._actor_kinds}
         by_value: dict[int, list[int]] = {80: [], 170: [], 255: []}
         signals = frame.signals

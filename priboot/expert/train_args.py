@@ -38,7 +38,8 @@ class TrainArgs:
     logs: Path
     out: Path
     preset: str = option("default", "BEV preset: default, default-obstacles (a channel of static obstacles "
-                                  "beside), roach or priboot")
+                                  "beside), default-wide-pedestrians (people drawn at least 1 m square), "
+                                  "roach or priboot")
     epochs: int = option(8, "behaviour-cloning epochs at most")
     rounds: int = option(0, "bootstrapping rounds after it")
     seed: int = option(0, "seed of everything random")
