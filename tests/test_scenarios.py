@@ -389,10 +389,11 @@ def test_a_scenario_car_placed_too_fast_for_the_junction_ahead_still_departs_no_
     free_lane = grid_town.lanes[free.from_lane]
     with World(grid_town, route) as world:
         world.step()
-        # 8 m before an all-way stop at 12 m/s: no car could brake for it
+
         def add(name, lane_id, position_m, speed_mps, route_edges):
             return world.stage.add_vehicle(name, lane_id, position_m, speed_mps, route_edges, slower_where_unsafe=True)
 
+        # 8 m before an all-way stop at 12 m/s: no car could brake for it
         assert add("close", lane.id, lane.length_m - 8.0, 12.0, edges) == "close"
         free_edges = [free_lane.edge_id, grid_town.lanes[free.to_lane].edge_id]
         add("free", free_lane.id, 0.3 * free_lane.length_m, 4.0, free_edges)
