@@ -124,3 +124,37 @@ def test_a_rounds_file_from_before_the_stop_point_loads_without_its_labels(tmp_p
     write_atomically(state.round_path(1), buffer.getvalue())
     older = state.load_round(1)
     assert older.rasters == samples.rasters and np.isnan(older.stop_m).all() and older.stop_m.shape == (n,)
+
+
+def test_a_lower_call_probability_stands_for_a_stop_the_head_is_unsure_of_and_round_trips(tmp_path):
+    from dataclasses import replace
+
+    from logs.errors import PribootError
+    from priboot.expert.checkpoint import load_checkpoint, save_checkpoint
+
+    config = ModelConfig(len(BEV.channels), *BEV.size_px, MEASUREMENT_SIZE, PATH_POINTS, stop_point=True)
+    model = ExpertNet(config).eval()
+    with torch.no_grad():
+        model.stop_head.weight.zero_()
+        model.stop_head.bias.copy_(torch.tensor([-0.5, 1.0]))  # p = 0.38 that it must stand 10 m ahead
+    bev = torch.zeros(1, len(BEV.channels), *BEV.size_px, dtype=torch.uint8)
+    meas = torch.from_numpy(straight_road_measurement(8.0)[None])
+    with torch.no_grad():
+        uncapped = model.forward_training(bev, meas)[1]
+        at_half = model(bev, meas)[1]
+    eager = ExpertNet(replace(config, stop_call_probability=0.3)).eval()
+    eager.load_state_dict(model.state_dict())
+    save_checkpoint(tmp_path / "eager.pt", eager, BEV, {})
+    again, _, _ = load_checkpoint(tmp_path / "eager.pt")
+    assert again.config.stop_call_probability == 0.3
+    with torch.no_grad():
+        earlier = again(bev, meas)[1]
+    assert at_half == uncapped  # not sure enough at one half
+    assert earlier <= max(0.0, 8.0 - 64.0 / (2 * 9.7)) + 1e-4  # the same weights brake to stand at 10 m
+    from priboot.expert.model import for_inference
+    from priboot.expert.runtime import make_runtime
+
+    graph = make_runtime(for_inference(again), "onnxruntime")  # the exported graph calls as early
+    np.testing.assert_allclose(graph(bev.numpy(), meas.numpy())[1], earlier.numpy(), atol=1e-3)
+    with pytest.raises(PribootError, match="stop_call_probability"):
+        replace(config, stop_call_probability=1.0)

@@ -21,6 +21,7 @@ multiply-adds a sample, and trains at about 290-300 samples/s on 2 CPU cores, ch
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import asdict, dataclass
 
 import torch
@@ -61,6 +62,10 @@ class ModelConfig:
     # STOP_RANGE_M); the target speed is capped by the braking that stands there
     # (cap_at_stop_point). False in checkpoints from before it
     stop_point: bool = False
+    # How sure the stop-point head must be that the car must stand before its point caps the
+    # speed. Below one half it calls a stand earlier, at the price of braking for some that the
+    # teacher drove through (a decode setting: the weights are the same)
+    stop_call_probability: float = 0.5
 
     def __post_init__(self) -> None:
         if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.path_points) < 1:
@@ -69,6 +74,9 @@ class ModelConfig:
             raise PribootError(f"model config speed_profile_points must be >= 0, got {self.speed_profile_points}")
         if len(self.widths) < 2:
             raise PribootError("model config needs at least two conv widths")
+        if not 0.0 < self.stop_call_probability < 1.0:
+            p = self.stop_call_probability
+            raise PribootError(f"model config stop_call_probability must be within (0, 1), got {p}")
 
     def to_dict(self) -> dict:
         return {**asdict(self), "widths": list(self.widths)}
@@ -136,8 +144,14 @@ class ExpertNet(nn.Module):
         h = self._features(bev_u8, measurements)
         offsets, speed = self._driving_heads(h)
         if self.config.stop_point:
-            speed = cap_at_stop_point(speed, *self._stop_outputs(h), LAYOUT.speeds_mps(measurements))
+            logit, stop_m = self._stop_outputs(h)
+            speed = cap_at_stop_point(speed, logit - self._stop_call_logit, stop_m, LAYOUT.speeds_mps(measurements))
         return offsets, speed
+
+    @property
+    def _stop_call_logit(self) -> float:
+        p = self.config.stop_call_probability
+        return math.log(p / (1.0 - p))
 
     def _stop_outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(the logit that the car must stand within STOP_RANGE_M (B,), where, m ahead (B,))."""
