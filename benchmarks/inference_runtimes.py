@@ -2,7 +2,7 @@
 milliseconds per sample at batch 1 and 32 on one and two threads, and how far each one's
 waypoints are from eager torch's on recorded observations.
 
-    python benchmarks/inference_runtimes.py [--repeats 5] [--no-compile]
+    python benchmarks/inference_runtimes.py [--repeats 5] [--no-compile] [--checkpoint C.pt]
 
 Runtimes: eager torch (the reference: the inference model, BatchNorm folded, channels-last);
 torch.compile (inductor; its compile time is printed); ONNX Runtime, float; ONNX Runtime with
@@ -78,12 +78,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-compile", action="store_true", help="leave torch.compile out (it compiles for ~20 s)")
+    parser.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=DEFAULT_CHECKPOINT,
+        help="the checkpoint to time (default: the shipped one); its calibration lies beside it",
+    )
     args = parser.parse_args()
-    model, _, _ = load_checkpoint(None)
+    model, _, _ = load_checkpoint(args.checkpoint)
     fast = for_inference(model)
     data = np.load(FIXTURE)
     bev, meas = data["bev_u8"], data["measurements"]
-    calibration = load_calibration(calibration_path(DEFAULT_CHECKPOINT), model.config)
+    calibration = load_calibration(calibration_path(args.checkpoint), model.config)
     reference = TorchRuntime(fast)(bev, meas)[0]
     with tempfile.TemporaryDirectory() as tmp:
         graph = Path(tmp) / "expert.onnx"
