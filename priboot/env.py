@@ -44,6 +44,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+import priboot
 from logs.errors import PribootError
 from logs.frame import Frame
 from metrics.context import scenario_spans
@@ -311,6 +312,9 @@ class UrbanDriveEnv(gym.Env):
 
 
 # ---- the expert in info ---------------------------------------------------------------------
+ExpertAnswer = tuple[np.ndarray, np.ndarray, float]  # command [target speed, steer], waypoints (K, 2), target
+
+
 class LocalExpert:
     """The expert network in this process."""
 
@@ -320,10 +324,14 @@ class LocalExpert:
         self.policy = ExpertPolicy.load(checkpoint)
         self.bev_config = self.policy.bev_config
 
-    def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        a = self.policy.act(bev_u8[None], measurement[None])[0]
-        return (np.array([a.command.target_speed_mps, a.command.steer], np.float32),
-                np.asarray(a.waypoints_m, np.float32), float(a.target_speed_mps))  # fmt: skip
+    def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> ExpertAnswer:
+        return self.act_batch(bev_u8[None], measurement[None])[0]
+
+    def act_batch(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAnswer]:
+        """(B, C, H, W) rasters and (B, M) measurements in one network call."""
+        return [(np.array([a.command.target_speed_mps, a.command.steer], np.float32),
+                 np.asarray(a.waypoints_m, np.float32), float(a.target_speed_mps))
+                for a in self.policy.act(bev_u8, measurement)]  # fmt: skip
 
     def close(self) -> None:
         pass
@@ -338,19 +346,26 @@ class RemoteExpert:
         self.client = ExpertClient(address)
         self.bev_config = bev_preset(self.client.info()["bev_config"]["name"])
 
-    def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> ExpertAnswer:
         reply = self.client.act(bev_u8, measurement)
         command = np.array([reply.target_speed_mps, reply.steer], np.float32)
         return command, reply.waypoints_m, reply.network_target_speed_mps
+
+    def act_batch(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAnswer]:
+        """One request an observation: the server batches them with its other clients'."""
+        return [self.act(b, m) for b, m in zip(bev_u8, measurement, strict=True)]
 
     def close(self) -> None:
         self.client.close()
 
 
-def make_expert(expert: Any) -> LocalExpert | RemoteExpert | None:
-    """None: no expert; "local": the shipped checkpoint; a .pt path; "tcp://host:port": a server."""
+def make_expert(expert: Any) -> Any:
+    """None: no expert; "local": the shipped checkpoint; a .pt path; "tcp://host:port": a server;
+    or an object with the experts' `bev_config`, `act` and `close` (priboot.vector_env's relay)."""
     if expert is None or expert is False:
         return None
+    if all(hasattr(expert, a) for a in ("bev_config", "act", "close")):
+        return expert
     if isinstance(expert, str) and expert.startswith("tcp://"):
         return RemoteExpert(expert)
     if expert in ("local", True):
@@ -360,12 +375,7 @@ def make_expert(expert: Any) -> LocalExpert | RemoteExpert | None:
     raise PribootError(f"expert must be None, 'local', a checkpoint path or 'tcp://host:port', got {expert!r}")
 
 
-ENV_ID = "priboot/UrbanDrive-v0"
-
-
-def register() -> None:
-    if ENV_ID not in gym.registry:
-        gym.register(ENV_ID, entry_point="priboot.env:UrbanDriveEnv")
-
+ENV_ID = priboot.ENV_ID
+register = priboot.register_env  # gymnasium is imported by now
 
 register()

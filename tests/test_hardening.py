@@ -350,7 +350,7 @@ first.reset(seed=1)
 second.reset(seed=2)
 second.step(second.action_space.sample())
 print("stepped", type(second.unwrapped.world).__name__)
-os.kill(second.unwrapped.world._process.pid, signal.SIGKILL)
+os.kill(second.unwrapped.world._child.pid, signal.SIGKILL)
 time.sleep(0.3)
 try:
     second.step(second.action_space.sample())

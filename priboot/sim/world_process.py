@@ -7,33 +7,24 @@ in a child that hosts it, behind the same calls the environment makes: `path`, `
 `step`, `frame`, `ego_arrived`, `abandon_scenario`, `close`. One round trip a step: the child steps and sends the
 new Frame back (pickled over a socket pair to its own parent; never over a network).
 
-The child is a fresh interpreter running this module (`python -m priboot.sim.world_process`),
-not a multiprocessing spawn: it never re-imports the user's script, so a script that makes two
-environments needs no `if __name__ == "__main__":` guard, and `python -` works. Its stderr goes
-to a file, so when it dies its own last words reach the user in the error.
+The child is a fresh interpreter running this module (priboot.sim.child_process): a script that
+makes two environments needs no `if __name__ == "__main__":` guard, and when the child dies its
+own last words reach the user in the error.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
-import socket
-import subprocess
-import sys
-import tempfile
 from multiprocessing.connection import Connection
-from typing import Any
 
 from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.map.route_path import RoutePath, build_route_path
 from priboot.map.town import Town
-from priboot.sim.processes import die_with_parent
+from priboot.sim.child_process import ChildProcess, child_connection
 from priboot.sim.routes import Route, validate_route
 from priboot.sim.vehicle import Command
 from priboot.sim.world import EgoDriver, World, WorldConfig, world_is_open
 
-_CLOSE_TIMEOUT_S = 10.0
 CHILD_MODULE = __name__  # what the child runs (`python -m`)
 
 
@@ -52,53 +43,19 @@ class WorldProcess:
         self.town, self.route, self.driver = town, route, driver
         self.path: RoutePath = build_route_path(town, route.edges, route.start_offset_m)
         self.ego_arrived = False
-        ours, theirs = socket.socketpair()
-        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - closed in close()
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # what this process imports
-        with theirs:
-            command = [sys.executable, "-m", CHILD_MODULE, str(theirs.fileno()), str(os.getpid())]
-            self._process = subprocess.Popen(
-                command, pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stderr=self._stderr, env=env
-            )
-        self._conn = Connection(ours.detach())
-        self._send((town.source, route, driver, config))
-        self._frame: Frame | None = self._receive()
-
-    def _died(self) -> PribootError:
-        """The child is gone: its exit code and its own last words, in one line."""
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            self._process.wait(1.0)
-        self._stderr.seek(0)
-        lines = [line.strip() for line in self._stderr.read().decode(errors="replace").splitlines() if line.strip()]
-        said = f": {lines[-1]}" if lines else ""
-        return PribootError(
-            f"the world process of route {self.route.id!r} died (exit code {self._process.returncode}){said}"
-        )
-
-    def _send(self, message: Any) -> None:
-        try:
-            self._conn.send(message)
-        except OSError:  # a broken pipe: the child was killed
-            raise self._died() from None
-
-    def _receive(self) -> Any:
-        try:
-            status, value = self._conn.recv()
-        except (EOFError, OSError):
-            raise self._died() from None
-        if status == "error":
-            raise PribootError(value)
-        return value
+        self._child = ChildProcess(CHILD_MODULE, f"the world process of route {route.id!r}")
+        self._child.send((town.source, route, driver, config))
+        self._frame: Frame | None = self._child.receive()
 
     def step(self, command: Command | None = None) -> None:
         if self.ego_arrived:
             raise PribootError("the ego has already arrived at the end of its route")
-        self._send(("step", command))
-        self.ego_arrived, self._frame = self._receive()
+        self._child.send(("step", command))
+        self.ego_arrived, self._frame = self._child.receive()
 
     def abandon_scenario(self, index: int) -> None:
-        self._send(("abandon", index))
-        self._receive()
+        self._child.send(("abandon", index))
+        self._child.receive()
 
     def frame(self) -> Frame:
         if self._frame is None:
@@ -106,16 +63,7 @@ class WorldProcess:
         return self._frame
 
     def close(self) -> None:
-        if self._process.poll() is None:
-            with contextlib.suppress(OSError):  # the child is gone already
-                self._conn.send(("close", None))
-            try:
-                self._process.wait(_CLOSE_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                self._process.kill()
-                self._process.wait()
-        self._conn.close()
-        self._stderr.close()
+        self._child.close()
 
     def __enter__(self) -> WorldProcess:
         return self
@@ -157,5 +105,4 @@ def _host_world(conn: Connection) -> None:
 
 
 if __name__ == "__main__":  # the child: python -m priboot.sim.world_process FD PARENT_PID
-    die_with_parent(int(sys.argv[2]))
-    _host_world(Connection(int(sys.argv[1])))
+    _host_world(child_connection())
