@@ -15,8 +15,11 @@ def curves_picture(
     title: str,
     markers: Sequence[tuple[int, str]] = (),
     size: tuple[int, int] = (900, 520),
+    x_label: str = "epoch",
+    x_ticks: Sequence[str] | None = None,
 ) -> np.ndarray:
-    """Lines over epochs (x = index) for each named series; markers: (epoch, label) vertical lines."""
+    """Lines over epochs (x = index) for each named series; markers: (epoch, label) vertical lines;
+    `x_ticks`: each index's label (default 1, 2, ...), at most a dozen drawn."""
     width, height = size
     left, right, top, bottom = 70, 20, 40, 50
     image = np.full((height, width, 3), 255, np.uint8)
@@ -42,10 +45,11 @@ def curves_picture(
         y = px(0, v)[1]
         cv2.line(image, (left - 4, y), (left, y), (0, 0, 0), 1)
         cv2.putText(image, f"{v:.3g}", (5, y + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    for i in range(n):
+    ticks = list(x_ticks) if x_ticks is not None else [str(i + 1) for i in range(n)]
+    for i in range(0, n, max(1, -(-n // 12))):
         x = px(i, lo)[0]
-        cv2.putText(image, str(i + 1), (x - 4, height - bottom + 18), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(image, "epoch", (width // 2 - 20, height - 12), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(image, ticks[i], (x - 4, height - bottom + 18), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(image, x_label, (width // 2 - 20, height - 12), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     for epoch, label in markers:
         x = px(epoch, lo)[0]
         cv2.line(image, (x, top), (x, height - bottom), (160, 160, 160), 1)
