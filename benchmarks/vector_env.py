@@ -4,7 +4,8 @@ UrbanDriveVectorEnv with N worlds in their own processes and the expert batched 
 Every env drives its own routes (regular traffic) with the expert's command as its action, so
 episodes run as a trainer's would (they end and autoreset). Observations: the camera, depth and
 the measurements (what a non-privileged learner sees); the expert sees its BEV. Prints env
-steps/s in all and per core (os.cpu_count()), after a warm-up of --warmup steps.
+steps/s in all and per core (os.cpu_count()), after a warm-up of --warmup steps. One env runs its
+expert on one thread; the vector env's batch runs on every core (the worlds wait for it).
 
     python benchmarks/vector_env.py [--town grid] [--envs 2,4,8] [--steps 400] [--no-expert]
 """
@@ -66,11 +67,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=30)
     parser.add_argument("--no-expert", action="store_true")
     args = parser.parse_args()
-    torch.set_num_threads(1)  # the expert on one thread, as in the benchmark's workers
-    options = {"town": args.town, "observations": OBSERVATIONS, "expert": None if args.no_expert else "local"}
     cores = os.cpu_count() or 1
+    torch.set_num_threads(1)  # one env: the expert on one thread, as in the benchmark's workers
+    options = {"town": args.town, "observations": OBSERVATIONS, "expert": None if args.no_expert else "local"}
     rows = [["1 env, this process", "1", f"{single_env_steps_per_s(options, args.steps, args.warmup):.0f}"]]
     rows[0].append(f"{float(rows[0][2]) / 1:.0f} (one core)")
+    torch.set_num_threads(cores)  # the vector env: its batch on every core while the worlds wait for it
     for n in (int(x) for x in args.envs.split(",")):
         rate = vector_env_steps_per_s(n, options, args.steps, args.warmup)
         rows.append([f"vector env, {n} worlds", str(n), f"{rate:.0f}", f"{rate / cores:.0f}"])
