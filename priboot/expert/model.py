@@ -40,6 +40,7 @@ SPEED_CLASSES_MPS = (0.0, 2.0, 5.0, 8.0, 11.0, 14.0, 17.0)
 STOP_CLASS_BELOW_MPS = 1.0  # the policy's STOP_BELOW_MPS: what it drives as a stop anyway
 STOP_POINT_SCALE_M = 10.0
 STOP_POINT_STAND_M = 0.3  # a stop point this near: stand now
+MAX_SPREAD_HEADS = 16
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,10 @@ class ModelConfig:
     # speed. Below one half it calls a stand earlier, at the price of braking for some that the
     # teacher drove through (a decode setting: the weights are the same)
     stop_call_probability: float = 0.5
+    # > 0: that many spread heads, each a (path offsets, target speed) head of its own on the
+    # same features, fitted after training with the network frozen (priboot.expert.spread). Their
+    # disagreement is the network's uncertainty; what drives stays the driving heads' output.
+    spread_heads: int = 0
 
     def __post_init__(self) -> None:
         if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.path_points) < 1:
@@ -74,6 +79,8 @@ class ModelConfig:
             raise PribootError(f"model config speed_profile_points must be >= 0, got {self.speed_profile_points}")
         if len(self.widths) < 2:
             raise PribootError("model config needs at least two conv widths")
+        if not 0 <= self.spread_heads <= MAX_SPREAD_HEADS:
+            raise PribootError(f"model config spread_heads must be 0..{MAX_SPREAD_HEADS}, got {self.spread_heads}")
         if not 0.0 < self.stop_call_probability < 1.0:
             p = self.stop_call_probability
             raise PribootError(f"model config stop_call_probability must be within (0, 1), got {p}")
@@ -132,21 +139,38 @@ class ExpertNet(nn.Module):
             self.speed_profile_head = nn.Linear(config.hidden, config.speed_profile_points)
         if config.stop_point:
             self.stop_head = nn.Linear(config.hidden, 2)
+        if config.spread_heads:
+            self.spread_head = nn.Linear(config.hidden, config.spread_heads * (config.path_points + 1))
 
     def _features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
         check_inputs(self.config, tuple(bev_u8.shape), tuple(measurements.shape))
         x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
         return self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
 
-    def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns the path's lateral
-        offsets (B, K) m and the target speed (B,) m/s."""
+        offsets (B, K) m and the target speed (B,) m/s; with spread heads also their spread (B, 2):
+        the standard deviation over the heads of the target speed (m/s) and of the path's offsets
+        (m, the mean over its points)."""
         h = self._features(bev_u8, measurements)
         offsets, speed = self._driving_heads(h)
         if self.config.stop_point:
             logit, stop_m = self._stop_outputs(h)
             speed = cap_at_stop_point(speed, logit - self._stop_call_logit, stop_m, LAYOUT.speeds_mps(measurements))
+        if self.config.spread_heads:
+            offsets_k, speed_k = self.spread_outputs(h)
+            return offsets, speed, torch.stack([speed_k.std(dim=1), offsets_k.std(dim=1).mean(dim=1)], dim=1)
         return offsets, speed
+
+    def spread_outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each spread head's path offsets (B, heads, K) m and target speed (B, heads) m/s."""
+        c = self.config
+        out = self.spread_head(h).view(-1, c.spread_heads, c.path_points + 1)
+        return out[..., :-1] * OFFSET_SCALE_M, out[..., -1] * SPEED_SCALE_MPS
+
+    def features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
+        """The fused features (B, hidden) every head reads."""
+        return self._features(bev_u8, measurements)
 
     @property
     def _stop_call_logit(self) -> float:

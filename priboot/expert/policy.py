@@ -154,6 +154,7 @@ class ExpertAction:
     command: SpeedSteer
     waypoints_m: np.ndarray  # (K, 2) the path, ego frame: its points at priboot.expert.path's PATH_DISTANCES_M
     target_speed_mps: float  # the network's, before the stop floor
+    spread: np.ndarray | None = None  # (2,) the spread heads' [target speed m/s, path m]; None without them
 
 
 class ExpertPolicy:
@@ -191,26 +192,38 @@ class ExpertPolicy:
     def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched: the path (B, K, 2) m in the ego frame (the network's offsets on the route's
         centre line the measurements carry) and the target speed (B,) m/s."""
+        return self.predict_with_spread(bev_u8, measurement)[:2]
+
+    def predict_with_spread(
+        self, bev_u8: np.ndarray, measurement: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """`predict`'s path and target speed, and the spread heads' spread (B, 2): [target speed
+        m/s, path m] (None for a network without spread heads)."""
         bev_u8 = np.ascontiguousarray(bev_u8, np.uint8)
         measurement = np.ascontiguousarray(measurement, np.float32)
         check_inputs(self.model.config, bev_u8.shape, measurement.shape)
-        offsets, speed = self.runtime(bev_u8, measurement)
-        return compose_path(LAYOUT.route_points(measurement), offsets), speed
+        offsets, speed, *spread = self.runtime(bev_u8, measurement)
+        return compose_path(LAYOUT.route_points(measurement), offsets), speed, spread[0] if spread else None
+
+    @property
+    def has_spread(self) -> bool:
+        return self.model.config.spread_heads > 0
 
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAction]:
         """bev_u8: (B, C, H, W) uint8 rasters of the checkpoint's BEV config; measurement: (B, M)."""
         bev_u8, measurement = np.asarray(bev_u8), np.asarray(measurement, np.float32)
         if bev_u8.ndim == 3:
             bev_u8, measurement = bev_u8[None], measurement.reshape(1, -1)
-        waypoints, speeds = self.predict(bev_u8, measurement)
+        waypoints, speeds, spreads = self.predict_with_spread(bev_u8, measurement)
         actions = []
-        for wp, target, m in zip(waypoints, speeds, measurement, strict=True):
+        for k, (wp, target, m) in enumerate(zip(waypoints, speeds, measurement, strict=True)):
             speed_now = LAYOUT.speed_mps(m)
             target_speed = min(max(0.0, float(target)), self.vehicle.max_speed_mps)  # the car cannot go faster
             if target_speed < self.stop_below_mps:
                 target_speed = 0.0
             command = SpeedSteer(target_speed, steer_along_path(wp, speed_now, self.vehicle, self.lookahead_s))
-            actions.append(ExpertAction(command, wp, float(target)))
+            spread = None if spreads is None else spreads[k].astype(np.float32)
+            actions.append(ExpertAction(command, wp, float(target), spread))
         return actions
 
 

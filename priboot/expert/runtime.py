@@ -50,8 +50,9 @@ EXPORT_VERSION = 2  # bump when the export changes (names, opset): cached graphs
 class NetworkRuntime(Protocol):
     name: str
 
-    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B, C, H, W) uint8 and (B, M) float32 -> path offsets (B, K) m and target speed (B,) m/s."""
+    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(B, C, H, W) uint8 and (B, M) float32 -> path offsets (B, K) m and target speed (B,) m/s,
+        and for a network with spread heads their spread (B, 2) (ExpertNet.forward)."""
         ...
 
 
@@ -61,10 +62,10 @@ class TorchRuntime:
     def __init__(self, model: ExpertNet) -> None:
         self.model = model
 
-    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, ...]:
         with torch.inference_mode():
-            offsets, speed = self.model(torch.from_numpy(bev_u8), torch.from_numpy(measurement))
-        return offsets.numpy(), speed.numpy()
+            outputs = self.model(torch.from_numpy(bev_u8), torch.from_numpy(measurement))
+        return tuple(o.numpy() for o in outputs)
 
 
 def _network_source(model: ExpertNet) -> bytes:
@@ -133,12 +134,12 @@ def _export(model: ExpertNet) -> bytes:
     example = (bev, torch.zeros(1, c.measurement_size))
     buffer = io.BytesIO()
     batch = {0: "batch"}
+    outputs = ["path_offsets_m", "speed_mps", *(["spread"] if c.spread_heads else [])]
     with warnings.catch_warnings():  # the tracer notes that the shape checks are constant in the graph
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            model, example, buffer, input_names=["bev_u8", "measurements"],
-            output_names=["path_offsets_m", "speed_mps"],
-            dynamic_axes={"bev_u8": batch, "measurements": batch, "path_offsets_m": batch, "speed_mps": batch},
+            model, example, buffer, input_names=["bev_u8", "measurements"], output_names=outputs,
+            dynamic_axes={"bev_u8": batch, "measurements": batch, **{name: batch for name in outputs}},
             opset_version=17, dynamo=False,
         )  # fmt: skip
     return buffer.getvalue()
@@ -158,9 +159,8 @@ class OnnxRuntime:
         options.log_severity_level = 3
         self.session = ort.InferenceSession(onnx_bytes(model), options, providers=["CPUExecutionProvider"])
 
-    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        offsets, speed = self.session.run(None, {"bev_u8": bev_u8, "measurements": measurement})
-        return offsets, speed
+    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, ...]:
+        return tuple(self.session.run(None, {"bev_u8": bev_u8, "measurements": measurement}))
 
 
 CALIBRATION_BATCH = 8
@@ -285,11 +285,11 @@ class OpenVinoInt8Runtime:
             path = Path(tmp) / "int8.onnx"
             path.write_bytes(int8_graph(model, calibration))
             compiled = openvino.Core().compile_model(str(path), "CPU", config)
-        self.request = compiled.create_infer_request()
+        self.request, self.outputs = compiled.create_infer_request(), len(compiled.outputs)
 
-    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, ...]:
         self.request.infer({"bev_u8": bev_u8, "measurements": measurement})
-        return self.request.get_output_tensor(0).data.copy(), self.request.get_output_tensor(1).data.copy()
+        return tuple(self.request.get_output_tensor(i).data.copy() for i in range(self.outputs))
 
 
 def default_runtime_name() -> str:

@@ -1,0 +1,63 @@
+"""The expert's uncertainty: spread heads on its features, through every runtime and the policy,
+without changing what drives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from logs.errors import PribootError
+from priboot.bev.config import preset
+from priboot.expert.features import MEASUREMENT_SIZE, straight_road_measurement
+from priboot.expert.model import ExpertNet, ModelConfig
+from priboot.expert.path import PATH_POINTS
+from priboot.expert.policy import ExpertPolicy
+
+BEV = preset("default")
+
+
+def _config(**kw) -> ModelConfig:
+    c, h, w = len(BEV.channels), *BEV.size_px
+    return ModelConfig(c, h, w, MEASUREMENT_SIZE, PATH_POINTS, **kw)
+
+
+def _inputs(n: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    bev = ((rng.random((n, len(BEV.channels), *BEV.size_px)) > 0.9) * 255).astype(np.uint8)
+    meas = np.stack([straight_road_measurement(speed_mps=3.0 * i) for i in range(n)]).astype(np.float32)
+    return bev, meas
+
+
+def _with_spread(heads: int = 4) -> tuple[ExpertNet, ExpertNet]:
+    torch.manual_seed(0)
+    plain = ExpertNet(_config()).eval()
+    spread = ExpertNet(_config(spread_heads=heads)).eval()
+    missing = spread.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert set(missing) == {"spread_head.weight", "spread_head.bias"}
+    return plain, spread
+
+
+def test_spread_heads_report_a_spread_in_every_runtime_and_leave_what_drives_as_it_was():
+    plain, spread = _with_spread()
+    bev, meas = _inputs()
+    before = ExpertPolicy(plain, BEV, runtime="torch").act(bev, meas)
+    for runtime in ("torch", "onnxruntime"):
+        actions = ExpertPolicy(spread, BEV, runtime=runtime).act(bev, meas)
+        for a, b in zip(actions, before, strict=True):
+            assert a.command.target_speed_mps == pytest.approx(b.command.target_speed_mps, abs=1e-3)
+            np.testing.assert_allclose(a.waypoints_m, b.waypoints_m, atol=1e-3)
+            assert b.spread is None and a.spread.shape == (2,) and np.all(a.spread > 0)
+    heads_offsets, heads_speed = spread.spread_outputs(spread.features(torch.from_numpy(bev), torch.from_numpy(meas)))
+    _, _, reported = spread(torch.from_numpy(bev), torch.from_numpy(meas))
+    np.testing.assert_allclose(reported[:, 0].detach(), heads_speed.std(dim=1).detach(), rtol=1e-5)
+    np.testing.assert_allclose(reported[:, 1].detach(), heads_offsets.std(dim=1).mean(dim=1).detach(), rtol=1e-5)
+
+
+def test_a_model_config_without_spread_heads_reads_as_before_and_a_bad_count_is_refused():
+    old = {k: v for k, v in _config().to_dict().items() if k != "spread_heads"}  # a checkpoint from before
+    assert ModelConfig.from_dict(old).spread_heads == 0
+    with pytest.raises(PribootError, match="spread_heads must be 0..16"):
+        _config(spread_heads=17)
+    with pytest.raises(PribootError, match="spread_heads must be 0..16"):
+        _config(spread_heads=-1)
