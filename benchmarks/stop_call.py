@@ -16,11 +16,9 @@ from pathlib import Path
 
 from logs.errors import PribootError
 from logs.outputs import claim_output
-from priboot.expert.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+from priboot.expert.checkpoint import CHECKPOINT, load_checkpoint, record_extra, save_checkpoint
 from priboot.expert.model import ExpertNet, ModelConfig
 from priboot.expert.runtime import calibration_path
-
-RECORD_KEYS = ("format", "format_version", "priboot_version", "bev_config", "model_config", "state_dict")
 
 
 def main() -> int:
@@ -38,7 +36,7 @@ def main() -> int:
         claim_output(args.out, CHECKPOINT, args.overwrite, inputs=[args.checkpoint])
         copy = ExpertNet(config)
         copy.load_state_dict(model.state_dict())
-        save_checkpoint(args.out, copy, bev, {k: v for k, v in record.items() if k not in RECORD_KEYS})
+        save_checkpoint(args.out, copy, bev, record_extra(record))
     except PribootError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -162,6 +162,25 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
 
 
+def _add_spread_heads(sub: argparse._SubParsersAction) -> None:
+    spread = sub.add_parser(
+        "spread-heads",
+        help="fit spread heads onto a trained expert: its uncertainty, reported beside each command",
+        description="The network frozen, fit K heads of its own (path and target speed) on the logs' samples, "
+        "each on its own bootstrap of them. Their disagreement is the expert's spread, reported in the env's "
+        "info['expert']['spread'] and in the server's replies (protocol version 3): [target speed m/s, path m]. "
+        "What drives is unchanged. Writes a copy of the checkpoint with the heads (and its int8 calibration).",
+    )  # fmt: skip
+    spread.add_argument("checkpoint", type=Path, help="a trained expert checkpoint (.pt)")
+    spread.add_argument("--logs", type=Path, required=True, help="directory of logs (priboot logs record)")
+    spread.add_argument("--out", type=Path, required=True, help="the checkpoint with spread heads to write")
+    spread.add_argument("--heads", type=int, default=8, help="spread heads, 2..16 (default 8)")
+    spread.add_argument("--epochs", type=int, default=30, help="passes over the samples (default 30)")
+    spread.add_argument("--seed", type=int, default=0)
+    spread.add_argument("--workers", type=int, default=2, help="processes rendering the logs' samples")
+    _add_overwrite(spread, "--out (a checkpoint) and its calibration")
+
+
 def _add_score(sub: argparse._SubParsersAction) -> None:
     score = sub.add_parser(
         "score",
@@ -475,6 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_drive(sub)
     _add_score(sub)
     _add_train(sub)
+    _add_spread_heads(sub)
     _add_logs(sub)
     _add_bev(sub)
     _add_camera(sub)
@@ -916,6 +936,20 @@ def cmd_train(args: argparse.Namespace) -> None:
           f"{metrics['train_time_s'] / 60:.1f} min")  # fmt: skip
 
 
+def cmd_spread_heads(args: argparse.Namespace) -> None:
+    from logs.outputs import claim_output
+    from priboot.expert.checkpoint import CHECKPOINT
+    from priboot.expert.runtime import CALIBRATION, calibration_path
+    from priboot.expert.spread import SpreadArgs, spread_checkpoint
+
+    spread = SpreadArgs(heads=args.heads, epochs=args.epochs, seed=args.seed, workers=args.workers)
+    claim_output(args.out, CHECKPOINT, args.overwrite, inputs=[args.checkpoint, args.logs])
+    claim_output(calibration_path(args.out), CALIBRATION, args.overwrite, inputs=[args.checkpoint, args.logs])
+    done = spread_checkpoint(args.checkpoint, args.logs, args.out, spread)
+    print(f"wrote {args.out}: {args.heads} spread heads fitted on {done['samples']:.0f} samples, "
+          f"{done['minutes']:.1f} min")  # fmt: skip
+
+
 def cmd_export(args: argparse.Namespace) -> None:
     from datagen.rosbag.bag import bag_format
     from datagen.rosbag.export import ExportOptions, export_logs
@@ -1108,6 +1142,7 @@ COMMANDS = {
     "drive": cmd_drive,
     "score": cmd_score,
     "train": cmd_train,
+    "spread-heads": cmd_spread_heads,
     "logs": cmd_logs,
     "bev": cmd_bev,
     "camera": cmd_camera,

@@ -61,3 +61,61 @@ def test_a_model_config_without_spread_heads_reads_as_before_and_a_bad_count_is_
         _config(spread_heads=17)
     with pytest.raises(PribootError, match="spread_heads must be 0..16"):
         _config(spread_heads=-1)
+
+
+@pytest.fixture(scope="module")
+def two_logs(tmp_path_factory, grid_town, grid_routes):
+    from priboot.sim.recorder import profile_for, record_route
+
+    directory = tmp_path_factory.mktemp("spread-logs")
+    for i, route in enumerate(grid_routes[:2]):
+        record_route(grid_town, route, profile_for(5, i), directory / f"{route.id}.mcap")
+    return directory
+
+
+@pytest.mark.slow  # two logs recorded and rendered, heads fitted: ~30 s
+def test_spread_heads_fitted_onto_the_shipped_expert_learn_its_labels_and_drive_as_it_does(tmp_path, two_logs):
+    from priboot.cli import main
+    from priboot.expert.checkpoint import load_checkpoint
+    from priboot.expert.spread import sample_features
+    from priboot.expert.train import build_samples
+    from priboot.expert.train_args import SampleConfig
+
+    out = tmp_path / "spread.pt"
+    argv = ["spread-heads", "priboot/expert/default.pt", "--logs", str(two_logs), "--out", str(out), "--heads", "4",
+            "--epochs", "15", "--workers", "1"]  # fmt: skip
+    assert main(argv) == 0
+    assert main(argv) == 2  # an existing output needs --overwrite
+    fitted, bev, record = load_checkpoint(out)
+    shipped, _, _ = load_checkpoint(None)
+    assert fitted.config.spread_heads == 4 and record["spread_fit"]["heads"] == 4
+    assert (tmp_path / "spread.calibration.npz").is_file()
+    inputs = np.load("tests/fixtures/expert_inputs.npz")
+    bev_u8, meas = inputs["bev_u8"], inputs["measurements"]
+    ours = ExpertPolicy(fitted, bev, runtime="onnxruntime").act(bev_u8, meas)
+    theirs = ExpertPolicy(shipped, bev, runtime="onnxruntime").act(bev_u8, meas)
+    for a, b in zip(ours, theirs, strict=True):
+        assert a.command == b.command and np.all(np.isfinite(a.spread)) and np.all(a.spread > 0)
+    samples = build_samples(sorted(two_logs.glob("*.mcap")), bev, SampleConfig(), 1, "samples")
+    with torch.inference_mode():
+        _, speed_k = fitted.spread_outputs(sample_features(fitted, samples, bev))
+    target = torch.from_numpy(samples.target_speed)
+    heads_l1 = (speed_k - target[:, None]).abs().mean()
+    constant_l1 = (target - target.mean()).abs().mean()
+    assert heads_l1 < 0.5 * constant_l1  # the heads learnt the speed, each on its own bootstrap
+
+
+def test_bad_spread_head_requests_get_one_line(tmp_path, capsys):
+    from priboot.cli import main
+
+    (tmp_path / "logs").mkdir()
+    assert main(["spread-heads", "priboot/expert/default.pt", "--logs", str(tmp_path / "logs"), "--out",
+                 str(tmp_path / "x.pt"), "--heads", "1"]) == 2  # fmt: skip
+    assert "--heads must be 2..16" in capsys.readouterr().err
+    assert main(["spread-heads", "priboot/expert/default.pt", "--logs", str(tmp_path / "logs"), "--out",
+                 str(tmp_path / "x.pt")]) == 2  # fmt: skip
+    assert "no logs (.mcap) to fit spread heads on" in capsys.readouterr().err
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    assert main(["spread-heads", str(tmp_path / "junk.pt"), "--logs", str(tmp_path / "logs"), "--out",
+                 str(tmp_path / "x.pt")]) == 2  # fmt: skip
+    assert "junk.pt" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()

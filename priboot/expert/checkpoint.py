@@ -108,6 +108,15 @@ def _is_checkpoint(path: Path) -> bool:
 CHECKPOINT = OutputKind("a priboot expert checkpoint (.pt)", _is_checkpoint)
 
 
+RECORD_KEYS = ("format", "format_version", "priboot_version", "bev_config", "model_config", "state_dict")
+
+
+def record_extra(record: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint record's own fields (training data, metrics, arguments...): what a copy of it
+    with other weights or settings carries over (save_checkpoint writes the rest)."""
+    return {k: v for k, v in record.items() if k not in RECORD_KEYS}
+
+
 def load_checkpoint(path: Path | str | None = None) -> tuple[ExpertNet, BevConfig, dict[str, Any]]:
     """(model in eval mode, its BEV config, the whole checkpoint record). None: the shipped one."""
     path = Path(path) if path is not None else DEFAULT_CHECKPOINT

@@ -1,0 +1,109 @@
+"""Fitting the expert's spread heads onto a trained checkpoint: its uncertainty, for a learner's gate.
+
+The network is frozen. Its features are computed once for every sample of the logs, then K heads
+of its own (path offsets and target speed, as the driving heads) are fitted on them, each head on
+its own bootstrap of the samples (every sample weighted by a Poisson(1) count per head) from its
+own initialisation. Where the logs teach a state well, the heads agree; where they do not, they
+disagree: their standard deviation is the spread (ExpertNet.forward). What drives is unchanged.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from logs.errors import PribootError
+from logs.mcap_log import log_files
+from priboot.bev.config import BevConfig
+from priboot.expert.checkpoint import load_checkpoint, record_extra, save_checkpoint
+from priboot.expert.model import MAX_SPREAD_HEADS, ExpertNet
+from priboot.expert.runtime import calibration_path
+from priboot.expert.samples import Samples, decompress_raster
+from priboot.expert.train_args import SampleConfig
+
+FEATURE_BATCH = 256
+
+
+@dataclass(frozen=True)
+class SpreadArgs:
+    heads: int = 8
+    epochs: int = 30
+    batch_size: int = 512
+    lr: float = 3e-3
+    seed: int = 0
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if not 2 <= self.heads <= MAX_SPREAD_HEADS:
+            raise PribootError(f"--heads must be 2..{MAX_SPREAD_HEADS} (a spread needs two), got {self.heads}")
+        if self.epochs < 1 or self.batch_size < 1 or self.workers < 1:
+            raise PribootError("--epochs, --batch-size and --workers must be >= 1")
+        if not (np.isfinite(self.lr) and self.lr > 0):
+            raise PribootError(f"--lr must be a finite number > 0, got {self.lr}")
+
+
+def sample_features(model: ExpertNet, samples: Samples, bev: BevConfig) -> torch.Tensor:
+    """(N, hidden) the frozen network's features of every sample."""
+    out = []
+    with torch.inference_mode():
+        for start in tqdm(range(0, len(samples), FEATURE_BATCH), desc="features", unit="batch"):
+            rows = range(start, min(start + FEATURE_BATCH, len(samples)))
+            rasters = torch.from_numpy(np.stack([decompress_raster(samples.rasters[i], bev) for i in rows]))
+            out.append(model.features(rasters, torch.from_numpy(samples.measurements[rows.start : rows.stop])))
+    return torch.cat(out)
+
+
+def fit_spread_heads(model: ExpertNet, features: torch.Tensor, samples: Samples, args: SpreadArgs) -> ExpertNet:
+    """A copy of `model` with `args.heads` spread heads fitted on `features` (sample_features)."""
+    torch.manual_seed(args.seed)
+    fitted = ExpertNet(replace(model.config, spread_heads=args.heads)).eval()
+    fitted.load_state_dict(model.state_dict(), strict=False)  # every weight but the new heads'
+    head = fitted.spread_head
+    torch.nn.init.normal_(head.weight, std=1.0 / np.sqrt(head.in_features))  # each head its own start
+    torch.nn.init.normal_(head.bias, std=0.1)
+    n = len(samples)
+    rng = np.random.default_rng(args.seed)
+    counts = torch.from_numpy(rng.poisson(1.0, (n, args.heads)).astype(np.float32))  # each head's bootstrap
+    weight = torch.from_numpy(samples.weight.astype(np.float32))[:, None] * counts
+    offsets = torch.from_numpy(samples.path_offsets.astype(np.float32))
+    speed = torch.from_numpy(samples.target_speed.astype(np.float32))
+    optimiser = torch.optim.AdamW(head.parameters(), lr=args.lr, weight_decay=1e-4)
+    for _ in tqdm(range(args.epochs), desc="spread heads", unit="epoch"):
+        for rows in torch.from_numpy(rng.permutation(n)).split(args.batch_size):
+            offsets_k, speed_k = fitted.spread_outputs(features[rows])
+            path_l1 = (offsets_k - offsets[rows, None]).abs().mean(dim=2)  # (B, heads) m
+            speed_l1 = (speed_k - speed[rows, None]).abs()  # m/s: weighed 1:1 with metres, as the training's loss
+            loss = ((path_l1 + speed_l1) * weight[rows]).sum() / weight[rows].sum().clamp_min(1.0)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+    return fitted.eval()
+
+
+def spread_checkpoint(checkpoint: Path, logs: Path, out: Path, args: SpreadArgs) -> dict[str, float]:
+    """Fit spread heads onto `checkpoint` from the logs' samples (drawn as its training drew them)
+    and write the result to `out` (with the calibration observations beside it)."""
+    from priboot.expert.train import build_samples  # heavy: the training pipeline
+
+    model, bev, record = load_checkpoint(checkpoint)
+    if not log_files(logs):
+        raise PribootError(f"{logs}: no logs (.mcap) to fit spread heads on")
+    started = time.perf_counter()
+    saved = (record.get("train_args") or {}).get("sample")
+    sample_config = SampleConfig(**saved) if isinstance(saved, dict) else SampleConfig()
+    samples = build_samples(log_files(logs), bev, sample_config, args.workers, "samples")
+    features = sample_features(model, samples, bev)
+    fitted = fit_spread_heads(model, features, samples, args)
+    extra = record_extra(record)
+    extra["spread_fit"] = {"logs": str(logs), "samples": len(samples), "heads": args.heads, "epochs": args.epochs,
+                           "seed": args.seed, "from": Path(checkpoint).name}  # fmt: skip
+    save_checkpoint(out, fitted, bev, extra)
+    if calibration_path(Path(checkpoint)).is_file():
+        shutil.copyfile(calibration_path(Path(checkpoint)), calibration_path(out))
+    return {"samples": float(len(samples)), "minutes": (time.perf_counter() - started) / 60}
