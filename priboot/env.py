@@ -32,7 +32,9 @@ Reward per step (RewardConfig; the shape of Roach's and RLfOLD's rewards):
 
 `info`: route id, the infraction kinds so far, and, with an expert, "expert" = {"command":
 [target speed, steer], "waypoints_m": (K, 2), "target_speed_mps"} for the observation just
-returned; on the last step "driving_score", "route_completion", "infraction_rate_score".
+returned (and "spread": [target speed m/s, path m], the expert's uncertainty, where its
+checkpoint has spread heads: `priboot spread-heads`); on the last step "driving_score",
+"route_completion", "infraction_rate_score".
 """
 
 from __future__ import annotations
@@ -253,10 +255,12 @@ class UrbanDriveEnv(gym.Env):
         self._expert_info = None
         if self.expert is not None:
             raster = bev if self._expert_drive is None else self._expert_drive.push(frame)
-            command, waypoints, target = self.expert.act(raster, meas)
+            command, waypoints, target, spread = self.expert.act(raster, meas)
             # within the speed-steer bounds whatever max_speed_mps says (the network's own target stays as it is)
             command = np.clip(command, self.speed_steer_space.low, self.speed_steer_space.high).astype(np.float32)
             self._expert_info = {"command": command, "waypoints_m": waypoints, "target_speed_mps": target}
+            if spread is not None:  # an expert with spread heads: [target speed m/s, path m]
+                self._expert_info["spread"] = np.asarray(spread, np.float32)
 
     def _reward(self, new: list, steer: float, before_m: float) -> float:
         assert self._frame is not None and self.world is not None
@@ -312,7 +316,8 @@ class UrbanDriveEnv(gym.Env):
 
 
 # ---- the expert in info ---------------------------------------------------------------------
-ExpertAnswer = tuple[np.ndarray, np.ndarray, float]  # command [target speed, steer], waypoints (K, 2), target
+# command [target speed, steer], waypoints (K, 2), the network's target speed, its spread (2,) or None
+ExpertAnswer = tuple[np.ndarray, np.ndarray, float, np.ndarray | None]
 
 
 class LocalExpert:
@@ -330,7 +335,7 @@ class LocalExpert:
     def act_batch(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAnswer]:
         """(B, C, H, W) rasters and (B, M) measurements in one network call."""
         return [(np.array([a.command.target_speed_mps, a.command.steer], np.float32),
-                 np.asarray(a.waypoints_m, np.float32), float(a.target_speed_mps))
+                 np.asarray(a.waypoints_m, np.float32), float(a.target_speed_mps), a.spread)
                 for a in self.policy.act(bev_u8, measurement)]  # fmt: skip
 
     def close(self) -> None:
@@ -349,7 +354,7 @@ class RemoteExpert:
     def act(self, bev_u8: np.ndarray, measurement: np.ndarray) -> ExpertAnswer:
         reply = self.client.act(bev_u8, measurement)
         command = np.array([reply.target_speed_mps, reply.steer], np.float32)
-        return command, reply.waypoints_m, reply.network_target_speed_mps
+        return command, reply.waypoints_m, reply.network_target_speed_mps, reply.spread
 
     def act_batch(self, bev_u8: np.ndarray, measurement: np.ndarray) -> list[ExpertAnswer]:
         """One request an observation: the server batches them with its other clients'."""

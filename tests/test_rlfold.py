@@ -21,9 +21,10 @@ SMALL = ["--envs", "2", "--learning-starts", "40", "--batch-size", "32", "--repl
          "1", "--route-length-m", "150", "--eval-routes", "0", "--no-progress"]  # fmt: skip
 
 
-def _train_module():
-    spec = importlib.util.spec_from_file_location("rlfold_train_under_test", TRAIN)
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
@@ -87,21 +88,21 @@ def test_a_resumed_run_goes_on_from_its_state_and_its_agent_drives_in_the_benchm
 
 
 def test_bad_settings_and_files_get_one_line(tmp_path):
-    train = _train_module()
+    train = _load("rlfold_train_under_test", TRAIN)
     for bad, match in [({"gate": "sometimes"}, "unknown gate"), ({"envs": 0}, "envs must be a whole number"),
                        ({"gamma": 1.0}, "gamma must lie in"), ({"expert": "off", "gate": "always"}, "needs an expert"),
                        ({"device": "tpu"}, "device must be cpu or cuda")]:  # fmt: skip
         with pytest.raises(PribootError, match=match):
             train.Config(**bad)
     config = train.Config(gate="expert-spread")
-    with pytest.raises(PribootError, match="reports its spread"):  # priboot's expert gives none yet
+    with pytest.raises(PribootError, match="needs an expert with spread heads"):  # the shipped expert has none
         train.gate(config, np.ones(2), {"expert": {"command": np.zeros((2, 2))}})
+    spread = {"expert": {"command": np.zeros((2, 2)), "spread": np.array([[1.5, 0.1], [0.5, 0.1]])}}
+    assert train.gate(config, np.zeros(2), spread).tolist() == [True, False]
     assert train.gate(train.Config(gate="rl-std"), np.array([0.9, 0.5]), {}).tolist() == [True, False]
     assert not train.gate(train.Config(expert="off"), np.array([5.0, 5.0]), {}).any()  # plain SAC never asks
 
-    agent = importlib.util.spec_from_file_location("rlfold_agent_under_test", AGENT)
-    module = importlib.util.module_from_spec(agent)
-    agent.loader.exec_module(module)
+    module = _load("rlfold_agent_under_test", AGENT)
     with pytest.raises(ValueError, match="default.pt: not an RLfOLD checkpoint"):
         module.load_checkpoint(ROOT / "priboot" / "expert" / "default.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")

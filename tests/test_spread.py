@@ -119,3 +119,65 @@ def test_bad_spread_head_requests_get_one_line(tmp_path, capsys):
     assert main(["spread-heads", str(tmp_path / "junk.pt"), "--logs", str(tmp_path / "logs"), "--out",
                  str(tmp_path / "x.pt")]) == 2  # fmt: skip
     assert "junk.pt" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()
+
+
+@pytest.fixture(scope="module")
+def spread_checkpoint(tmp_path_factory):
+    """The shipped expert with 4 spread heads (untrained: their spread is what it is)."""
+    from priboot.expert.checkpoint import load_checkpoint, record_extra, save_checkpoint
+
+    shipped, bev, record = load_checkpoint(None)
+    torch.manual_seed(1)
+    model = ExpertNet(ModelConfig.from_dict({**shipped.config.to_dict(), "spread_heads": 4}))
+    model.load_state_dict(shipped.state_dict(), strict=False)
+    path = tmp_path_factory.mktemp("spread") / "spread.pt"
+    save_checkpoint(path, model, bev, record_extra(record))
+    return path
+
+
+def test_the_server_sends_the_spread_from_protocol_version_3_and_older_requests_get_the_replies_they_had(
+    spread_checkpoint,
+):
+    import threading
+
+    from priboot.serve.client import ExpertClient
+    from priboot.serve.protocol import pack
+    from priboot.serve.server import make_server
+
+    bev, meas = _inputs(1)
+    local = ExpertPolicy.load(spread_checkpoint).act(bev, meas)[0]
+    for checkpoint, spread in ((spread_checkpoint, True), (None, False)):
+        server = make_server(checkpoint, "127.0.0.1", 0, max_batch=8, max_wait_ms=1.0, threads=1)
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            with ExpertClient(server.address) as client:
+                assert client.info()["spread"] is spread and client.version == 3
+                reply = client.act(bev[0], meas[0])
+                if spread:
+                    np.testing.assert_allclose(reply.spread, local.spread, rtol=1e-5)
+                else:
+                    assert reply.spread is None
+                for version in (1, 2):  # an older client's reply is the one it had: no spread in it
+                    old = client.request(pack({"v": version, "id": 99 + version, "op": "act", "bev": bev[0].tobytes(),
+                                               "bev_shape": list(bev[0].shape), "measurements": meas[0].tobytes()}))
+                    assert old["ok"] and "spread" not in old
+        finally:
+            server.stop()
+            thread.join(10)
+
+
+def test_the_env_puts_the_experts_spread_in_info_where_its_checkpoint_has_one(spread_checkpoint):
+    from priboot.env import UrbanDriveEnv
+
+    env = UrbanDriveEnv(town="grid", expert=str(spread_checkpoint), route_length_m=150)
+    plain = UrbanDriveEnv(town="grid", expert="local", route_length_m=150)
+    try:
+        _, info = env.reset(seed=2)
+        _, info_plain = plain.reset(seed=2)
+        assert info["expert"]["spread"].shape == (2,) and np.all(info["expert"]["spread"] > 0)
+        assert "spread" not in info_plain["expert"]
+        np.testing.assert_array_equal(info["expert"]["command"], info_plain["expert"]["command"])
+    finally:
+        env.close()
+        plain.close()

@@ -16,7 +16,8 @@ What RLfOLD does (DanielCoelho112/rlfold), and what this does the same:
   - the gate: while training, where the speed's SAC deviation is above --gate-threshold (0.8),
     the expert's target speed is executed instead of the policy's; the steer is always the
     policy's. `--gate always|never` executes the expert's speed everywhere or nowhere;
-    `expert-spread` needs an expert that reports its own uncertainty (not yet one priboot serves).
+    `expert-spread` where the expert's own speed spread is above --spread-threshold-mps (an
+    expert with spread heads: `priboot spread-heads`).
   - gamma 0.85, tau 0.01, batch 128, a replay of 100k; the camera + route + speed it sees.
 Different here: N worlds stepped together (priboot.vector_env), one action a step at 10 Hz
 (RLfOLD repeats each twice), the range scan and coarse semantic labels instead of RGB.
@@ -38,6 +39,7 @@ import math
 import os
 import sys
 import time
+import zipfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -86,7 +88,8 @@ class Config:
     route_length_m: float = 400.0
     expert: str = "local"  # "local", a checkpoint, tcp://host:port, or "off" (plain SAC)
     gate: str = "rl-std"
-    gate_threshold: float = 0.8
+    gate_threshold: float = 0.8  # rl-std: the speed's SAC deviation (pre-tanh) above which the expert drives
+    spread_threshold_mps: float = 1.0  # expert-spread: the expert's speed spread above which it drives
     gamma: float = 0.85
     tau: float = 0.01
     batch_size: int = 128
@@ -111,7 +114,8 @@ class Config:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise PribootError(f"{name} must be a whole number >= {low}, got {value!r}")
-        positive = ("gate_threshold", "gamma", "tau", "lr", "max_speed_mps", "route_length_m", "grad_clip")
+        positive = ("gate_threshold", "spread_threshold_mps", "gamma", "tau", "lr", "max_speed_mps", "route_length_m",
+                    "grad_clip")
         for name in (*positive, "updates_per_step", "imitation_weight"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -251,9 +255,9 @@ def gate(config: Config, rl_std: np.ndarray, infos: dict[str, Any]) -> np.ndarra
     if config.gate == "expert-spread":
         spread = infos.get("expert", {}).get("spread")
         if spread is None:
-            raise PribootError("--gate expert-spread needs an expert that reports its spread (uncertainty); "
-                               f"{config.expert!r} reports none")  # fmt: skip
-        return np.asarray(spread, np.float32).reshape(n, -1)[:, 0] > config.gate_threshold
+            raise PribootError(f"--gate expert-spread needs an expert with spread heads (priboot spread-heads); "
+                               f"{config.expert!r} reports no spread")  # fmt: skip
+        return np.asarray(spread, np.float32).reshape(n, 2)[:, 0] > config.spread_threshold_mps
     return rl_std > config.gate_threshold
 
 
@@ -300,7 +304,7 @@ class Replay:
                     if found != ((size, *shape), np.dtype(dtype)):
                         raise PribootError(f"{path}: {k!r} is {found}, expected {np.dtype(dtype)}{[size, *shape]}")
                     self.arrays[k][:size] = saved[k]
-        except (OSError, ValueError, KeyError, EOFError) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
             raise PribootError(f"{path}: not a whole saved replay ({type(exc).__name__})") from None
         self.size, self.next = size, nxt
 

@@ -30,6 +30,7 @@ class ExpertReply:
     network_target_speed_mps: float
     model: str
     batch_size: int
+    spread: np.ndarray | None = None  # [target speed m/s, path m]; None from a server without spread heads
 
 
 def _as_bev_u8(bev: np.ndarray) -> np.ndarray:
@@ -74,6 +75,7 @@ class ExpertClient:
         self._socket: zmq.Socket | None = None
         self._monitor: zmq.Socket
         self.max_message_bytes: int | None = None  # the server's (its info), learnt before the first observation
+        self.version = wire.SCHEMA_VERSION  # what act speaks: the server's version where it is older (info)
         self._connect()
 
     def _connect(self) -> None:
@@ -126,9 +128,13 @@ class ExpertClient:
         return reply
 
     def info(self) -> dict[str, Any]:
-        info = self._checked({"v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "info"})
+        """The server's info (asked at version 1, which every server reads); it also sets the
+        version this client speaks to it: its own, or the server's if that is older."""
+        info = self._checked({"v": 1, "id": next(self._ids), "op": "info"})
         limit = info.get("max_message_bytes")
         self.max_message_bytes = limit if isinstance(limit, int) and limit > 0 else wire.MAX_MESSAGE_BYTES
+        schema = info.get("schema")
+        self.version = min(wire.SCHEMA_VERSION, schema) if isinstance(schema, int) and schema >= 1 else 1
         return info
 
     def _learn_limits(self) -> None:
@@ -144,10 +150,10 @@ class ExpertClient:
         bev_u8 = _as_bev_u8(bev_u8)
         if bev_u8.ndim != 3:
             raise PribootError(f"the BEV must be (C, H, W), got shape {bev_u8.shape}; nothing was sent")
-        bev = (wire.pack_bev(bev_u8) if self.bev_encoding == "bits" else
-               {"bev": bev_u8.tobytes(), "bev_shape": list(bev_u8.shape)})  # fmt: skip
+        bits = self.bev_encoding == "bits" and self.version >= 2  # a version-1 server reads only the raw BEV
+        bev = wire.pack_bev(bev_u8) if bits else {"bev": bev_u8.tobytes(), "bev_shape": list(bev_u8.shape)}
         return self._parse(self._checked({
-            "v": wire.SCHEMA_VERSION, "id": request_id, "op": "act", **bev,
+            "v": self.version, "id": request_id, "op": "act", **bev,
             "measurements": np.ascontiguousarray(measurement, "<f4").tobytes(),
         }))  # fmt: skip
 
@@ -155,12 +161,12 @@ class ExpertClient:
         """The server rasterises `frame` (send a session's frames in order: history channels)."""
         self._learn_limits()
         return self._parse(self._checked({
-            "v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "act_frame", "session": session, "town": town,
+            "v": self.version, "id": next(self._ids), "op": "act_frame", "session": session, "town": town,
             "route": {"edges": list(edges), "start_offset_m": float(start_offset_m)}, "frame": encode_frame(frame),
         }))  # fmt: skip
 
     def end_session(self, session: str) -> None:
-        self._checked({"v": wire.SCHEMA_VERSION, "id": next(self._ids), "op": "end_session", "session": session})
+        self._checked({"v": self.version, "id": next(self._ids), "op": "end_session", "session": session})
 
     @staticmethod
     def _parse(reply: dict[str, Any]) -> ExpertReply:
@@ -168,9 +174,11 @@ class ExpertClient:
             shape = tuple(reply["waypoints_shape"])
             waypoints = np.frombuffer(reply["waypoints_m"], "<f4").reshape(shape)
             command = reply["command"]
+            spread = reply.get("spread")
             return ExpertReply(
                 float(command["target_speed_mps"]), float(command["steer"]), waypoints,
                 float(reply["target_speed_mps"]), str(reply["model"]), int(reply["batch_size"]),
+                None if spread is None else np.asarray(spread, np.float32).reshape(2),
             )  # fmt: skip
         except (KeyError, TypeError, ValueError) as exc:
             raise PribootError(f"expert server: malformed reply ({exc})") from None

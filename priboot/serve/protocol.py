@@ -14,7 +14,9 @@ Requests carry "v" (SCHEMA_VERSION), "id" (any int, echoed) and "op":
   "end_session" "session": str
 Replies carry "v", "id", "ok"; on error "error" (one line); act replies "command"
 {"target_speed_mps", "steer"}, "waypoints_m": bin (K*2 float32), "waypoints_shape": [K, 2],
-"target_speed_mps" (the network's, before the stop floor), "model", "batch_size".
+"target_speed_mps" (the network's, before the stop floor), "model", "batch_size"; since version 3
+"spread": [target speed m/s, path m], the expert's uncertainty, or nil where its checkpoint has no
+spread heads (`info`'s "spread" says which).
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ import numpy as np
 
 from logs.errors import PribootError
 
-SCHEMA_VERSION = 2  # 2 added act's bit-packed BEV; version 1 requests are served as before
-ACCEPTED_VERSIONS = (1, 2)
+SCHEMA_VERSION = 3  # 2 added act's bit-packed BEV, 3 the expert's spread; older requests are served as before
+ACCEPTED_VERSIONS = (1, 2, 3)
+SPREAD_VERSION = 3  # act replies to requests of this version or later carry "spread"
 DEFAULT_PORT = 7701
 DEFAULT_MAX_BATCH = 32  # observations per network call at most
 DEFAULT_MAX_WAIT_MS = 2.0  # longest a request waits for a batch

@@ -30,7 +30,7 @@ from priboot.map.route_path import build_route_path
 from priboot.map.town import Town
 from priboot.serve import protocol as wire
 from priboot.serve.gate import ConnectionGate
-from priboot.serve.protocol import SCHEMA_VERSION, ProtocolError
+from priboot.serve.protocol import SCHEMA_VERSION, SPREAD_VERSION, ProtocolError
 from priboot.sim.routes import Route, validate_route
 from priboot.towns import recipe_names
 from priboot.towns.cache import cached_town_path, is_intact
@@ -60,6 +60,7 @@ class _Pending:
     bev: np.ndarray
     measurement: np.ndarray
     received_s: float
+    version: int  # the request's schema version: what its reply may carry
 
 
 class ExpertServer:
@@ -176,10 +177,10 @@ class ExpertServer:
             elif op == "act":
                 bev, meas = wire.observation(message, self.bev_shape, MEASUREMENT_SIZE)
                 _check_measurements(meas)
-                self._pending.append(_Pending(identity, request_id, bev, meas, time.perf_counter()))
+                self._pending.append(_Pending(identity, request_id, bev, meas, time.perf_counter(), message["v"]))
             elif op == "act_frame":
                 bev, meas = self._rasterise(message)
-                self._pending.append(_Pending(identity, request_id, bev, meas, time.perf_counter()))
+                self._pending.append(_Pending(identity, request_id, bev, meas, time.perf_counter(), message["v"]))
             else:
                 self._sessions.pop(wire.field(message, "session", str), None)
                 self._reply(identity, {"v": SCHEMA_VERSION, "id": request_id, "ok": True})
@@ -266,12 +267,15 @@ class ExpertServer:
                 message = "the expert's output is not finite for this input (measurements or BEV far out of range)"
                 self._send(p.identity, wire.error_reply(p.request_id, message))
                 continue
-            self._reply(p.identity, {
+            reply = {
                 "v": SCHEMA_VERSION, "id": p.request_id, "ok": True,
                 "command": {"target_speed_mps": a.command.target_speed_mps, "steer": a.command.steer},
                 "waypoints_m": waypoints.tobytes(), "waypoints_shape": list(waypoints.shape),
                 "target_speed_mps": a.target_speed_mps, "model": self.model_hash, "batch_size": len(batch),
-            })  # fmt: skip
+            }  # fmt: skip
+            if p.version >= SPREAD_VERSION:
+                reply["spread"] = None if a.spread is None else [float(x) for x in a.spread]
+            self._reply(p.identity, reply)
 
     def _reply(self, identity: bytes, message: dict[str, Any]) -> None:
         self._send(identity, wire.pack(message))
@@ -291,6 +295,7 @@ class ExpertServer:
             "towns": sorted(self._towns), "max_request_bytes": self.max_request_bytes,
             "max_message_bytes": self.max_message_bytes, "max_clients": self.gate.max_clients,
             "clients": self.gate.clients, "refused_clients": self.gate.refused,
+            "spread": self.policy.has_spread,
         }  # fmt: skip
 
 
