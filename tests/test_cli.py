@@ -23,7 +23,7 @@ def test_help_lists_every_command():
     (commands,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
     result = run_cli("--help")
     assert result.returncode == 0
-    listed = re.findall(r"^    (\w+)(?:\s{2,}\S|\n\s{10,}\S)", result.stdout, flags=re.M)
+    listed = re.findall(r"^    ([\w-]+)(?:\s{2,}\S|\n\s{10,}\S)", result.stdout, flags=re.M)
     assert listed == list(commands.choices), listed
     assert len(listed) >= 12
     for name, sub in commands.choices.items():
