@@ -197,9 +197,9 @@ class UrbanDriveEnv(gym.Env):
         self._drive = self.renderer.start_drive(path)
         self._expert_drive = None if self._expert_renderer is None else self._expert_renderer.start_drive(path)
         self._previous_steer, self._best_progress_m = 0.0, 0.0
-        self._observe()
-        assert self.monitor is not None and self._frame is not None
+        self._frame = self.world.frame()
         self.monitor.update(self._frame)
+        self._observe()
         return self._obs, self._info(final=False)
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
@@ -216,10 +216,11 @@ class UrbanDriveEnv(gym.Env):
         if self.world.ego_arrived:  # SUMO took the ego off at its route's end: the goal
             self.monitor.arrive()
             return self._obs, 0.0, True, False, self._info(final=True)
-        self._observe()
-        new = self.monitor.update(self._frame)
+        self._frame = self.world.frame()
+        new = self.monitor.update(self._frame)  # before the expert's question: a vector env's worlds wait on it
         for index in self.monitor.timed_out_scenarios(new):  # its actors go and the route goes on, as in LB2.0
             self.world.abandon_scenario(index)
+        self._observe()
         reward = self._reward(new, steer, before_m)
         kinds = {e.kind for e in new}
         truncated = K.ROUTE_TIMEOUT in kinds and not self.monitor.completed
@@ -239,9 +240,9 @@ class UrbanDriveEnv(gym.Env):
         return Control(steer=steer, throttle=max(0.0, pedal), brake=max(0.0, -pedal)), steer
 
     def _observe(self) -> None:
-        assert self.world is not None
-        frame = self._frame = self.world.frame()
-        path = self.world.path
+        """The observation and the expert's answer for the current Frame (the expert last)."""
+        assert self.world is not None and self._frame is not None
+        frame, path = self._frame, self.world.path
         meas = np.clip(measurements(frame, path), -MEASUREMENT_BOUND, MEASUREMENT_BOUND)
         assert self._drive is not None
         bev = self._drive.push(frame)  # the BEV drive's history goes on whether or not it is observed
