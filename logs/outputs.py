@@ -115,6 +115,26 @@ def claim_outputs(
 
 
 # ---- recognisers shared by several kinds ---------------------------------------------------
+TORCH_ZIP_MAGIC = b"PK\x03\x04"  # torch.save's zip archive
+
+
+def torch_file_kind(what: str, load: Callable[[Path], object], errors: tuple[type[Exception], ...] = (ValueError,)
+                    ) -> OutputKind:  # fmt: skip
+    """The OutputKind of a file torch.save wrote that `load` reads without raising one of
+    `errors` (a checkpoint of an example's own kind); anything else is not read at all."""
+
+    def recognise(path: Path) -> bool:
+        if not (path.is_file() and starts_with(path, TORCH_ZIP_MAGIC)):
+            return False
+        try:
+            load(path)
+        except errors:
+            return False
+        return True
+
+    return OutputKind(what, recognise)
+
+
 def starts_with(path: Path, magic: bytes, offset: int = 0) -> bool:
     """Whether the file's bytes at `offset` are `magic` (False for anything unreadable)."""
     try:

@@ -64,7 +64,7 @@ from agent import (  # noqa: E402
 
 from logs.atomic import write_atomically  # noqa: E402
 from logs.errors import PribootError  # noqa: E402
-from logs.outputs import PNG, OutputKind, claim_output, starts_with  # noqa: E402
+from logs.outputs import PNG, claim_output, torch_file_kind  # noqa: E402
 from priboot.camera.config import CameraConfig  # noqa: E402
 from priboot.env import UrbanDriveEnv  # noqa: E402
 from priboot.expert.curves import curves_picture  # noqa: E402
@@ -115,7 +115,7 @@ class Config:
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise PribootError(f"{name} must be a whole number >= {low}, got {value!r}")
         positive = ("gate_threshold", "spread_threshold_mps", "gamma", "tau", "lr", "max_speed_mps", "route_length_m",
-                    "grad_clip")
+                    "grad_clip")  # fmt: skip
         for name in (*positive, "updates_per_step", "imitation_weight"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -321,17 +321,7 @@ def _header(saved: Any, key: str) -> tuple[tuple[int, ...], np.dtype] | None:
 
 
 # ---- files: the checkpoint, the state, the curves --------------------------------------------------
-def is_rlfold_checkpoint(path: Path) -> bool:
-    if not (path.is_file() and starts_with(path, b"PK\x03\x04")):
-        return False
-    try:
-        load_checkpoint(path)
-    except ValueError:
-        return False
-    return True
-
-
-CHECKPOINT = OutputKind("an RLfOLD checkpoint", is_rlfold_checkpoint)
+CHECKPOINT = torch_file_kind("an RLfOLD checkpoint", load_checkpoint)
 
 
 def curves_path(out: Path) -> Path:

@@ -40,7 +40,7 @@ from torch import nn
 from datagen.dataset import GeneratedDataset
 from logs.atomic import write_atomically
 from logs.errors import PribootError
-from logs.outputs import PNG, OutputKind, claim_output, starts_with
+from logs.outputs import PNG, claim_output, torch_file_kind
 from priboot.camera.config import Semantic
 from priboot.camera.render import SemanticCamera
 from priboot.expert.curves import curves_picture
@@ -115,18 +115,7 @@ def load_checkpoint(path: str | Path) -> dict:
     return checkpoint
 
 
-def is_student_checkpoint(path: Path) -> bool:
-    """Whether `path` is a checkpoint `train` wrote (what --overwrite may replace)."""
-    if not starts_with(path, b"PK\x03\x04"):  # torch.save's zip: anything else is not read at all
-        return False
-    try:
-        load_checkpoint(path)
-    except ValueError:
-        return False
-    return True
-
-
-CHECKPOINT = OutputKind("a student checkpoint", lambda p: p.is_file() and is_student_checkpoint(p))
+CHECKPOINT = torch_file_kind("a student checkpoint", load_checkpoint)  # what --overwrite may replace
 
 
 def curves_path(checkpoint: Path) -> Path:
