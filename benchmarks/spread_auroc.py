@@ -3,8 +3,10 @@ infraction within the next 2 s", over every step of its drives of a suite.
 
 The expert (a checkpoint with spread heads: `priboot spread-heads`) drives every route of the
 suite (one process a worker, `--workers`); each step keeps its time and spread. A step is a
-positive where an infraction (a collision, a red light, a stop sign, leaving the route's lanes, a
-blocked ego...) comes within --horizon-s after it. Prints the AUROC of the speed spread, of the
+positive where an infraction of a moment (a collision with a vehicle, a pedestrian or the layout,
+a red light, a stop sign, an emergency vehicle not yielded to: what fails a scenario) comes
+within --horizon-s after it. The route-level events (the minimum speed's stretches, a timeout, a
+blocked ego's 180 s) have no moment to foresee and are left out. Prints the AUROC of the speed spread, of the
 path spread, and of their sum of ranks, with the share of positive steps, overall and per
 condition; and writes the per-step figures to --out (.npz) for plots.
 
@@ -49,6 +51,7 @@ def _drive(job: tuple[str, str, dict]) -> tuple[str, np.ndarray, np.ndarray, np.
     """One route: (condition, step times s, spreads (T, 2), infraction times s)."""
     import torch
 
+    from priboot.benchmark.run import SCENARIO_FAILURES
     from priboot.expert.policy import ExpertAgent
     from priboot.map.town import cached_town
     from priboot.sim.routes import route_from_dict
@@ -69,7 +72,7 @@ def _drive(job: tuple[str, str, dict]) -> tuple[str, np.ndarray, np.ndarray, np.
             return command
 
     result = drive_route(cached_town(_TOWNS, route.town), route, Recording(checkpoint))
-    events = np.array(sorted(e.time_s for e in result.outcome.events), np.float64)
+    events = np.array(sorted(e.time_s for e in result.outcome.events if e.kind in SCENARIO_FAILURES), np.float64)
     return condition, np.array(times), np.array(spreads, np.float32).reshape(-1, 2), events
 
 
