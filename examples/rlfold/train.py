@@ -74,6 +74,23 @@ from priboot.vector_env import UrbanDriveVectorEnv  # noqa: E402
 
 GATES = ("rl-std", "expert-spread", "always", "never")
 CURVES = ("episode return", "validation DS", "query rate", "imitation loss", "env steps/s")  # <out>.curves.png
+HELP = {
+    "steps": "env steps in all (each vector step is --envs of them)", "envs": "worlds stepped together",
+    "town": "the training town", "density": "traffic: sparse, regular or dense",
+    "route_length_m": "each episode's route at least this long (m)",
+    "expert": "the demonstrator: local (the shipped checkpoint), a checkpoint, tcp://host:port, or off (plain SAC)",
+    "gate": "where the expert's speed is driven instead of the policy's",
+    "gate_threshold": "rl-std: the speed's SAC deviation (pre-tanh) above which the expert's speed is driven",
+    "spread_threshold_mps": "expert-spread: the expert's speed spread (m/s) above which its speed is driven",
+    "gamma": "discount", "tau": "target critics' soft update", "batch_size": "transitions an update",
+    "replay": "transitions kept", "learning_starts": "env steps of uniform random actions before updates",
+    "updates_per_step": "gradient updates an env step", "lr": "Adam's learning rate (every optimiser)",
+    "imitation_weight": "the imitation loss's weight (0: no imitation)", "grad_clip": "gradient norm clip",
+    "max_speed_mps": "the action's top target speed (m/s)", "eval_every": "env steps between validations",
+    "eval_routes": "fixed routes each validation drives (0: none)", "save_every": "env steps between saved states",
+    "seed": "the run's seed (networks, actions, envs' routes and traffic)", "device": "cpu, or cuda[:N] where a GPU is",
+    "threads": "torch threads of this process",
+}  # fmt: skip
 # what a resume may change: how long, how often it looks and saves, where it runs (not what it learns)
 BOOKKEEPING = frozenset({"steps", "eval_every", "eval_routes", "save_every", "device", "threads"})
 EVAL_SEED = 10**6  # validation routes' seeds: EVAL_SEED + k, apart from the training envs' (seed + i)
@@ -531,7 +548,7 @@ def main(argv: list[str] | None = None) -> None:
         flag = "--" + f.name.replace("_", "-")
         choices = GATES if f.name == "gate" else None
         parser.add_argument(flag, type=type(f.default), default=f.default, choices=choices,
-                            help=f"(default {f.default})")  # fmt: skip
+                            help=f"{HELP.get(f.name, '')} (default {f.default})".strip())  # fmt: skip
     parser.add_argument("--resume", action="store_true", help="go on from <out>.state/ with the same settings "
                         f"(these may change: {', '.join(sorted(BOOKKEEPING))})")  # fmt: skip
     parser.add_argument("--overwrite", action="store_true", help="replace --out, its curves and its state if "
