@@ -9,7 +9,6 @@ The copy's int8 calibration observations are the original's (copied beside it).
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -18,7 +17,7 @@ from logs.errors import PribootError
 from logs.outputs import claim_output
 from priboot.expert.checkpoint import CHECKPOINT, load_checkpoint, record_extra, save_checkpoint
 from priboot.expert.model import ExpertNet, ModelConfig
-from priboot.expert.runtime import calibration_path
+from priboot.expert.runtime import copy_calibration
 
 
 def main() -> int:
@@ -40,8 +39,7 @@ def main() -> int:
     except PribootError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if calibration_path(args.checkpoint).is_file():
-        shutil.copyfile(calibration_path(args.checkpoint), calibration_path(args.out))
+    copy_calibration(args.checkpoint, args.out)
     print(f"wrote {args.out} (stop call probability {args.probability})")
     return 0
 

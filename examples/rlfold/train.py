@@ -48,6 +48,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # agent.py, beside this file
 from agent import (  # noqa: E402
@@ -93,6 +94,7 @@ HELP = {
 }  # fmt: skip
 # what a resume may change: how long, how often it looks and saves, where it runs (not what it learns)
 BOOKKEEPING = frozenset({"steps", "eval_every", "eval_routes", "save_every", "device", "threads"})
+LIDAR_RANGE_M = CameraConfig().lidar_range_m  # the env's range scan: what the scan is scaled by
 EVAL_SEED = 10**6  # validation routes' seeds: EVAL_SEED + k, apart from the training envs' (seed + i)
 
 
@@ -292,11 +294,12 @@ class Replay:
         self.arrays = {k: np.zeros((capacity, *shape), dtype) for k, (shape, dtype) in self.specs.items()}
 
     def add(self, rows: dict[str, np.ndarray]) -> None:
-        for i in range(len(rows["reward"])):
-            for k, a in self.arrays.items():
-                a[self.next] = rows[k][i]
-            self.next = (self.next + 1) % self.capacity
-            self.size = min(self.size + 1, self.capacity)
+        n = len(rows["reward"])
+        slots = (self.next + np.arange(n)) % self.capacity
+        for k, a in self.arrays.items():
+            a[slots] = rows[k]
+        self.next = (self.next + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
 
     def sample(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, n)
@@ -428,14 +431,13 @@ def validation_ds(learner: Learner, config: Config) -> float:
     as the leaderboard drives them (no infraction ends the episode)."""
     env = UrbanDriveEnv(town=config.town, density=config.density, route_length_m=config.route_length_m,
                         observations=OBSERVATIONS, terminate_on=(), max_speed_mps=config.max_speed_mps)  # fmt: skip
-    lidar_range_m = CameraConfig().lidar_range_m
     scores = []
     try:
         for k in range(config.eval_routes):
             obs, info = env.reset(seed=EVAL_SEED + k)
             done = False
             while not done:
-                o = learner._tensors({key: v[None] for key, v in observation(obs, lidar_range_m).items()})
+                o = learner._tensors({key: v[None] for key, v in batched_observation(obs).items()})
                 with torch.no_grad():
                     action = learner.policy(o).cpu().numpy()
                 obs, _, terminated, truncated, info = env.step(to_command(action, config.max_speed_mps)[0])
@@ -448,7 +450,7 @@ def validation_ds(learner: Learner, config: Config) -> float:
 
 # ---- the run ----------------------------------------------------------------------------------------
 def batched_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    return observation(obs, CameraConfig().lidar_range_m)
+    return observation(obs, LIDAR_RANGE_M)
 
 
 def train(config: Config, out: Path, resume: bool, progress: bool = True) -> None:
@@ -476,8 +478,6 @@ def train(config: Config, out: Path, resume: bool, progress: bool = True) -> Non
 def run_loop(config: Config, out: Path, envs: UrbanDriveVectorEnv, learner: Learner, replay: Replay,
              rng: np.random.Generator, counters: dict[str, Any], history: dict[str, list], beams: int,
              progress: bool) -> None:  # fmt: skip
-    from tqdm import tqdm
-
     n = config.envs
     obs, infos = envs.reset(seed=config.seed + counters["env_steps"])
     o = batched_observation(obs)

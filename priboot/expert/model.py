@@ -142,7 +142,8 @@ class ExpertNet(nn.Module):
         if config.spread_heads:
             self.spread_head = nn.Linear(config.hidden, config.spread_heads * (config.path_points + 1))
 
-    def _features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
+    def features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
+        """The fused features (B, hidden) every head reads."""
         check_inputs(self.config, tuple(bev_u8.shape), tuple(measurements.shape))
         x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
         return self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
@@ -152,7 +153,7 @@ class ExpertNet(nn.Module):
         offsets (B, K) m and the target speed (B,) m/s; with spread heads also their spread (B, 2):
         the standard deviation over the heads of the target speed (m/s) and of the path's offsets
         (m, the mean over its points)."""
-        h = self._features(bev_u8, measurements)
+        h = self.features(bev_u8, measurements)
         offsets, speed = self._driving_heads(h)
         if self.config.stop_point:
             logit, stop_m = self._stop_outputs(h)
@@ -167,10 +168,6 @@ class ExpertNet(nn.Module):
         c = self.config
         out = self.spread_head(h).view(-1, c.spread_heads, c.path_points + 1)
         return out[..., :-1] * OFFSET_SCALE_M, out[..., -1] * SPEED_SCALE_MPS
-
-    def features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
-        """The fused features (B, hidden) every head reads."""
-        return self._features(bev_u8, measurements)
 
     @property
     def _stop_call_logit(self) -> float:
@@ -202,7 +199,7 @@ class ExpertNet(nn.Module):
         auxiliary speed profile (B, P) m/s (None without its head), for a classes head its
         logits and residuals (`_class_outputs`; None otherwise), and for a stop-point head its
         logit and distance (`_stop_outputs`; None otherwise)."""
-        h = self._features(bev_u8, measurements)
+        h = self.features(bev_u8, measurements)
         profile = self.speed_profile_head(h) * SPEED_SCALE_MPS if self.config.speed_profile_points else None
         classes = self._class_outputs(self.speed_head(h)) if self.config.speed_classes else None
         stop = self._stop_outputs(h) if self.config.stop_point else None

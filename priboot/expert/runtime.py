@@ -174,6 +174,14 @@ def calibration_path(checkpoint: Path) -> Path:
     return checkpoint.with_suffix(".calibration.npz")
 
 
+def copy_calibration(checkpoint: Path, copy: Path) -> None:
+    """A checkpoint copy's calibration observations: the original's, written beside the copy
+    (whole, then renamed); nothing where the original has none."""
+    source = calibration_path(Path(checkpoint))
+    if source.is_file():
+        write_atomically(calibration_path(Path(copy)), source.read_bytes())
+
+
 def _is_calibration(path: Path) -> bool:
     try:
         with np.load(path) as data:

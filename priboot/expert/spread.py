@@ -9,7 +9,6 @@ disagree: their standard deviation is the spread (ExpertNet.forward). What drive
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -23,7 +22,7 @@ from logs.mcap_log import log_files
 from priboot.bev.config import BevConfig
 from priboot.expert.checkpoint import load_checkpoint, record_extra, save_checkpoint
 from priboot.expert.model import MAX_SPREAD_HEADS, ExpertNet
-from priboot.expert.runtime import calibration_path
+from priboot.expert.runtime import copy_calibration
 from priboot.expert.samples import Samples, decompress_raster
 from priboot.expert.train_args import SampleConfig
 
@@ -92,18 +91,18 @@ def spread_checkpoint(checkpoint: Path, logs: Path, out: Path, args: SpreadArgs)
     from priboot.expert.train import build_samples  # heavy: the training pipeline
 
     model, bev, record = load_checkpoint(checkpoint)
-    if not log_files(logs):
+    paths = log_files(logs)
+    if not paths:
         raise PribootError(f"{logs}: no logs (.mcap) to fit spread heads on")
     started = time.perf_counter()
     saved = (record.get("train_args") or {}).get("sample")
     sample_config = SampleConfig(**saved) if isinstance(saved, dict) else SampleConfig()
-    samples = build_samples(log_files(logs), bev, sample_config, args.workers, "samples")
+    samples = build_samples(paths, bev, sample_config, args.workers, "samples")
     features = sample_features(model, samples, bev)
     fitted = fit_spread_heads(model, features, samples, args)
     extra = record_extra(record)
     extra["spread_fit"] = {"logs": str(logs), "samples": len(samples), "heads": args.heads, "epochs": args.epochs,
                            "seed": args.seed, "from": Path(checkpoint).name}  # fmt: skip
     save_checkpoint(out, fitted, bev, extra)
-    if calibration_path(Path(checkpoint)).is_file():
-        shutil.copyfile(calibration_path(Path(checkpoint)), calibration_path(out))
+    copy_calibration(checkpoint, out)
     return {"samples": float(len(samples)), "minutes": (time.perf_counter() - started) / 60}
