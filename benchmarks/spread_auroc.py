@@ -11,11 +11,13 @@ path spread, and of their sum of ranks, with the share of positive steps, overal
 condition; and writes the per-step figures to --out (.npz) for plots.
 
     python benchmarks/spread_auroc.py CKPT --suite validation [--workers 2] [--horizon-s 2] [--out steps.npz]
+        [--overwrite]
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import os
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -24,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from logs.atomic import write_atomically
 from logs.errors import PribootError
 from priboot.report.table import format_table
 
@@ -92,8 +95,11 @@ def main() -> None:
     parser.add_argument("--suite", default="validation")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--horizon-s", type=float, default=HORIZON_S)
-    parser.add_argument("--out", type=Path, default=None, help="per-step times, spreads and labels (.npz)")
+    parser.add_argument("--out", type=Path, default=None, help="per-step spreads and labels (.npz)")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     args = parser.parse_args()
+    if args.out is not None and args.out.exists() and not args.overwrite:
+        raise SystemExit(f"error: --out {args.out} already exists; pass --overwrite to replace it")
     model, _, _ = load_checkpoint(args.checkpoint)
     if not model.config.spread_heads:
         raise SystemExit(f"error: {args.checkpoint} has no spread heads (priboot spread-heads fits them)")
@@ -117,7 +123,9 @@ def main() -> None:
     if args.out is not None:
         spread = np.concatenate([s for s, _ in everything])
         label = np.concatenate([p for _, p in everything])
-        np.savez(args.out, spread=spread, positive=label)
+        buffer = io.BytesIO()
+        np.savez(buffer, spread=spread, positive=label)
+        write_atomically(args.out, buffer.getvalue())  # whole, then renamed
         print(f"wrote {args.out}")
 
 
