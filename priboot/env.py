@@ -30,7 +30,7 @@ Reward per step (RewardConfig; the shape of Roach's and RLfOLD's rewards):
   - the penalty of each new infraction (collision, red light, stop sign, outside lanes, ...),
     and terminal_penalty when an episode terminates short of the goal.
 
-`info`: route id, the infraction kinds so far, and, with an expert, "expert" = {"command":
+`info`: route id, the infraction kinds so far, the simulation time (s), and, with an expert, "expert" = {"command":
 [target speed, steer], "waypoints_m": (K, 2), "target_speed_mps"} for the observation just
 returned (and "spread": [target speed m/s, path m], the expert's uncertainty, where its
 checkpoint has spread heads: `priboot spread-heads`); on the last step "driving_score",
@@ -287,6 +287,7 @@ class UrbanDriveEnv(gym.Env):
             "route": self.world.route.id,
             "infractions": [e.kind.value for e in self.monitor.events],
             "progress_m": self._frame.route.distance_along_m if self._frame is not None else 0.0,
+            "time_s": self._frame.time_s if self._frame is not None else 0.0,
         }
         info["scenario"] = active_kind(self.world.route.scenarios, info["progress_m"])  # "" when none
         if self._expert_info is not None:

@@ -120,3 +120,30 @@ def test_bad_settings_and_files_get_one_line(tmp_path):
         replay.load(tmp_path / "cut.npz")
     done = _run("--out", "x.pt", "--resume", cwd=tmp_path)
     assert done.returncode == 2 and "no run to resume there" in done.stderr
+
+
+@pytest.mark.slow  # 1 route, 3 short drives: ~15 s
+def test_the_demonstrator_check_counts_windows_on_both_drivers_states(tmp_path):
+    train = _load("rlfold_train_for_check", TRAIN)
+    config = train.Config(route_length_m=150.0)
+    beams = 360
+    train.write_checkpoint(tmp_path / "rl.pt", train.Learner(config, beams), config, {}, beams)
+    check = ROOT / "examples" / "rlfold" / "check_demonstrator.py"
+    args = [sys.executable, str(check), "rl.pt", "--episodes", "1", "--every-s", "1", "--last-s", "2", "--horizon-s",
+            "1", "--out", "t.json", "--no-progress"]  # fmt: skip
+    done = subprocess.run(args, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = json.loads((tmp_path / "t.json").read_text())
+    learner, own = table["windows"]
+    assert own["states"] == "expert's own" and own["windows"] == 2  # the expert is still on its route at 1 s and 2 s
+    assert 1 <= learner["windows"] <= 2 and table["paired"]["windows"] == learner["windows"]
+    assert "learner's" in done.stdout and "paired over" in done.stdout
+    again = subprocess.run(args, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert again.returncode == 2 and "t.json already exists" in again.stderr
+    (tmp_path / "notes.json").write_text('{"mine": 1}')
+    foreign = subprocess.run([*args[:-2], "notes.json", "--overwrite"], capture_output=True, text=True, timeout=600,
+                             cwd=tmp_path)  # fmt: skip
+    assert foreign.returncode == 2 and "is not a demonstrator check's table" in foreign.stderr
+    bad = subprocess.run([sys.executable, str(check), str(ROOT / "priboot" / "expert" / "default.pt")],
+                         capture_output=True, text=True, timeout=600, cwd=tmp_path)  # fmt: skip
+    assert bad.returncode == 2 and "not an RLfOLD checkpoint" in bad.stderr and bad.stderr.count("\n") == 1
