@@ -175,6 +175,11 @@ def _add_spread_heads(sub: argparse._SubParsersAction) -> None:
     spread.add_argument("--logs", type=Path, required=True, help="directory of logs (priboot logs record)")
     spread.add_argument("--out", type=Path, required=True, help="the checkpoint with spread heads to write")
     spread.add_argument("--heads", type=int, default=8, help="spread heads, 2..16 (default 8)")
+    spread.add_argument("--input", choices=("fused", "trunk"), default="fused", help="what the heads read: the "
+                        "driving heads' fused features, or the conv trunk's map with the measurements (default fused)")
+    spread.add_argument("--hidden", type=int, default=0, help="each head's hidden layer width; 0: linear heads "
+                        "(default 0)")
+    spread.add_argument("--lr", type=float, default=3e-3, help="the heads' learning rate (default 3e-3)")
     spread.add_argument("--epochs", type=int, default=30, help="passes over the samples (default 30)")
     spread.add_argument("--seed", type=int, default=0)
     spread.add_argument("--workers", type=int, default=2, help="processes rendering the logs' samples")
@@ -942,7 +947,8 @@ def cmd_spread_heads(args: argparse.Namespace) -> None:
     from priboot.expert.runtime import CALIBRATION, calibration_path
     from priboot.expert.spread import SpreadArgs, spread_checkpoint
 
-    spread = SpreadArgs(heads=args.heads, epochs=args.epochs, seed=args.seed, workers=args.workers)
+    spread = SpreadArgs(heads=args.heads, input=args.input, hidden=args.hidden, epochs=args.epochs, lr=args.lr,
+                        seed=args.seed, workers=args.workers)  # fmt: skip
     claim_output(args.out, CHECKPOINT, args.overwrite, inputs=[args.checkpoint, args.logs])
     claim_output(calibration_path(args.out), CALIBRATION, args.overwrite, inputs=[args.checkpoint, args.logs])
     done = spread_checkpoint(args.checkpoint, args.logs, args.out, spread)

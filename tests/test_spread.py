@@ -29,17 +29,20 @@ def _inputs(n: int = 3) -> tuple[np.ndarray, np.ndarray]:
     return bev, meas
 
 
-def _with_spread(heads: int = 4) -> tuple[ExpertNet, ExpertNet]:
+def _with_spread(heads: int = 4, **spread_kw) -> tuple[ExpertNet, ExpertNet]:
     torch.manual_seed(0)
     plain = ExpertNet(_config()).eval()
-    spread = ExpertNet(_config(spread_heads=heads)).eval()
+    spread = ExpertNet(_config(spread_heads=heads, **spread_kw)).eval()
     missing = spread.load_state_dict(plain.state_dict(), strict=False).missing_keys
-    assert set(missing) == {"spread_head.weight", "spread_head.bias"}
+    bank = {f"spread_bank.{p}" for p in ("w1", "b1", "w2", "b2")}
+    assert set(missing) == (bank if spread_kw.get("spread_hidden") else {"spread_head.weight", "spread_head.bias"})
     return plain, spread
 
 
-def test_spread_heads_report_a_spread_in_every_runtime_and_leave_what_drives_as_it_was():
-    plain, spread = _with_spread()
+# linear heads on the fused features (the first kind), and heads with a hidden layer on the trunk's map
+@pytest.mark.parametrize("spread_kw", [{}, {"spread_input": "trunk", "spread_hidden": 16}])
+def test_spread_heads_report_a_spread_in_every_runtime_and_leave_what_drives_as_it_was(spread_kw):
+    plain, spread = _with_spread(**spread_kw)
     bev, meas = _inputs()
     before = ExpertPolicy(plain, BEV, runtime="torch").act(bev, meas)
     for runtime in ("torch", "onnxruntime"):
@@ -48,7 +51,8 @@ def test_spread_heads_report_a_spread_in_every_runtime_and_leave_what_drives_as_
             assert a.command.target_speed_mps == pytest.approx(b.command.target_speed_mps, abs=1e-3)
             np.testing.assert_allclose(a.waypoints_m, b.waypoints_m, atol=1e-3)
             assert b.spread is None and a.spread.shape == (2,) and np.all(a.spread > 0)
-    heads_offsets, heads_speed = spread.spread_outputs(spread.features(torch.from_numpy(bev), torch.from_numpy(meas)))
+    read = spread.spread_features(torch.from_numpy(bev), torch.from_numpy(meas))
+    heads_offsets, heads_speed = spread.spread_outputs(read)
     _, _, reported = spread(torch.from_numpy(bev), torch.from_numpy(meas))
     np.testing.assert_allclose(reported[:, 0].detach(), heads_speed.std(dim=1).detach(), rtol=1e-5)
     np.testing.assert_allclose(reported[:, 1].detach(), heads_offsets.std(dim=1).mean(dim=1).detach(), rtol=1e-5)

@@ -41,6 +41,8 @@ STOP_CLASS_BELOW_MPS = 1.0  # the policy's STOP_BELOW_MPS: what it drives as a s
 STOP_POINT_SCALE_M = 10.0
 STOP_POINT_STAND_M = 0.3  # a stop point this near: stand now
 MAX_SPREAD_HEADS = 16
+MAX_SPREAD_HIDDEN = 512
+SPREAD_INPUTS = ("fused", "trunk")
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,13 @@ class ModelConfig:
     # same features, fitted after training with the network frozen (priboot.expert.spread). Their
     # disagreement is the network's uncertainty; what drives stays the driving heads' output.
     spread_heads: int = 0
+    # What the spread heads read: "fused", the features the driving heads read; or "trunk", the
+    # conv trunk's flattened map with the measurements' encoding (before the layers that make
+    # familiar-looking features of unfamiliar maps). spread_hidden > 0: each head has a hidden
+    # layer of that width (heads that start apart and stay apart where no sample pulls them
+    # together); 0: each head is linear, as in checkpoints from before these fields.
+    spread_input: str = "fused"
+    spread_hidden: int = 0
 
     def __post_init__(self) -> None:
         if min(self.channels, self.height_px, self.width_px, self.measurement_size, self.path_points) < 1:
@@ -81,6 +90,11 @@ class ModelConfig:
             raise PribootError("model config needs at least two conv widths")
         if not 0 <= self.spread_heads <= MAX_SPREAD_HEADS:
             raise PribootError(f"model config spread_heads must be 0..{MAX_SPREAD_HEADS}, got {self.spread_heads}")
+        if self.spread_input not in SPREAD_INPUTS:
+            raise PribootError(f"model config spread_input must be one of {', '.join(SPREAD_INPUTS)}, "
+                               f"got {self.spread_input!r}")  # fmt: skip
+        if not 0 <= self.spread_hidden <= MAX_SPREAD_HIDDEN:
+            raise PribootError(f"model config spread_hidden must be 0..{MAX_SPREAD_HIDDEN}, got {self.spread_hidden}")
         if not 0.0 < self.stop_call_probability < 1.0:
             p = self.stop_call_probability
             raise PribootError(f"model config stop_call_probability must be within (0, 1), got {p}")
@@ -140,33 +154,55 @@ class ExpertNet(nn.Module):
         if config.stop_point:
             self.stop_head = nn.Linear(config.hidden, 2)
         if config.spread_heads:
-            self.spread_head = nn.Linear(config.hidden, config.spread_heads * (config.path_points + 1))
+            k, size = config.spread_heads, config.path_points + 1
+            read = config.hidden if config.spread_input == "fused" else flat + config.measurement_hidden
+            if config.spread_hidden:
+                self.spread_bank = HeadBank(k, read, config.spread_hidden, size)
+            else:
+                self.spread_head = nn.Linear(read, k * size)
+
+    def _encode(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the fused features (B, hidden) the driving heads read, the spread heads' input)."""
+        check_inputs(self.config, tuple(bev_u8.shape), tuple(measurements.shape))
+        mapped = self.trunk(bev_u8.float().div_(255.0))
+        encoded = self.measurement_encoder(measurements)
+        h = self.fuse(torch.cat([self.bev_head(mapped), encoded], dim=1))
+        if self.config.spread_input == "trunk":
+            return h, torch.cat([mapped.flatten(1), encoded], dim=1)
+        return h, h
 
     def features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
-        """The fused features (B, hidden) every head reads."""
-        check_inputs(self.config, tuple(bev_u8.shape), tuple(measurements.shape))
-        x = self.bev_head(self.trunk(bev_u8.float().div_(255.0)))
-        return self.fuse(torch.cat([x, self.measurement_encoder(measurements)], dim=1))
+        """The fused features (B, hidden) every driving head reads."""
+        return self._encode(bev_u8, measurements)[0]
+
+    def spread_features(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
+        """What the spread heads read (ModelConfig.spread_input)."""
+        return self._encode(bev_u8, measurements)[1]
+
+    def spread_parameters(self) -> list[nn.Parameter]:
+        return list((self.spread_bank if self.config.spread_hidden else self.spread_head).parameters())
 
     def forward(self, bev_u8: torch.Tensor, measurements: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """bev_u8: (B, C, H, W) uint8; measurements: (B, M) float32. Returns the path's lateral
         offsets (B, K) m and the target speed (B,) m/s; with spread heads also their spread (B, 2):
         the standard deviation over the heads of the target speed (m/s) and of the path's offsets
         (m, the mean over its points)."""
-        h = self.features(bev_u8, measurements)
+        h, spread_in = self._encode(bev_u8, measurements)
         offsets, speed = self._driving_heads(h)
         if self.config.stop_point:
             logit, stop_m = self._stop_outputs(h)
             speed = cap_at_stop_point(speed, logit - self._stop_call_logit, stop_m, LAYOUT.speeds_mps(measurements))
         if self.config.spread_heads:
-            offsets_k, speed_k = self.spread_outputs(h)
+            offsets_k, speed_k = self.spread_outputs(spread_in)
             return offsets, speed, torch.stack([speed_k.std(dim=1), offsets_k.std(dim=1).mean(dim=1)], dim=1)
         return offsets, speed
 
-    def spread_outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Each spread head's path offsets (B, heads, K) m and target speed (B, heads) m/s."""
+    def spread_outputs(self, spread_in: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each spread head's path offsets (B, heads, K) m and target speed (B, heads) m/s, from
+        what they read (spread_features)."""
         c = self.config
-        out = self.spread_head(h).view(-1, c.spread_heads, c.path_points + 1)
+        out = self.spread_bank(spread_in) if c.spread_hidden else self.spread_head(spread_in)
+        out = out.reshape(-1, c.spread_heads, c.path_points + 1)
         return out[..., :-1] * OFFSET_SCALE_M, out[..., -1] * SPEED_SCALE_MPS
 
     @property
@@ -204,6 +240,28 @@ class ExpertNet(nn.Module):
         classes = self._class_outputs(self.speed_head(h)) if self.config.speed_classes else None
         stop = self._stop_outputs(h) if self.config.stop_point else None
         return *self._driving_heads(h), profile, classes, stop
+
+
+class HeadBank(nn.Module):
+    """K independent heads of one hidden layer each, evaluated together: (B, in) -> (B, K, out).
+    Each head starts from its own draw of PyTorch's Linear initialisation."""
+
+    def __init__(self, heads: int, in_size: int, hidden: int, out_size: int) -> None:
+        super().__init__()
+        self.w1 = nn.Parameter(torch.empty(heads, in_size, hidden))
+        self.b1 = nn.Parameter(torch.empty(heads, hidden))
+        self.w2 = nn.Parameter(torch.empty(heads, hidden, out_size))
+        self.b2 = nn.Parameter(torch.empty(heads, out_size))
+        with torch.no_grad():
+            for w, b in ((self.w1, self.b1), (self.w2, self.b2)):
+                bound = 1.0 / math.sqrt(w.shape[1])
+                w.uniform_(-bound, bound)
+                b.uniform_(-bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        k, in_size, hidden = self.w1.shape
+        h = torch.relu((x @ self.w1.transpose(0, 1).reshape(in_size, k * hidden)).view(-1, k, hidden) + self.b1)
+        return torch.matmul(h.transpose(0, 1), self.w2).transpose(0, 1) + self.b2  # (B, K, out)
 
 
 def decode_speed_classes(logits: torch.Tensor, residuals: torch.Tensor, centres_mps: torch.Tensor) -> torch.Tensor:

@@ -21,7 +21,7 @@ from logs.errors import PribootError
 from logs.mcap_log import log_files
 from priboot.bev.config import BevConfig
 from priboot.expert.checkpoint import load_checkpoint, record_extra, save_checkpoint
-from priboot.expert.model import MAX_SPREAD_HEADS, ExpertNet
+from priboot.expert.model import MAX_SPREAD_HEADS, MAX_SPREAD_HIDDEN, SPREAD_INPUTS, ExpertNet
 from priboot.expert.runtime import copy_calibration
 from priboot.expert.samples import Samples, decompress_raster
 from priboot.expert.train_args import SampleConfig
@@ -32,6 +32,8 @@ FEATURE_BATCH = 256
 @dataclass(frozen=True)
 class SpreadArgs:
     heads: int = 8
+    input: str = "fused"  # ModelConfig.spread_input
+    hidden: int = 0  # ModelConfig.spread_hidden
     epochs: int = 30
     batch_size: int = 512
     lr: float = 3e-3
@@ -41,6 +43,10 @@ class SpreadArgs:
     def __post_init__(self) -> None:
         if not 2 <= self.heads <= MAX_SPREAD_HEADS:
             raise PribootError(f"--heads must be 2..{MAX_SPREAD_HEADS} (a spread needs two), got {self.heads}")
+        if self.input not in SPREAD_INPUTS:
+            raise PribootError(f"--input must be one of {', '.join(SPREAD_INPUTS)}, got {self.input!r}")
+        if not 0 <= self.hidden <= MAX_SPREAD_HIDDEN:
+            raise PribootError(f"--hidden must be 0..{MAX_SPREAD_HIDDEN}, got {self.hidden}")
         if self.epochs < 1 or self.batch_size < 1 or self.workers < 1:
             raise PribootError("--epochs, --batch-size and --workers must be >= 1")
         if not (np.isfinite(self.lr) and self.lr > 0):
@@ -48,31 +54,35 @@ class SpreadArgs:
 
 
 def sample_features(model: ExpertNet, samples: Samples, bev: BevConfig) -> torch.Tensor:
-    """(N, hidden) the frozen network's features of every sample."""
+    """(N, F) what the spread heads read (ModelConfig.spread_input), for every sample, from the
+    frozen network."""
     out = []
     with torch.inference_mode():
         for start in tqdm(range(0, len(samples), FEATURE_BATCH), desc="features", unit="batch"):
             rows = range(start, min(start + FEATURE_BATCH, len(samples)))
             rasters = torch.from_numpy(np.stack([decompress_raster(samples.rasters[i], bev) for i in rows]))
-            out.append(model.features(rasters, torch.from_numpy(samples.measurements[rows.start : rows.stop])))
+            out.append(model.spread_features(rasters, torch.from_numpy(samples.measurements[rows.start : rows.stop])))
     return torch.cat(out)
 
 
 def fit_spread_heads(model: ExpertNet, features: torch.Tensor, samples: Samples, args: SpreadArgs) -> ExpertNet:
     """A copy of `model` with `args.heads` spread heads fitted on `features` (sample_features)."""
     torch.manual_seed(args.seed)
-    fitted = ExpertNet(replace(model.config, spread_heads=args.heads)).eval()
-    fitted.load_state_dict(model.state_dict(), strict=False)  # every weight but the new heads'
-    head = fitted.spread_head
-    torch.nn.init.normal_(head.weight, std=1.0 / np.sqrt(head.in_features))  # each head its own start
-    torch.nn.init.normal_(head.bias, std=0.1)
+    config = replace(model.config, spread_heads=args.heads, spread_input=args.input, spread_hidden=args.hidden)
+    fitted = ExpertNet(config).eval()
+    driving = {k: v for k, v in model.state_dict().items() if not k.startswith(("spread_head.", "spread_bank."))}
+    fitted.load_state_dict(driving, strict=False)  # every weight but the new heads'
+    if not args.hidden:  # linear heads: each its own start (a bank draws its own)
+        head = fitted.spread_head
+        torch.nn.init.normal_(head.weight, std=1.0 / np.sqrt(head.in_features))
+        torch.nn.init.normal_(head.bias, std=0.1)
     n = len(samples)
     rng = np.random.default_rng(args.seed)
     counts = torch.from_numpy(rng.poisson(1.0, (n, args.heads)).astype(np.float32))  # each head's bootstrap
     weight = torch.from_numpy(samples.weight.astype(np.float32))[:, None] * counts
     offsets = torch.from_numpy(samples.path_offsets.astype(np.float32))
     speed = torch.from_numpy(samples.target_speed.astype(np.float32))
-    optimiser = torch.optim.AdamW(head.parameters(), lr=args.lr, weight_decay=1e-4)
+    optimiser = torch.optim.AdamW(fitted.spread_parameters(), lr=args.lr, weight_decay=1e-4)
     for _ in tqdm(range(args.epochs), desc="spread heads", unit="epoch"):
         for rows in torch.from_numpy(rng.permutation(n)).split(args.batch_size):
             offsets_k, speed_k = fitted.spread_outputs(features[rows])
@@ -101,7 +111,8 @@ def spread_checkpoint(checkpoint: Path, logs: Path, out: Path, args: SpreadArgs)
     features = sample_features(model, samples, bev)
     fitted = fit_spread_heads(model, features, samples, args)
     extra = record_extra(record)
-    extra["spread_fit"] = {"logs": str(logs), "samples": len(samples), "heads": args.heads, "epochs": args.epochs,
+    extra["spread_fit"] = {"logs": str(logs), "samples": len(samples), "heads": args.heads, "input": args.input,
+                           "hidden": args.hidden, "epochs": args.epochs,
                            "seed": args.seed, "from": Path(checkpoint).name}  # fmt: skip
     save_checkpoint(out, fitted, bev, extra)
     copy_calibration(checkpoint, out)
