@@ -176,7 +176,8 @@ def _add_spread_heads(sub: argparse._SubParsersAction) -> None:
     spread.add_argument("--out", type=Path, required=True, help="the checkpoint with spread heads to write")
     spread.add_argument("--heads", type=int, default=8, help="spread heads, 2..16 (default 8)")
     spread.add_argument("--input", choices=("fused", "trunk"), default="fused", help="what the heads read: the "
-                        "driving heads' fused features, or the conv trunk's map with the measurements (default fused)")  # fmt: skip
+                        "driving heads' fused features, or the conv trunk's map with the measurements "
+                        "(default fused)")  # fmt: skip
     spread.add_argument("--hidden", type=int, default=0, help="each head's hidden layer width; 0: linear heads "
                         "(default 0)")  # fmt: skip
     spread.add_argument("--lr", type=float, default=3e-3, help="the heads' learning rate (default 3e-3)")
