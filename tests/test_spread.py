@@ -77,8 +77,9 @@ def two_logs(tmp_path_factory, grid_town, grid_routes):
     return directory
 
 
-@pytest.mark.slow  # two logs recorded and rendered, heads fitted: ~30 s
-def test_spread_heads_fitted_onto_the_shipped_expert_learn_its_labels_and_drive_as_it_does(tmp_path, two_logs):
+@pytest.mark.slow  # two logs recorded and rendered, heads fitted: ~30 s each
+@pytest.mark.parametrize("kind", [[], ["--input", "trunk", "--hidden", "16", "--lr", "1e-3"]], ids=["linear", "trunk"])
+def test_spread_heads_fitted_onto_the_shipped_expert_learn_its_labels_and_drive_as_it_does(tmp_path, two_logs, kind):
     from priboot.cli import main
     from priboot.expert.checkpoint import load_checkpoint
     from priboot.expert.spread import sample_features
@@ -87,7 +88,7 @@ def test_spread_heads_fitted_onto_the_shipped_expert_learn_its_labels_and_drive_
 
     out = tmp_path / "spread.pt"
     argv = ["spread-heads", "priboot/expert/default.pt", "--logs", str(two_logs), "--out", str(out), "--heads", "4",
-            "--epochs", "15", "--workers", "1"]  # fmt: skip
+            "--epochs", "15", "--workers", "1", *kind]  # fmt: skip
     assert main(argv) == 0
     assert main(argv) == 2  # an existing output needs --overwrite
     fitted, bev, record = load_checkpoint(out)

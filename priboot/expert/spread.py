@@ -65,8 +65,8 @@ def sample_features(model: ExpertNet, samples: Samples, bev: BevConfig) -> torch
     return torch.cat(out)
 
 
-def fit_spread_heads(model: ExpertNet, features: torch.Tensor, samples: Samples, args: SpreadArgs) -> ExpertNet:
-    """A copy of `model` with `args.heads` spread heads fitted on `features` (sample_features)."""
+def with_spread_heads(model: ExpertNet, args: SpreadArgs) -> ExpertNet:
+    """A copy of `model` with `args.heads` new, unfitted spread heads (each from its own start)."""
     torch.manual_seed(args.seed)
     config = replace(model.config, spread_heads=args.heads, spread_input=args.input, spread_hidden=args.hidden)
     fitted = ExpertNet(config).eval()
@@ -76,6 +76,11 @@ def fit_spread_heads(model: ExpertNet, features: torch.Tensor, samples: Samples,
         head = fitted.spread_head
         torch.nn.init.normal_(head.weight, std=1.0 / np.sqrt(head.in_features))
         torch.nn.init.normal_(head.bias, std=0.1)
+    return fitted
+
+
+def fit_spread_heads(fitted: ExpertNet, features: torch.Tensor, samples: Samples, args: SpreadArgs) -> ExpertNet:
+    """`fitted`'s spread heads (with_spread_heads) fitted on `features` (its sample_features)."""
     n = len(samples)
     rng = np.random.default_rng(args.seed)
     counts = torch.from_numpy(rng.poisson(1.0, (n, args.heads)).astype(np.float32))  # each head's bootstrap
@@ -108,8 +113,8 @@ def spread_checkpoint(checkpoint: Path, logs: Path, out: Path, args: SpreadArgs)
     saved = (record.get("train_args") or {}).get("sample")
     sample_config = SampleConfig(**saved) if isinstance(saved, dict) else SampleConfig()
     samples = build_samples(paths, bev, sample_config, args.workers, "samples")
-    features = sample_features(model, samples, bev)
-    fitted = fit_spread_heads(model, features, samples, args)
+    fitted = with_spread_heads(model, args)
+    fitted = fit_spread_heads(fitted, sample_features(fitted, samples, bev), samples, args)
     extra = record_extra(record)
     extra["spread_fit"] = {"logs": str(logs), "samples": len(samples), "heads": args.heads, "input": args.input,
                            "hidden": args.hidden, "epochs": args.epochs,
