@@ -175,13 +175,13 @@ def _add_spread_heads(sub: argparse._SubParsersAction) -> None:
     spread.add_argument("--logs", type=Path, required=True, help="directory of logs (priboot logs record)")
     spread.add_argument("--out", type=Path, required=True, help="the checkpoint with spread heads to write")
     spread.add_argument("--heads", type=int, default=8, help="spread heads, 2..16 (default 8)")
-    spread.add_argument("--input", choices=("fused", "trunk"), default="fused", help="what the heads read: the "
-                        "driving heads' fused features, or the conv trunk's map with the measurements "
-                        "(default fused)")  # fmt: skip
-    spread.add_argument("--hidden", type=int, default=0, help="each head's hidden layer width; 0: linear heads "
-                        "(default 0)")  # fmt: skip
-    spread.add_argument("--lr", type=float, default=3e-3, help="the heads' learning rate (default 3e-3)")
-    spread.add_argument("--epochs", type=int, default=30, help="passes over the samples (default 30)")
+    spread.add_argument("--input", choices=("fused", "trunk"), default="trunk", help="what the heads read: the "
+                        "conv trunk's map with the measurements, or the driving heads' fused features "
+                        "(default trunk)")  # fmt: skip
+    spread.add_argument("--hidden", type=int, default=64, help="each head's hidden layer width; 0: linear heads "
+                        "(default 64)")  # fmt: skip
+    spread.add_argument("--lr", type=float, default=1e-3, help="the heads' learning rate (default 1e-3)")
+    spread.add_argument("--epochs", type=int, default=15, help="passes over the samples (default 15)")
     spread.add_argument("--seed", type=int, default=0)
     spread.add_argument("--workers", type=int, default=2, help="processes rendering the logs' samples")
     _add_overwrite(spread, "--out (a checkpoint) and its calibration")

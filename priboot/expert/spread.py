@@ -1,7 +1,9 @@
 """Fitting the expert's spread heads onto a trained checkpoint: its uncertainty, for a learner's gate.
 
-The network is frozen. Its features are computed once for every sample of the logs, then K heads
-of its own (path offsets and target speed, as the driving heads) are fitted on them, each head on
+The network is frozen. What the heads read (by default the conv trunk's map with the
+measurements' encoding) is computed once for every sample of the logs, then K heads of its own
+(path offsets and target speed, as the driving heads; by default each with a hidden layer of 64) are
+fitted on it, each head on
 its own bootstrap of the samples (every sample weighted by a Poisson(1) count per head) from its
 own initialisation. Where the logs teach a state well, the heads agree; where they do not, they
 disagree: their standard deviation is the spread (ExpertNet.forward). What drives is unchanged.
@@ -31,12 +33,14 @@ FEATURE_BATCH = 256
 
 @dataclass(frozen=True)
 class SpreadArgs:
+    # the defaults measured best (BENCHMARKS.md: AUROC 0.745 for the validation suite's
+    # infractions, against 0.562 for linear heads on the fused features)
     heads: int = 8
-    input: str = "fused"  # ModelConfig.spread_input
-    hidden: int = 0  # ModelConfig.spread_hidden
-    epochs: int = 30
+    input: str = "trunk"  # ModelConfig.spread_input
+    hidden: int = 64  # ModelConfig.spread_hidden
+    epochs: int = 15
     batch_size: int = 512
-    lr: float = 3e-3
+    lr: float = 1e-3
     seed: int = 0
     workers: int = 2
 
