@@ -18,7 +18,8 @@ leaving the route or reaching its goal, as on the leaderboard. Each takeover re-
 from the start with the same seed (the env is deterministic for a seed), so every window is
 the learner's own state, not a saved copy of one.
 
-Prints one row per driver of the states (windows, the share that fail, per kind, the route left)
+Prints one row per driver of the states (windows, the share that fail, those that fail within
+1 s of the takeover, too soon for any driver; per kind; the route left)
 and the paired difference over the windows both have; --out writes the table as JSON.
 """
 
@@ -49,6 +50,7 @@ from priboot.report.table import format_table  # noqa: E402
 CHECK_SEED = 2 * 10**6  # route k's seed: apart from training's (seed + i) and validation's (10**6 + k)
 LEFT_ROUTE = frozenset({InfractionKind.ROUTE_DEVIATION.value, InfractionKind.VEHICLE_BLOCKED.value})
 FAILURES = frozenset(k.value for k in SCENARIO_FAILURES)
+NO_TIME_S = 1.0  # a window failing this soon after the takeover was lost before the expert could act
 TABLE_KIND = "priboot.demonstrator-check"  # the --out JSON's first key: what --overwrite may replace
 TABLE = OutputKind(
     "a demonstrator check's table (JSON)", lambda p: p.is_file() and f'"kind": "{TABLE_KIND}"' in head_text(p, 256)
@@ -89,8 +91,11 @@ def drive(env: UrbanDriveEnv, seed: int, learner: torch.nn.Module | None, takeov
 
 def window(d: Drive, start_s: float, horizon_s: float) -> dict[str, object]:
     """What happened in [start_s, start_s + horizon_s) of a drive."""
-    kinds = [k for t, k in d.events if start_s <= t < start_s + horizon_s]
-    return {"failed": any(k in FAILURES for k in kinds), "kinds": sorted(set(kinds) & FAILURES),
+    inside = [(t, k) for t, k in d.events if start_s <= t < start_s + horizon_s]
+    kinds = [k for _, k in inside]
+    first = min((t for t, k in inside if k in FAILURES), default=None)
+    return {"failed": first is not None, "kinds": sorted(set(kinds) & FAILURES),
+            "first_s": None if first is None else first - start_s,
             "left_route": any(k in LEFT_ROUTE for k in kinds)}  # fmt: skip
 
 
@@ -99,6 +104,7 @@ def summary(name: str, windows: list[dict]) -> dict[str, object]:
     per_kind = {k: sum(k in w["kinds"] for w in windows) for k in sorted(FAILURES)}
     return {"states": name, "windows": n, "failed": sum(w["failed"] for w in windows),
             "fail_rate": sum(w["failed"] for w in windows) / n if n else float("nan"),
+            "within_1s": sum(w["failed"] and w["first_s"] < NO_TIME_S for w in windows),
             "left_route": sum(w["left_route"] for w in windows), "per_kind": per_kind}  # fmt: skip
 
 
@@ -144,10 +150,10 @@ def check(checkpoint_path: str, expert: str, episodes: int, every_s: float, last
 
 def print_table(result: dict) -> None:
     kinds = sorted(FAILURES)
-    rows = [[r["states"], r["windows"], f"{100 * r['fail_rate']:.1f} %", *[r["per_kind"][k] for k in kinds],
-             r["left_route"]] for r in result["windows"]]  # fmt: skip
+    rows = [[r["states"], r["windows"], f"{100 * r['fail_rate']:.1f} %", r["within_1s"],
+             *[r["per_kind"][k] for k in kinds], r["left_route"]] for r in result["windows"]]  # fmt: skip
     short = [k.removeprefix("collisions_").removesuffix("_infractions").replace("_", " ") for k in kinds]
-    print(format_table(["states", "windows", "fail", *short, "left route"], rows))
+    print(format_table(["states", "windows", "fail", f"in first {NO_TIME_S:g} s", *short, "left route"], rows))
     p = result["paired"]
     print(f"paired over {p['windows']} windows: learner's - expert's own = {100 * p['difference']:+.1f} "
           f"± {100 * p['standard_error']:.1f} points (windows of {result['horizon_s']:g} s)")  # fmt: skip
