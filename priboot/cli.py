@@ -178,8 +178,8 @@ def _add_spread_heads(sub: argparse._SubParsersAction) -> None:
     spread.add_argument("--input", choices=("fused", "trunk"), default="trunk", help="what the heads read: the "
                         "conv trunk's map with the measurements, or the driving heads' fused features "
                         "(default trunk)")  # fmt: skip
-    spread.add_argument("--hidden", type=int, default=64, help="each head's hidden layer width; 0: linear heads "
-                        "(default 64)")  # fmt: skip
+    spread.add_argument("--hidden", type=int, default=16, help="each head's hidden layer width; 0: linear heads "
+                        "(default 16)")  # fmt: skip
     spread.add_argument("--lr", type=float, default=1e-3, help="the heads' learning rate (default 1e-3)")
     spread.add_argument("--epochs", type=int, default=15, help="passes over the samples (default 15)")
     spread.add_argument("--seed", type=int, default=0)

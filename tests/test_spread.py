@@ -78,7 +78,7 @@ def two_logs(tmp_path_factory, grid_town, grid_routes):
 
 
 @pytest.mark.slow  # two logs recorded and rendered, heads fitted: ~30 s each
-@pytest.mark.parametrize("kind", [["--input", "fused", "--hidden", "0", "--lr", "3e-3"], ["--hidden", "16"]],
+@pytest.mark.parametrize("kind", [["--input", "fused", "--hidden", "0", "--lr", "3e-3"], []],
                          ids=["linear", "trunk"])  # fmt: skip
 def test_spread_heads_fitted_onto_the_shipped_expert_learn_its_labels_and_drive_as_it_does(tmp_path, two_logs, kind):
     from priboot.cli import main

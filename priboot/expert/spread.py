@@ -2,7 +2,7 @@
 
 The network is frozen. What the heads read (by default the conv trunk's map with the
 measurements' encoding) is computed once for every sample of the logs, then K heads of its own
-(path offsets and target speed, as the driving heads; by default each with a hidden layer of 64) are
+(path offsets and target speed, as the driving heads; by default each with a hidden layer of 16) are
 fitted on it, each head on
 its own bootstrap of the samples (every sample weighted by a Poisson(1) count per head) from its
 own initialisation. Where the logs teach a state well, the heads agree; where they do not, they
@@ -33,11 +33,12 @@ FEATURE_BATCH = 256
 
 @dataclass(frozen=True)
 class SpreadArgs:
-    # the defaults measured best (BENCHMARKS.md: AUROC 0.745 for the validation suite's
-    # infractions, against 0.562 for linear heads on the fused features)
+    # the defaults measured best (BENCHMARKS.md: AUROC 0.790 for the validation suite's
+    # infractions, against 0.745 with a hidden layer of 64 and 0.562 for linear heads on the
+    # fused features)
     heads: int = 8
     input: str = "trunk"  # ModelConfig.spread_input
-    hidden: int = 64  # ModelConfig.spread_hidden
+    hidden: int = 16  # ModelConfig.spread_hidden
     epochs: int = 15
     batch_size: int = 512
     lr: float = 1e-3
