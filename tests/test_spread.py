@@ -128,6 +128,19 @@ def test_bad_spread_head_requests_get_one_line(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
+def plain_checkpoint(tmp_path_factory):
+    """The shipped expert without its spread heads (a checkpoint from before them)."""
+    from priboot.expert.checkpoint import load_checkpoint, record_extra, save_checkpoint
+
+    shipped, bev, record = load_checkpoint(None)
+    model = ExpertNet(ModelConfig.from_dict({**shipped.config.to_dict(), "spread_heads": 0})).eval()
+    model.load_state_dict({k: v for k, v in shipped.state_dict().items() if not k.startswith("spread_")})
+    path = tmp_path_factory.mktemp("plain") / "plain.pt"
+    save_checkpoint(path, model, bev, record_extra(record))
+    return path
+
+
+@pytest.fixture(scope="module")
 def spread_checkpoint(tmp_path_factory):
     """The shipped expert with 4 spread heads (untrained: their spread is what it is)."""
     from priboot.expert.checkpoint import load_checkpoint, record_extra, save_checkpoint
@@ -135,14 +148,14 @@ def spread_checkpoint(tmp_path_factory):
     shipped, bev, record = load_checkpoint(None)
     torch.manual_seed(1)
     model = ExpertNet(ModelConfig.from_dict({**shipped.config.to_dict(), "spread_heads": 4}))
-    model.load_state_dict(shipped.state_dict(), strict=False)
+    model.load_state_dict({k: v for k, v in shipped.state_dict().items() if not k.startswith("spread_")}, strict=False)
     path = tmp_path_factory.mktemp("spread") / "spread.pt"
     save_checkpoint(path, model, bev, record_extra(record))
     return path
 
 
 def test_the_server_sends_the_spread_from_protocol_version_3_and_older_requests_get_the_replies_they_had(
-    spread_checkpoint,
+    spread_checkpoint, plain_checkpoint
 ):
     import threading
 
@@ -152,7 +165,7 @@ def test_the_server_sends_the_spread_from_protocol_version_3_and_older_requests_
 
     bev, meas = _inputs(1)
     local = ExpertPolicy.load(spread_checkpoint).act(bev, meas)[0]
-    for checkpoint, spread in ((spread_checkpoint, True), (None, False)):
+    for checkpoint, spread in ((spread_checkpoint, True), (plain_checkpoint, False)):
         server = make_server(checkpoint, "127.0.0.1", 0, max_batch=8, max_wait_ms=1.0, threads=1)
         thread = threading.Thread(target=server.serve_forever, daemon=True)
         thread.start()
@@ -173,11 +186,11 @@ def test_the_server_sends_the_spread_from_protocol_version_3_and_older_requests_
             thread.join(10)
 
 
-def test_the_env_puts_the_experts_spread_in_info_where_its_checkpoint_has_one(spread_checkpoint):
+def test_the_env_puts_the_experts_spread_in_info_where_its_checkpoint_has_one(spread_checkpoint, plain_checkpoint):
     from priboot.env import UrbanDriveEnv
 
     env = UrbanDriveEnv(town="grid", expert=str(spread_checkpoint), route_length_m=150)
-    plain = UrbanDriveEnv(town="grid", expert="local", route_length_m=150)
+    plain = UrbanDriveEnv(town="grid", expert=str(plain_checkpoint), route_length_m=150)
     try:
         _, info = env.reset(seed=2)
         _, info_plain = plain.reset(seed=2)
