@@ -488,6 +488,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     serve.add_argument(
         "--towns", default="", help="towns to load at start for act_frame, comma-separated (otherwise on first use)"
     )
+    serve.add_argument("--device", default="cpu", help="where the network runs: cpu (default), or cuda[:N] where a "
+                       "GPU is (ONNX Runtime's CUDA provider if installed, else torch)")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1127,7 +1129,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
     towns = tuple(t for t in args.towns.split(",") if t)
     server = make_server(
         args.checkpoint, args.host, args.port, args.max_batch, args.max_wait_ms, args.threads, towns,
-        runtime=args.runtime, calibration=args.calibration, max_clients=args.max_clients,
+        runtime=args.runtime, calibration=args.calibration, max_clients=args.max_clients, device=args.device,
     )  # fmt: skip
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())

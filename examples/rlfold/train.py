@@ -69,6 +69,7 @@ from logs.outputs import PNG, claim_output, torch_file_kind  # noqa: E402
 from priboot.camera.config import CameraConfig  # noqa: E402
 from priboot.env import UrbanDriveEnv  # noqa: E402
 from priboot.expert.curves import curves_picture  # noqa: E402
+from priboot.expert.device import check_device_name, torch_device  # noqa: E402
 from priboot.expert.features import MEASUREMENT_SIZE  # noqa: E402
 from priboot.report.png import write_png  # noqa: E402
 from priboot.vector_env import UrbanDriveVectorEnv  # noqa: E402
@@ -145,8 +146,7 @@ class Config:
             raise PribootError(f"unknown gate {self.gate!r}; choose one of {', '.join(GATES)}")
         if not self.with_expert and self.gate not in ("rl-std", "never"):
             raise PribootError(f"--gate {self.gate} executes the expert's speed: it needs an expert, not --expert off")
-        if self.device != "cpu" and not self.device.startswith("cuda"):
-            raise PribootError(f"device must be cpu or cuda[:N], got {self.device!r}")
+        check_device_name(self.device)
 
     @property
     def with_expert(self) -> bool:
@@ -182,7 +182,7 @@ class Learner:
     """The networks, their optimisers and one gradient update (critics, actor, temperature, imitation)."""
 
     def __init__(self, config: Config, beams: int) -> None:
-        self.config, self.device = config, torch.device(config.device)
+        self.config, self.device = config, torch_device(config.device)
         self.policy = Policy(beams).to(self.device)
         self.critics = Critics().to(self.device)
         self.target = copy.deepcopy(self.critics).requires_grad_(False)

@@ -44,6 +44,7 @@ from logs.outputs import PNG, claim_output, torch_file_kind
 from priboot.camera.config import Semantic
 from priboot.camera.render import SemanticCamera
 from priboot.expert.curves import curves_picture
+from priboot.expert.device import torch_device
 from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, measurements
 from priboot.expert.path import PATH_POINTS
 from priboot.expert.policy import LOOKAHEAD_S, STOP_BELOW_MPS, steer_along_path
@@ -125,12 +126,13 @@ def curves_path(checkpoint: Path) -> Path:
 def train(args: argparse.Namespace) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
+    device = torch_device(args.device)  # a GPU that is not here fails before the data loads
     start = load_checkpoint(args.init) if args.init else None  # a bad one fails before the data loads
     data = load(args.data.split(","))
     n = len(data["speed"])
     order = np.random.default_rng(args.seed).permutation(n)
     val, fit = order[: max(1, n // 10)], order[max(1, n // 10) :]
-    tensors = {k: torch.from_numpy(v) for k, v in data.items()}
+    tensors = {k: torch.from_numpy(v).to(device) for k, v in data.items()}  # all of it: ~3 KB a sample
     model = StudentNet()
     history: dict[str, list] = {"train loss": [], "validation loss": [], "path L1 (cm)": [], "speed L1 (m/s)": [],
                                 "stages": []}  # fmt: skip
@@ -139,10 +141,11 @@ def train(args: argparse.Namespace) -> None:
         history = start.get("history", history)  # a DAgger round's curves go on from the offline stage's
     stage = f"round {len(history['stages'])}" if history["stages"] else "offline"
     history["stages"].append([len(history["validation loss"]), f"{stage}: {n} samples"])
+    model.to(device)
     optimiser = torch.optim.Adam(model.parameters(), lr=args.lr)
 
     def loss_of(rows: np.ndarray) -> tuple[torch.Tensor, float, float]:
-        idx = torch.from_numpy(rows)
+        idx = torch.from_numpy(rows).to(device)
         offsets, speed = model(tensors["labels"][idx], tensors["measurements"][idx])
         path_l1 = (offsets - tensors["offsets"][idx]).abs().mean()
         speed_l1 = (speed - tensors["speed"][idx]).abs().mean()
@@ -171,7 +174,8 @@ def train(args: argparse.Namespace) -> None:
         history["speed L1 (m/s)"].append(speed_l1)
     out = Path(args.out)
     buffer = io.BytesIO()
-    torch.save({"model": model.state_dict(), "samples": n, "data": args.data, "history": history}, buffer)
+    weights = {k: v.cpu() for k, v in model.state_dict().items()}  # loads where no GPU is
+    torch.save({"model": weights, "samples": n, "data": args.data, "history": history}, buffer)
     write_atomically(out, buffer.getvalue())  # whole, then renamed: a cut-off run leaves no half file
     curves = write_curves(history, out)
     print(f"wrote {out} and its training curves {curves}")
@@ -238,6 +242,7 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--device", default="cpu", help="where it trains: cpu (default), or cuda[:N] where a GPU is")
     t.add_argument("--overwrite", action="store_true",
                    help="replace --out and its curves picture if they exist (only a student checkpoint and a PNG)")
     c = sub.add_parser("curves", help="draw a checkpoint's training curves again: <checkpoint>.curves.png")

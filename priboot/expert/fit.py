@@ -19,6 +19,7 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler
 from tqdm import tqdm
 
 from priboot.bev.config import BevConfig
+from priboot.expert.device import torch_device
 from priboot.expert.model import STOP_POINT_SCALE_M, ExpertNet, speed_class_targets
 from priboot.expert.resume import FitProgress, Progress, TrainingState, history_dict, random_states
 from priboot.expert.samples import TARGET_SPEED_INDEX, Samples, decompress_raster
@@ -53,7 +54,12 @@ class SampleDataset(Dataset):
                              torch.tensor(s.weight[i]), torch.tensor(s.stop_m[i]))  # fmt: skip
 
 
+def on_device(batch: TrainingBatch, device: torch.device) -> TrainingBatch:
+    return batch if device.type == "cpu" else TrainingBatch(*(t.to(device, non_blocking=True) for t in batch))
+
+
 def loss_terms(model: ExpertNet, batch: TrainingBatch, speed_weight: float) -> tuple[torch.Tensor, ...]:
+    batch = on_device(batch, next(model.parameters()).device)
     weight = batch.weight
     bev = batch.bev_u8.contiguous(memory_format=torch.channels_last)  # as fit's weights (see there)
     pred_path, pred_speed, pred_profile, classes, stop = model.forward_training(bev, batch.measurements)
@@ -124,8 +130,10 @@ def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig
     the progress is saved after every epoch and at the end, and an unfinished fit goes on.
     The convolutions run channels-last, inputs and weights (1.2-1.6x the samples/s of NCHW on
     2 threads, measured; the same function to float rounding). bf16 autocast was measured 6x
-    slower on a CPU without AMX and is not used."""
-    model.to(memory_format=torch.channels_last)
+    slower on a CPU without AMX and is not used. On `args.device` (a GPU); the model comes back
+    on the CPU, where the rounds drive it and the checkpoint is saved from."""
+    device = torch_device(args.device)
+    model.to(device, memory_format=torch.channels_last)
     drop_last = len(train) > args.batch_size
     dataset = SampleDataset(train, bev)
     # the shuffle draws from `generator` once per epoch and nothing else does, so a resumed fit
@@ -133,7 +141,7 @@ def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig
     # needs no randomness and gets its base seed from a generator of its own
     loader = DataLoader(dataset, batch_size=args.batch_size, sampler=RandomSampler(dataset, generator=generator),
                         num_workers=1, generator=torch.Generator().manual_seed(args.seed), persistent_workers=True,
-                        drop_last=drop_last)  # fmt: skip
+                        drop_last=drop_last, pin_memory=device.type == "cuda")  # fmt: skip
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=args.weight_decay)
     steps = epochs * len(loader)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -183,6 +191,8 @@ def fit(model: ExpertNet, train: Samples, val_loader: DataLoader, bev: BevConfig
             run.state.save(Progress(run.phase, False, model.state_dict(), history_dict(history),
                                     random_states(generator), progress))  # fmt: skip
     model.load_state_dict(best_state)
+    model.to("cpu")
+    best_state = {k: v.cpu() for k, v in best_state.items()}
     if run is not None:
         run.state.save(Progress(run.phase, True, model.state_dict(), history_dict(history), random_states(generator)))
     return best_state

@@ -23,6 +23,7 @@ from logs.frame import Frame
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+from priboot.expert.device import torch_device
 from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.path import compose_path
@@ -163,10 +164,10 @@ class ExpertPolicy:
     def __init__(
         self, model: ExpertNet, bev_config: BevConfig, record: dict | None = None,
         vehicle: VehicleParams | None = None, runtime: str | None = None,
-        calibration: tuple[np.ndarray, np.ndarray] | None = None,
+        calibration: tuple[np.ndarray, np.ndarray] | None = None, device: str = "cpu",
     ) -> None:  # fmt: skip
         self.model, self.bev_config, self.record = for_inference(model), bev_config, record or {}
-        self.runtime = make_runtime(self.model, runtime, calibration)
+        self.runtime = make_runtime(self.model, runtime, calibration, device)
         self.vehicle = vehicle or VehicleParams()
         self.stop_below_mps = STOP_BELOW_MPS
         self.lookahead_s = LOOKAHEAD_S
@@ -174,20 +175,21 @@ class ExpertPolicy:
     @classmethod
     def load(
         cls, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None, runtime: str | None = None,
-        calibration: Path | str | None = None,
+        calibration: Path | str | None = None, device: str = "cpu",
     ) -> ExpertPolicy:  # fmt: skip
-        """The policy of a checkpoint (None: the shipped one) on a runtime (None: the default).
-        int8 calibrates on `calibration` (an .npz of `bev_u8` and `measurements`), by default the
-        observations `priboot train` wrote beside the checkpoint (`NAME.calibration.npz`)."""
+        """The policy of a checkpoint (None: the shipped one) on a runtime (None: the default)
+        and a device (cpu, or cuda[:N]: make_runtime). int8 calibrates on `calibration` (an .npz
+        of `bev_u8` and `measurements`), by default the observations `priboot train` wrote beside
+        the checkpoint (`NAME.calibration.npz`)."""
+        torch_device(device)  # refused before the checkpoint loads
         model, bev, record = load_checkpoint(checkpoint)
-        runtime = runtime or default_runtime_name()
         observations = None
         beside = calibration_path(Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT)
-        if calibration is None and runtime == "openvino-int8" and beside.is_file():
+        if calibration is None and (runtime or default_runtime_name()) == "openvino-int8" and beside.is_file():
             calibration = beside
         if calibration is not None:
             observations = load_calibration(calibration, model.config)
-        return cls(model, bev, record, vehicle, runtime, observations)
+        return cls(model, bev, record, vehicle, runtime, observations, device)
 
     def predict(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched: the path (B, K, 2) m in the ego frame (the network's offsets on the route's

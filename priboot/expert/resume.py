@@ -43,7 +43,7 @@ ROUND_ARRAYS = ("rasters", "raster_lengths", "measurements", "path_offsets", "sp
                 "perturbation")  # fmt: skip
 MAX_ROUND_BYTES = 4 << 30  # a round of 8 routes is ~100 MB
 STATE_VERSION = 4  # 2: path offsets (priboot.expert.path) instead of waypoints; 3: speed profiles; 4: weights_only
-_NOT_FINGERPRINTED = ("out", "threads", "render_workers", "rounds", "round_scenarios", "resume")
+_NOT_FINGERPRINTED = ("out", "threads", "device", "render_workers", "rounds", "round_scenarios", "resume")
 
 
 def state_dir(out: Path) -> Path:

@@ -19,6 +19,7 @@ overrides the default, to compare runtimes on the same command.
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import io
 import logging
@@ -39,6 +40,7 @@ from logs.errors import PribootError
 from logs.npz import NPZ_ERRORS, read_npz
 from logs.outputs import OutputKind
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
+from priboot.expert.device import torch_device
 from priboot.expert.features import LAYOUT
 from priboot.expert.model import ExpertNet, ModelConfig, check_inputs
 from priboot.paths import cache_dir
@@ -59,13 +61,16 @@ class NetworkRuntime(Protocol):
 class TorchRuntime:
     name = "torch"
 
-    def __init__(self, model: ExpertNet) -> None:
-        self.model = model
+    def __init__(self, model: ExpertNet, device: torch.device | None = None) -> None:
+        self.device = device or torch.device("cpu")
+        # a copy on a GPU: the policy's own model stays on the CPU, where exports and hashes read it
+        self.model = model if self.device.type == "cpu" else copy.deepcopy(model).to(self.device)
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, ...]:
         with torch.inference_mode():
-            outputs = self.model(torch.from_numpy(bev_u8), torch.from_numpy(measurement))
-        return tuple(o.numpy() for o in outputs)
+            bev, meas = torch.from_numpy(bev_u8).to(self.device), torch.from_numpy(measurement).to(self.device)
+            outputs = self.model(bev, meas)
+        return tuple(o.cpu().numpy() for o in outputs)
 
 
 def _network_source(model: ExpertNet) -> bytes:
@@ -145,10 +150,20 @@ def _export(model: ExpertNet) -> bytes:
     return buffer.getvalue()
 
 
+CUDA_PROVIDER = "CUDAExecutionProvider"
+
+
+def onnx_has_cuda() -> bool:
+    """Whether the installed ONNX Runtime has its CUDA provider (the onnxruntime-gpu wheel)."""
+    import onnxruntime as ort
+
+    return CUDA_PROVIDER in ort.get_available_providers()
+
+
 class OnnxRuntime:
     name = "onnxruntime"
 
-    def __init__(self, model: ExpertNet, threads: int | None = None) -> None:
+    def __init__(self, model: ExpertNet, threads: int | None = None, device: torch.device | None = None) -> None:
         import onnxruntime as ort
 
         options = ort.SessionOptions()
@@ -157,7 +172,10 @@ class OnnxRuntime:
         # Idle pool threads would otherwise spin for the cores the simulator and clients need.
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         options.log_severity_level = 3
-        self.session = ort.InferenceSession(onnx_bytes(model), options, providers=["CPUExecutionProvider"])
+        providers: list = ["CPUExecutionProvider"]
+        if device is not None and device.type == "cuda":
+            providers.insert(0, (CUDA_PROVIDER, {"device_id": device.index or 0}))
+        self.session = ort.InferenceSession(onnx_bytes(model), options, providers=providers)
 
     def __call__(self, bev_u8: np.ndarray, measurement: np.ndarray) -> tuple[np.ndarray, ...]:
         return tuple(self.session.run(None, {"bev_u8": bev_u8, "measurements": measurement}))
@@ -308,10 +326,16 @@ def default_runtime_name() -> str:
 
 
 def make_runtime(
-    model: ExpertNet, name: str | None = None, calibration: tuple[np.ndarray, np.ndarray] | None = None
-) -> NetworkRuntime:
+    model: ExpertNet, name: str | None = None, calibration: tuple[np.ndarray, np.ndarray] | None = None,
+    device: str = "cpu",
+) -> NetworkRuntime:  # fmt: skip
     """The runtime `name` (None: the default) for an inference model (eval mode, see
-    `for_inference`); `calibration` (BEV, measurements) observations are for int8."""
+    `for_inference`); `calibration` (BEV, measurements) observations are for int8. On a GPU
+    (`device` cuda[:N]) the default is ONNX Runtime's CUDA provider where it is installed, else
+    torch on the GPU."""
+    where = torch_device(device)
+    if where.type == "cuda":
+        return _gpu_runtime(model, name, where)
     name = name or default_runtime_name()
     if name == "torch":
         return TorchRuntime(model)
@@ -325,3 +349,15 @@ def make_runtime(
             )
         return OpenVinoInt8Runtime(model, calibration)
     raise PribootError(f"unknown expert runtime {name!r}; choose one of {', '.join(RUNTIMES)}")
+
+
+def _gpu_runtime(model: ExpertNet, name: str | None, device: torch.device) -> NetworkRuntime:
+    if name == "openvino-int8":
+        raise PribootError(f"the openvino-int8 runtime runs on the CPU only; on --device {device} use torch or "
+                           "onnxruntime")  # fmt: skip
+    if name == "torch" or (name is None and not onnx_has_cuda()):
+        return TorchRuntime(model, device)
+    if not onnx_has_cuda():
+        raise PribootError(f"--runtime onnxruntime on --device {device}: this ONNX Runtime has no CUDA provider "
+                           "(pip install onnxruntime-gpu), or use --runtime torch")  # fmt: skip
+    return OnnxRuntime(model, device=device)

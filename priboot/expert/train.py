@@ -26,6 +26,7 @@ from logs.mcap_log import log_files
 from priboot.bev.config import BevConfig, preset
 from priboot.expert.checkpoint import save_checkpoint
 from priboot.expert.curves import curves_picture
+from priboot.expert.device import torch_device
 from priboot.expert.features import MEASUREMENT_SIZE
 from priboot.expert.fit import FitRun, History, SampleDataset, evaluate, fit
 from priboot.expert.model import ExpertNet, ModelConfig, multiply_adds_per_sample, parameter_count
@@ -84,6 +85,7 @@ def split_logs(logs: list[Path], val_fraction: float, seed: int) -> tuple[list[P
 
 def train(args: TrainArgs) -> dict:
     """Train and save a checkpoint; returns the checkpoint's metrics."""
+    torch_device(args.device)  # a GPU that is not here is refused before the logs are rendered
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     torch.set_num_threads(args.threads)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from logs.errors import PribootError
 from priboot.cli_options import option
+from priboot.expert.device import DEFAULT_DEVICE, check_device_name
 from priboot.scenarios.placement import parse_kinds
 
 
@@ -68,6 +69,8 @@ class TrainArgs:
     round_stop_below_mps: float = option(0.5, "the rounds' expert stands below this target speed (the deployed "
                                          "policy's floor is 1.0)")  # fmt: skip
     threads: int = option(2, "torch threads")
+    device: str = option(DEFAULT_DEVICE, "where the network trains: cpu, or cuda[:N] where a GPU is (the rounds' "
+                         "drives run it on the CPU, as a deployed expert does)")  # fmt: skip
     render_workers: int = 2
     sample: SampleConfig = field(default_factory=SampleConfig)
     resume: bool = False  # go on from `<out>.state/` (priboot.expert.resume)
@@ -76,6 +79,7 @@ class TrainArgs:
         for name in ("epochs", "batch_size", "round_routes", "round_epochs", "threads", "render_workers"):
             if getattr(self, name) < 1:
                 raise PribootError(f"{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        check_device_name(self.device)
         if self.rounds < 0:
             raise PribootError(f"rounds must be >= 0, got {self.rounds}")
         if self.round_scenarios:

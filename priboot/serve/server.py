@@ -310,7 +310,7 @@ def _check_measurements(measurement: np.ndarray) -> None:
 def make_server(
     checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int,
     towns: tuple[str, ...] = (), runtime: str | None = None, calibration: str | None = None,
-    max_clients: int = wire.DEFAULT_MAX_CLIENTS,
+    max_clients: int = wire.DEFAULT_MAX_CLIENTS, device: str = "cpu",
 ) -> ExpertServer:  # fmt: skip
     """A server listening on host:port; `towns` are loaded now rather than on the first
     act_frame that names them (a town takes seconds to load, which would stall every client)."""
@@ -321,7 +321,7 @@ def make_server(
     if threads < 1:
         raise PribootError(f"--threads must be >= 1, got {threads}")
     torch.set_num_threads(threads)
-    policy = ExpertPolicy.load(checkpoint, runtime=runtime, calibration=calibration)
+    policy = ExpertPolicy.load(checkpoint, runtime=runtime, calibration=calibration, device=device)
     loaded = {name: Town.load(name) for name in towns}
     if max_clients < 1:
         raise PribootError(f"--max-clients must be >= 1, got {max_clients}")
