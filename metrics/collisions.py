@@ -89,7 +89,7 @@ class LayoutCollisions(Detector):
 
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         ego = frame.ego
-        off = 1.0 - float(self._area.footprint_fraction(ego_pose(ego)[None], ego_extent_m(ego)[None])[0])
+        off = 1.0 - self._area.box_fraction(ego.x_m, ego.y_m, ego.yaw_rad, ego.length_m, ego.width_m)
         if off <= LAYOUT_OFF_FRACTION or not self._contacts.touch(LAYOUT_ID, frame.time_s):
             return []
         description = f"left the road: {100 * off:.0f}% of the footprint off drivable ground at {ego.speed_mps:.1f} m/s"

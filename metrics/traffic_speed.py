@@ -46,14 +46,24 @@ _NOT_TRAFFIC_FLOW = (ActorClass.PEDESTRIAN, ActorClass.STATIC)
 _NOT_TRAFFIC = (*_NOT_TRAFFIC_FLOW, ActorClass.BICYCLE)
 
 
+def _class_table(left_out: tuple[ActorClass, ...]) -> np.ndarray:
+    """(256,) bool by uint8 actor class: a lookup instead of np.isin, ~20x cheaper a Frame."""
+    table = np.ones(256, bool)
+    table[list(left_out)] = False
+    return table
+
+
+_IS_TRAFFIC_FLOW, _IS_TRAFFIC = _class_table(_NOT_TRAFFIC_FLOW), _class_table(_NOT_TRAFFIC)
+
+
 def background_speeds_mps(frame: Frame, reference: str) -> np.ndarray:
     """The speeds of the vehicles the minimum-speed rule compares the ego with."""
     actors = frame.actors
     if reference == "flow":
         heading = np.abs(np.degrees(np.remainder(actors.pose[:, 2] - frame.ego.yaw_rad + np.pi, 2 * np.pi) - np.pi))
-        chosen = ~np.isin(actors.actor_class, _NOT_TRAFFIC_FLOW) & (heading <= FLOW_HEADING_DEG)
+        chosen = _IS_TRAFFIC_FLOW[actors.actor_class] & (heading <= FLOW_HEADING_DEG)
     else:
-        chosen = ~np.isin(actors.actor_class, _NOT_TRAFFIC)
+        chosen = _IS_TRAFFIC[actors.actor_class]
     return np.linalg.norm(actors.velocity_mps[chosen], axis=1)
 
 
@@ -132,6 +142,8 @@ class EmergencyVehicleYield(Detector):
     def update(self, frame: Frame, previous: Frame | None) -> list[Infraction]:
         actors, ego = frame.actors, frame.ego
         tail_m = self._update_trail(ego.x_m, ego.y_m, ego.yaw_rad)
+        if not self._behind_since_s and not (len(actors) and actors.blue_light.any()):
+            return []  # nothing to follow or forget: most Frames
         blue = np.flatnonzero(actors.blue_light) if len(actors) else np.zeros(0, int)
         behind_now = set()
         c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)

@@ -84,14 +84,30 @@ class DrivableArea:
     def contains(self, points_m: np.ndarray) -> np.ndarray:
         """(..., 2) world points -> (...) bool, True where drivable."""
         points_m = np.asarray(points_m, float)
-        cell = np.floor((points_m - self.origin_m) / self.resolution_m).astype(np.int64)
-        col, row = cell[..., 0], cell[..., 1]
-        inside = (row >= 0) & (row < self.shape_px[0]) & (col >= 0) & (col < self.shape_px[1])
-        row_c = np.where(inside, row, 0)
-        col_c = np.where(inside, col, 0)
-        byte = self.bits[row_c, col_c >> 3]
-        bit = (byte >> (7 - (col_c & 7)).astype(np.uint8)) & 1
-        return inside & (bit == 1)
+        return self.contains_xy(points_m[..., 0], points_m[..., 1])
+
+    def box_fraction(
+        self, x_m: float, y_m: float, yaw_rad: float, length_m: float, width_m: float, spacing_m: float = 0.25
+    ) -> float:
+        """`footprint_fraction` of one box (the ego's, every Frame), from its grid in metres kept
+        per size: the same samples and arithmetic in the same order, in half the numpy calls."""
+        local_x, local_y = box_sample_offsets_m(length_m, width_m, spacing_m)
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        return float(self.contains_xy(x_m + c * local_x - s * local_y, y_m + s * local_x + c * local_y).mean())
+
+    def contains_xy(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """`contains` of points given as x and y arrays of one shape."""
+        col = np.floor((x_m - self.origin_m[0]) / self.resolution_m).astype(np.int64)
+        row = np.floor((y_m - self.origin_m[1]) / self.resolution_m).astype(np.int64)
+        return self._cells_drivable(row, col)
+
+    def _cells_drivable(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        # as unsigned, a negative index is past the end: one comparison per axis
+        inside = (row.view(np.uint64) < self.shape_px[0]) & (col.view(np.uint64) < self.shape_px[1])
+        if not inside.all():
+            row, col = np.where(inside, row, 0), np.where(inside, col, 0)
+        byte = self.bits[row, col >> 3]
+        return inside & (byte & (128 >> (col & 7)) != 0)
 
     def footprint_fraction(self, pose: np.ndarray, extent_m: np.ndarray, spacing_m: float = 0.25) -> np.ndarray:
         """Fraction of each oriented box that lies on drivable ground.
@@ -101,12 +117,14 @@ class DrivableArea:
         """
         pose = np.atleast_2d(np.asarray(pose, float))
         extent_m = np.atleast_2d(np.asarray(extent_m, float))
+        if len(extent_m) == 1:
+            return np.array([self.box_fraction(*pose[0].tolist(), *extent_m[0].tolist(), spacing_m)])
         grid = box_sample_grid(float(extent_m[:, 0].max()), float(extent_m[:, 1].max()), spacing_m)
         local_x = grid[None, :, 0] * extent_m[:, :1]
         local_y = grid[None, :, 1] * extent_m[:, 1:2]
         c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
-        world = np.stack([pose[:, :1] + c * local_x - s * local_y, pose[:, 1:2] + s * local_x + c * local_y], -1)
-        return self.contains(world).mean(axis=1)
+        x_m, y_m = pose[:, :1] + c * local_x - s * local_y, pose[:, 1:2] + s * local_x + c * local_y
+        return self.contains_xy(x_m, y_m).mean(axis=1)
 
 
 def cached_drivable_area(name: str, network_hash: str, build: Callable[[], DrivableArea]) -> DrivableArea:
@@ -126,6 +144,16 @@ def cached_drivable_area(name: str, network_hash: str, build: Callable[[], Driva
         with contextlib.suppress(OSError):  # a read-only or full cache: the next process draws it again
             write_atomically(path, buffer.getvalue())
     return area
+
+
+@lru_cache(maxsize=64)
+def box_sample_offsets_m(length_m: float, width_m: float, spacing_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(1, K) x and (1, K) y offsets in metres of one box's samples (box_sample_grid x its size)."""
+    grid = box_sample_grid(length_m, width_m, spacing_m)
+    offsets = grid[None, :, 0] * length_m, grid[None, :, 1] * width_m
+    for a in offsets:
+        a.flags.writeable = False
+    return offsets
 
 
 @lru_cache(maxsize=64)

@@ -49,6 +49,7 @@ class LaneIndex:
                     buckets.setdefault((cx, cy), []).append(s)
         self._cells = {k: np.array(v) for k, v in buckets.items()}
         self._around: dict[tuple[int, int], np.ndarray] = {}
+        self._near: dict[tuple[int, int], tuple[np.ndarray, ...] | None] = {}
 
     def _neighbourhood(self, cx: int, cy: int) -> np.ndarray:
         """Segments of the 3x3 cells around a cell, computed once per cell asked for."""
@@ -62,17 +63,32 @@ class LaneIndex:
             self._around[key] = found
         return found
 
+    def _segments_near(self, cx: int, cy: int) -> tuple[np.ndarray, ...] | None:
+        """(candidates, their starts, their vectors, their squared lengths, 1 where 0) around a
+        cell, kept per cell: a car asks of the same few cells for seconds."""
+        key = (cx, cy)
+        found = self._near.get(key, False)
+        if found is False:
+            candidates = self._neighbourhood(cx, cy)
+            if len(candidates):
+                a = self.start_m[candidates]
+                seg = self.end_m[candidates] - a
+                seg2 = np.einsum("ij,ij->i", seg, seg)
+                found = (candidates, a, seg, np.where(seg2 > 0, seg2, 1.0))
+            else:
+                found = None
+            self._near[key] = found
+        return found
+
     def nearest(self, point_m: np.ndarray) -> LaneMatch | None:
         """The nearest lane, or None when no lane lies within `cell_m` of the point."""
         cx, cy = (math.floor(float(v) / self.cell_m) for v in point_m[:2])
-        candidates = self._neighbourhood(cx, cy)
-        if not len(candidates):
+        near = self._segments_near(cx, cy)
+        if near is None:
             return None
-        a, b = self.start_m[candidates], self.end_m[candidates]
-        seg = b - a
-        seg2 = np.einsum("ij,ij->i", seg, seg)
+        candidates, a, seg, seg2_safe = near
         p = np.asarray(point_m[:2], float)
-        t = np.clip(np.einsum("ij,ij->i", p - a, seg) / np.where(seg2 > 0, seg2, 1.0), 0.0, 1.0)
+        t = np.clip(np.einsum("ij,ij->i", p - a, seg) / seg2_safe, 0.0, 1.0)
         gap = a + t[:, None] * seg - p
         dist2 = np.einsum("ij,ij->i", gap, gap)
         best = int(np.argmin(dist2))

@@ -19,6 +19,8 @@ STOP_SPEED_MPS = 0.1
 STOP_ZONE_M = 5.0
 ZONE_LATERAL_MARGIN_M = 0.5
 _NEAR_M = 20.0  # only stop lines this close to the bumper are tested
+_POOL_REUSE_M = 10.0
+_POOL_MARGIN_M = _POOL_REUSE_M + 1.0
 
 
 def front_bumper_m(ego: EgoState) -> np.ndarray:
@@ -42,10 +44,23 @@ class StopLineGeometry:
             direction.append(d / max(1e-9, float(np.linalg.norm(d))))
         self.direction = np.array(direction).reshape(-1, 2)
         self.half_width_m = np.array([0.5 * town.lanes[ln].width_m for ln in lines.lane_ids.tolist()])
+        self._pool_centre_m: tuple[float, float] | None = None  # _near's pool of candidates
+        self._pool, self._pool_mid = np.zeros(0, int), np.zeros((0, 2))
 
     def _near(self, point_m: np.ndarray) -> np.ndarray:
-        gap = self.mid - point_m
-        return np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= _NEAR_M**2)
+        """The lines within _NEAR_M of the point, in index order. Tested among a pool of the
+        lines within _NEAR_M + _POOL_MARGIN_M of where the pool was drawn, kept while the point
+        stays within _POOL_REUSE_M of there (the same answer: each line's test is the same
+        arithmetic, and the triangle inequality keeps every answer in the pool, with a metre
+        to spare for rounding), so a frame tests tens of lines rather than a city's thousands."""
+        centre = self._pool_centre_m
+        if centre is None or (point_m[0] - centre[0]) ** 2 + (point_m[1] - centre[1]) ** 2 > _POOL_REUSE_M**2:
+            gap = self.mid - point_m
+            self._pool = np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= (_NEAR_M + _POOL_MARGIN_M) ** 2)
+            self._pool_mid = self.mid[self._pool]
+            self._pool_centre_m = centre = (float(point_m[0]), float(point_m[1]))
+        gap = self._pool_mid - point_m
+        return self._pool[np.einsum("ij,ij->i", gap, gap) <= _NEAR_M**2]
 
     def crossed(self, start_m: np.ndarray, end_m: np.ndarray) -> np.ndarray:
         """Indices of the lines that the motion start -> end crosses forwards."""
