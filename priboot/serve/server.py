@@ -1,19 +1,24 @@
 """`priboot serve`: the expert answering many trainer processes at once, with dynamic batching.
 
 One thread owns the ROUTER socket: it drains every request that has arrived, answers `info`
-and bad requests at once, and runs the network on the observations gathered, as soon as
-`max_batch` are waiting or the oldest has waited `max_wait_ms`. A bad request gets an error
-reply and nobody else notices.
+and bad requests at once, and hands the observations gathered to the network as one batch, as
+soon as `max_batch` are waiting, every active client is, or the oldest has waited
+`max_wait_ms`. The network runs on a thread of its own (ONNX Runtime and OpenVINO compute
+without the GIL), one batch at a time: while it computes, the loop sends the last batch's
+replies and gathers the next batch, so the clients' work and the network's overlap. A bad
+request gets an error reply and nobody else notices.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
+import queue
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
-from threading import Event
+from threading import Event, Thread
 from typing import Any
 
 import numpy as np
@@ -63,6 +68,57 @@ class _Pending:
     version: int  # the request's schema version: what its reply may carry
 
 
+class _Inference:
+    """The network on a thread of its own, one batch at a time. A finished batch is announced on
+    an inproc socket that the loop polls beside the ROUTER (zmq sockets stay on one thread each)."""
+
+    _ids = itertools.count()
+
+    def __init__(self, policy: ExpertPolicy, context: zmq.Context) -> None:
+        self.policy, self.busy = policy, False
+        self._jobs: queue.SimpleQueue[list[_Pending] | None] = queue.SimpleQueue()
+        self._done: deque[tuple[list[_Pending], Any]] = deque()
+        address = f"inproc://priboot-inference-{next(self._ids)}"
+        self.wake = context.socket(zmq.PAIR)
+        self.wake.bind(address)
+        self._notify = context.socket(zmq.PAIR)  # used by the thread alone once it starts
+        self._notify.connect(address)
+        self._thread = Thread(target=self._work, name="priboot-inference", daemon=True)
+        self._thread.start()
+
+    def submit(self, batch: list[_Pending]) -> None:
+        self.busy = True
+        self._jobs.put(batch)
+
+    def _work(self) -> None:
+        while (batch := self._jobs.get()) is not None:
+            try:
+                result: Any = self.policy.act(np.stack([p.bev for p in batch]),
+                                              np.stack([p.measurement for p in batch]))  # fmt: skip
+            except Exception as exc:  # noqa: BLE001 - reported to each client of the batch
+                result = exc
+            self._done.append((batch, result))
+            self._notify.send(b"")
+        self._notify.close(linger=0)
+
+    def finished(self) -> list[tuple[list[_Pending], Any]]:
+        """The batches done since the last call, with their actions or the exception raised."""
+        with contextlib.suppress(zmq.Again):
+            while True:
+                self.wake.recv(zmq.NOBLOCK)
+        done = []
+        while self._done:
+            done.append(self._done.popleft())
+        if done:
+            self.busy = False
+        return done
+
+    def close(self) -> None:
+        self._jobs.put(None)
+        self._thread.join(timeout=60)
+        self.wake.close(linger=0)
+
+
 class ExpertServer:
     """What the server holds in memory is bounded (protocol.md, "Limits"): at most `max_clients`
     connections (more are refused at their handshake), each with at most
@@ -108,30 +164,42 @@ class ExpertServer:
         self._towns: dict[str, Town] = {}
         self._renderers: dict[str, BevRenderer] = {}  # per town; each session is a drive of its town's
         self._sessions: OrderedDict[str, tuple[tuple, BevDrive, Any]] = OrderedDict()
+        self._inference = _Inference(policy, self._context)
 
     # ---- the loop ----------------------------------------------------------------------------
     def serve_forever(self) -> None:
-        poller = zmq.Poller()
-        poller.register(self._socket, zmq.POLLIN)
+        inference = self._inference
+        listening, waiting = zmq.Poller(), zmq.Poller()  # with a full batch waiting, only for the network
+        listening.register(self._socket, zmq.POLLIN)
+        for poller in (listening, waiting):
+            poller.register(inference.wake, zmq.POLLIN)
         self.gate.start()
         try:
             while not self.stopping.is_set():
                 timeout_ms = 100.0
-                if self._pending:
+                if self._pending and not inference.busy:
                     timeout_ms = max(0.0, (self._pending[0].received_s + self.max_wait_s - time.perf_counter()) * 1e3)
-                if poller.poll(timeout_ms):
+                full = len(self._pending) >= self.max_batch
+                ready = dict((waiting if full else listening).poll(timeout_ms))
+                if inference.wake in ready:
+                    self._reply_finished()
+                if self._socket in ready:
                     self._drain()
-                if self._pending and self._batch_due():
-                    self._run_batch()
-            while self._pending:  # answer what was accepted before stopping
-                self._run_batch()
+                if self._pending and not inference.busy and self._batch_due():
+                    self._start_batch()
+            while self._pending or inference.busy:  # answer what was accepted before stopping
+                if not inference.busy:
+                    self._start_batch()
+                if waiting.poll(1000):
+                    self._reply_finished()
         finally:
             self.close()
 
     def close(self) -> None:
-        """Release the port and the gate (serve_forever does it when it stops)."""
+        """Release the port, the gate and the network's thread (serve_forever does it when it stops)."""
         if not self._socket.closed:
             self.gate.stop()
+            self._inference.close()
             self._socket.close()
             self._context.term()
 
@@ -247,14 +315,19 @@ class ExpertServer:
         town = self._towns[name] = Town.load(name)
         return town
 
-    def _run_batch(self) -> None:
+    def _start_batch(self) -> None:
         batch, self._pending = self._pending[: self.max_batch], self._pending[self.max_batch :]
-        try:
-            actions = self.policy.act(np.stack([p.bev for p in batch]), np.stack([p.measurement for p in batch]))
-        except Exception as exc:  # cannot happen with checked inputs; if it does, say so and serve on
+        self._inference.submit(batch)
+
+    def _reply_finished(self) -> None:
+        for batch, result in self._inference.finished():
+            self._reply_batch(batch, result)
+
+    def _reply_batch(self, batch: list[_Pending], actions: Any) -> None:
+        if isinstance(actions, Exception):  # cannot happen with checked inputs; if it does, say so and serve on
             self.stats.errors += len(batch)
             for p in batch:
-                self._send(p.identity, wire.error_reply(p.request_id, f"inference failed ({type(exc).__name__})"))
+                self._send(p.identity, wire.error_reply(p.request_id, f"inference failed ({type(actions).__name__})"))
             return
         self.stats.batches += 1
         self.stats.largest_batch = max(self.stats.largest_batch, len(batch))
