@@ -138,6 +138,44 @@ def test_32_concurrent_clients_all_get_their_answers_batched(server, policy):
     assert server.stats.largest_batch > 1
 
 
+def test_the_server_answers_others_while_the_network_computes_and_stops_after_its_batch():
+    """The network runs on its own thread: an `info` sent while a slow batch computes is answered
+    before it, and a stop asked meanwhile still answers the batch."""
+    import time
+
+    from priboot.serve.server import ExpertServer
+
+    slow = ExpertPolicy.load()
+    act, started = slow.act, threading.Event()
+
+    def slow_act(bev, meas):
+        started.set()
+        time.sleep(1.0)
+        return act(bev, meas)
+
+    slow.act = slow_act
+    srv = ExpertServer(slow, "tcp://127.0.0.1:0", max_batch=4, max_wait_ms=1.0)
+    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread.start()
+    replies = []
+    try:
+        acting = threading.Thread(target=lambda: replies.append(ExpertClient(srv.address, timeout_s=30).act(
+            *observation(0))))  # fmt: skip
+        acting.start()
+        assert started.wait(30)
+        asked = time.perf_counter()
+        with ExpertClient(srv.address, timeout_s=30) as client:
+            assert client.info()["stats"]["requests"] >= 1
+        assert time.perf_counter() - asked < 0.5 and not replies  # answered while the batch computed
+        srv.stop()
+        acting.join(30)
+        assert len(replies) == 1 and replies[0].batch_size == 1
+    finally:
+        srv.stop()
+        thread.join(30)
+    assert not thread.is_alive()
+
+
 def _request(**fields) -> dict:
     return {"v": SCHEMA_VERSION, "id": 7, "op": "act", **fields}
 
