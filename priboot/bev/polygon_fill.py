@@ -26,6 +26,20 @@ def fill_polygons(
         cv2.fillPoly(image, [polygon], value, line_type, shift)
 
 
+_MARGIN_PX = 2  # a polygon this far past an edge paints nothing (OpenCV rounds vertices to the pixel)
+
+
+def on_image(image: np.ndarray, polygons: np.ndarray, shift: int = 0) -> np.ndarray:
+    """(N,) bool: which of an (N, K, 2) array of polygons (scaled by 2**shift) may paint a pixel
+    of the image; the others lie wholly past one of its edges, and drawing them changes nothing."""
+    h, w = image.shape[:2]
+    low, high = polygons.min(axis=1), polygons.max(axis=1)
+    margin = _MARGIN_PX << shift
+    return (high[:, 0] >= -margin) & (high[:, 1] >= -margin) & (low[:, 0] <= (w << shift) + margin) & (
+        low[:, 1] <= (h << shift) + margin
+    )
+
+
 def fill_convex(image: np.ndarray, polygons: np.ndarray, value: int, shift: int = 0) -> None:
     """Fill each convex polygon of an (N, K, 2) int32 array (boxes, quads): the fast path."""
     for polygon in polygons:

@@ -17,7 +17,7 @@ import numpy as np
 from logs.errors import PribootError
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.bev.config import STATIC_KINDS, BevConfig
-from priboot.bev.polygon_fill import fill_convex, fill_polygons
+from priboot.bev.polygon_fill import fill_convex, fill_polygons, on_image
 from priboot.bev.static import StaticLayers, TiledStaticLayers, static_layers
 from priboot.map.geometry import footprint_corners
 from priboot.map.route_path import RoutePath, route_movements
@@ -315,9 +315,11 @@ class BevRenderer:
         per_time = {}
         for t, g in geometries.items():
             n_c, n_s = 4 * len(g.corners_m), 4 * len(g.signal_segments_m)
-            boxes = px[offset : offset + n_c].reshape(-1, 4, 2)
-            segments = px[offset + n_c : offset + n_c + n_s].reshape(-1, 4, 2)
-            per_time[t] = (g, boxes, segments)
+            quads = px[offset : offset + n_c + n_s].reshape(-1, 4, 2)
+            # half a Frame's actors are out of view: their cv2 calls would paint nothing
+            shown = on_image(out[0], quads, _SHIFT)
+            per_time[t] = (g, quads[: len(g.corners_m)], quads[len(g.corners_m) :], shown[: len(g.corners_m)],
+                           shown[len(g.corners_m) :])  # fmt: skip
             offset += n_c + n_s
         route_px = []
         for piece in pieces:
@@ -326,7 +328,7 @@ class BevRenderer:
         pending_px = px[offset : offset + 4 * len(pending)].reshape(-1, 4, 2)
 
         for t, targets in self._by_time.items():
-            g, boxes, segments = per_time[t]
+            g, boxes, segments, boxes_shown, segments_shown = per_time[t]
             for ci, kind in targets:
                 plane = out[ci]
                 if kind == "route":
@@ -338,9 +340,10 @@ class BevRenderer:
                     if len(pending_px):
                         fill_convex(plane, pending_px, 255, _SHIFT)
                 elif kind in _TL_KINDS:
-                    self._draw_signals(plane, segments, g, kind)
+                    self._draw_signals(plane, segments, segments_shown, g, kind)
                 else:
                     rows = g.kind_rows[kind]
+                    rows = rows[boxes_shown[rows]]
                     if len(rows):
                         fill_convex(plane, boxes[rows], 255, _SHIFT)
         return out
@@ -378,14 +381,17 @@ class BevRenderer:
             out[ci] = stacked[:, :, si]
 
     @staticmethod
-    def _draw_signals(plane: np.ndarray, segments: np.ndarray, g: _FrameGeometry, kind: str) -> None:
+    def _draw_signals(
+        plane: np.ndarray, segments: np.ndarray, shown: np.ndarray, g: _FrameGeometry, kind: str
+    ) -> None:
         if kind == "tl_stop_lines":  # green, yellow, red in that order: red wins where lines overlap
-            for segment, value in zip(segments, g.signal_values, strict=True):
-                cv2.fillConvexPoly(plane, segment, value, cv2.LINE_8, _SHIFT)
+            for segment, value, seen in zip(segments, g.signal_values, shown.tolist(), strict=True):
+                if seen:
+                    cv2.fillConvexPoly(plane, segment, value, cv2.LINE_8, _SHIFT)
             return
         lo, hi = g.signal_runs[_TL_COLOUR_OF_KIND[kind]]
         if hi > lo:
-            fill_convex(plane, segments[lo:hi], 255, _SHIFT)
+            fill_convex(plane, segments[lo:hi][shown[lo:hi]], 255, _SHIFT)
 
 
 def check_raster(raster: np.ndarray, config: BevConfig) -> None:
