@@ -43,35 +43,40 @@ def _run(job: JobSpec, cores: set[int]) -> dict:
     }
 
 
-def benchmark_job(parser: argparse.ArgumentParser) -> JobSpec:
+def benchmark_job(parser: argparse.ArgumentParser) -> tuple[JobSpec, argparse.Namespace]:
     """The generation benchmarks' job (8 routes of >= 400 m on grid at regular, seed 11), from
     the options it adds to `parser`."""
     parser.add_argument("--routes", type=int, default=8)
     parser.add_argument("--min-length-m", type=float, default=400.0)
     parser.add_argument("--density", default="regular")
     parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--workers", default="1,2", help="worker counts to run, each on min(N, cores) cores "
+                        "(default 1,2; 1 pinned to one core)")  # fmt: skip
     args = parser.parse_args()
     routes = RouteSpec(densities=(args.density,), seeds=(args.seed,), count=args.routes, min_length_m=args.min_length_m)
-    return JobSpec(routes=routes)
+    return JobSpec(routes=routes), args
 
 
 def main() -> None:
-    job = benchmark_job(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
+    job, args = benchmark_job(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
+    counts = [int(n) for n in args.workers.split(",")]
     root = Path(tempfile.mkdtemp(prefix="priboot-bench-gen-"))
     cores = sorted(os.sched_getaffinity(0))
+    runs, peak_mb = [], 0.0
     try:
-        one = _run(replace(job, out=str(root / "one"), workers=1), {cores[0]})
-        peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-        two = _run(replace(job, out=str(root / "two"), workers=2), set(cores[:2]))
-        peak_mb = max(peak_mb, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)
+        for n in counts:
+            runs.append(_run(replace(job, out=str(root / f"w{n}"), workers=n), set(cores[: min(n, len(cores))])))
+            peak_mb = max(peak_mb, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    for r in (one, two):
-        print(f"{r['workers']} worker(s): {r['frames']} frames in {r['wall_s']:.1f} s = {r['fps']:.0f} frames/s "
-              f"({r['fps'] / r['workers']:.0f} per core); within routes {r['fps_routes'] / r['workers']:.0f} "
-              f"frames/s per core")  # fmt: skip
-    print(f"scaling 1 -> 2 workers: {two['fps'] / one['fps']:.2f}x (wall clock)")
-    print(f"bytes per stored frame: {one['bytes_per_frame'] / 1e3:.1f} KB")
+    for r in runs:
+        used = min(r["workers"], len(cores))
+        print(f"{r['workers']} worker(s) on {used} core(s): {r['frames']} frames in {r['wall_s']:.1f} s = "
+              f"{r['fps']:.0f} frames/s ({r['fps'] / used:.0f} per core); within routes "
+              f"{r['fps_routes'] / r['workers']:.0f} frames/s per worker")  # fmt: skip
+    for r in runs[1:]:
+        print(f"scaling 1 -> {r['workers']} workers: {r['fps'] / runs[0]['fps']:.2f}x (wall clock)")
+    print(f"bytes per stored frame: {runs[0]['bytes_per_frame'] / 1e3:.1f} KB")
     print(f"peak memory per worker: {peak_mb:.0f} MB (max RSS of any worker process)")
 
 
