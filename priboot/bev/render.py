@@ -195,7 +195,7 @@ class _FrameGeometry:
         if least_m > 0.0 and len(actors):
             extent_m = np.where((cls == _PEDESTRIAN)[:, None], np.maximum(extent_m, least_m), extent_m)
         self.corners_m = footprint_corners(actors.pose, extent_m) if len(actors) else _NO_QUADS
-        self.kind_rows = {kind: np.flatnonzero(select(cls, actors)) for kind, select in renderer._actor_kinds}
+        self.kind_rows = {kind: np.flatnonzero(select(cls, actors)).tolist() for kind, select in renderer._actor_kinds}
         by_value: dict[int, list[int]] = {80: [], 170: [], 255: []}
         signals = frame.signals
         if len(signals):
@@ -312,15 +312,17 @@ class BevRenderer:
         px = cv2.transform(points, m * _SCALE).reshape(-1, 2)
         px = np.rint(px, out=px).astype(np.int32)
         ego_px, offset = px[:4].reshape(1, 4, 2), 4
-        per_time = {}
+        n_quads = sum(len(g.corners_m) + len(g.signal_segments_m) for g in geometries.values())
+        all_quads = px[offset : offset + 4 * n_quads].reshape(-1, 4, 2)
+        # half a Frame's actors are out of view: their cv2 calls would paint nothing
+        all_shown = on_image(out[0], all_quads, _SHIFT).tolist()
+        per_time, first = {}, 0
         for t, g in geometries.items():
-            n_c, n_s = 4 * len(g.corners_m), 4 * len(g.signal_segments_m)
-            quads = px[offset : offset + n_c + n_s].reshape(-1, 4, 2)
-            # half a Frame's actors are out of view: their cv2 calls would paint nothing
-            shown = on_image(out[0], quads, _SHIFT)
-            per_time[t] = (g, quads[: len(g.corners_m)], quads[len(g.corners_m) :], shown[: len(g.corners_m)],
-                           shown[len(g.corners_m) :])  # fmt: skip
-            offset += n_c + n_s
+            n_c, n_s = len(g.corners_m), len(g.signal_segments_m)
+            per_time[t] = (g, all_quads[first : first + n_c], all_quads[first + n_c : first + n_c + n_s],
+                           all_shown[first : first + n_c], all_shown[first + n_c : first + n_c + n_s])  # fmt: skip
+            first += n_c + n_s
+        offset += 4 * n_quads
         route_px = []
         for piece in pieces:
             route_px.append(px[offset : offset + len(piece)])
@@ -342,10 +344,9 @@ class BevRenderer:
                 elif kind in _TL_KINDS:
                     self._draw_signals(plane, segments, segments_shown, g, kind)
                 else:
-                    rows = g.kind_rows[kind]
-                    rows = rows[boxes_shown[rows]]
-                    if len(rows):
-                        fill_convex(plane, boxes[rows], 255, _SHIFT)
+                    for row in g.kind_rows[kind]:
+                        if boxes_shown[row]:
+                            cv2.fillConvexPoly(plane, boxes[row], 255, cv2.LINE_8, _SHIFT)
         return out
 
     def _draw_static(self, out: np.ndarray, m: np.ndarray, pose: Pose | None = None) -> None:
@@ -376,22 +377,21 @@ class BevRenderer:
         self._copy_static(out, planes)
 
     def _copy_static(self, out: np.ndarray, planes: list[np.ndarray]) -> None:
-        stacked = np.concatenate(planes, axis=2) if len(planes) > 1 else planes[0]
         for ci, si in self._static_out:
-            out[ci] = stacked[:, :, si]
+            group, k = divmod(si, planes[0].shape[2])
+            out[ci] = planes[group][:, :, k]
 
     @staticmethod
-    def _draw_signals(
-        plane: np.ndarray, segments: np.ndarray, shown: np.ndarray, g: _FrameGeometry, kind: str
-    ) -> None:
+    def _draw_signals(plane: np.ndarray, segments: np.ndarray, shown: list[bool], g: _FrameGeometry, kind: str) -> None:
         if kind == "tl_stop_lines":  # green, yellow, red in that order: red wins where lines overlap
-            for segment, value, seen in zip(segments, g.signal_values, shown.tolist(), strict=True):
-                if seen:
-                    cv2.fillConvexPoly(plane, segment, value, cv2.LINE_8, _SHIFT)
+            for i, value in enumerate(g.signal_values):
+                if shown[i]:
+                    cv2.fillConvexPoly(plane, segments[i], value, cv2.LINE_8, _SHIFT)
             return
         lo, hi = g.signal_runs[_TL_COLOUR_OF_KIND[kind]]
-        if hi > lo:
-            fill_convex(plane, segments[lo:hi][shown[lo:hi]], 255, _SHIFT)
+        for i in range(lo, hi):
+            if shown[i]:
+                cv2.fillConvexPoly(plane, segments[i], 255, cv2.LINE_8, _SHIFT)
 
 
 def check_raster(raster: np.ndarray, config: BevConfig) -> None:

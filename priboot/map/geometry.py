@@ -57,12 +57,17 @@ def footprint_corners(pose: np.ndarray, extent_m: np.ndarray) -> np.ndarray:
     extent_m = np.atleast_2d(extent_m)
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     half_l, half_w = 0.5 * extent_m[:, 0], 0.5 * extent_m[:, 1]
-    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=float)  # (4, 2) signs
-    dx = local[None, :, 0] * half_l[:, None]
-    dy = local[None, :, 1] * half_w[:, None]
-    x = pose[:, 0, None] + c[:, None] * dx - s[:, None] * dy
-    y = pose[:, 1, None] + s[:, None] * dx + c[:, None] * dy
-    return np.stack([x, y], axis=-1)
+    # Each corner is centre + (+-c*half_l) - (+-s*half_w): the signs are exact in floating point,
+    # so forming the two products once gives the bits of the corner-by-corner sum.
+    along_x, across_x = c * half_l, s * half_w
+    along_y, across_y = s * half_l, c * half_w
+    x0, y0 = pose[:, 0], pose[:, 1]
+    out = np.empty((len(pose), 4, 2))
+    out[:, 0, 0], out[:, 0, 1] = x0 + along_x - across_x, y0 + along_y + across_y
+    out[:, 1, 0], out[:, 1, 1] = x0 + along_x + across_x, y0 + along_y - across_y
+    out[:, 2, 0], out[:, 2, 1] = x0 - along_x + across_x, y0 - along_y - across_y
+    out[:, 3, 0], out[:, 3, 1] = x0 - along_x - across_x, y0 - along_y + across_y
+    return out
 
 
 def project_onto_polyline(points: np.ndarray, polyline: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
