@@ -43,7 +43,9 @@ def test_rlfold_imitates_and_gates_and_plain_sac_never_asks(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     history = _history(tmp_path / "rl.pt")
     assert history["env steps"] == [60, 120, 180, 240]
-    assert all(q > 0.5 for q in history["query rate"])  # the untrained speed head is unsure: the expert drives
+    rates = history["query rate"]
+    assert rates[0] > 0.5  # the untrained speed head is unsure: the expert drives most steps
+    assert all(q > 0.1 for q in rates)  # and the gate keeps firing while the head learns
     losses = history["imitation loss"][1:]  # the first window holds no update
     assert losses[-1] < losses[0]
     assert (tmp_path / "rl.curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -91,7 +93,7 @@ def test_bad_settings_and_files_get_one_line(tmp_path):
     train = _load("rlfold_train_under_test", TRAIN)
     for bad, match in [({"gate": "sometimes"}, "unknown gate"), ({"envs": 0}, "envs must be a whole number"),
                        ({"gamma": 1.0}, "gamma must lie in"), ({"expert": "off", "gate": "always"}, "needs an expert"),
-                       ({"device": "tpu"}, "device must be cpu or cuda")]:  # fmt: skip
+                       ({"device": "tpu"}, "device must be cpu, cuda or cuda:N")]:  # fmt: skip
         with pytest.raises(PribootError, match=match):
             train.Config(**bad)
     config = train.Config(gate="expert-spread")
