@@ -121,6 +121,7 @@ class BevDrive:
             kept = [r for r in rows if not skip[r]]
             if kept:
                 self.tl_rows_drawn[key] = kept
+        self.signal_lines: dict[tuple, tuple[np.ndarray, list[int], dict[int, tuple[int, int]]]] = {}
         # Per frame, by time; a frame is known by identity too (a client may send two at one time).
         self._geometry: dict[float, tuple[Frame, _FrameGeometry]] = {}
 
@@ -144,8 +145,8 @@ class BevDrive:
         cached = self._geometry.get(frame.time_s)
         if cached is not None and cached[0] is frame:
             return cached[1]
-        if len(self._geometry) > 64:
-            self._geometry.clear()
+        if len(self._geometry) > 64:  # the oldest goes: the newest are the history channels' frames
+            del self._geometry[next(iter(self._geometry))]
         geometry = _FrameGeometry(self.renderer, self, frame)
         self._geometry[frame.time_s] = (frame, geometry)
         return geometry
@@ -196,22 +197,41 @@ class _FrameGeometry:
             extent_m = np.where((cls == _PEDESTRIAN)[:, None], np.maximum(extent_m, least_m), extent_m)
         self.corners_m = footprint_corners(actors.pose, extent_m) if len(actors) else _NO_QUADS
         self.kind_rows = {kind: np.flatnonzero(select(cls, actors)).tolist() for kind, select in renderer._actor_kinds}
-        by_value: dict[int, list[int]] = {80: [], 170: [], 255: []}
         signals = frame.signals
-        if len(signals):
-            drawn = drive.tl_rows_drawn
-            keys = zip(signals.tls_ids.tolist(), signals.link_index.tolist(), strict=True)
-            for key, value in zip(keys, _TL_VALUE[signals.state].tolist(), strict=True):
-                if value:
-                    rows = drawn.get(key)
-                    if rows:
-                        by_value[value] += rows
-        rows, self.signal_values, self.signal_runs = [], [], {}
-        for value, value_rows in by_value.items():  # green, yellow, red
-            self.signal_runs[value] = (len(rows), len(rows) + len(value_rows))
-            rows += value_rows
-            self.signal_values += [value] * len(value_rows)
-        self.signal_segments_m = renderer._stop_quads_m[rows] if rows else _NO_QUADS
+        ids = signals.tls_ids
+        # the lights in view change state every few seconds: their lines are looked up once a state
+        key = (ids.dtype.str, ids.tobytes(), signals.link_index.tobytes(), signals.state.tobytes())
+        cached = drive.signal_lines.get(key) if ids.dtype.kind == "U" else None
+        if cached is None:
+            cached = _signal_lines(renderer, drive, frame)
+            if ids.dtype.kind == "U":
+                if len(drive.signal_lines) > 256:
+                    drive.signal_lines.clear()
+                drive.signal_lines[key] = cached
+        self.signal_segments_m, self.signal_values, self.signal_runs = cached
+
+
+def _signal_lines(
+    renderer: BevRenderer, drive: BevDrive, frame: Frame
+) -> tuple[np.ndarray, list[int], dict[int, tuple[int, int]]]:
+    """The stop-line quads a Frame's lights paint, green, yellow then red; their values; and
+    where each colour's run lies."""
+    by_value: dict[int, list[int]] = {80: [], 170: [], 255: []}
+    signals = frame.signals
+    if len(signals):
+        drawn = drive.tl_rows_drawn
+        keys = zip(signals.tls_ids.tolist(), signals.link_index.tolist(), strict=True)
+        for key, value in zip(keys, _TL_VALUE[signals.state].tolist(), strict=True):
+            if value:
+                rows = drawn.get(key)
+                if rows:
+                    by_value[value] += rows
+    rows, values, runs = [], [], {}
+    for value, value_rows in by_value.items():  # green, yellow, red
+        runs[value] = (len(rows), len(rows) + len(value_rows))
+        rows += value_rows
+        values += [value] * len(value_rows)
+    return (renderer._stop_quads_m[rows] if rows else _NO_QUADS), values, runs
 
 
 _NO_QUADS = np.zeros((0, 4, 2))
@@ -249,6 +269,18 @@ class BevRenderer:
         self._static_out = [
             (ci, self._static_index[c.kind]) for ci, c in enumerate(config.channels) if c.kind in STATIC_KINDS
         ]
+        first_of: dict[int, int] = {}  # static plane -> the first channel showing it
+        self._static_repeats = []  # (channel, an earlier channel showing the same plane)
+        for ci, si in self._static_out:
+            if si in first_of:
+                self._static_repeats.append((ci, first_of[si]))
+            else:
+                first_of[si] = ci
+        self._split_plan = [
+            (g, [first_of.get(4 * g + k) for k in range(4)])
+            for g in sorted({si // 4 for si in first_of})
+        ]  # fmt: skip
+        self._scratch = np.zeros((h, w), np.uint8)
         self._by_time: dict[float, list[tuple[int, str]]] = {}
         for ci, c in enumerate(config.channels):
             if c.kind not in STATIC_KINDS:
@@ -377,9 +409,12 @@ class BevRenderer:
         self._copy_static(out, planes)
 
     def _copy_static(self, out: np.ndarray, planes: list[np.ndarray]) -> None:
-        for ci, si in self._static_out:
-            group, k = divmod(si, planes[0].shape[2])
-            out[ci] = planes[group][:, :, k]
+        # cv2.split writes a group's 4 planes straight into the raster's channels (a third of
+        # the time of numpy's strided copy); a plane no channel shows goes to scratch
+        for group, channels in self._split_plan:
+            cv2.split(planes[group], [self._scratch if ci is None else out[ci] for ci in channels])
+        for ci, first in self._static_repeats:
+            out[ci] = out[first]
 
     @staticmethod
     def _draw_signals(plane: np.ndarray, segments: np.ndarray, shown: list[bool], g: _FrameGeometry, kind: str) -> None:
