@@ -33,7 +33,9 @@ def on_image(image: np.ndarray, polygons: np.ndarray, shift: int = 0) -> np.ndar
     """(N,) bool: which of an (N, K, 2) array of polygons (scaled by 2**shift) may paint a pixel
     of the image; the others lie wholly past one of its edges, and drawing them changes nothing."""
     h, w = image.shape[:2]
-    low, high = polygons.min(axis=1), polygons.max(axis=1)
+    # (K, 2, N): numpy reduces over a leading axis element-wise, twice as fast as over the 4 corners
+    by_corner = np.ascontiguousarray(polygons.transpose(1, 2, 0))
+    low, high = by_corner.min(axis=0).T, by_corner.max(axis=0).T
     margin = _MARGIN_PX << shift
     return (high[:, 0] >= -margin) & (high[:, 1] >= -margin) & (low[:, 0] <= (w << shift) + margin) & (
         low[:, 1] <= (h << shift) + margin

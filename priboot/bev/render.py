@@ -8,6 +8,7 @@ OpenCV.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 
@@ -115,6 +116,8 @@ class BevDrive:
         self.ribbon_pieces, self.ribbon_starts = (
             ([], np.zeros(0, int)) if path is None else _ribbon(path.polyline_m, config.route_width_m)
         )
+        self._vertex_progress_m = [] if path is None else path.vertex_progress_m.tolist()
+        self._ribbon_start_list = self.ribbon_starts.tolist()
         skip = renderer.lights_off_route(path).tolist()
         self.tl_rows_drawn: dict[tuple[str, int], list[int]] = {}
         for key, rows in renderer.light_rows.items():
@@ -164,10 +167,11 @@ class BevDrive:
         if path is None or not self.ribbon_pieces:
             return []
         progress_m = now.route.distance_along_m
-        first = path.vertex_index(progress_m - 2.0) - 1
-        last = path.vertex_index(progress_m + reach_m)
-        lo = max(0, int(np.searchsorted(self.ribbon_starts, first, side="right")) - 1)
-        hi = int(np.searchsorted(self.ribbon_starts, last, side="right"))
+        # bisect on lists: numpy's searchsorted costs microseconds a call for one value
+        first = bisect.bisect_left(self._vertex_progress_m, progress_m - 2.0) - 1
+        last = bisect.bisect_left(self._vertex_progress_m, progress_m + reach_m)
+        lo = max(0, bisect.bisect_right(self._ribbon_start_list, first) - 1)
+        hi = bisect.bisect_right(self._ribbon_start_list, last)
         return self.ribbon_pieces[lo:hi]
 
     def pending_stop_quads(self, pose: Pose) -> np.ndarray:
