@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from logs.errors import PribootError
 from priboot.cli_options import add_field_options, field_values
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
+from priboot.expert.device import DEFAULT_DEVICE
 from priboot.expert.train_args import TrainArgs
 from priboot.report.report_options import ReportOptions
 from priboot.route_defaults import DEFAULT_DENSITY, DEFAULT_MIN_ROUTE_LENGTH_M, DEFAULT_SAMPLING_SEED, DEFAULT_TOWN
@@ -488,8 +489,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     serve.add_argument(
         "--towns", default="", help="towns to load at start for act_frame, comma-separated (otherwise on first use)"
     )
-    serve.add_argument("--device", default="cpu", help="where the network runs: cpu (default), or cuda[:N] where a "
-                       "GPU is (ONNX Runtime's CUDA provider if installed, else torch)")  # fmt: skip
+    serve.add_argument("--device", default=DEFAULT_DEVICE, help="where the network runs: cpu (default), or "
+                       "cuda[:N] where a GPU is (ONNX Runtime's CUDA provider if installed, else torch)")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -19,7 +19,7 @@ from logs.errors import PribootError
 from logs.frame import ActorClass, Frame, SignalState
 from priboot.bev.config import STATIC_KINDS, BevConfig
 from priboot.bev.polygon_fill import fill_convex, fill_polygons, on_image
-from priboot.bev.static import StaticLayers, TiledStaticLayers, static_layers
+from priboot.bev.static import PLANES_PER_GROUP, StaticLayers, TiledStaticLayers, static_layers
 from priboot.map.geometry import footprint_corners
 from priboot.map.route_path import RoutePath, route_movements
 from priboot.map.stop_lines import StopSignMemory
@@ -203,15 +203,17 @@ class _FrameGeometry:
         self.kind_rows = {kind: np.flatnonzero(select(cls, actors)).tolist() for kind, select in renderer._actor_kinds}
         signals = frame.signals
         ids = signals.tls_ids
-        # the lights in view change state every few seconds: their lines are looked up once a state
-        key = (ids.dtype.str, ids.tobytes(), signals.link_index.tobytes(), signals.state.tobytes())
-        cached = drive.signal_lines.get(key) if ids.dtype.kind == "U" else None
-        if cached is None:
+        # the lights in view change state every few seconds: their lines are looked up once a
+        # state (keyed by the arrays' bytes, which name the ids only for a fixed-width str array)
+        if ids.dtype.kind != "U":
             cached = _signal_lines(renderer, drive, frame)
-            if ids.dtype.kind == "U":
+        else:
+            key = (ids.dtype.str, ids.tobytes(), signals.link_index.tobytes(), signals.state.tobytes())
+            cached = drive.signal_lines.get(key)
+            if cached is None:
                 if len(drive.signal_lines) > 256:
                     drive.signal_lines.clear()
-                drive.signal_lines[key] = cached
+                cached = drive.signal_lines[key] = _signal_lines(renderer, drive, frame)
         self.signal_segments_m, self.signal_values, self.signal_runs = cached
 
 
@@ -281,8 +283,8 @@ class BevRenderer:
             else:
                 first_of[si] = ci
         self._split_plan = [
-            (g, [first_of.get(4 * g + k) for k in range(4)])
-            for g in sorted({si // 4 for si in first_of})
+            (g, [first_of.get(PLANES_PER_GROUP * g + k) for k in range(PLANES_PER_GROUP)])
+            for g in sorted({si // PLANES_PER_GROUP for si in first_of})
         ]  # fmt: skip
         self._scratch = np.zeros((h, w), np.uint8)
         self._by_time: dict[float, list[tuple[int, str]]] = {}

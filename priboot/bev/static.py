@@ -115,12 +115,16 @@ def _grid(town: Town, config: BevConfig) -> tuple[np.ndarray, int, int]:
     return origin, width, height
 
 
+PLANES_PER_GROUP = 4  # warpAffine's fast path (see _groups_of)
+
+
 def _groups_of(planes: list[np.ndarray], shape: tuple[int, int]) -> list[np.ndarray]:
     """warpAffine handles up to 4 planes at once, and 4-plane images take its fast path (2
     planes measured 4x slower than 4): planes grouped by four, padded with empty planes."""
     groups = []
-    for i in range(0, len(planes), 4):
-        group = planes[i : i + 4] + [np.zeros(shape, np.uint8)] * (4 - len(planes[i : i + 4]))
+    for i in range(0, len(planes), PLANES_PER_GROUP):
+        group = planes[i : i + PLANES_PER_GROUP]
+        group += [np.zeros(shape, np.uint8)] * (PLANES_PER_GROUP - len(group))
         groups.append(np.ascontiguousarray(np.stack(group, axis=-1)))
     return groups
 

@@ -23,7 +23,7 @@ from logs.frame import Frame
 from priboot.bev.config import BevConfig
 from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
-from priboot.expert.device import torch_device
+from priboot.expert.device import DEFAULT_DEVICE, torch_device
 from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.path import compose_path
@@ -164,7 +164,7 @@ class ExpertPolicy:
     def __init__(
         self, model: ExpertNet, bev_config: BevConfig, record: dict | None = None,
         vehicle: VehicleParams | None = None, runtime: str | None = None,
-        calibration: tuple[np.ndarray, np.ndarray] | None = None, device: str = "cpu",
+        calibration: tuple[np.ndarray, np.ndarray] | None = None, device: str = DEFAULT_DEVICE,
     ) -> None:  # fmt: skip
         self.model, self.bev_config, self.record = for_inference(model), bev_config, record or {}
         self.runtime = make_runtime(self.model, runtime, calibration, device)
@@ -175,7 +175,7 @@ class ExpertPolicy:
     @classmethod
     def load(
         cls, checkpoint: Path | str | None = None, vehicle: VehicleParams | None = None, runtime: str | None = None,
-        calibration: Path | str | None = None, device: str = "cpu",
+        calibration: Path | str | None = None, device: str = DEFAULT_DEVICE,
     ) -> ExpertPolicy:  # fmt: skip
         """The policy of a checkpoint (None: the shipped one) on a runtime (None: the default)
         and a device (cpu, or cuda[:N]: make_runtime). int8 calibrates on `calibration` (an .npz

@@ -40,7 +40,7 @@ from logs.errors import PribootError
 from logs.npz import NPZ_ERRORS, read_npz
 from logs.outputs import OutputKind
 from priboot.expert import DEFAULT_RUNTIME, RUNTIMES
-from priboot.expert.device import torch_device
+from priboot.expert.device import DEFAULT_DEVICE, torch_device
 from priboot.expert.features import LAYOUT
 from priboot.expert.model import ExpertNet, ModelConfig, check_inputs
 from priboot.paths import cache_dir
@@ -327,7 +327,7 @@ def default_runtime_name() -> str:
 
 def make_runtime(
     model: ExpertNet, name: str | None = None, calibration: tuple[np.ndarray, np.ndarray] | None = None,
-    device: str = "cpu",
+    device: str = DEFAULT_DEVICE,
 ) -> NetworkRuntime:  # fmt: skip
     """The runtime `name` (None: the default) for an inference model (eval mode, see
     `for_inference`); `calibration` (BEV, measurements) observations are for int8. On a GPU

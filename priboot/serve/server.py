@@ -29,6 +29,7 @@ from logs.errors import PribootError
 from logs.frame import frame_problem
 from priboot.bev.render import BevDrive, BevRenderer
 from priboot.expert.checkpoint import checkpoint_sha256
+from priboot.expert.device import DEFAULT_DEVICE
 from priboot.expert.features import LAYOUT, MEASUREMENT_SIZE, measurements
 from priboot.expert.policy import ExpertPolicy
 from priboot.map.route_path import build_route_path
@@ -383,7 +384,7 @@ def _check_measurements(measurement: np.ndarray) -> None:
 def make_server(
     checkpoint: str | None, host: str, port: int, max_batch: int, max_wait_ms: float, threads: int,
     towns: tuple[str, ...] = (), runtime: str | None = None, calibration: str | None = None,
-    max_clients: int = wire.DEFAULT_MAX_CLIENTS, device: str = "cpu",
+    max_clients: int = wire.DEFAULT_MAX_CLIENTS, device: str = DEFAULT_DEVICE,
 ) -> ExpertServer:  # fmt: skip
     """A server listening on host:port; `towns` are loaded now rather than on the first
     act_frame that names them (a town takes seconds to load, which would stall every client)."""
