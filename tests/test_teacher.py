@@ -124,39 +124,6 @@ def test_a_closed_minor_link_is_crept_up_to_short_of_the_conflict(grid_world, gr
     assert holding._gate_distance(frame, s + 2.3) == pytest.approx(10.0 - STOP_LINE_MARGIN_M)
 
 
-def _circle_path(radius_m, start_m=0.0, spacing_m=1.5, points=10):
-    """Path points (ego frame, from the centre) that run from the rear axle straight on for
-    start_m, then turn left on an arc of radius_m: the car is on the path, along it."""
-    from priboot.sim.vehicle import VehicleParams
-
-    rear = VehicleParams().centre_ahead_of_rear_axle_m
-    out = []
-    for k in range(1, points + 1):
-        d = rear + spacing_m * k  # arc length from the rear axle
-        if d <= start_m:
-            out.append((d - rear, 0.0))
-        else:
-            a = (d - start_m) / radius_m
-            out.append((start_m - rear + radius_m * math.sin(a), radius_m * (1 - math.cos(a))))
-    return np.array(out)
-
-
-def test_curvature_feed_forward_steers_an_arcs_own_curvature_and_still_corrects_offsets():
-    from priboot.expert.policy import steer_along_path
-    from priboot.sim.vehicle import VehicleParams
-
-    vehicle = VehicleParams()
-    on_arc = steer_along_path(_circle_path(20.0), 8.0, vehicle, feed_forward=True)
-    pursuit = steer_along_path(_circle_path(20.0), 8.0, vehicle, feed_forward=False)
-    exact = math.atan(vehicle.wheelbase_m / 20.0) / vehicle.max_steer_rad
-    assert on_arc == pytest.approx(exact, rel=0.01) and on_arc > 0.0  # an arc needs its own curvature
-    assert abs(pursuit - exact) < 0.5 * exact
-    tight = steer_along_path(_circle_path(10.0), 12.0, vehicle, feed_forward=True)
-    assert tight == pytest.approx(math.atan(vehicle.wheelbase_m / 10.0) / vehicle.max_steer_rad, rel=0.01)
-    offset = _circle_path(1e6) + np.array([0.0, 1.0])  # a straight path 1 m to the left
-    assert steer_along_path(offset, 8.0, vehicle, feed_forward=True) > 0.0  # steers back onto it
-
-
 def test_fillet_curve_limits_keep_a_coarse_bends_radius_and_slow_for_a_sharp_kink():
     from types import SimpleNamespace
 

@@ -67,6 +67,10 @@ class MeasurementLayout:
     def speed_mps(self, measurement: np.ndarray) -> float:
         return float(measurement[0]) * self.speed_scale_mps
 
+    def steer_rad(self, measurement: np.ndarray) -> float:
+        """The front wheels' angle a measurement vector carries."""
+        return float(measurement[1]) * self.steer_scale_rad
+
     def speeds_mps(self, measurements: _Batch) -> _Batch:
         """(...,) the speeds of measurement vectors (..., size), numpy arrays or torch tensors."""
         return measurements[..., 0] * self.speed_scale_mps

@@ -4,8 +4,9 @@ The privileged labeller of the bootstrapping rounds (priboot.expert.labels: what
 model would do, from privileged state, never from the scorer) follows its own labels through
 the expert's own controllers: its target speed into the car's speed loop (floored as the
 expert's), its path (its lateral offsets on the route's centre line, priboot.expert.path) into
-the expert's pure pursuit at the expert's lookahead. A teacher is worth imitating only as far as it
-drives well itself; this is how that is measured, on the same routes as the expert.
+the expert's steering (priboot.expert.policy.steer_along_path, with the same STEERING). A teacher
+is worth imitating only as far as it drives well itself; this is how that is measured, on the
+same routes as the expert.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from logs.errors import PribootError
 from logs.frame import Frame
 from priboot.expert.labels import DriverModelLabeller
 from priboot.expert.path import compose_path, route_points_ego
-from priboot.expert.policy import LOOKAHEAD_S, steer_along_path
+from priboot.expert.policy import LOOKAHEAD_S, STEERING, steer_along_path
 from priboot.expert.samples import TARGET_SPEED_INDEX
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
@@ -35,6 +36,7 @@ class LabellerAgent:
 
     def __init__(self, vehicle: VehicleParams | None = None, lookahead_s: float = LOOKAHEAD_S) -> None:
         self.vehicle, self.lookahead_s = vehicle or VehicleParams(), lookahead_s
+        self.steering = STEERING
         self.town: Town | None = None
         self.path: RoutePath | None = None
         self.labeller: DriverModelLabeller | None = None
@@ -57,5 +59,7 @@ class LabellerAgent:
         assert self.path is not None  # reset before attach_world
         route = route_points_ego(self.path, frame.route.distance_along_m, ego.x_m, ego.y_m, ego.yaw_rad)
         speed = max(0.0, target) if target >= LABEL_STOP_BELOW_MPS else 0.0
-        steer = steer_along_path(compose_path(route, offsets), ego.speed_mps, self.vehicle, self.lookahead_s)
+        path = compose_path(route, offsets)
+        wheels = ego.steer_rad if self.steering == "rollout" else None
+        steer = steer_along_path(path, ego.speed_mps, self.vehicle, self.lookahead_s, steer_rad=wheels)
         return SpeedSteer(speed, steer)

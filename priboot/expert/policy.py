@@ -6,12 +6,13 @@ Controllers (no privileged state, no rules about lights or traffic: the network 
 - Lateral: the network's lateral offsets composed with the route's centre line (from the
   measurements; priboot.expert.path) into the path, and pure pursuit from the rear axle to the
   point `lookahead` along it (from the ego's centre), lookahead = clip(LOOKAHEAD_S x speed,
-  MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M). The labeller drives through the same controller.
+  MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M); or, with STEERING = "rollout", the rollout controller
+  (priboot.expert.tracking: short plans on the car's own bicycle and steering rate, the one that
+  stays closest to the path) from 1 m/s. The labeller drives through the same controller.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -28,6 +29,7 @@ from priboot.expert.features import LAYOUT, measurements
 from priboot.expert.model import ExpertNet, check_inputs, for_inference
 from priboot.expert.path import compose_path
 from priboot.expert.runtime import calibration_path, default_runtime_name, load_calibration, make_runtime
+from priboot.expert.tracking import steer_by_rollout
 from priboot.map.route_path import RoutePath
 from priboot.map.town import Town
 from priboot.sim.sensors import EXPERT_SENSORS
@@ -46,12 +48,10 @@ LOOKAHEAD_S = 0.45
 MIN_LOOKAHEAD_M = 3.0
 MAX_LOOKAHEAD_M = 12.0
 MIN_PATH_M = 0.5
-# Curvature feed-forward (steer_along_path): pure pursuit steers for the average curvature of its
-# chord, so it turns in before a bend and cuts it; the feed-forward steers for the path's own
-# curvature FEED_FORWARD_PREVIEW_S ahead (the steering's rate limit takes about that to follow),
-# and keeps pure pursuit's correction for the car's offset and heading from the path.
-FEED_FORWARD = False  # the labeller with it on the standard suite: DS -4.0 on random, -3.5 generated (BENCHMARKS.md)
-FEED_FORWARD_PREVIEW_S = 0.25
+# How the expert and the labeller steer along their paths: "pursuit" (pure pursuit) or "rollout"
+# (priboot.expert.tracking, on the car's own steering; pure pursuit below its speed). The rollout
+# halves the layout collisions but is not better over the validation suite (BENCHMARKS.md).
+STEERING = "pursuit"
 CURVATURE_WINDOW_M = 3.0
 
 
@@ -74,80 +74,21 @@ def steer_along_path(
     speed_mps: float,
     vehicle: VehicleParams,
     lookahead_s: float = LOOKAHEAD_S,
-    feed_forward: bool = FEED_FORWARD,
+    steer_rad: float | None = None,
 ) -> float:
-    """Steer in [-1, 1] for an ego-frame path (K, 2) from the ego's centre: pure pursuit, with
-    (feed_forward) the chord's average curvature swapped for the path's own curvature where the
-    car will be once its steering has moved."""
+    """Steer in [-1, 1] for an ego-frame path (K, 2) from the ego's centre: with the front
+    wheels' angle `steer_rad`, the rollout controller (priboot.expert.tracking) where it applies;
+    otherwise pure pursuit from the rear axle to the point `lookahead` along the path."""
+    if steer_rad is not None:
+        rollout = steer_by_rollout(path_m, speed_mps, steer_rad, vehicle)
+        if rollout is not None:
+            return rollout
     polyline = np.vstack([np.zeros((1, 2)), path_m])
     lookahead = min(MAX_LOOKAHEAD_M, max(MIN_LOOKAHEAD_M, lookahead_s * abs(speed_mps)))
     aim, length = point_along(polyline, lookahead)
     if length < MIN_PATH_M:
         return 0.0
-    if not feed_forward:
-        return pure_pursuit_steer(vehicle, float(aim[0]), float(aim[1]))
-    rear = np.array([-vehicle.centre_ahead_of_rear_axle_m, 0.0])
-    path = np.asarray(path_m, np.float64)
-    abreast = _from_rear_axle(path, rear)
-    if abreast is None:
-        return pure_pursuit_steer(vehicle, float(aim[0]), float(aim[1]))
-    # pure pursuit's arc to the aim point, less the arc to it from where the path passes the rear
-    # axle: only the correction for the car's offset and heading from the path ...
-    correction = _arc_curvature(rear, 0.0, aim) - _arc_curvature(*abreast, aim)
-    # ... plus the path's own curvature where the rear axle will be once the steering has moved
-    ahead = FEED_FORWARD_PREVIEW_S * abs(speed_mps) - float(np.hypot(*(path[0] - abreast[0])))
-    curvature = correction + path_curvature_at(path, max(0.0, ahead))
-    steer_rad = math.atan(vehicle.wheelbase_m * curvature)
-    return max(-1.0, min(1.0, steer_rad / vehicle.max_steer_rad))
-
-
-def _heading(d: np.ndarray) -> float:
-    return math.atan2(float(d[1]), float(d[0]))
-
-
-def _arc_curvature(start: np.ndarray, heading_rad: float, end: np.ndarray) -> float:
-    """The curvature of the arc that leaves `start` along `heading_rad` and passes through `end`."""
-    d = end - start
-    across = math.cos(heading_rad) * d[1] - math.sin(heading_rad) * d[0]
-    return 2.0 * float(across) / max(1e-3, float(d @ d))
-
-
-def _from_rear_axle(path_m: np.ndarray, rear_m: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """Where the path would pass abreast of the rear axle (it begins ahead of the car), and its
-    heading there: its start continued backwards on the circle through its first three points.
-    None if it is too short to have a tangent."""
-    if len(path_m) < 3:
-        return None
-    d01, d12 = path_m[1] - path_m[0], path_m[2] - path_m[1]
-    l01, l12 = float(np.hypot(*d01)), float(np.hypot(*d12))
-    if min(l01, l12) < 1e-6:
-        return None
-    h01 = _heading(d01)
-    turn = math.remainder(_heading(d12) - h01, 2 * math.pi)
-    curvature = turn / (0.5 * (l01 + l12))
-    heading = h01 - 0.5 * curvature * l01  # the tangent at the first point
-    back = max(0.0, float((path_m[0] - rear_m) @ np.array([math.cos(heading), math.sin(heading)])))
-    start_heading = heading - curvature * back
-    if abs(curvature) < 1e-6:
-        return path_m[0] - back * np.array([math.cos(heading), math.sin(heading)]), heading
-    chord = np.array([math.sin(heading) - math.sin(start_heading), -math.cos(heading) + math.cos(start_heading)])
-    return path_m[0] - chord / curvature, start_heading
-
-
-def path_curvature_at(path_m: np.ndarray, distance_m: float) -> float:
-    """A path's curvature (1/m, + = left) around `distance_m` along it from its first point: the
-    heading change over CURVATURE_WINDOW_M about that point (at a short path's far end, its last
-    window)."""
-    half = 0.5 * CURVATURE_WINDOW_M
-    _, length = point_along(path_m, 0.0)
-    if length < CURVATURE_WINDOW_M:
-        return 0.0
-    d0 = max(0.0, min(distance_m - half, length - CURVATURE_WINDOW_M))
-    a, _ = point_along(path_m, d0)
-    b, _ = point_along(path_m, d0 + half)
-    c, _ = point_along(path_m, d0 + CURVATURE_WINDOW_M)
-    h1, h2 = math.atan2(b[1] - a[1], b[0] - a[0]), math.atan2(c[1] - b[1], c[0] - b[0])
-    return math.remainder(h2 - h1, 2 * math.pi) / half
+    return pure_pursuit_steer(vehicle, float(aim[0]), float(aim[1]))
 
 
 @dataclass(frozen=True)
@@ -171,6 +112,7 @@ class ExpertPolicy:
         self.vehicle = vehicle or VehicleParams()
         self.stop_below_mps = STOP_BELOW_MPS
         self.lookahead_s = LOOKAHEAD_S
+        self.steering = STEERING
 
     @classmethod
     def load(
@@ -223,7 +165,9 @@ class ExpertPolicy:
             target_speed = min(max(0.0, float(target)), self.vehicle.max_speed_mps)  # the car cannot go faster
             if target_speed < self.stop_below_mps:
                 target_speed = 0.0
-            command = SpeedSteer(target_speed, steer_along_path(wp, speed_now, self.vehicle, self.lookahead_s))
+            wheels = LAYOUT.steer_rad(m) if self.steering == "rollout" else None
+            steer = steer_along_path(wp, speed_now, self.vehicle, self.lookahead_s, steer_rad=wheels)
+            command = SpeedSteer(target_speed, steer)
             spread = None if spreads is None else spreads[k].astype(np.float32)
             actions.append(ExpertAction(command, wp, float(target), spread))
         return actions
