@@ -16,6 +16,7 @@ matter, and pure pursuit steers.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -58,11 +59,24 @@ DEFAULT_TRACKING = TrackingConfig()
 
 def _plans(first: np.ndarray, second: np.ndarray, config: TrackingConfig) -> np.ndarray:
     """(N, steps) commanded steer fractions: every first steer, then every second steer."""
-    a, b = np.meshgrid(np.clip(first, -1.0, 1.0), np.clip(second, -1.0, 1.0), indexing="ij")
-    plans = np.empty((a.size, config.steps))
-    plans[:, : config.switch_steps] = a.reshape(-1, 1)
-    plans[:, config.switch_steps :] = b.reshape(-1, 1)
+    first = np.minimum(np.maximum(first, -1.0), 1.0)
+    second = np.minimum(np.maximum(second, -1.0), 1.0)
+    plans = np.empty((len(first) * len(second), config.steps))
+    plans[:, : config.switch_steps] = np.repeat(first, len(second))[:, None]
+    plans[:, config.switch_steps :] = np.tile(second, len(first))[:, None]
     return plans
+
+
+@functools.cache
+def _grids(config: TrackingConfig) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """The coarse first and second steers, and each refinement's offsets about the best plan."""
+    spacing = 2.0 / (config.first_steers - 1)
+    offsets = []
+    for _ in range(config.refinements):
+        offsets.append((np.linspace(-spacing, spacing, config.refine_steers), np.array([-spacing, 0.0, spacing])))
+        spacing *= 2.0 / (config.refine_steers - 1)
+    coarse = np.linspace(-1.0, 1.0, config.first_steers), np.linspace(-1.0, 1.0, config.second_steers)
+    return coarse[0], coarse[1], tuple(offsets)
 
 
 def path_segments(path_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -115,25 +129,22 @@ def steer_by_rollout(
         i = int(np.argmin(cost))
         return float(plans[i, 0]), float(plans[i, -1])
 
-    # coarse over the whole range, then twice finer around the best plan
-    spacing = 2.0 / (config.first_steers - 1)
-    first, second = best(np.linspace(-1.0, 1.0, config.first_steers), np.linspace(-1.0, 1.0, config.second_steers))
-    for _ in range(config.refinements):
-        around = np.linspace(-spacing, spacing, config.refine_steers)
-        first, second = best(first + around, second + np.array([-spacing, 0.0, spacing]))
-        spacing *= 2.0 / (config.refine_steers - 1)
+    # coarse over the whole range, then finer and finer around the best plan
+    coarse_first, coarse_second, refinements = _grids(config)
+    first, second = best(coarse_first, coarse_second)
+    for around_first, around_second in refinements:
+        first, second = best(first + around_first, second + around_second)
     return first
-
 
 
 def _steer_angles(targets: np.ndarray, steer0: float, max_delta: float, config: TrackingConfig) -> np.ndarray:
     """(N, steps + 1) the front wheels' angle at each step's start and the last one's end: each
     phase's target approached at the steering's rate limit, in closed form."""
     k = np.arange(config.switch_steps + 1)
-    first = steer0 + np.clip(targets[:, :1] - steer0, -k * max_delta, k * max_delta)
+    first = steer0 + np.minimum(np.maximum(targets[:, :1] - steer0, -k * max_delta), k * max_delta)
     k2 = np.arange(1, config.steps - config.switch_steps + 1)
     at_switch = first[:, -1:]
-    second = at_switch + np.clip(targets[:, -1:] - at_switch, -k2 * max_delta, k2 * max_delta)
+    second = at_switch + np.minimum(np.maximum(targets[:, -1:] - at_switch, -k2 * max_delta), k2 * max_delta)
     return np.concatenate([first, second], axis=1)
 
 
@@ -153,12 +164,11 @@ def _rollout_cost(
     y = np.cumsum(step_m * np.sin(mid_yaw), axis=1) + ahead * np.sin(yaw)
     starts, unit, length, heading = segments
     dx, dy = x[..., None] - starts[:, 0], y[..., None] - starts[:, 1]  # (N, steps, M)
-    along = np.clip(dx * unit[:, 0] + dy * unit[:, 1], 0.0, length)
+    along = np.minimum(np.maximum(dx * unit[:, 0] + dy * unit[:, 1], 0.0), length)
     off2 = (dx - along * unit[:, 0]) ** 2 + (dy - along * unit[:, 1]) ** 2
     nearest = np.argmin(off2, axis=-1)
     heading_error = np.remainder(yaw - heading[nearest] + math.pi, 2 * math.pi) - math.pi
-    off2 = np.take_along_axis(off2, nearest[..., None], axis=-1)[..., 0]
-    cost = off2 + config.heading_weight_m2 * heading_error**2
+    cost = off2.min(axis=-1) + config.heading_weight_m2 * heading_error**2
     # Plans that the rate limit makes the same (a first command beyond what the wheels reach in
     # the first phase) tie: the smallest change of command wins.
     return cost.sum(axis=1) + TIE_BREAK_M2_PER_RAD2 * (targets[:, 0] - steer0) ** 2
