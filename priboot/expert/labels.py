@@ -85,8 +85,10 @@ PLAN_HORIZON_S = 5.0
 # Through bends at most LATERAL_ACCEL_MPS2: the curvature at a vertex is the route's heading
 # change over CURVE_WINDOW_M around it, so a kink (a lane shape's corner, a junction lane
 # joining its edge at an angle) is rounded over that length rather than taken at the limit
-# (on the arterial town a 56-degree kink at 12.7 m/s threw the car over the kerb).
-LATERAL_ACCEL_MPS2 = 4.0
+# (on the arterial town a 56-degree kink at 12.7 m/s threw the car over the kerb). 5 m/s^2 needs
+# the rollout steering: with pure pursuit it brought the layout collisions back, with the
+# rollout the labeller gained +0.94 +- 0.60 DS on the validation suite (BENCHMARKS.md, issue 45).
+LATERAL_ACCEL_MPS2 = 5.0
 CURVE_WINDOW_M = 4.0
 CURVE_FILLET = True  # the fillet curvature (curve_speed_limits); the 4 m window alone: False
 CORNER_CUT_M = 1.0  # how far inside a corner's vertex a car may pass (a 3.2 m lane, a 1.9 m car, the junction)

@@ -4,11 +4,12 @@ Controllers (no privileged state, no rules about lights or traffic: the network 
 - Longitudinal: the predicted target speed, floored at 0; below STOP_BELOW_MPS it is 0, so a
   predicted crawl becomes a stop. The car's speed loop (SpeedSteer) closes the gap at 1.5 /s.
 - Lateral: the network's lateral offsets composed with the route's centre line (from the
-  measurements; priboot.expert.path) into the path, and pure pursuit from the rear axle to the
-  point `lookahead` along it (from the ego's centre), lookahead = clip(LOOKAHEAD_S x speed,
-  MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M); or, with STEERING = "rollout", the rollout controller
+  measurements; priboot.expert.path) into the path, steered along by the rollout controller
   (priboot.expert.tracking: short plans on the car's own bicycle and steering rate, the one that
-  stays closest to the path) from 1 m/s. The labeller drives through the same controller.
+  stays closest to the path) from 1 m/s; below that, or with STEERING = "pursuit", pure pursuit
+  from the rear axle to the point `lookahead` along it (from the ego's centre), lookahead =
+  clip(LOOKAHEAD_S x speed, MIN_LOOKAHEAD_M, MAX_LOOKAHEAD_M). The labeller drives through the
+  same controller.
 """
 
 from __future__ import annotations
@@ -48,10 +49,11 @@ LOOKAHEAD_S = 0.45
 MIN_LOOKAHEAD_M = 3.0
 MAX_LOOKAHEAD_M = 12.0
 MIN_PATH_M = 0.5
-# How the expert and the labeller steer along their paths: "pursuit" (pure pursuit) or "rollout"
-# (priboot.expert.tracking, on the car's own steering; pure pursuit below its speed). The rollout
-# halves the layout collisions but is not better over the validation suite (BENCHMARKS.md).
-STEERING = "pursuit"
+# How the expert and the labeller steer along their paths: "rollout" (priboot.expert.tracking, on
+# the car's own steering; pure pursuit below its speed) or "pursuit" (pure pursuit alone). On the
+# validation suite the rollout took the labeller's layout collisions from 16 to 9 (2 repetitions)
+# and took the shipped expert from 73.2 to 75.5 mean DS (one repetition; BENCHMARKS.md, issue 45).
+STEERING = "rollout"
 CURVATURE_WINDOW_M = 3.0
 
 
