@@ -52,7 +52,7 @@ MIN_PATH_M = 0.5
 # How the expert and the labeller steer along their paths: "rollout" (priboot.expert.tracking, on
 # the car's own steering; pure pursuit below its speed) or "pursuit" (pure pursuit alone). On the
 # validation suite the rollout took the labeller's layout collisions from 16 to 9 (2 repetitions)
-# and took the shipped expert from 73.2 to 75.5 mean DS (one repetition; BENCHMARKS.md, issue 45).
+# and gave the shipped expert +1.8 +- 1.0 DS over two repetitions (BENCHMARKS.md, issue 45).
 STEERING = "rollout"
 CURVATURE_WINDOW_M = 3.0
 

@@ -50,6 +50,7 @@ def _as_bev_u8(bev: np.ndarray) -> np.ndarray:
 
 BEV_ENCODINGS = ("auto", "raw", "bits")
 _LOCAL_HOSTS = ("tcp://127.", "tcp://localhost:", "tcp://[::1]:", "ipc://", "inproc://")
+REFUSAL_WAIT_MS = 500  # after a send that no server took: time for the handshake refusal to be reported
 
 
 class ExpertClient:
@@ -82,6 +83,9 @@ class ExpertClient:
         self._close_socket()
         self._socket = self._context.socket(zmq.DEALER)
         self._socket.setsockopt(zmq.LINGER, 0)
+        # A DEALER with no live pipe (refused at the handshake, or the server gone) blocks its
+        # send for ever: bound it like the wait for the answer.
+        self._socket.setsockopt(zmq.SNDTIMEO, max(1, int(self.timeout_s * 1000)))
         self._monitor = self._socket.get_monitor_socket(zmq.EVENT_HANDSHAKE_FAILED_AUTH)
         self._socket.connect(self.address)
 
@@ -92,9 +96,9 @@ class ExpertClient:
             self._socket.close(linger=0)
             self._socket = None
 
-    def _refused(self) -> bool:
+    def _refused(self, wait_ms: int = 0) -> bool:
         """Whether the server refused this connection at its handshake (it serves no more clients)."""
-        return bool(self._monitor.poll(0))
+        return bool(self._monitor.poll(wait_ms))
 
     def request(self, message: dict[str, Any] | bytes) -> dict[str, Any]:
         """Send one request (a map, or packed bytes with their own id) and return the reply map."""
@@ -105,8 +109,12 @@ class ExpertClient:
         request_id = message.get("id") if isinstance(message, dict) else None
         for _ in range(self.retries + 1):
             assert self._socket is not None
-            self._socket.send(payload)
-            deadline = time.monotonic() + self.timeout_s
+            unsent = False
+            try:
+                self._socket.send(payload)
+                deadline = time.monotonic() + self.timeout_s
+            except zmq.Again:  # no server to take it within the timeout: as if it did not answer
+                deadline, unsent = time.monotonic(), True
             while (left := deadline - time.monotonic()) > 0:
                 if not self._socket.poll(left * 1000.0):
                     break
@@ -115,7 +123,7 @@ class ExpertClient:
                     return reply
                 if reply.get("id") is None and reply.get("ok") is False:
                     return reply  # the server could not read this request's id: its error is this request's
-            if self._refused():
+            if self._refused(REFUSAL_WAIT_MS if unsent else 0):
                 raise PribootError(f"the expert server at {self.address} refused this client: it serves as many "
                                    "clients as it takes (--max-clients); close some, or start it with more")
             self._connect()  # the server may have restarted: a fresh connection for the next try
