@@ -69,6 +69,9 @@ from priboot.expert.policy import ExpertPolicy
 data = np.load(sys.argv[1])
 bev, meas = data["bev_u8"], data["measurements"]
 ref, int8 = ExpertPolicy.load(runtime="onnxruntime"), ExpertPolicy.load(runtime="openvino-int8")
+# pure pursuit, continuous in the path: the rollout picks among discrete plans, so a path 3 cm
+# off can move its command by a grid step; the path's own bound is checked above
+ref.steering = int8.steering = "pursuit"
 ref_wp, ref_speed = ref.predict(bev, meas)
 wp, speed = int8.predict(bev, meas)
 ahead = np.linalg.norm(ref_wp, axis=-1)
