@@ -6,11 +6,11 @@ and it ignores how fast the wheels can turn (VehicleParams.max_steer_rate_radps,
 at a junction turn's speed the wheels are still turning in when the car is already in the bend,
 and the car runs wide on the way out. The rollout controller instead tries a set of steering
 commands, each held for a first phase and then changed to a second, drives each on the same
-kinematic bicycle with the same rate limit for the horizon, and takes the first command of the
-plan whose centre stays closest to the path (by arc length: where the centre should be after
-driving that far) with its heading along it. Replanned every step, as MPC is.
+kinematic bicycle with the same rate limit for the horizon (1 s, or 8 m at low speed), and takes
+the first command of the plan whose centre stays closest to the path (its distance from the
+nearest segment) with its heading along it. Replanned every step, as MPC is.
 
-Below MIN_SPEED_MPS the car covers too little ground within any horizon for the rate limit to
+Below TrackingConfig.min_speed_mps the car covers too little ground for the rate limit to
 matter, and pure pursuit steers.
 """
 
